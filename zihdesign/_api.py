@@ -1,0 +1,315 @@
+"""The public pipeline: spec -> graph -> plant and gains -> C_h -> synthesis -> certificate.
+
+Each stage is a function of its own so users can enter the pipeline anywhere; the CLI
+calls only these.
+"""
+
+from __future__ import annotations
+
+import platform
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._design import Design
+from .errors import SpecError
+from .graph import Graph, Spectrum, family
+from .parameters import ProtocolParameters
+from .plant._initial import InitialSet
+from .spec import Spec, load_spec, spec_hash
+from .synthesis import ParetoTable, pareto_table, synthesize
+from .theorems import certify
+
+__all__ = ["Problem", "build_graph", "build_problem", "check", "design", "pareto"]
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    """Everything a spec determines before any synthesis.
+
+    Attributes
+    ----------
+    spec : Spec
+    graph : Graph
+    spectrum : Spectrum
+    plant : object or None
+        A ``LinearPlant`` or a ``StrictFeedbackPlant``.
+    canonical : object or None
+        The linear plant's canonical form (99).
+    k : tuple of float
+        The h-gains (given, or chosen by the documented default).
+    k_choice : dict or None
+        How k was chosen (poles, method).
+    theorem : str
+    initial : InitialSet
+    C_h_true : float or None
+        sup |h_i(0)| over the initial states or set.
+    C_h_source : str
+    """
+
+    spec: Spec
+    graph: Graph
+    spectrum: Spectrum
+    plant: Any
+    canonical: Any
+    k: tuple[float, ...]
+    k_choice: dict | None
+    theorem: str
+    initial: InitialSet
+    C_h_true: float | None
+    C_h_source: str
+
+    @property
+    def C_h(self) -> float:
+        """The C_h in force: the given one if any, else the true bound."""
+        given = self.spec.initial.C_h if self.spec.initial else None
+        if given is not None:
+            return float(given)
+        if self.C_h_true is None:
+            raise SpecError("give initial.C_h or initial states / box", field="initial")
+        return float(self.C_h_true)
+
+
+def build_graph(section) -> Graph:
+    """The graph of a ``[graph]`` section."""
+    if section.edges is not None:
+        n = section.n if isinstance(section.n, int) else None
+        return Graph.from_edges(section.edges, n)
+    if section.adjacency is not None:
+        return Graph.from_adjacency(section.adjacency)
+    return family(section.family, section.n, seed=section.seed, radius=section.radius)
+
+
+def _as_spec(spec: Spec | str | Path | dict) -> Spec:
+    return spec if isinstance(spec, Spec) else load_spec(spec)
+
+
+def _linear_plant(table: dict, T: float):
+    from .plant._linear import LinearPlant, warn_if_trivial
+
+    allowed = {"type", "A", "B"}
+    for key in table:
+        if key not in allowed:
+            raise SpecError(f"unknown key {key!r} for a linear plant; valid keys: type, A, B",
+                            field=f"plant.{key}")
+    for key in ("A", "B"):
+        if key not in table:
+            raise SpecError("required key is missing", field=f"plant.{key}")
+    plant = LinearPlant(table["A"], table["B"], T=T)
+    warn_if_trivial(plant, stacklevel=4)
+    return plant
+
+
+def build_problem(spec: Spec | str | Path | dict) -> Problem:
+    """Validate a spec and compute everything that does not need an optimizer."""
+    spec = _as_spec(spec)
+    graph = build_graph(spec.graph)
+    spectrum = graph.spectrum()
+    plant = canonical = None
+    ptype = None
+    if spec.plant is not None:
+        ptype = spec.plant.get("type")
+        if ptype == "linear":
+            plant = _linear_plant(spec.plant, float(spec.network.T))
+            canonical = plant.canonical()
+        elif ptype == "strict-feedback":
+            from .plant._strict_feedback import StrictFeedbackPlant
+
+            plant = StrictFeedbackPlant.from_table(spec.plant, n_agents=graph.n, where="plant")
+        else:
+            raise SpecError(f"unknown plant type {ptype!r}; valid: linear, strict-feedback",
+                            field="plant.type")
+    theorem = spec.design.theorem
+    if theorem == "auto":
+        theorem = "3" if ptype == "linear" else "1"
+    if ptype == "linear" and theorem != "3":
+        raise SpecError(f"a linear plant is covered by Theorem 3, not Theorem {theorem}",
+                        field="design.theorem")
+    if ptype == "strict-feedback" and theorem == "3":
+        raise SpecError("Theorem 3 is for known linear agents; use 1 or 2", field="design.theorem")
+
+    r = plant.r if plant is not None else None
+    k, k_choice = _gains(spec, ptype, r)
+    if r is None and k:
+        r = len(k) + 1
+    if r is not None and k and len(k) != r - 1:
+        raise SpecError(f"k needs r - 1 = {r - 1} entries for r = {r} states, got {len(k)}",
+                        field="design.k")
+    initial = (InitialSet.from_section(spec.initial, n_agents=graph.n,
+                                       n_states=_initial_dim(plant, ptype, r, spec))
+               if spec.initial is not None else InitialSet())
+    C_h_true, source = None, ""
+    if not initial.empty:
+        if not k and r is None:
+            raise SpecError("initial states need design.k (or a [plant]) to compute h_i(0)",
+                            field="design.k")
+        w = _h_weights(plant, ptype, canonical, k, spec)
+        if w is not None:
+            C_h_true, source = initial.sup_abs_linear(w)
+        elif ptype == "strict-feedback":
+            C_h_true, source = plant.sup_abs_h(np.asarray(k), initial)
+    if spec.initial is None:
+        raise SpecError("give an [initial] section with states, box or C_h", field="initial")
+    return Problem(spec, graph, spectrum, plant, canonical, tuple(k), k_choice, theorem,
+                   initial, C_h_true, source)
+
+
+def _initial_dim(plant, ptype, r, spec) -> int | None:
+    if ptype == "strict-feedback":
+        return None  # checked by the plant (states and zero states)
+    return r
+
+
+def _gains(spec: Spec, ptype: str | None, r: int | None) -> tuple[list[float], dict | None]:
+    from .gains import choose_discrete_k, choose_hurwitz_k, validate_discrete_k, validate_hurwitz_k
+
+    if spec.design.k is not None:
+        k = [float(v) for v in spec.design.k]
+        if ptype == "linear":
+            validate_discrete_k(k, field="design.k")
+        elif ptype == "strict-feedback":
+            validate_hurwitz_k(k, field="design.k")
+        return k, {"method": "given"}
+    if ptype == "linear":
+        g = choose_discrete_k(r)
+        return list(g.k), g.to_dict()
+    if ptype == "strict-feedback":
+        g = choose_hurwitz_k(r)
+        return list(g.k), g.to_dict()
+    return [], None
+
+
+def _h_weights(plant, ptype, canonical, k, spec) -> np.ndarray | None:
+    """Row vector w with h = w . x(0) in the coordinates of the initial set, if linear."""
+    kk = np.append(np.asarray(k, dtype=float), 1.0)
+    if ptype == "linear":
+        return kk @ np.asarray(canonical.P)
+    if ptype is None:
+        return kk
+    # strict-feedback: h is linear in rho, so a normal-form initial set is handled by
+    # the plant together with the zero states; original coordinates need the plant too
+    return None
+
+
+def _fixed(problem: Problem) -> dict:
+    d = problem.spec.design
+    return {"K": problem.spec.network.quantizer_K, "c": None if d.c is None else float(d.c),
+            "one_minus_gamma1": d.delta, "eps0": None if d.eps0 is None else float(d.eps0),
+            "beta0": None if d.beta0 is None else float(d.beta0)}
+
+
+def _plant_block(problem: Problem) -> dict | None:
+    if problem.plant is None:
+        return None
+    out = problem.plant.to_dict()
+    if problem.canonical is not None:
+        out["canonical"] = problem.canonical.to_dict()
+        out["schur_stable"] = bool(problem.plant.is_schur)
+    return out
+
+
+def _reproducibility(spec: Spec, argv: list[str] | None) -> dict:
+    import importlib.metadata as md
+
+    versions = {}
+    for pkg in ("numpy", "scipy", "sympy", "control", "casadi", "cvxpy", "clarabel", "networkx"):
+        try:
+            versions[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:  # pragma: no cover
+            versions[pkg] = None
+    return {"spec_sha256": spec_hash(spec), "python": platform.python_version(),
+            "packages": versions, "command": argv if argv is not None else list(sys.argv)}
+
+
+def _make_design(problem: Problem, params: ProtocolParameters, cert, synthesized, solver,
+                 argv) -> Design:
+    extras: dict[str, Any] = {"gains": problem.k_choice,
+                              "reproducibility": _reproducibility(problem.spec, argv)}
+    if problem.plant is not None and hasattr(problem.plant, "normal_form_dict"):
+        extras["normal_form"] = problem.plant.normal_form_dict()
+    given = problem.spec.initial.C_h if problem.spec.initial else None
+    return Design(
+        problem.spec.name, problem.spectrum, params, cert, tuple(synthesized),
+        {"value": params.C_h, "source": "given" if given is not None else problem.C_h_source,
+         "true_bound": problem.C_h_true, "true_bound_over": problem.C_h_source or None},
+        solver, _plant_block(problem), None, extras)
+
+
+def design(spec: Spec | str | Path | dict, *, verify: bool = False, argv: list[str] | None = None,
+           **simulate_options) -> Design:
+    """Synthesize what the spec leaves free, certify it, and optionally verify it.
+
+    Parameters
+    ----------
+    spec : Spec, path, TOML text or dict
+        The design problem.
+    verify : bool
+        Also simulate the design under the spec's ``[dos]`` attack and put the summary
+        in ``Design.verification``.
+    argv : list of str, optional
+        The command that made the design (recorded for reproducibility).
+
+    Returns
+    -------
+    Design
+        Its ``certificate`` is always certified: a request that cannot be certified
+        raises :class:`~zihdesign.errors.InfeasibleError` with the best achievable value.
+    """
+    problem = build_problem(spec)
+    fx = _fixed(problem)
+    d = problem.spec.design
+    syn = synthesize(problem.spectrum, theorem=problem.theorem, T=float(problem.spec.network.T),
+                     C_h=problem.C_h, k=problem.k, beta0_margin=float(d.beta0_margin),
+                     rtol=float(d.rtol), C_h_true=problem.C_h_true,
+                     C_h_source=problem.C_h_source, **fx)
+    out = _make_design(problem, syn.parameters, syn.certificate, syn.synthesized, syn.solver, argv)
+    if verify:
+        from .simulate._verify import verify_design
+
+        out = verify_design(problem, out, **simulate_options)
+    return out
+
+
+def check(spec: Spec | str | Path | dict, *, argv: list[str] | None = None) -> Design:
+    """Certify the parameters a spec gives, synthesizing nothing.
+
+    Missing parameters are an error (use :func:`design` to synthesize them); for
+    Theorems 2/3 eps0 may be left out when c and gamma1 are given (it follows from (98)).
+    """
+    problem = build_problem(spec)
+    fx = _fixed(problem)
+    missing = [name for name in ("K", "c", "beta0") if fx[name] is None]
+    if fx["one_minus_gamma1"] is None:
+        if problem.theorem != "1" and fx["eps0"] is not None and fx["c"] is not None:
+            fx["one_minus_gamma1"] = (1 - fx["eps0"]) * fx["c"] * float(problem.spec.network.T) \
+                * problem.spectrum.lambda2
+        else:
+            missing.append("gamma1")
+    if missing:
+        where = {"K": "network.K"}.get(missing[0], f"design.{missing[0]}")
+        raise SpecError(f"certify needs every parameter; missing: {', '.join(missing)} "
+                        "(run `zihdesign design` to synthesize them)", field=where)
+    params = ProtocolParameters(T=float(problem.spec.network.T), K=int(fx["K"]), c=fx["c"],
+                                one_minus_gamma1=fx["one_minus_gamma1"], beta0=fx["beta0"],
+                                C_h=problem.C_h, k=problem.k,
+                                eps0=fx["eps0"] if problem.theorem != "1" else None)
+    if problem.theorem == "1" and fx["eps0"] is not None:
+        raise SpecError("eps0 belongs to Theorems 2 and 3", field="design.eps0")
+    cert = certify(params, problem.spectrum, theorem=problem.theorem, C_h_true=problem.C_h_true,
+                   C_h_source=problem.C_h_source)
+    return _make_design(problem, params, cert, (), {}, argv)
+
+
+def pareto(spec: Spec | str | Path | dict, *, K_max: int | None = None,
+           shrink: float = 1e3) -> ParetoTable:
+    """The certified Pareto table K = 1..K_max (bits against the fastest gamma1)."""
+    problem = build_problem(spec)
+    d = problem.spec.design
+    return pareto_table(problem.spectrum, theorem=problem.theorem, T=float(problem.spec.network.T),
+                        C_h=problem.C_h, k=problem.k, K_max=int(K_max or d.K_max), shrink=shrink,
+                        beta0_margin=float(d.beta0_margin))
+
+

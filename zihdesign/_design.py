@@ -1,0 +1,147 @@
+"""The result of :func:`zihdesign.design`: parameters, certificate and what led to them."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ._version import __version__
+from .graph import Spectrum
+from .parameters import ProtocolParameters
+from .theorems import Certificate
+
+__all__ = ["Design"]
+
+
+@dataclass(frozen=True, eq=False)
+class Design:
+    """A protocol design: certified parameters with everything needed to trust them.
+
+    Attributes
+    ----------
+    name : str or None
+        The spec's name.
+    spectrum : Spectrum
+        lambda2, lambda_N, d* of the graph.
+    parameters : ProtocolParameters
+    certificate : Certificate
+        ``certificate.certified`` says whether the chosen theorem certifies the design.
+    synthesized : tuple of str
+        The parameters the toolbox chose (the rest came from the spec).
+    C_h : dict
+        ``{"value", "source", "true_bound"}``: the C_h used and where it came from.
+    solver : dict
+        Solver calls, statuses, retries and fallbacks of the synthesis.
+    plant : dict or None
+        The agent model (and its canonical / normal form) as JSON.
+    verification : dict or None
+        The simulation summary when the design was verified.
+    extras : dict
+        Further JSON blocks (``normal_form``, ``gains``, ``pareto``, ``reproducibility``).
+    """
+
+    name: str | None
+    spectrum: Spectrum
+    parameters: ProtocolParameters
+    certificate: Certificate
+    synthesized: tuple[str, ...]
+    C_h: dict
+    solver: dict = field(default_factory=dict)
+    plant: dict | None = None
+    verification: dict | None = None
+    extras: dict = field(default_factory=dict)
+    version: str = __version__
+
+    @property
+    def certified(self) -> bool:
+        """Whether the certificate holds."""
+        return self.certificate.certified
+
+    @property
+    def status(self) -> str:
+        """``"certified"`` or ``"not certified"``."""
+        return "certified" if self.certified else "not certified"
+
+    def to_dict(self) -> dict[str, Any]:
+        """The design.json content."""
+        graph = self.spectrum.to_dict()
+        out = {
+            "zihdesign_version": self.version,
+            "name": self.name,
+            "graph": graph,
+            "parameters": self.parameters.to_dict(),
+            "synthesized": list(self.synthesized),
+            "C_h": dict(self.C_h),
+            "certificate": self.certificate.to_dict(),
+            "solver": dict(self.solver),
+            "plant": self.plant,
+            "verification": self.verification,
+        }
+        out.update(self.extras)
+        return out
+
+    def to_json(self, path: str | Path | None = None, *, indent: int = 2) -> str:
+        """JSON text of :meth:`to_dict`; also written to ``path`` if given."""
+        text = json.dumps(self.to_dict(), indent=indent, allow_nan=True)
+        if path is not None:
+            Path(path).write_text(text + "\n", encoding="utf-8")
+        return text
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Design:
+        """Rebuild a design from design.json content."""
+        spectrum = Spectrum.from_dict(d["graph"])
+        params = ProtocolParameters.from_dict(d["parameters"])
+        cert = Certificate.from_dict(d["certificate"], parameters=params, spectrum=spectrum)
+        known = {"zihdesign_version", "name", "graph", "parameters", "synthesized", "C_h",
+                 "certificate", "solver", "plant", "verification"}
+        return cls(d.get("name"), spectrum, params, cert, tuple(d.get("synthesized", ())),
+                   dict(d.get("C_h", {})), dict(d.get("solver", {})), d.get("plant"),
+                   d.get("verification"), {k: v for k, v in d.items() if k not in known},
+                   d.get("zihdesign_version", __version__))
+
+    @classmethod
+    def from_json(cls, source: str | Path) -> Design:
+        """Read a design.json file (or JSON text)."""
+        p = Path(source) if not str(source).lstrip().startswith("{") else None
+        text = p.read_text(encoding="utf-8") if p is not None else str(source)
+        return cls.from_dict(json.loads(text))
+
+    def summary(self) -> str:
+        """A readable multi-line summary (what the CLI prints)."""
+        p = self.parameters
+        s = self.spectrum
+        lines = [
+            f"zihdesign {self.version} — {self.name or 'design'}",
+            f"graph: N = {s.n}, lambda2 = {s.lambda2:.10g}, lambda_N = {s.lambda_max:.10g}, "
+            f"d* = {s.max_degree:g} ({s.method})",
+            f"quantizer: K = {p.K}, {p.levels} levels, {p.bits} bits per link and attempt; T = {p.T:g} s",
+            f"c = {p.c:.10g}, gamma1 = {p.gamma1:.12g} (1 - gamma1 = {p.one_minus_gamma1:.6g}), "
+            f"beta0 = {p.beta0:.6g}, C_h = {p.C_h:.6g}"
+            + (f", eps0 = {p.eps0:.6g}" if p.eps0 is not None else ""),
+            f"k = {list(p.k)}; synthesized: {', '.join(self.synthesized) or 'nothing'}",
+            f"successful transmissions to shrink beta by 10^3: {p.transmissions_to_shrink():.6g}",
+            self.certificate.table(),
+        ]
+        if self.verification:
+            v = self.verification
+            lines.append(
+                f"verification: consensus_reached = {v.get('consensus_reached')}, "
+                f"final consensus error = {v.get('final_consensus_error')}, "
+                f"quantizer saturations = {v.get('quantizer_saturations')}, "
+                f"DoS fraction = {v.get('dos_fraction')}"
+            )
+        return "\n".join(lines)
+
+    def plot(self, **kw):
+        """Plot the verification trajectories if present, else the certificate margins."""
+        from .report._plots import plot_design
+
+        return plot_design(self, **kw)
+
+    def __repr__(self) -> str:
+        p = self.parameters
+        return (f"Design({self.name!r}, theorem={self.certificate.theorem}, {self.status}, "
+                f"K={p.K}, c={p.c:.6g}, gamma1=1-{p.one_minus_gamma1:.6g}, beta0={p.beta0:.6g})")

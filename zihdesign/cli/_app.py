@@ -1,0 +1,142 @@
+"""The ``zihdesign`` command: a thin layer over the public Python API."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ..errors import ZihError
+
+app = typer.Typer(
+    name="zihdesign",
+    help="Certified zooming-in-and-holding quantized consensus under DoS attacks.",
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+
+SpecArg = Annotated[Path, typer.Argument(help="The spec file (TOML, version 1).")]
+
+
+def _fail(exc: Exception) -> None:
+    typer.echo(f"error: {exc}", err=True)
+    raise typer.Exit(2)
+
+
+def write_atomic(path: Path, text: str | bytes) -> None:
+    """Write a file so that a crash never leaves it half-written."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(text.encode() if isinstance(text, str) else text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _show_warnings(caught) -> None:
+    for w in caught:
+        typer.echo(f"warning: {w.message}", err=True)
+
+
+@app.command()
+def design(
+    spec: SpecArg,
+    out: Annotated[Optional[Path], typer.Option("-o", "--out", help="Output folder for design.json.")] = None,
+    verify: Annotated[bool, typer.Option("--verify", help="Simulate the design under the spec's [dos].")] = False,
+    report: Annotated[bool, typer.Option("--report", help="Also write report.html / report.md.")] = False,
+) -> None:
+    """Synthesize what the spec leaves free, certify it and write OUT/design.json."""
+    import zihdesign as z
+
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            d = z.design(spec, verify=verify, argv=["zihdesign", *sys.argv[1:]])
+            if out is not None:
+                write_atomic(out / "design.json", d.to_json() + "\n")
+                if report:
+                    from ..report import write_report
+
+                    write_report(d, out)
+    except ZihError as exc:
+        _fail(exc)
+    _show_warnings(caught)
+    typer.echo(d.summary())
+    if out is not None:
+        typer.echo(f"wrote {out / 'design.json'}")
+    if not d.certified:
+        raise typer.Exit(3)
+
+
+@app.command()
+def certify(spec: SpecArg,
+            as_json: Annotated[bool, typer.Option("--json", help="Print the certificate as JSON.")] = False) -> None:
+    """Check the parameters the spec gives; exit 0 if certified, 3 if a condition fails."""
+    import zihdesign as z
+
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            d = z.check(spec, argv=["zihdesign", *sys.argv[1:]])
+    except ZihError as exc:
+        _fail(exc)
+    _show_warnings(caught)
+    if as_json:
+        typer.echo(json.dumps(d.to_dict()["certificate"], indent=2))
+    else:
+        typer.echo(d.certificate.table())
+    raise typer.Exit(0 if d.certified else 3)
+
+
+@app.command()
+def pareto(
+    spec: SpecArg,
+    k_max: Annotated[Optional[int], typer.Option("--k-max", help="Largest K (default design.K_max = 16).")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    as_csv: Annotated[bool, typer.Option("--csv", help="Print CSV.")] = False,
+) -> None:
+    """The certified Pareto table: K, levels, bits, gamma1*, c*, beta0, transmissions."""
+    import zihdesign as z
+
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            if k_max is not None and k_max < 1:
+                raise z.SpecError(f"must be >= 1, got {k_max}", field="--k-max")
+            table = z.pareto(spec, K_max=k_max)
+    except ZihError as exc:
+        _fail(exc)
+    _show_warnings(caught)
+    if as_json:
+        typer.echo(json.dumps(table.to_dict(), indent=2))
+    elif as_csv:
+        typer.echo(table.to_csv(), nl=False)
+    else:
+        typer.echo(f"Theorem {table.theorem}, N = {table.spectrum.n}; transmissions = successful "
+                   f"transmissions for beta to shrink by {table.shrink:g}")
+        typer.echo(f"{'K':>4} {'levels':>6} {'bits':>4} {'1 - gamma1*':>14} {'c*':>12} "
+                   f"{'eps0':>8} {'beta0':>10} {'transmissions':>14} pareto")
+        for r in table.rows:
+            eps = f"{r.eps0:.4f}" if r.eps0 is not None else "-"
+            typer.echo(f"{r.K:>4} {r.levels:>6} {r.bits:>4} {r.one_minus_gamma1:>14.6e} "
+                       f"{r.c:>12.6g} {eps:>8} {r.beta0:>10.4g} {r.transmissions:>14.6g} "
+                       f"{'*' if r.pareto else ''}")
+
+
+def main() -> None:
+    """Console-script entry point."""
+    try:
+        app()
+    except ZihError as exc:  # pragma: no cover - commands catch their own
+        typer.echo(f"error: {exc}", err=True)
+        sys.exit(2)

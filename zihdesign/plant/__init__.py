@@ -1,0 +1,1 @@
+"""Agent models: linear discrete-time agents and uncertain strict-feedback agents."""

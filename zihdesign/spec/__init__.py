@@ -1,0 +1,7 @@
+"""Spec files (TOML, version 1)."""
+
+from ._load import load_spec, spec_hash
+from ._schema import DesignSection, GraphSection, InitialSection, NetworkSection, SimulateSection, Spec
+
+__all__ = ["DesignSection", "GraphSection", "InitialSection", "NetworkSection",
+           "SimulateSection", "Spec", "load_spec", "spec_hash"]

@@ -1,0 +1,165 @@
+"""The TOML spec, version 1, as pydantic models (unknown keys are errors)."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, model_validator
+
+__all__ = [
+    "DesignSection",
+    "GraphSection",
+    "InitialSection",
+    "NetworkSection",
+    "SimulateSection",
+    "Spec",
+]
+
+Number = StrictInt | StrictFloat
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+class GraphSection(_Section):
+    """``[graph]``: exactly one of ``edges``, ``adjacency`` or ``family``."""
+
+    edges: list[list[Number]] | None = None
+    adjacency: list[list[Number]] | None = None
+    family: str | None = None
+    n: StrictInt | list[StrictInt] | None = None
+    seed: StrictInt | None = None
+    radius: Number | None = None
+
+    @model_validator(mode="after")
+    def _one_source(self):
+        given = [k for k in ("edges", "adjacency", "family") if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError(
+                "give exactly one of edges, adjacency or family"
+                + (f" (got {', '.join(given)})" if given else "")
+            )
+        if self.family is None and any(v is not None for v in (self.seed, self.radius)):
+            raise ValueError("seed and radius belong to family = \"random-geometric\"")
+        if self.family is None and self.n is not None and self.adjacency is not None:
+            raise ValueError("n is implied by the adjacency matrix; remove it")
+        return self
+
+
+class NetworkSection(_Section):
+    """``[network]``: sampling period and quantizer size (one of K, levels, bits)."""
+
+    T: Number
+    K: StrictInt | None = None
+    levels: StrictInt | None = None
+    bits: StrictInt | None = None
+
+    @model_validator(mode="after")
+    def _one_size(self):
+        given = [k for k in ("K", "levels", "bits") if getattr(self, k) is not None]
+        if len(given) > 1:
+            raise ValueError(f"give at most one of K, levels, bits (got {', '.join(given)})")
+        if not self.T > 0:
+            raise ValueError(f"@T must be > 0, got {self.T}")
+        if self.K is not None and self.K < 1:
+            raise ValueError(f"@K must be >= 1, got {self.K}")
+        if self.levels is not None and (self.levels < 3 or self.levels % 2 == 0):
+            raise ValueError(f"@levels = 2K + 1 must be odd and >= 3, got {self.levels}")
+        if self.bits is not None and self.bits < 2:
+            raise ValueError(f"@bits must be >= 2 (the smallest quantizer, 3 levels, needs 2), got {self.bits}")
+        return self
+
+    @property
+    def quantizer_K(self) -> int | None:
+        """K from whichever of K, levels or bits was given (bits: the largest K that fits)."""
+        if self.K is not None:
+            return self.K
+        if self.levels is not None:
+            return (self.levels - 1) // 2
+        if self.bits is not None:
+            return (2**self.bits - 1) // 2
+        return None
+
+
+class InitialSection(_Section):
+    """``[initial]``: the initial set (``states`` or ``box``) and/or a claimed ``C_h``."""
+
+    states: list[list[Number]] | None = None
+    box: list[list[Number]] | None = None
+    C_h: Number | None = None
+    coordinates: Literal["original", "normal-form"] = "original"
+    zero_box: list[list[Number]] | None = None
+
+    @model_validator(mode="after")
+    def _one_set(self):
+        if self.states is not None and self.box is not None:
+            raise ValueError("give states or box, not both")
+        if self.states is None and self.box is None and self.C_h is None:
+            raise ValueError("give states, box or C_h")
+        if self.C_h is not None and not self.C_h > 0:
+            raise ValueError(f"@C_h must be > 0, got {self.C_h}")
+        return self
+
+
+class DesignSection(_Section):
+    """``[design]``: every key given is fixed; the rest is synthesized."""
+
+    theorem: Literal["1", "2", "3", "auto"] = "auto"
+    k: list[Number] | None = None
+    c: Number | None = None
+    gamma1: Number | None = None
+    one_minus_gamma1: Number | None = None
+    beta0: Number | None = None
+    eps0: Number | None = None
+    beta0_margin: Number = 1.01
+    rtol: Number = 1e-7
+    K_max: StrictInt = 16
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        if self.gamma1 is not None and self.one_minus_gamma1 is not None:
+            raise ValueError("give gamma1 or one_minus_gamma1, not both")
+        if self.eps0 is not None and not 0 < self.eps0 < 1:
+            raise ValueError(f"@eps0 must lie in (0, 1), got {self.eps0}")
+        if not self.beta0_margin > 1:
+            raise ValueError(f"@beta0_margin must be > 1, got {self.beta0_margin}")
+        if not 0 < self.rtol < 1e-2:
+            raise ValueError(f"@rtol must lie in (0, 0.01), got {self.rtol}")
+        if self.K_max < 1:
+            raise ValueError(f"@K_max must be >= 1, got {self.K_max}")
+        return self
+
+    @property
+    def delta(self) -> float | None:
+        """1 - gamma1 if gamma1 was given."""
+        if self.one_minus_gamma1 is not None:
+            return float(self.one_minus_gamma1)
+        if self.gamma1 is not None:
+            return 1.0 - float(self.gamma1)
+        return None
+
+
+class SimulateSection(_Section):
+    """``[simulate]``: verification settings."""
+
+    steps: StrictInt | None = None
+    seed: StrictInt = 0
+    runs: StrictInt = 1
+    tolerance: Number | None = None
+    horizon: Number | None = None
+    eps: Number | None = None
+
+
+class Spec(_Section):
+    """A whole spec file (version 1)."""
+
+    version: Literal[1] = 1
+    name: str | None = None
+    graph: GraphSection
+    network: NetworkSection
+    plant: dict[str, Any] | None = None
+    initial: InitialSection | None = None
+    design: DesignSection = Field(default_factory=DesignSection)
+    dos: dict[str, Any] | None = None
+    simulate: SimulateSection = Field(default_factory=SimulateSection)

@@ -1,0 +1,6 @@
+"""The conditions of Theorems 1-3 and the certificates built from them."""
+
+from . import _quantities as quantities
+from ._certify import THEOREMS, Certificate, Condition, certify
+
+__all__ = ["THEOREMS", "Certificate", "Condition", "certify", "quantities"]
