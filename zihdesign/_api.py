@@ -132,7 +132,7 @@ def build_problem(spec: Spec | str | Path | dict) -> Problem:
         raise SpecError("Theorem 3 is for known linear agents; use 1 or 2", field="design.theorem")
 
     r = plant.r if plant is not None else None
-    k, k_choice = _gains(spec, ptype, r)
+    k, k_choice = _gains(spec, ptype, r, canonical, graph.n)
     if r is None and k:
         r = len(k) + 1
     if r is not None and k and len(k) != r - 1:
@@ -163,7 +163,13 @@ def _initial_dim(plant, ptype, r, spec) -> int | None:
     return r
 
 
-def _gains(spec: Spec, ptype: str | None, r: int | None) -> tuple[list[float], dict | None]:
+def _gains(spec: Spec, ptype: str | None, r: int | None, canonical, n_agents: int
+           ) -> tuple[list[float], dict | None]:
+    """k as given, or by the documented default (poles, python-control placement).
+
+    ``k_method = "optimize"`` (linear agents) minimizes C_h over the initial states or
+    box with CasADi, subject to real distinct poles (see docs/gains.md).
+    """
     from .gains import choose_discrete_k, choose_hurwitz_k, validate_discrete_k, validate_hurwitz_k
 
     if spec.design.k is not None:
@@ -173,12 +179,29 @@ def _gains(spec: Spec, ptype: str | None, r: int | None) -> tuple[list[float], d
         elif ptype == "strict-feedback":
             validate_hurwitz_k(k, field="design.k")
         return k, {"method": "given"}
+    d = spec.design
     if ptype == "linear":
-        g = choose_discrete_k(r)
+        kw: dict[str, Any] = {"poles": d.poles, "method": d.k_method}
+        if d.k_method == "optimize":
+            init = spec.initial
+            if init is not None and init.states is not None:
+                x = np.asarray(init.states, dtype=float)
+                if x.shape == (n_agents, r):
+                    kw["x0"] = canonical.to_canonical(x)
+            elif init is not None and init.box is not None and canonical.is_identity:
+                b = np.asarray(init.box, dtype=float)
+                kw["box"] = (b[:, 0], b[:, 1])
+            else:
+                raise SpecError("k_method = \"optimize\" minimizes C_h over initial.states (or "
+                                "initial.box for a plant already in canonical form)",
+                                field="design.k_method")
+        g = choose_discrete_k(r, **kw)
         return list(g.k), g.to_dict()
     if ptype == "strict-feedback":
-        g = choose_hurwitz_k(r)
+        g = choose_hurwitz_k(r, poles=d.poles)
         return list(g.k), g.to_dict()
+    if d.poles is not None or d.k_method != "place":
+        raise SpecError("choosing k needs a [plant]; give design.k", field="design.poles")
     return [], None
 
 

@@ -107,6 +107,8 @@ class DesignSection(_Section):
 
     theorem: Literal["1", "2", "3", "auto"] = "auto"
     k: list[Number] | None = None
+    k_method: Literal["place", "optimize"] = "place"
+    poles: list[Number] | None = None
     c: Number | None = None
     gamma1: Number | None = None
     one_minus_gamma1: Number | None = None
@@ -118,6 +120,8 @@ class DesignSection(_Section):
 
     @model_validator(mode="after")
     def _ranges(self):
+        if self.k is not None and (self.poles is not None or self.k_method != "place"):
+            raise ValueError("give k, or poles / k_method to choose it, not both")
         if self.gamma1 is not None and self.one_minus_gamma1 is not None:
             raise ValueError("give gamma1 or one_minus_gamma1, not both")
         if self.eps0 is not None and not 0 < self.eps0 < 1:

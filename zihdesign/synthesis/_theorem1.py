@@ -22,6 +22,7 @@ evaluating (27) directly at the proposed c, so the bisection brackets what
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import cvxpy as cp
@@ -134,7 +135,10 @@ class Theorem1Frontier:
             if attempt:
                 self.log.retries += 1
             try:
-                self._prob.solve(solver=cp.CLARABEL, **opts)
+                with warnings.catch_warnings():
+                    # an inaccurate status is handled below (retry, then fallback)
+                    warnings.simplefilter("ignore", UserWarning)
+                    self._prob.solve(solver=cp.CLARABEL, **opts)
                 status = self._prob.status
             except cp.SolverError:
                 status = "solver_error"

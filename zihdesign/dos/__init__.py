@@ -1,0 +1,45 @@
+"""DoS attack models and patterns for the zooming-in-and-holding protocol.
+
+Transmission attempts happen at ``t = kT``; a :class:`DosPattern` records which ones
+succeeded (``k`` in H_v). Attempt 0 always succeeds (the paper's v0 = 0) and DoS hits
+all links at once. Models draw patterns one at a time (``sample``) or as a Monte-Carlo
+batch (``sample_batch``); :func:`make_dos_model` builds a model from a ``[dos]`` table.
+"""
+
+from ._models import (
+    PAPER_VB_FAILED,
+    Bernoulli,
+    BoundedLosses,
+    DosModel,
+    FailedInstants,
+    GilbertElliott,
+    NoDos,
+    Periodic,
+    SustainedAttack,
+)
+from ._pattern import DosPattern, batch_summary, shade_attacks
+from ._persis_tesi import PersisTesi, PersisTesiFigures, persis_tesi_figures, persis_tesi_omega
+from ._spec import MODEL_KEYS, MODELS, PAPER_SCENARIOS, make_dos_model
+
+__all__ = [
+    "MODELS",
+    "MODEL_KEYS",
+    "PAPER_SCENARIOS",
+    "PAPER_VB_FAILED",
+    "Bernoulli",
+    "BoundedLosses",
+    "DosModel",
+    "DosPattern",
+    "FailedInstants",
+    "GilbertElliott",
+    "NoDos",
+    "Periodic",
+    "PersisTesi",
+    "PersisTesiFigures",
+    "SustainedAttack",
+    "batch_summary",
+    "make_dos_model",
+    "persis_tesi_figures",
+    "persis_tesi_omega",
+    "shade_attacks",
+]

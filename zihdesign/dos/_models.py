@@ -1,0 +1,544 @@
+"""DoS attack models: each turns (runs, n_attempts, T, rng) into boolean success patterns.
+
+Every model is a frozen dataclass validated in ``__post_init__``. ``sample_batch`` is
+vectorized over runs (and over attempts wherever the model allows); ``sample`` is the
+first row of a one-run batch, so the same seed gives the same pattern either way.
+Times of attacks are handled in units of the sampling period T, where attempt k sits
+at the integer k and an attack ``[s, e)`` kills the attempts ``ceil(s) .. ceil(e) - 1``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..errors import DosError
+from ._pattern import DosPattern, _failure_runs, _run_position
+from ._validate import (
+    GRID_EPS,
+    as_rng,
+    ceil_grid,
+    check_count,
+    check_T,
+    choice,
+    duration_range,
+    integer,
+    probability,
+    real,
+)
+
+__all__ = [
+    "PAPER_VB_FAILED",
+    "Bernoulli",
+    "BoundedLosses",
+    "DosModel",
+    "FailedInstants",
+    "GilbertElliott",
+    "NoDos",
+    "Periodic",
+    "SustainedAttack",
+]
+
+#: Failed attempts of the paper's Section V-B low-level (~5 %) scenario.
+PAPER_VB_FAILED: tuple[int, ...] = (10, 30, 45, 70, 85, 105, 125, 145, 165, 185)
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, tuple):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def _fill_intervals(
+    runs: int, n: int, rows: list[np.ndarray], first: list[np.ndarray], stop: list[np.ndarray]
+) -> np.ndarray:
+    """Success array from failed index ranges ``[first, stop)`` (disjoint within a row)."""
+    if not rows:
+        return np.ones((runs, n), dtype=bool)
+    r = np.concatenate(rows).astype(np.int64)
+    a = np.clip(np.concatenate(first), 0, n).astype(np.int64)
+    b = np.clip(np.concatenate(stop), 0, n).astype(np.int64)
+    keep = a < b
+    r, a, b = r[keep], a[keep], b[keep]
+    size = runs * (n + 1)
+    # A difference array turns each range into +1 at its start and -1 past its end, so one
+    # cumulative sum marks every covered attempt without a loop over ranges.
+    diff = np.bincount(r * (n + 1) + a, minlength=size) - np.bincount(
+        r * (n + 1) + b, minlength=size
+    )
+    covered = np.cumsum(diff.reshape(runs, n + 1)[:, :n], axis=1)
+    return covered <= 0
+
+
+class DosModel:
+    """Base class of the DoS models.
+
+    Subclasses are frozen dataclasses with a class attribute ``name`` (the spec name,
+    e.g. ``"sustained"``) and implement ``_batch``.
+    """
+
+    name: ClassVar[str] = ""
+    #: Whether sampling draws random numbers (and therefore needs ``rng``).
+    random: ClassVar[bool] = True
+
+    # ----------------------------------------------------------------- sampling
+    def sample_batch(
+        self, runs: int, n_attempts: int, *, T: float, rng: np.random.Generator | int | None = None
+    ) -> np.ndarray:
+        """Draw ``runs`` independent patterns at once.
+
+        Parameters
+        ----------
+        runs : int
+            Number of Monte-Carlo runs (>= 1).
+        n_attempts : int
+            Attempts k = 0 .. n_attempts - 1 per run (>= 1).
+        T : float
+            Sampling period in seconds.
+        rng : numpy.random.Generator or int, optional
+            Source of randomness (an int is a seed for :func:`numpy.random.default_rng`).
+            Required by the random models; ignored by the deterministic ones.
+
+        Returns
+        -------
+        ndarray of bool, shape (runs, n_attempts)
+            ``True`` = the attempt succeeded; column 0 is all True (v0 = 0).
+        """
+        runs = check_count(runs, "runs")
+        n = check_count(n_attempts, "n_attempts")
+        T = check_T(T)
+        gen = as_rng(rng, needed=self.random, model=self.name)
+        out = np.ascontiguousarray(self._batch(runs, n, T, gen), dtype=bool)
+        out[:, 0] = True
+        return out
+
+    def sample(
+        self, n_attempts: int, *, T: float, rng: np.random.Generator | int | None = None
+    ) -> DosPattern:
+        """Draw one pattern (the first row of a one-run :meth:`sample_batch`)."""
+        T = check_T(T)
+        row = self.sample_batch(1, n_attempts, T=T, rng=rng)[0]
+        return DosPattern(row, T, self.name, self.params())
+
+    def _batch(
+        self, runs: int, n: int, T: float, rng: np.random.Generator | None
+    ) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    # ----------------------------------------------------------------- figures
+    def omega(self, T: float) -> int | None:
+        """Bound Omega on consecutive losses that every pattern of the model obeys.
+
+        This is Assumption A4's bound in attempts (``v_{l+1} - v_l <= Omega + 1``), or
+        None when the model can produce arbitrarily long runs of losses.
+        """
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    # ----------------------------------------------------------------- JSON
+    def params(self) -> dict[str, Any]:
+        """The model's parameters, JSON-ready (no ``model`` key)."""
+        return {
+            f.name: _jsonable(getattr(self, f.name))
+            for f in fields(self)  # type: ignore[arg-type]
+            if not f.name.startswith("_")
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """A ``[dos]`` spec table that :func:`make_dos_model` turns back into this model."""
+        return {"model": self.name, **self.params()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], *, where: str = "dos") -> DosModel:
+        """Inverse of :meth:`to_dict` (any model name; see :func:`make_dos_model`)."""
+        from ._spec import make_dos_model
+
+        return make_dos_model(d, where=where)
+
+
+def _tile(row: np.ndarray, runs: int) -> np.ndarray:
+    return np.tile(row, (runs, 1))
+
+
+# --------------------------------------------------------------------------- NoDos
+@dataclass(frozen=True)
+class NoDos(DosModel):
+    """No attack: every attempt succeeds."""
+
+    _where: str = field(default="dos", repr=False, compare=False)
+    name: ClassVar[str] = "none"
+    random: ClassVar[bool] = False
+
+    def _batch(self, runs, n, T, rng):
+        return np.ones((runs, n), dtype=bool)
+
+    def omega(self, T: float) -> int:
+        return 0
+
+
+# --------------------------------------------------------------------------- instants
+@dataclass(frozen=True)
+class FailedInstants(DosModel):
+    """An explicit list of failed attempts, e.g. the paper's Section V-B scenario.
+
+    Parameters
+    ----------
+    fail : tuple of int
+        Indices k >= 1 of the attempts that fail (stored sorted). Attempt 0 cannot fail:
+        the paper starts from a successful exchange (v0 = 0). Sampling with
+        ``n_attempts <= max(fail)`` is an error rather than a silent truncation.
+    """
+
+    fail: tuple[int, ...]
+    _where: str = field(default="dos", repr=False, compare=False)
+    name: ClassVar[str] = "instants"
+    random: ClassVar[bool] = False
+
+    def __post_init__(self) -> None:
+        where = f"{self._where}.fail"
+        if isinstance(self.fail, (str, bytes, dict)) or not hasattr(self.fail, "__iter__"):
+            raise DosError(f"must be a list of attempt indices k >= 1, got {self.fail!r}",
+                           field=where)
+        ks = [integer(k, f"{where}[{i}]") for i, k in enumerate(self.fail)]
+        for i, k in enumerate(ks):
+            if k < 1:
+                raise DosError(
+                    f"attempt {k} cannot fail: attempts are k >= 1 because attempt 0 is "
+                    "always successful (the paper's convention v0 = 0)",
+                    field=f"{where}[{i}]",
+                )
+        seen: dict[int, int] = {}
+        for i, k in enumerate(ks):
+            if k in seen:
+                raise DosError(f"attempt {k} is listed twice (also at [{seen[k]}])",
+                               field=f"{where}[{i}]")
+            seen[k] = i
+        object.__setattr__(self, "fail", tuple(sorted(ks)))
+
+    def _batch(self, runs, n, T, rng):
+        if self.fail and self.fail[-1] >= n:
+            raise DosError(
+                f"attempt {self.fail[-1]} is listed as failed but only attempts "
+                f"0..{n - 1} exist; use n_attempts >= {self.fail[-1] + 1} or shorten the list",
+                field=f"{self._where}.fail",
+            )
+        row = np.ones(n, dtype=bool)
+        row[list(self.fail)] = False
+        return _tile(row, runs)
+
+    def omega(self, T: float) -> int:
+        if not self.fail:
+            return 0
+        row = np.ones(self.fail[-1] + 2, dtype=bool)
+        row[list(self.fail)] = False
+        return int(_failure_runs(row)[1].max())
+
+
+# --------------------------------------------------------------------------- sustained
+@dataclass(frozen=True)
+class SustainedAttack(DosModel):
+    """The paper's sustained attack: alternating attack-free and attack periods.
+
+    Durations in seconds are drawn independently and uniformly from ``free`` and
+    ``attack``; attempt ``k`` fails iff ``kT`` lies in an attack period ``[s, s + d)``.
+    The paper's cases are ``attack=(0, 95), free=(0, 5)`` (~95 % DoS) and
+    ``attack=(0, 9), free=(0, 1)`` (~90 %, at most 180 consecutive losses at T = 0.05 s).
+
+    Parameters
+    ----------
+    attack : (lo, hi)
+        Range of attack durations in seconds, ``0 <= lo <= hi``.
+    free : (lo, hi)
+        Range of attack-free durations in seconds, ``0 <= lo <= hi`` and ``hi > 0``.
+    start : {"free", "attack"}
+        Which period begins at t = 0. With ``"attack"`` attempt 0 still succeeds.
+    free_covers_attempt : bool
+        If True (default), an attack-free period that would fall between two attempts is
+        stretched to contain the next attempt (it then ends at the attempt after it).
+        This is what makes "attacks of at most 9 s" mean "at most 180 consecutive
+        losses" as in the paper: otherwise two attacks separated by less than T can merge
+        into one longer run. The stretch changes the failed fraction by well under 0.1 %
+        in the paper's cases.
+    """
+
+    attack: tuple[float, float]
+    free: tuple[float, float]
+    start: str = "free"
+    free_covers_attempt: bool = True
+    _where: str = field(default="dos", repr=False, compare=False)
+    name: ClassVar[str] = "sustained"
+
+    def __post_init__(self) -> None:
+        w = self._where
+        object.__setattr__(
+            self, "attack", duration_range(self.attack, f"{w}.attack", need_positive_hi=False)
+        )
+        object.__setattr__(
+            self, "free", duration_range(self.free, f"{w}.free", need_positive_hi=True)
+        )
+        choice(self.start, f"{w}.start", ("free", "attack"))
+        if not isinstance(self.free_covers_attempt, bool):
+            raise DosError(f"must be true or false, got {self.free_covers_attempt!r}",
+                           field=f"{w}.free_covers_attempt")
+
+    def _batch(self, runs, n, T, rng):
+        a_lo, a_hi = self.attack[0] / T, self.attack[1] / T
+        f_lo, f_hi = self.free[0] / T, self.free[1] / T
+        t = np.zeros(runs)
+        rows, first, stop = [], [], []
+        all_rows = np.arange(runs)
+
+        def attack_from(s: np.ndarray) -> np.ndarray:
+            e = s + rng.uniform(a_lo, a_hi, runs)
+            live = s < n
+            rows.append(all_rows[live])
+            first.append(np.ceil(s[live]))
+            stop.append(np.ceil(e[live]))
+            return e
+
+        if self.start == "attack":
+            t = attack_from(t)
+        # One pass per attack period, vectorized over runs; with free_covers_attempt every
+        # pass moves each run past at least one attempt, so there are at most n passes.
+        while (t < n).any():
+            b = t + rng.uniform(f_lo, f_hi, runs)
+            if self.free_covers_attempt:
+                g = np.ceil(t)  # first attempt at or after the start of the free period
+                b = np.where(g < b, b, g + 1.0)
+            t = attack_from(b)
+        return _fill_intervals(runs, n, rows, first, stop)
+
+    def omega(self, T: float) -> int | None:
+        T = check_T(T)
+        if self.attack[1] == 0:
+            return 0
+        if self.free_covers_attempt or self.free[0] >= T:
+            return ceil_grid(self.attack[1] / T)
+        return None
+
+    def attacked_fraction(self) -> float:
+        """Long-run fraction of time under attack, mean(attack) / (mean(attack) + mean(free))."""
+        ma, mf = sum(self.attack) / 2, sum(self.free) / 2
+        return ma / (ma + mf)
+
+
+# --------------------------------------------------------------------------- bounded
+@dataclass(frozen=True)
+class BoundedLosses(DosModel):
+    """At most ``max_consecutive`` (Omega) consecutive losses: Assumption A4 directly.
+
+    Parameters
+    ----------
+    max_consecutive : int
+        Omega >= 0.
+    mode : {"random", "worst"}
+        ``"worst"``: runs of exactly Omega losses, each followed by one success — the
+        most attempts an attacker can kill while respecting A4 (failed fraction
+        Omega / (Omega + 1)). ``"random"``: each attempt fails with probability ``p``,
+        but the attempt after Omega consecutive losses is forced to succeed.
+    p : float
+        Failure probability of ``"random"`` mode, in [0, 1] (``p = 1`` gives ``"worst"``).
+    """
+
+    max_consecutive: int
+    mode: str = "random"
+    p: float = 0.5
+    _where: str = field(default="dos", repr=False, compare=False)
+    name: ClassVar[str] = "bounded"
+
+    def __post_init__(self) -> None:
+        w = self._where
+        object.__setattr__(
+            self, "max_consecutive", integer(self.max_consecutive, f"{w}.max_consecutive", lo=0)
+        )
+        choice(self.mode, f"{w}.mode", ("random", "worst"))
+        object.__setattr__(self, "p", probability(self.p, f"{w}.p"))
+
+    @property
+    def random(self) -> bool:  # type: ignore[override]
+        return self.mode == "random"
+
+    def _batch(self, runs, n, T, rng):
+        period = self.max_consecutive + 1
+        if self.mode == "worst":
+            return _tile(np.arange(n) % period == 0, runs)
+        success = rng.random((runs, n)) >= self.p
+        success[:, 0] = True
+        # Cutting a run after Omega losses restarts the count, so within each raw run of
+        # failures exactly the positions Omega+1, 2(Omega+1), ... are forced to succeed.
+        success |= _run_position(success) % period == 0
+        return success
+
+    def omega(self, T: float) -> int:
+        return self.max_consecutive
+
+
+# --------------------------------------------------------------------------- bernoulli
+@dataclass(frozen=True)
+class Bernoulli(DosModel):
+    """Independent losses: each attempt k >= 1 fails with probability ``p``."""
+
+    p: float
+    _where: str = field(default="dos", repr=False, compare=False)
+    name: ClassVar[str] = "bernoulli"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "p", probability(self.p, f"{self._where}.p"))
+
+    def _batch(self, runs, n, T, rng):
+        return rng.random((runs, n)) >= self.p
+
+    def omega(self, T: float) -> int | None:
+        return 0 if self.p == 0 else None
+
+
+# --------------------------------------------------------------------------- gilbert-elliott
+def _geometric(rng: np.random.Generator, p: float, size: tuple[int, int], cap: int) -> np.ndarray:
+    if p == 0:  # the state is absorbing: its sojourn outlasts the horizon
+        return np.full(size, cap, dtype=np.int64)
+    return rng.geometric(p, size)
+
+
+@dataclass(frozen=True)
+class GilbertElliott(DosModel):
+    """Two-state Markov (Gilbert–Elliott) channel, one step per attempt.
+
+    Parameters
+    ----------
+    p_gb : float
+        Probability of moving good -> bad at each attempt.
+    p_bg : float
+        Probability of moving bad -> good at each attempt.
+    loss_good, loss_bad : float
+        Loss probability of an attempt in the good / bad state.
+    start : {"good", "bad", "stationary"}
+        State of attempt 0 (its transmission succeeds regardless).
+    """
+
+    p_gb: float
+    p_bg: float
+    loss_good: float = 0.0
+    loss_bad: float = 1.0
+    start: str = "good"
+    _where: str = field(default="dos", repr=False, compare=False)
+    name: ClassVar[str] = "gilbert-elliott"
+
+    def __post_init__(self) -> None:
+        w = self._where
+        for key in ("p_gb", "p_bg", "loss_good", "loss_bad"):
+            object.__setattr__(self, key, probability(getattr(self, key), f"{w}.{key}"))
+        choice(self.start, f"{w}.start", ("good", "bad", "stationary"))
+        if self.start == "stationary" and self.p_gb + self.p_bg == 0:
+            raise DosError(
+                "the chain has no unique stationary law when p_gb = p_bg = 0; "
+                "use start = 'good' or 'bad'",
+                field=f"{w}.start",
+            )
+
+    def stationary_bad(self) -> float:
+        """Stationary probability of the bad state, p_gb / (p_gb + p_bg)."""
+        s = self.p_gb + self.p_bg
+        return self.p_gb / s if s else float(self.start == "bad")
+
+    def _batch(self, runs, n, T, rng):
+        if self.start == "good":
+            bad0 = np.zeros(runs, dtype=bool)
+        elif self.start == "bad":
+            bad0 = np.ones(runs, dtype=bool)
+        else:
+            bad0 = rng.random(runs) < self.stationary_bad()
+        mean_pair = sum(1.0 / p if p else float(n) for p in (self.p_gb, self.p_bg))
+        m = int(min(n + 1, math.ceil(1.25 * n / mean_pair) + 4))
+        # Sojourns in each state are geometric, so the chain is built from whole sojourns
+        # (drawn in chunks) instead of stepping attempt by attempt.
+        pos = np.zeros(runs, dtype=np.int64)
+        flips = []
+        while (pos < n).any():
+            g = _geometric(rng, self.p_gb, (runs, m), n + 1)
+            b = _geometric(rng, self.p_bg, (runs, m), n + 1)
+            first = np.where(bad0[:, None], b, g)
+            second = np.where(bad0[:, None], g, b)
+            seq = np.stack([first, second], axis=2).reshape(runs, 2 * m)
+            cum = pos[:, None] + np.cumsum(seq, axis=1)
+            flips.append(cum)
+            pos = cum[:, -1]
+        at = np.minimum(np.concatenate(flips, axis=1), n)
+        rows = np.broadcast_to(np.arange(runs)[:, None], at.shape)
+        counts = np.bincount((rows * (n + 1) + at).ravel(), minlength=runs * (n + 1))
+        parity = np.cumsum(counts.reshape(runs, n + 1)[:, :n], axis=1) % 2 == 1
+        bad = bad0[:, None] ^ parity
+        lg, lb = self.loss_good, self.loss_bad
+        if lg in (0.0, 1.0) and lb in (0.0, 1.0):
+            return np.where(bad, lb == 0.0, lg == 0.0)
+        return rng.random((runs, n)) >= np.where(bad, lb, lg)
+
+    def omega(self, T: float) -> int | None:
+        bad_reachable = self.p_gb > 0 or self.start != "good"
+        if self.loss_good == 0 and (self.loss_bad == 0 or not bad_reachable):
+            return 0
+        return None
+
+
+# --------------------------------------------------------------------------- periodic
+@dataclass(frozen=True)
+class Periodic(DosModel):
+    """Attacks of ``duration`` seconds every ``period`` seconds, from ``offset`` on.
+
+    Attack ``j`` occupies ``[offset + j period, offset + j period + duration)``.
+
+    Parameters
+    ----------
+    period : float
+        Seconds between attack starts, > 0.
+    duration : float
+        Seconds each attack lasts, ``0 < duration < period``.
+    offset : float
+        Start of the first attack in seconds, >= 0.
+    """
+
+    period: float
+    duration: float
+    offset: float = 0.0
+    _where: str = field(default="dos", repr=False, compare=False)
+    name: ClassVar[str] = "periodic"
+    random: ClassVar[bool] = False
+
+    def __post_init__(self) -> None:
+        w = self._where
+        period = real(self.period, f"{w}.period", what="a period in seconds")
+        duration = real(self.duration, f"{w}.duration", what="a duration in seconds")
+        offset = real(self.offset, f"{w}.offset", what="an offset in seconds")
+        if period <= 0:
+            raise DosError(f"must be > 0 s, got {period:g}", field=f"{w}.period")
+        if not 0 < duration < period:
+            raise DosError(
+                f"needs 0 < duration < period = {period:g}, got {duration:g} (duration = "
+                "period would be an attack that never stops)",
+                field=f"{w}.duration",
+            )
+        if offset < 0:
+            raise DosError(f"must be >= 0 s, got {offset:g}", field=f"{w}.offset")
+        for key, v in (("period", period), ("duration", duration), ("offset", offset)):
+            object.__setattr__(self, key, v)
+
+    def _batch(self, runs, n, T, rng):
+        # Phases in units of T, snapped near period boundaries so that float error in kT
+        # never shifts an attempt from one attack period into the gap.
+        u = np.arange(n) - self.offset / T
+        per, dur = self.period / T, self.duration / T
+        phase = np.mod(u, per)
+        phase = np.where(phase > per - GRID_EPS, 0.0, phase)
+        failed = (u > -GRID_EPS) & (phase < dur - GRID_EPS)
+        return _tile(~failed, runs)
+
+    def omega(self, T: float) -> int | None:
+        T = check_T(T)
+        if self.period - self.duration >= T:
+            return ceil_grid(self.duration / T)
+        return None
+
+    def attacked_fraction(self) -> float:
+        """Long-run fraction of time under attack, duration / period."""
+        return self.duration / self.period
