@@ -108,7 +108,7 @@ def test_sat_is_unit_saturation():
 
 def test_hints_for_reserved_names():
     names = {k: v for k, v in SYM.items() if k != "t"}
-    with pytest.raises(EquationError, match="'t' .* is not allowed here: time enters via w"):
+    with pytest.raises(EquationError, match=r"'t' .* is not allowed here: time enters via w"):
         parse_expression("x1 + t", names=names, field="f", hints={"t": "time enters via w"})
 
 
@@ -125,8 +125,7 @@ def test_hints_for_reserved_names():
 )
 def test_text_round_trip(text):
     e = parse(text)
-    back = parse(expression_to_text(e))
-    assert back == e or sympy.simplify(back - e) == 0
+    assert parse(expression_to_text(e)) == _decimal_floats(e)
 
 
 # --------------------------------------------------------------------- error messages
@@ -337,7 +336,7 @@ def _attacks(sentinel: Path) -> list[str]:
         "x1 + " * 1000 + "x1",
         f"x1; import os; os.system('touch {s}')",
         f"x1\nimport os\nos.system('touch {s}')",
-        f"f'{{open(\"{s}\", \"w\")}}'",
+        f'f\'{{open("{s}", "w")}}\'',
         f"(y := open('{s}', 'w'))",
         "sin(x1).__class__",
         "sin.__globals__",
@@ -376,8 +375,18 @@ def test_valid_text_runs_nothing_either(tripwires):
 
 def test_sources_never_evaluate_text():
     """The parser and the plant module never call eval-like functions at all."""
-    banned = {"eval", "exec", "compile", "sympify", "parse_expr", "lambdify", "__import__",
-              "S", "simplify_logic", "parse"}
+    banned = {
+        "eval",
+        "exec",
+        "compile",
+        "sympify",
+        "parse_expr",
+        "lambdify",
+        "__import__",
+        "S",
+        "simplify_logic",
+        "parse",
+    }
     here = Path(_equations.__file__).parent
     for path in (here / "_equations.py", here / "_strict_feedback.py"):
         tree = ast.parse(path.read_text())
@@ -385,15 +394,20 @@ def test_sources_never_evaluate_text():
             if isinstance(node, ast.Call):
                 f = node.func
                 name = f.id if isinstance(f, ast.Name) else getattr(f, "attr", None)
-                owner = f.value.id if isinstance(f, ast.Attribute) and isinstance(
-                    f.value, ast.Name) else None
+                owner = (
+                    f.value.id
+                    if isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name)
+                    else None
+                )
                 if (owner, name) in {("ast", "parse"), ("re", "compile")}:
                     # ast.parse builds a syntax tree and re.compile a regex: neither runs code.
                     continue
                 assert name not in banned, f"{path.name}:{node.lineno} calls {name}"
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=300, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow]
+)
 @given(st.text(alphabet=st.characters(min_codepoint=32, max_codepoint=126), max_size=60))
 def test_fuzz_only_equation_errors(text):
     try:
@@ -413,19 +427,27 @@ def _combine(children):
         lambda a: f"({a[0]} {a[1]} {a[2]})"
     )
     power = st.tuples(children, st.integers(-3, 3)).map(lambda a: f"({a[0]})^{a[1]}")
-    call = st.tuples(st.sampled_from(["sin", "cos", "exp", "tanh", "atan", "abs", "sat"]),
-                     children).map(lambda a: f"{a[0]}({a[1]})")
+    call = st.tuples(
+        st.sampled_from(["sin", "cos", "exp", "tanh", "atan", "abs", "sat"]), children
+    ).map(lambda a: f"{a[0]}({a[1]})")
     pair = st.tuples(st.sampled_from(["min", "max"]), children, children).map(
         lambda a: f"{a[0]}({a[1]}, {a[2]})"
     )
     return binary | power | call | pair
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def _decimal_floats(e: sympy.Expr) -> sympy.Expr:
+    # Folded doubles print as their shortest decimal, which reads back as an exact rational.
+    return e.replace(lambda a: isinstance(a, sympy.Float), lambda a: sympy.Rational(repr(float(a))))
+
+
+@settings(
+    max_examples=150, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow]
+)
 @given(st.recursive(_leaf, _combine, max_leaves=8))
 def test_random_expressions_round_trip(text):
     try:
         e = parse(text)
     except EquationError:
         return  # e.g. a division by a constant zero
-    assert parse(expression_to_text(e)) == e or sympy.simplify(parse(expression_to_text(e)) - e) == 0
+    assert parse(expression_to_text(e)) == _decimal_floats(e)

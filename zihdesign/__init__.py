@@ -14,6 +14,7 @@ from .graph import Graph, Spectrum, family
 from .parameters import ProtocolParameters
 from .spec import Spec, load_spec
 from .synthesis import ParetoTable, pareto_table, synthesize
+from .simulate._verify import Verification, simulate
 from .theorems import Certificate, Condition, certify
 
 __all__ = [
@@ -29,6 +30,7 @@ __all__ = [
     "Spec",
     "SpecError",
     "Spectrum",
+    "Verification",
     "ZihError",
     "__version__",
     "build_problem",
@@ -39,5 +41,6 @@ __all__ = [
     "load_spec",
     "pareto",
     "pareto_table",
+    "simulate",
     "synthesize",
 ]

@@ -54,6 +54,9 @@ def design(
     out: Annotated[Optional[Path], typer.Option("-o", "--out", help="Output folder for design.json.")] = None,
     verify: Annotated[bool, typer.Option("--verify", help="Simulate the design under the spec's [dos].")] = False,
     report: Annotated[bool, typer.Option("--report", help="Also write report.html / report.md.")] = False,
+    baseline: Annotated[Optional[str], typer.Option("--baseline", help="With --verify: also run 'feng-ishii'.")] = None,
+    runs: Annotated[Optional[int], typer.Option("--runs", help="With --verify: Monte-Carlo runs.")] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", help="With --verify: seed of patterns and initial states.")] = None,
 ) -> None:
     """Synthesize what the spec leaves free, certify it and write OUT/design.json."""
     import zihdesign as z
@@ -61,7 +64,8 @@ def design(
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            d = z.design(spec, verify=verify, argv=["zihdesign", *sys.argv[1:]])
+            opts = {"baseline": baseline, "runs": runs, "seed": seed, "progress": True} if verify else {}
+            d = z.design(spec, verify=verify, argv=["zihdesign", *sys.argv[1:]], **opts)
             if out is not None:
                 write_atomic(out / "design.json", d.to_json() + "\n")
                 if report:
@@ -131,6 +135,59 @@ def pareto(
             typer.echo(f"{r.K:>4} {r.levels:>6} {r.bits:>4} {r.one_minus_gamma1:>14.6e} "
                        f"{r.c:>12.6g} {eps:>8} {r.beta0:>10.4g} {r.transmissions:>14.6g} "
                        f"{'*' if r.pareto else ''}")
+
+
+@app.command()
+def simulate(
+    spec: SpecArg,
+    out: Annotated[Path, typer.Option("-o", "--out", help="Output folder.")] = Path("out"),
+    baseline: Annotated[Optional[str], typer.Option("--baseline", help="Also run 'feng-ishii' on the same attack.")] = None,
+    runs: Annotated[Optional[int], typer.Option("--runs", help="Monte-Carlo runs (initial states from [initial] box).")] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", help="Seed of the DoS patterns and initial states.")] = None,
+    steps: Annotated[Optional[int], typer.Option("--steps", help="Transmission attempts.")] = None,
+) -> None:
+    """Verify the spec's design by simulation under its [dos] attack.
+
+    Writes OUT/simulation.json, OUT/trajectories.npz and OUT/consensus.png.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import zihdesign as z
+
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            v = z.simulate(spec, runs=runs, seed=seed, steps=steps, baseline=baseline, progress=True)
+            paths = v.save(out)
+    except ZihError as exc:
+        _fail(exc)
+    _show_warnings(caught)
+    s = v.summary()
+    agg = s.get("aggregate")
+    typer.echo(f"design: {v.design!r}")
+    if agg:
+        typer.echo(f"runs: {s['runs']}, consensus rate {agg['consensus_rate']:.3f}, worst final "
+                   f"consensus error {agg['worst_final_consensus_error']:.3g}, runs with "
+                   f"quantizer saturation {agg['runs_with_saturation']}")
+    else:
+        typer.echo(f"attempts {s['attempts']}, successful {s['successful_transmissions']}, DoS "
+                   f"fraction {s['dos_fraction']:.3f}, longest loss run {s['max_consecutive_losses']}")
+        typer.echo(f"final consensus error {s['final_consensus_error']:.6g} "
+                   f"(consensus reached: {s['consensus_reached']}, tolerance {s['consensus_tolerance']:g}); "
+                   f"quantizer saturations {s['quantizer_saturations']}")
+        if s.get("predicted_consensus_state") is not None:
+            typer.echo(f"final mean state {s['final_mean_state']}, predicted (127) "
+                       f"{s['predicted_consensus_state']}")
+    if "baseline" in s:
+        b = s["baseline"]
+        err = b.get("final_consensus_error")
+        if isinstance(err, list):
+            err = max(err)
+        typer.echo(f"baseline feng-ishii: final consensus error {err:.6g}, "
+                   f"bits per link per attempt {b.get('bits_per_link_per_attempt')}")
+    for p in paths.values():
+        typer.echo(f"wrote {p}")
 
 
 def main() -> None:

@@ -183,8 +183,7 @@ def validate_name(name: object, field: str) -> str:
         raise EquationError(f"a name must be a string, got {type(name).__name__}", field=field)
     if len(name) > MAX_NAME_LENGTH:
         raise EquationError(
-            f"name {name[:20]!r}... is {len(name)} characters long; the limit is "
-            f"{MAX_NAME_LENGTH}",
+            f"name {name[:20]!r}... is {len(name)} characters long; the limit is {MAX_NAME_LENGTH}",
             field=field,
         )
     if not _NAME_RE.match(name):
@@ -379,9 +378,7 @@ class _Builder:
             if isinstance(node, ast.expr):
                 count += 1
                 if count > MAX_NODES:
-                    raise self._error(
-                        f"expression too large: more than {MAX_NODES} syntax nodes"
-                    )
+                    raise self._error(f"expression too large: more than {MAX_NODES} syntax nodes")
                 if depth > MAX_DEPTH:
                     raise self._error(
                         f"expression nested too deeply{self._at(node)}: more than "
@@ -464,13 +461,12 @@ class _Builder:
 
     def _unknown_name(self, name: str, node: ast.AST) -> EquationError:
         if name in self.hints:
-            return self._error(f"name '{name}'{self._at(node)} is not allowed here: "
-                               f"{self.hints[name]}")
+            return self._error(
+                f"name '{name}'{self._at(node)} is not allowed here: {self.hints[name]}"
+            )
         declared = list(self.names)
         shown = ", ".join(declared[:30]) + (", ..." if len(declared) > 30 else "")
-        return self._error(
-            f"unknown name '{name}'{self._at(node)}; declared: {shown or '(none)'}"
-        )
+        return self._error(f"unknown name '{name}'{self._at(node)}; declared: {shown or '(none)'}")
 
     def _name(self, node: ast.Name) -> sympy.Expr:
         if node.id in self.names:
@@ -591,7 +587,8 @@ class _Builder:
             raise self._not_allowed(f"attribute access '.{func.attr}'", func)
         if not isinstance(func, ast.Name):
             raise self._not_allowed(
-                "calling anything but a function name", node,
+                "calling anything but a function name",
+                node,
                 f"; allowed functions: {_ALLOWED_FUNCTIONS_TEXT}",
             )
         name = func.id
@@ -617,9 +614,7 @@ class _Builder:
         if n < lo or (hi is not None and n > hi):
             need = f"exactly {lo}" if lo == hi else f"at least {lo}"
             plural = "" if lo == 1 and lo == hi else "s"
-            raise self._error(
-                f"{name}() takes {need} argument{plural}, got {n}{self._at(node)}"
-            )
+            raise self._error(f"{name}() takes {need} argument{plural}, got {n}{self._at(node)}")
         args = [self.build(a) for a in node.args]
         if all(a.is_Number for a in args):
             return self._fold_call(name, args, node)

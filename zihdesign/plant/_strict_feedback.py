@@ -346,8 +346,12 @@ class StrictFeedbackPlant:
         ]
         for group, names in groups:
             for k, name in enumerate(names):
-                here = f"{w}.{group}" if group == "input" else (
-                    f"{w}.parameters.{name}" if group == "parameters" else f"{w}.{group}[{k}]"
+                here = (
+                    f"{w}.{group}"
+                    if group == "input"
+                    else (
+                        f"{w}.parameters.{name}" if group == "parameters" else f"{w}.{group}[{k}]"
+                    )
                 )
                 validate_name(name, here)
                 if name in _RESERVED:
@@ -383,9 +387,7 @@ class StrictFeedbackPlant:
         w = self.where
         n = self.n_agents
         i_sym = self._s["i"]
-        hints = {
-            name: "a parameter may depend only on the agent index i" for name in self._sym
-        }
+        hints = {name: "a parameter may depend only on the agent index i" for name in self._sym}
         hints["t"] = "parameters are constant in time; time-varying terms go in signals"
         exprs: dict[str, sympy.Expr | None] = {}
         columns = []
@@ -431,9 +433,12 @@ class StrictFeedbackPlant:
         for name in self.equations:
             if name not in dynamic:
                 what = (
-                    "the input" if name == self.input
-                    else "a disturbance" if name in self.disturbances
-                    else "a parameter" if name in self.parameters
+                    "the input"
+                    if name == self.input
+                    else "a disturbance"
+                    if name in self.disturbances
+                    else "a parameter"
+                    if name in self.parameters
                     else "not declared"
                 )
                 raise EquationError(
@@ -450,8 +455,13 @@ class StrictFeedbackPlant:
             )
         names = {
             s: self._sym[s]
-            for s in (*self.states, *self.zero_states, self.input, *self.disturbances,
-                      *self.parameters)
+            for s in (
+                *self.states,
+                *self.zero_states,
+                self.input,
+                *self.disturbances,
+                *self.parameters,
+            )
         }
         hints = {
             "t": "the dynamics are time-invariant; time-varying terms enter through a "
@@ -459,8 +469,9 @@ class StrictFeedbackPlant:
             "i": "agent-dependent coefficients are declared in 'parameters'",
         }
         rhs = {
-            s: parse_expression(self.equations[s], names=names, field=f"{w}.equations.{s}",
-                                hints=hints)
+            s: parse_expression(
+                self.equations[s], names=names, field=f"{w}.equations.{s}", hints=hints
+            )
             for s in dynamic
         }
         object.__setattr__(self, "_rhs", MappingProxyType(rhs))
@@ -491,9 +502,7 @@ class StrictFeedbackPlant:
                 allowed = set(x[: j + 2]) | params
             else:
                 nxt = u
-                proto = (
-                    f"{name}' must be f_{r}({self._fmt_names((*x, *z, *dist))}) + {u}"
-                )
+                proto = f"{name}' must be f_{r}({self._fmt_names((*x, *z, *dist))}) + {u}"
                 allowed = set(x) | set(z) | set(dist) | params | {u}
             bad = self._offending(e, allowed)
             if bad:
@@ -508,8 +517,7 @@ class StrictFeedbackPlant:
                 raise EquationError(f"{proto}, but {nxt} enters nonlinearly", field=here)
             if not _is_one(coeff):
                 raise EquationError(
-                    f"{proto}, but the coefficient of {nxt} is {expression_to_text(coeff)}, "
-                    "not 1",
+                    f"{proto}, but the coefficient of {nxt} is {expression_to_text(coeff)}, not 1",
                     field=here,
                 )
             f_j = e - nxt
@@ -520,9 +528,7 @@ class StrictFeedbackPlant:
                         f"{proto}, but {nxt} appears beyond the linear term", field=here
                     )
             if j < r - 1:
-                rough = [
-                    a for a in f_j.atoms(*_NONSMOOTH) if a.free_symbols & set(x)
-                ]
+                rough = [a for a in f_j.atoms(*_NONSMOOTH) if a.free_symbols & set(x)]
                 if rough:
                     times = r - (j + 1)
                     raise EquationError(
@@ -583,8 +589,7 @@ class StrictFeedbackPlant:
             for n in (*self.states, *self.zero_states, self.input, *self.disturbances)
         }
         sig = tuple(
-            parse_expression(self.signals[d], names=names, field=f"{w}.signals.{d}",
-                             hints=hints)
+            parse_expression(self.signals[d], names=names, field=f"{w}.signals.{d}", hints=hints)
             for d in self.disturbances
         )
         object.__setattr__(self, "_signals", sig)
@@ -745,11 +750,17 @@ class StrictFeedbackPlant:
                 "from_rho", [R, P], [col(self.inverse, rho_leaves)], ["rho", "p"], ["x"]
             ),
             "F_rho": casadi.Function(
-                "F_rho", [R, Z, W, P], [col([self.F], rho_leaves)], ["rho", "z", "w", "p"],
+                "F_rho",
+                [R, Z, W, P],
+                [col([self.F], rho_leaves)],
+                ["rho", "z", "w", "p"],
                 ["F"],
             ),
             "F0_rho": casadi.Function(
-                "F0_rho", [R, Z, W, P], [col(self.F0, rho_leaves)], ["rho", "z", "w", "p"],
+                "F0_rho",
+                [R, Z, W, P],
+                [col(self.F0, rho_leaves)],
+                ["rho", "z", "w", "p"],
                 ["F0"],
             ),
             "F_x": casadi.Function(
@@ -837,6 +848,38 @@ class StrictFeedbackPlant:
         numpy.ndarray, shape (..., r)
         """
         return self._convert(rho, p, self.inverse, self._s["rho"], "rho")
+
+    def rho_matrix(self, p: Any = None) -> np.ndarray | None:
+        """The matrix M with ``rho = M x`` when the coordinate change is linear, else None.
+
+        For the paper's example (18) M is lower triangular with ones. A linear map lets a
+        box in the original states be handled exactly (h = k^T M x is linear, so its
+        supremum over a box sits at a vertex); for a nonlinear map, use :meth:`to_rho`.
+
+        Parameters
+        ----------
+        p : array_like, shape (n_p,), optional
+            One agent's parameters (a row of :attr:`parameter_values`).
+
+        Returns
+        -------
+        numpy.ndarray of shape (r, r), or None
+            None when some ``rho_j`` is not linear in ``x`` (as far as sympy's automatic
+            simplification shows).
+        """
+        x = self._s["x"]
+        zero_x = dict.fromkeys(x, sympy.S.Zero)
+        rows = []
+        for e in self.rho:
+            grad = [sympy.diff(e, xk) for xk in x]
+            if any(g.free_symbols & set(x) for g in grad) or e.xreplace(zero_x) != 0:
+                return None
+            rows.append(grad)
+        pa = self._params_array(p)
+        if pa.ndim != 1:
+            raise PlantError("p must be one row of parameter values", field=self.where)
+        leaves = self._leaves(pa, self._s["p"], "p")
+        return np.array([[float(_numpy_eval(g, leaves, ())) for g in row] for row in rows])
 
     def h_from_x(self, k: Sequence[float], x: Any, p: Any = None) -> np.ndarray:
         """``h`` of eq. (2) at points given in the original states (see :func:`h_from_rho`)."""

@@ -1074,7 +1074,7 @@ def _simulate(
     rec0 = np.asarray(fns["zih_records0"](S, 0.0, IDX, P, cst_c))  # e(0) = rho_ext(0)
     n_rec = rec0.shape[0]
     o = _RecOffsets(r)
-    e0 = rec0[o.e]  # (n, NR): with S's ESO part = 0, e = rho_ext for "direct"; for etd
+    e0 = rec0[o.rho_hat] + rec0[o.e]  # = [rho; F] at t = 0, so e(0) = this (rho_hat(0) = 0)
     sc_etd = eps ** (r - np.arange(n))
     eta0 = e0 / sc_etd[:, None]
     if method == "etd":

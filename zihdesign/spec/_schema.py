@@ -7,6 +7,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, model_validator
 
 __all__ = [
+    "BaselineSection",
     "DesignSection",
     "GraphSection",
     "InitialSection",
@@ -151,8 +152,43 @@ class SimulateSection(_Section):
     seed: StrictInt = 0
     runs: StrictInt = 1
     tolerance: Number | None = None
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        if self.steps is not None and self.steps < 1:
+            raise ValueError(f"@steps must be >= 1, got {self.steps}")
+        if self.runs < 1:
+            raise ValueError(f"@runs must be >= 1, got {self.runs}")
+        if self.seed < 0:
+            raise ValueError(f"@seed must be >= 0, got {self.seed}")
+        if self.tolerance is not None and not self.tolerance > 0:
+            raise ValueError(f"@tolerance must be > 0, got {self.tolerance}")
+        return self
     horizon: Number | None = None
     eps: Number | None = None
+
+
+class BaselineSection(_Section):
+    """``[baseline]``: the Feng-Ishii zooming-in/zooming-out scheme (124), (125), (130)."""
+
+    scheme: Literal["feng-ishii"] = "feng-ishii"
+    Kc: list[Number]
+    gamma1: Number
+    gamma2: Number
+    beta0: Number
+    K: StrictInt
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        if not 0 < self.gamma1 < 1:
+            raise ValueError(f"@gamma1 must lie in (0, 1), got {self.gamma1}")
+        if not self.gamma2 > 1:
+            raise ValueError(f"@gamma2 must be > 1 (zooming out), got {self.gamma2}")
+        if not self.beta0 > 0:
+            raise ValueError(f"@beta0 must be > 0, got {self.beta0}")
+        if self.K < 1:
+            raise ValueError(f"@K must be >= 1, got {self.K}")
+        return self
 
 
 class Spec(_Section):
@@ -167,3 +203,4 @@ class Spec(_Section):
     design: DesignSection = Field(default_factory=DesignSection)
     dos: dict[str, Any] | None = None
     simulate: SimulateSection = Field(default_factory=SimulateSection)
+    baseline: BaselineSection | None = None

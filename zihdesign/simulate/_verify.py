@@ -1,0 +1,285 @@
+"""Verification: simulate a design under the spec's DoS attack, with an optional baseline.
+
+This is the glue between a spec / :class:`~zihdesign.Design` and the simulators; it
+draws the DoS patterns and initial states from seeded generators, runs the
+zooming-in-and-holding simulation, the Feng-Ishii baseline on exactly the same
+patterns and initial states, and packages the result for simulation.json.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import SimulationError, SpecError
+
+__all__ = ["DEFAULT_STEPS", "Verification", "simulate", "verify_design"]
+
+#: Attempts simulated when neither the spec nor the caller says.
+DEFAULT_STEPS = 400
+_FULL_RECORD_LIMIT = 20_000_000  # floats of x kept for the trajectories file
+
+
+@dataclass(frozen=True, eq=False)
+class Verification:
+    """A design simulated under attack.
+
+    Attributes
+    ----------
+    design : Design
+        The design that was simulated (certified or not).
+    result : LinearSimulation or NonlinearSimulation
+        All runs (trajectories kept for small batches).
+    baseline : LinearSimulation or None
+        The Feng-Ishii baseline on the same patterns and initial states.
+    trace : LinearSimulation or NonlinearSimulation
+        Run 0 with full trajectories (for the figure and trajectories.npz).
+    baseline_trace : LinearSimulation or None
+    dos : dict
+        The attack model's table and the seeds used.
+    """
+
+    design: Any
+    result: Any
+    baseline: Any
+    trace: Any
+    baseline_trace: Any
+    dos: dict
+
+    def summary(self) -> dict[str, Any]:
+        """The simulation.json content."""
+        out = dict(self.result.summary())
+        out["scheme"] = "zooming-in-and-holding"
+        out["certified"] = bool(self.design.certified)
+        out["dos"] = dict(self.dos)
+        if self.baseline is not None:
+            b = dict(self.baseline.summary())
+            b["scheme"] = "feng-ishii"
+            out["baseline"] = b
+        return out
+
+    def save(self, out: str | Path) -> dict[str, Path]:
+        """Write simulation.json, trajectories.npz and consensus.png into ``out``."""
+        from ..cli._app import write_atomic
+
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        paths = {"json": out / "simulation.json", "npz": out / "trajectories.npz",
+                 "png": out / "consensus.png"}
+        text = json.dumps(self.summary(), indent=2, allow_nan=True)
+        tmp_npz = out / ".trajectories.tmp.npz"
+        self.trace.save_npz(tmp_npz)
+        if self.baseline_trace is not None:
+            with np.load(tmp_npz, allow_pickle=False) as z:
+                data = dict(z)
+            bl = out / ".baseline.tmp.npz"
+            self.baseline_trace.save_npz(bl)
+            with np.load(bl, allow_pickle=False) as z:
+                data.update({f"baseline_{k}": v for k, v in z.items()})
+            bl.unlink()
+            np.savez(tmp_npz, **data)
+        tmp_npz.replace(paths["npz"])
+        fig = self.plot()
+        tmp_png = out / ".consensus.tmp.png"
+        fig.savefig(tmp_png, dpi=120, format="png")
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
+        tmp_png.replace(paths["png"])
+        write_atomic(paths["json"], text + "\n")
+        return paths
+
+    def plot(self, **kw):
+        """delta_i1(k) (linear) or y_i(t) (nonlinear) with failed attempts shaded."""
+        if self.baseline_trace is not None:
+            return self.trace.plot(baseline=self.baseline_trace, **kw)
+        return self.trace.plot(**kw)
+
+
+def _dos_model(spec):
+    from ..dos import NoDos, make_dos_model
+
+    table = dict(spec.dos) if spec.dos is not None else {"model": "none"}
+    model = make_dos_model(table) if spec.dos is not None else NoDos()
+    return model, table
+
+
+def _batch(model, runs: int, steps: int, T: float, rng) -> np.ndarray:
+    return np.asarray(model.sample_batch(runs, steps + 1, T=T, rng=rng), dtype=bool)
+
+
+def simulate(
+    spec,
+    *,
+    runs: int | None = None,
+    seed: int | None = None,
+    steps: int | None = None,
+    baseline: str | None = None,
+    design=None,
+    tolerance: float | None = None,
+    progress: bool = False,
+) -> Verification:
+    """Simulate a spec's design under its ``[dos]`` attack.
+
+    Parameters
+    ----------
+    spec : Spec, path, TOML text or dict
+    runs : int, optional
+        Monte-Carlo runs (default ``[simulate] runs``, 1). With more than one run the
+        initial states are drawn uniformly from ``[initial] box`` when a box is given.
+    seed : int, optional
+        Seed of the DoS patterns and initial states (default ``[dos] seed`` /
+        ``[simulate] seed``).
+    steps : int, optional
+        Transmission attempts (default ``[simulate] steps``, else 400).
+    baseline : {"feng-ishii"}, optional
+        Also run the zooming-in/zooming-out baseline with the spec's ``[baseline]``.
+    design : Design, optional
+        Parameters to simulate; default ``zihdesign.design(spec)``.
+    tolerance : float, optional
+        Consensus tolerance (default ``[simulate] tolerance`` or the simulator's).
+    progress : bool
+        Show a progress bar for long Monte-Carlo batches.
+    """
+    from .._api import build_problem
+    from .._api import design as make_design
+
+    problem = build_problem(spec)
+    spec = problem.spec
+    if design is None:
+        design = make_design(spec)
+    sim = spec.simulate
+    runs = int(runs if runs is not None else sim.runs)
+    steps = int(steps if steps is not None else (sim.steps or DEFAULT_STEPS))
+    if runs < 1:
+        raise SimulationError(f"must be >= 1, got {runs}", field="--runs")
+    if steps < 1:
+        raise SimulationError(f"must be >= 1, got {steps}", field="--steps")
+    base_seed = int(seed if seed is not None else sim.seed)
+    dos_seed = int(spec.dos.get("seed", base_seed)) if (spec.dos and seed is None) else base_seed
+    model, table = _dos_model(spec)
+    T = float(spec.network.T)
+    success = _batch(model, runs, steps, T, np.random.default_rng([dos_seed, 0]))
+    x_rng = np.random.default_rng([base_seed, 1])
+    tol = tolerance if tolerance is not None else sim.tolerance
+    ptype = spec.plant.get("type") if spec.plant else None
+    dos_info = {**table, "seed": dos_seed, "runs": runs, "steps": steps,
+                "initial_states_seed": base_seed}
+    if ptype == "linear":
+        out = _simulate_linear(problem, design, success, runs, x_rng, tol, baseline, progress)
+    elif ptype == "strict-feedback":
+        if baseline:
+            raise SpecError("the Feng-Ishii baseline is for known linear agents", field="--baseline")
+        out = _simulate_nonlinear(problem, design, success, runs, x_rng, tol, progress)
+    else:
+        raise SpecError("simulation needs a [plant] (linear or strict-feedback)", field="plant")
+    result, bl, trace, bl_trace = out
+    return Verification(design, result, bl, trace, bl_trace, dos_info)
+
+
+def _x0(problem, runs: int, rng) -> np.ndarray:
+    init = problem.initial
+    if init.empty:
+        raise SpecError("simulation needs [initial] states or box", field="initial")
+    if runs > 1 and init.box is not None:
+        return init.sample(problem.graph.n, runs, rng)
+    if init.states is None:
+        return init.sample(problem.graph.n, runs, rng)
+    return np.broadcast_to(init.states, (runs, *init.states.shape)).copy()
+
+
+def _chunks(runs: int, progress: bool):
+    size = max(1, min(runs, 100))
+    edges = list(range(0, runs, size)) + [runs]
+    spans = list(zip(edges[:-1], edges[1:]))
+    if progress and len(spans) > 1:
+        from rich.progress import track
+
+        return track(spans, description="simulating", transient=True)
+    return spans
+
+
+def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progress):
+    from . import simulate_feng_ishii, simulate_zih_linear
+
+    p = design.parameters
+    lap = problem.graph.laplacian
+    x0 = _x0(problem, runs, rng)
+    n, r = x0.shape[1], x0.shape[2]
+    kw = dict(T=p.T, c=p.c, gamma1=p.gamma1, one_minus_gamma1=p.one_minus_gamma1,
+              beta0=p.beta0, K=p.K, consensus_tolerance=tol)
+    small = runs * (success.shape[1]) * n * r <= _FULL_RECORD_LIMIT
+
+    def ours(sl, record):
+        return simulate_zih_linear(problem.canonical, p.k, lap, x0_user=x0[sl], success=success[sl],
+                                   record=record, **kw)
+
+    bcfg = None
+    if baseline:
+        if baseline != "feng-ishii":
+            raise SpecError(f"unknown baseline {baseline!r}; valid: feng-ishii", field="--baseline")
+        bcfg = problem.spec.baseline
+        if bcfg is None:
+            raise SpecError("--baseline feng-ishii needs a [baseline] table with Kc, gamma1, "
+                            "gamma2, beta0, K (the paper's AUV values: Kc = [0.0720, -0.4426, "
+                            "0.4029], gamma1 = 0.9, gamma2 = 4.8, beta0 = 100, K = 1600)",
+                            field="baseline")
+        if len(bcfg.Kc) != r:
+            raise SpecError(f"Kc needs {r} entries, got {len(bcfg.Kc)}", field="baseline.Kc")
+
+    def theirs(sl, record):
+        return simulate_feng_ishii(problem.plant.A, problem.plant.B, lap, Kc=bcfg.Kc,
+                                   gamma1=bcfg.gamma1, gamma2=bcfg.gamma2, beta0=bcfg.beta0,
+                                   K=bcfg.K, success=success[sl], x0=x0[sl], record=record,
+                                   consensus_tolerance=tol)
+
+    results, bres = [], []
+    spans = [(0, runs)] if small else _chunks(runs, progress)
+    for a, b in spans:
+        sl = slice(a, b)
+        results.append(ours(sl, "full" if small else "summary"))
+        if bcfg is not None:
+            bres.append(theirs(sl, "full" if small else "summary"))
+    result = _concat(results, runs > 1)
+    bl = _concat(bres, runs > 1) if bres else None
+    first = slice(0, 1)
+    trace = ours(first, "full") if not (small and runs == 1) else result
+    bl_trace = None
+    if bcfg is not None:
+        bl_trace = theirs(first, "full") if not (small and runs == 1) else bl
+    return result, bl, trace, bl_trace
+
+
+def _concat(parts, batched: bool):
+    """Join summary-recorded chunks along the run axis (their arrays lead with runs)."""
+    if len(parts) == 1:
+        out = parts[0]
+        return replace(out, batched=batched) if out.batched != batched else out
+    from dataclasses import fields
+
+    first = parts[0]
+    n0 = first.success.shape[0]
+    changes: dict[str, Any] = {"batched": batched}
+    for f in fields(first):
+        v = getattr(first, f.name)
+        if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == n0:
+            changes[f.name] = np.concatenate([getattr(p, f.name) for p in parts], axis=0)
+    return replace(first, **changes)
+
+
+def _simulate_nonlinear(problem, design, success, runs, rng, tol, progress):
+    from ._nonlinear_glue import simulate_nonlinear_problem
+
+    return simulate_nonlinear_problem(problem, design, success, runs, rng, tol, progress)
+
+
+def verify_design(problem, design, *, runs=None, seed=None, steps=None, baseline=None,
+                  tolerance=None, progress=False):
+    """Simulate a design and return it with ``verification`` filled in."""
+    v = simulate(problem.spec, runs=runs, seed=seed, steps=steps, baseline=baseline,
+                 design=design, tolerance=tolerance, progress=progress)
+    return replace(design, verification=v.summary())
