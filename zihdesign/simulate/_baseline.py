@@ -138,6 +138,9 @@ def simulate_feng_ishii(
     )  # fmt: skip
     final = out["final_x"]
     run_max = out["run_max"]
+    # The disagreement is computed from the common-mode-free states: exact even when
+    # the states themselves have grown far beyond float64 resolution of the error.
+    error = consensus_error(out["final_rel"])
     params = {
         "A": Am.tolist(),
         "B": Bv.tolist(),
@@ -156,8 +159,8 @@ def simulate_feng_ishii(
         batched=bool(batched_s or batched_x),
         success=S,
         final_state=final,
-        final_mean_state=final.mean(axis=1),
-        final_consensus_error=consensus_error(final),
+        final_mean_state=out["final_xbar"] + out["final_rel"].mean(axis=1),
+        final_consensus_error=error,
         predicted_consensus_state=None,
         prediction_error=None,
         final_h=None,
@@ -177,6 +180,7 @@ def simulate_feng_ishii(
         record_steps=rec,
         x=out.get("x"),
         xhat=out.get("xhat"),
+        disagreement=out.get("disagreement"),
         beta=out.get("beta"),
         argument=out.get("argument"),
         codes=out.get("codes"),
@@ -199,12 +203,27 @@ def _feng_ishii_loop(
     rec: np.ndarray | None,
     threshold: float,
 ) -> dict[str, Any]:
+    """Step (99), (124), (125), (130) for all runs, split into common mode + rest.
+
+    The protocol is invariant under a common shift ``x_i -> x_i - c``,
+    ``xhat_i -> xhat_i - c`` with ``c(k+1) = A c(k)``: the innovation
+    ``x_i(k+1) - A xhat_i(k)`` and the differences in (130) do not change. With A
+    unstable the agents' mean grows like ``A^k`` (to ~1e17 after 400 AUV steps), and
+    carrying it inside ``x_i`` would make ``x_i(k+1) - A xhat_i(k)`` a difference of
+    huge numbers: float64 resolution runs out and spurious saturations appear. So the
+    loop carries ``xbar = mean_i x_i`` separately (``xbar(k+1) = A xbar(k)``, since
+    ``sum_i u_i = 0``) and re-centres the rest every step; the codes are those of an
+    exact implementation, and ``x = x_rel + xbar`` is rebuilt only for output.
+    """
     n_att, runs = St.shape
     steps = n_att - 1
     _, N, r = X0.shape
     At = np.ascontiguousarray(A.T)
+    xbar = X0.mean(axis=1)  # (runs, r)
     x = np.array(X0.transpose(1, 0, 2), dtype=np.float64, order="C")  # (N, runs, r), a copy
-    xhat = np.zeros_like(x)
+    x -= xbar
+    xhat = np.empty_like(x)
+    xhat[...] = -xbar  # xhat_i(0) = 0 in absolute terms
     xn = np.empty_like(x)
     pred = np.empty_like(x)
     nu = np.empty_like(x)
@@ -217,21 +236,26 @@ def _feng_ishii_loop(
     run_max = np.full(runs, -np.inf)
     sat_count = np.zeros(runs, dtype=np.int64)
     first_sat = np.full(runs, -1, dtype=np.int64)
-    snap_x = np.zeros((runs, N, r))
-    snap_xhat = np.zeros((runs, N, r))
+    snap = {
+        "x": np.zeros((runs, N, r)),
+        "xhat": np.zeros((runs, N, r)),
+        "xbar": np.zeros((runs, r)),
+    }
 
     full = rec is not None
     if full:
         n_rec = rec.shape[0]
-        X = np.empty((n_rec, runs, N, r))
-        XH = np.empty((n_rec, runs, N, r))
+        XR = np.empty((n_rec, runs, N, r))  # x_rel; x = x_rel + xbar
+        XHR = np.empty((n_rec, runs, N, r))
+        XBAR = np.empty((n_rec, runs, r))
         BETA = np.empty((n_rec, runs))
         ARG = np.full((n_rec, runs, N, r), np.nan)
         CODES = np.zeros((n_rec, runs, N, r), dtype=np.int32 if K < 2**31 else np.int64)
         MAXARG = np.full((n_att, runs), np.nan)
         SATS = np.zeros((n_att, runs), dtype=np.int64)
-        X[0] = X0
-        XH[0] = 0.0
+        XR[0] = x.transpose(1, 0, 2)
+        XHR[0] = xhat.transpose(1, 0, 2)
+        XBAR[0] = xbar
         BETA[0] = beta
         j_next = 1
         next_rec = int(rec[1]) if n_rec > 1 else -1
@@ -242,6 +266,7 @@ def _feng_ishii_loop(
         np.matmul(x, At, out=xn)
         xn -= u[:, :, None] * B
         x, xn = xn, x
+        xbar = xbar @ At
         # (124): A xhat(k) is the open-loop prediction, corrected only on success.
         np.matmul(xhat, At, out=pred)
         np.subtract(x, pred, out=nu)
@@ -265,54 +290,67 @@ def _feng_ishii_loop(
         # beta(k) * Delta on success, exactly 0 on failure: xhat(k+1) = A xhat(k) then.
         cod *= np.where(s, beta, 0.0)[None, :, None]
         np.add(pred, cod, out=xhat)
+        # Re-centre: rounding in sum_i u_i would otherwise grow with A^k inside x_rel.
+        shift = x.mean(axis=0)
+        x -= shift
+        xhat -= shift
+        xbar += shift
         # (100)/(125), as a log so that long zoom-out stretches cannot overflow silently.
         logb += np.where(s, lg1, lg2) * alive
         np.exp(logb, out=beta)
 
         # Divergence / underflow guard: stop the run, freeze its last finite values.
-        b_live = beta if alive.all() else beta[alive]  # stopped runs keep their last beta
+        live = alive if not alive.all() else slice(None)
+        xb_max = float(np.abs(xbar[live]).max()) if np.any(alive) else 0.0
+        b_live = beta[live]
         big = (
-            x.max() > threshold
-            or x.min() < -threshold
-            or xhat.max() > threshold
-            or xhat.min() < -threshold
+            xb_max + max(x.max(), -x.min()) > threshold
+            or xb_max + max(xhat.max(), -xhat.min()) > threshold
             or b_live.max() > threshold
             or b_live.min() < _BETA_UNDERFLOW
         )
         if big:
-            over = (np.abs(x) > threshold).any(axis=(0, 2)) | (np.abs(xhat) > threshold).any(
-                axis=(0, 2)
+            xbm = np.abs(xbar).max(axis=1)
+            over = (np.abs(x).max(axis=(0, 2)) + xbm > threshold) | (
+                np.abs(xhat).max(axis=(0, 2)) + xbm > threshold
             )
             over |= beta > threshold
             under = (beta < _BETA_UNDERFLOW) & ~over
             stop = (over | under) & alive
             idx = np.flatnonzero(stop)
             if idx.size:
-                snap_x[idx] = x[:, idx].transpose(1, 0, 2)
-                snap_xhat[idx] = xhat[:, idx].transpose(1, 0, 2)
+                snap["x"][idx] = x[:, idx].transpose(1, 0, 2)
+                snap["xhat"][idx] = xhat[:, idx].transpose(1, 0, 2)
+                snap["xbar"][idx] = xbar[idx]
                 x[:, idx] = 0.0  # zero columns stay zero: nothing can overflow later
                 xhat[:, idx] = 0.0
+                xbar[idx] = 0.0
                 diverged_at[over & alive] = k + 1
                 halted_at[under & alive] = k + 1
                 alive[idx] = False
 
         if recording:
-            X[j_next] = x.transpose(1, 0, 2)
-            XH[j_next] = xhat.transpose(1, 0, 2)
+            XR[j_next] = x.transpose(1, 0, 2)
+            XHR[j_next] = xhat.transpose(1, 0, 2)
+            XBAR[j_next] = xbar
             BETA[j_next] = beta
             j_next += 1
             next_rec = int(rec[j_next]) if j_next < n_rec else -1
         if not alive.any():
             break
 
-    final_x = x.transpose(1, 0, 2).copy()
-    final_xhat = xhat.transpose(1, 0, 2).copy()
+    final_rel = x.transpose(1, 0, 2).copy()
+    final_xhat_rel = xhat.transpose(1, 0, 2).copy()
+    final_xbar = xbar.copy()
     stopped = np.flatnonzero(~alive)
-    final_x[stopped] = snap_x[stopped]
-    final_xhat[stopped] = snap_xhat[stopped]
+    final_rel[stopped] = snap["x"][stopped]
+    final_xhat_rel[stopped] = snap["xhat"][stopped]
+    final_xbar[stopped] = snap["xbar"][stopped]
     out: dict[str, Any] = {
-        "final_x": final_x,
-        "final_xhat": final_xhat,
+        "final_rel": final_rel,
+        "final_xbar": final_xbar,
+        "final_x": final_rel + final_xbar[:, None, :],
+        "final_xhat": final_xhat_rel + final_xbar[:, None, :],
         "final_beta": beta.copy(),
         "run_max": run_max,
         "sat_count": sat_count,
@@ -324,12 +362,17 @@ def _feng_ishii_loop(
         stop_at = np.maximum(diverged_at, halted_at)
         for d in stopped:
             later = rec >= stop_at[d]
-            X[later, d] = snap_x[d]
-            XH[later, d] = snap_xhat[d]
+            XR[later, d] = snap["x"][d]
+            XHR[later, d] = snap["xhat"][d]
+            XBAR[later, d] = snap["xbar"][d]
             BETA[later, d] = beta[d]
+        # x_rel is re-centred, so it *is* the disagreement delta_i = x_i - mean_j x_j.
+        X = XR + XBAR[:, :, None, :]
+        XHR += XBAR[:, :, None, :]
         out.update(
             x=X,
-            xhat=XH,
+            xhat=XHR,
+            disagreement=XR,
             beta=BETA,
             argument=ARG,
             codes=CODES,

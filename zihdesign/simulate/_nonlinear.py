@@ -80,6 +80,10 @@ _DIRECT_DIVISOR = 4  # RK4 substep <= eps / 4 for method="direct"
 _COARSE_HMAX = 0.01  # coarse ETD substep <= 0.01 (time units) after the transient
 _FINE_TOL = 1e-9  # the fine window lasts until the homogeneous ESO error is below this
 _MAX_FINE_EPS = 400.0  # ... but never longer than 400 eps
+_STIFF_MAX = 1.0  # an interval is redone when h * (stiffness estimate) exceeds this
+_STIFF_TARGET = 0.25  # ... with substeps such that h * estimate is about this
+_MAX_SUBSTEPS = 2**16  # per sampling interval
+_PIECE = 32  # substeps per call of the refinement function
 
 
 # --------------------------------------------------------------------------------------
@@ -479,12 +483,18 @@ class _Builder:
         )
 
     def _substep(self) -> ca.Function:
-        """(X, t, satacc, v, i, p, cst) -> (X+, t+h, satacc+)."""
+        """(X, t, satacc, stiffacc, v, i, p, cst) -> (X+, t+h, satacc+, stiffacc+).
+
+        ``stiff`` is ``h`` times Hairer's stiffness estimate ``|N(b) - N(a)| / |b - a|``
+        from the two stages at ``t + h/2`` (weighted max-norm over the explicitly
+        integrated rows); RK4-type stages are unstable beyond about 2.8.
+        """
         n_pl = self.model.n_x + self.model.n_z
         n = self.r + 1
         X = ca.SX.sym("X", self.n_s)
         t = ca.SX.sym("t")
         sacc = ca.SX.sym("sacc", n)
+        stacc = ca.SX.sym("stacc")
         v = ca.SX.sym("v")
         idx = ca.SX.sym("i")
         p = ca.SX.sym("p", self.model.n_p)
@@ -516,81 +526,73 @@ class _Builder:
             nc, fc, _ = N(ca.vertcat(xc, qc), t + h)
             x1 = xz0 + h / 6 * (n0 + 2 * na + 2 * nb + nc)
             q1n = ca.mtimes(Eh, q0) + g1 * f0 + g2 * (fa + fb) + g3 * fc
+            # explicit rows: the plant and the unscaled e_(r+1) = eta_(r+1)
+            d_state = ca.vertcat(xb - xa, qb[n - 1] - qa[n - 1])
+            d_rhs = ca.vertcat(nb - na, fb - fa)
+            wgt = 1e-8 + ca.fabs(ca.vertcat(xz0, q0[n - 1]))
         else:
             n0, f0, s0 = N(X, t)
-            X1 = X + h / 2 * ca.vertcat(n0, f0)
-            na, fa, _ = N(X1, t + h / 2)
-            X2 = X + h / 2 * ca.vertcat(na, fa)
-            nb, fb, _ = N(X2, t + h / 2)
-            X3 = X + h * ca.vertcat(nb, fb)
-            nc, fc, _ = N(X3, t + h)
+            Xa = X + h / 2 * ca.vertcat(n0, f0)
+            na, fa, _ = N(Xa, t + h / 2)
+            Xb = X + h / 2 * ca.vertcat(na, fa)
+            nb, fb, _ = N(Xb, t + h / 2)
+            Xc = X + h * ca.vertcat(nb, fb)
+            nc, fc, _ = N(Xc, t + h)
             x1 = xz0 + h / 6 * (n0 + 2 * na + 2 * nb + nc)
             q1n = q0 + h / 6 * (f0 + 2 * fa + 2 * fb + fc)
+            d_state = Xb - Xa
+            d_rhs = ca.vertcat(nb, fb) - ca.vertcat(na, fa)
+            wgt = 1e-8 + ca.fabs(X)
+        num = ca.mmax(ca.fabs(d_rhs) / wgt)
+        den = ca.mmax(ca.fabs(d_state) / wgt) + 1e-12
+        stiff = h * num / den
         sacc1 = ca.if_else(s0, 1, sacc)
         return ca.Function(
             "zih_substep",
-            [X, t, sacc, v, idx, p, cst],
-            [ca.vertcat(x1, q1n), t + h, sacc1],
+            [X, t, sacc, stacc, v, idx, p, cst],
+            [ca.vertcat(x1, q1n), t + h, sacc1, ca.fmax(stacc, stiff)],
         )
 
-    def _agent_interval(self, n_sub: int) -> ca.Function:
-        """(X, tk, v, i, p, cst) -> (X((k+1)T), sat flags over the interval)."""
+    def _agent_integrate(self, n_sub: int) -> ca.Function:
+        """(X, t0, v, i, p, cst) -> (X(t0 + n_sub h), sat flags, stiffness) for one agent."""
         n = self.r + 1
         sub = self._substep()
-        acc = sub.mapaccum(f"zih_sub{n_sub}", n_sub, 3, {"base": 16})
+        acc = sub.mapaccum(f"zih_sub{n_sub}", n_sub, 4, {"base": 16})
         X = ca.MX.sym("X", self.n_s)
-        tk = ca.MX.sym("tk")
+        t0 = ca.MX.sym("t0")
         v = ca.MX.sym("v")
         idx = ca.MX.sym("i")
         p = ca.MX.sym("p", self.model.n_p)
         cst = ca.MX.sym("cst", self.layout.size)
         rep = lambda a: ca.repmat(a, 1, n_sub)  # noqa: E731
-        Xs, _, sats = acc(X, tk, ca.MX.zeros(n), rep(v), rep(idx), rep(p), rep(cst))
+        Xs, _, sats, stiffs = acc(
+            X, t0, ca.MX.zeros(n), ca.MX(0), rep(v), rep(idx), rep(p), rep(cst)
+        )
         return ca.Function(
-            f"zih_agent_interval{n_sub}",
-            [X, tk, v, idx, p, cst],
-            [Xs[:, -1], sats[:, -1]],
+            f"zih_agent_integrate{n_sub}",
+            [X, t0, v, idx, p, cst],
+            [Xs[:, -1], sats[:, -1], stiffs[-1]],
         )
 
     def _records_map(self) -> ca.Function:
         ev = self._agent_eval
         return ev.map("zih_eval_map", "serial", self.NR, [1, 5], [])
 
-    def interval_all(self, n_sub: int) -> ca.Function:
-        """One sampling interval for all agents and runs, with encoder and scaling updates."""
-        N, R, NR, n_s = self.N, self.R, self.NR, self.n_s
+    def _per_agent(self, row):  # (1 x R) -> (1 x NR), run-major
+        return ca.reshape(ca.repmat(row, self.N, 1), 1, self.NR)
+
+    def _update(self, S, Xn, sat_int, chi, beta, dead, t1, sk1, v, P, IDX, cst, glob):
+        """Encoder (37), scaling (40)/(82), divergence check and records at t1 = (k+1)T."""
+        N, R, n_s = self.N, self.R, self.n_s
         n_x, n_z = self.model.n_x, self.model.n_z
-        S = ca.MX.sym("S", n_s, NR)
-        chi = ca.MX.sym("chi", 1, NR)
-        beta = ca.MX.sym("beta", 1, R)
-        dead = ca.MX.sym("dead", 1, R)
-        tk = ca.MX.sym("tk")
-        sk = ca.MX.sym("sk", 1, R)
-        sk1 = ca.MX.sym("sk1", 1, R)
-        P = ca.MX.sym("P", self.model.n_p, NR)
-        IDX = ca.MX.sym("IDX", 1, NR)
-        Lap = ca.MX.sym("Lap", N, N)
-        cst = ca.MX.sym("cst", self.layout.size)
-        glob = ca.MX.sym("glob", 6)  # c, gamma1, sqrt(eps), K, threshold, T
-        c, gamma1, sqeps, K, thr, T = (glob[i] for i in range(6))
-
-        def per_agent(row):  # (1 x R) -> (1 x NR), run-major
-            return ca.reshape(ca.repmat(row, N, 1), 1, NR)
-
-        lchi = ca.reshape(ca.mtimes(Lap, ca.reshape(chi, N, R)), 1, NR)
-        v = ca.if_else(per_agent(sk), -c * lchi, 0)
-        agent = self._agent_interval(n_sub).map(
-            f"zih_agents{n_sub}", "serial", NR, [1, 5], []
-        )
-        Xn, sat_int = agent(S, tk, v, IDX, P, cst)
-        t1 = tk + T
+        _c, gamma1, sqeps, K, thr = (glob[i] for i in range(5))
         outs = self._records_map()(Xn, t1, v, IDX, P, cst)
         rho, rho_hat, e, h_true, h_bar, sat_end = outs[2:8]
         sat_any = ca.fmax(sat_int, sat_end)
-        beta_a = per_agent(beta)
+        beta_a = self._per_agent(beta)
         arg = (h_bar - chi) / beta_a
         qv = ca.sign(arg) * ca.fmin(K, ca.floor(ca.fabs(arg) + 0.5))
-        s1a = per_agent(sk1)
+        s1a = self._per_agent(sk1)
         chi_n = ca.if_else(s1a, chi + beta_a * qv, chi)
         beta_n = ca.fmax(ca.if_else(sk1, gamma1, 1) * beta, sqeps)
         # divergence: plant states or chi beyond the threshold, or anything non-finite
@@ -600,15 +602,54 @@ class _Builder:
         bad = ca.logic_or(big > 0, finite_ok < n_s + 2)
         bad_run = ca.sum1(ca.reshape(bad, N, R)) > 0
         dead_n = ca.logic_or(dead, bad_run)
-        da = per_agent(dead_n)
+        da = self._per_agent(dead_n)
         S_out = ca.if_else(ca.repmat(da, n_s, 1), S, Xn)
         chi_out = ca.if_else(da, chi, chi_n)
         beta_out = ca.if_else(dead_n, beta, beta_n)
         rec = ca.vertcat(rho, rho_hat, e, h_true, h_bar, arg, sat_any)
+        return S_out, chi_out, beta_out, dead_n, rec
+
+    def _sym_common(self):
+        N, R, NR, n_s = self.N, self.R, self.NR, self.n_s
+        return {
+            "S": ca.MX.sym("S", n_s, NR),
+            "chi": ca.MX.sym("chi", 1, NR),
+            "beta": ca.MX.sym("beta", 1, R),
+            "dead": ca.MX.sym("dead", 1, R),
+            "P": ca.MX.sym("P", self.model.n_p, NR),
+            "IDX": ca.MX.sym("IDX", 1, NR),
+            "Lap": ca.MX.sym("Lap", N, N),
+            "cst": ca.MX.sym("cst", self.layout.size),
+            "glob": ca.MX.sym("glob", 6),  # c, gamma1, sqrt(eps), K, threshold, T
+        }
+
+    def _run_max(self, row):  # (1 x NR) -> (1 x R): max over each run's agents
+        N = self.N
+        return ca.horzcat(*[ca.mmax(row[:, r * N : (r + 1) * N]) for r in range(self.R)])
+
+    def interval_all(self, n_sub: int) -> ca.Function:
+        """One sampling interval for all agents and runs, with encoder and scaling updates."""
+        N, R, NR = self.N, self.R, self.NR
+        d = self._sym_common()
+        S, chi, beta, dead = d["S"], d["chi"], d["beta"], d["dead"]
+        P, IDX, Lap, cst, glob = d["P"], d["IDX"], d["Lap"], d["cst"], d["glob"]
+        tk = ca.MX.sym("tk")
+        sk = ca.MX.sym("sk", 1, R)
+        sk1 = ca.MX.sym("sk1", 1, R)
+        c, T = glob[0], glob[5]
+        lchi = ca.reshape(ca.mtimes(Lap, ca.reshape(chi, N, R)), 1, NR)
+        v = ca.if_else(self._per_agent(sk), -c * lchi, 0)
+        agent = self._agent_integrate(n_sub).map(
+            f"zih_agents{n_sub}", "serial", NR, [1, 5], []
+        )
+        Xn, sat_int, stiff = agent(S, tk, v, IDX, P, cst)
+        S_out, chi_out, beta_out, dead_n, rec = self._update(
+            S, Xn, sat_int, chi, beta, dead, tk + T, sk1, v, P, IDX, cst, glob
+        )
         return ca.Function(
             f"zih_interval{n_sub}",
             [S, chi, beta, dead, tk, sk, sk1, P, IDX, Lap, cst, glob],
-            [S_out, chi_out, beta_out, dead_n, rec],
+            [S_out, chi_out, beta_out, dead_n, rec, self._run_max(stiff)],
         )
 
     def chunk(self, n_sub: int, n_steps: int, name: str) -> ca.Function:
@@ -626,6 +667,37 @@ class _Builder:
         return ca.Function(
             name,
             [S, chi, beta, dead, TK, SK, SK1, P, IDX, Lap, cst, glob],
+            list(outs),
+        )
+
+    def piece(self, n_sub: int) -> ca.Function:
+        """``n_sub`` substeps of run-time length h for all agents, with v given."""
+        d = self._sym_common()
+        S, P, IDX, cst = d["S"], d["P"], d["IDX"], d["cst"]
+        t0 = ca.MX.sym("t0")
+        v = ca.MX.sym("v", 1, self.NR)
+        agent = self._agent_integrate(n_sub).map(
+            f"zih_agents{n_sub}", "serial", self.NR, [1, 5], []
+        )
+        Xn, sat_int, stiff = agent(S, t0, v, IDX, P, cst)
+        return ca.Function(
+            "zih_piece", [S, t0, v, P, IDX, cst], [Xn, sat_int, self._run_max(stiff)]
+        )
+
+    def update(self) -> ca.Function:
+        """Second half of an interval: encoder, scaling, divergence check, records."""
+        d = self._sym_common()
+        S, chi, beta, dead = d["S"], d["chi"], d["beta"], d["dead"]
+        P, IDX, cst, glob = d["P"], d["IDX"], d["cst"], d["glob"]
+        Xn = ca.MX.sym("Xn", self.n_s, self.NR)
+        sat_int = ca.MX.sym("sat_int", self.r + 1, self.NR)
+        t1 = ca.MX.sym("t1")
+        sk1 = ca.MX.sym("sk1", 1, self.R)
+        v = ca.MX.sym("v", 1, self.NR)
+        outs = self._update(S, Xn, sat_int, chi, beta, dead, t1, sk1, v, P, IDX, cst, glob)
+        return ca.Function(
+            "zih_update",
+            [S, Xn, sat_int, chi, beta, dead, t1, sk1, v, P, IDX, cst, glob],
             list(outs),
         )
 
@@ -1026,19 +1098,19 @@ def _simulate(
     chunk = max(1, int(chunk))
 
     # ---- build (or fetch) the compiled functions ------------------------------------
-    key = (model.fingerprint(), N, R, method, n_fine, n_coarse, chunk, backend,
-           str(cache_dir))
+    key = (model.fingerprint(), N, R, method, n_coarse, chunk, backend, str(cache_dir))
     t_build = time.perf_counter()
     comp = _PROCESS_CACHE.get(key)
     process_hit = comp is not None
     if comp is None:
         b = _Builder(model, method, R)
-        fine_chunk = 8 if n_fine != n_coarse else chunk
-        funcs = [b.initial_records(), b.chunk(n_coarse, chunk, "zih_chunk_coarse")]
-        if n_fine != n_coarse:
-            funcs.append(b.chunk(n_fine, fine_chunk, "zih_chunk_fine"))
+        funcs = [
+            b.initial_records(),
+            b.chunk(n_coarse, chunk, "zih_chunk"),
+            b.piece(_PIECE),
+            b.update(),
+        ]
         comp = _compile_functions(funcs, backend, cache_dir)
-        comp["fine_chunk"] = fine_chunk
         comp["layout"] = b.layout
         comp["n_s"] = b.n_s
         if comp["backend"] == "c" or backend == "vm":
@@ -1049,7 +1121,12 @@ def _simulate(
     n_s = comp["n_s"]
 
     # ---- run-time constants --------------------------------------------------------
+    cst_cache: dict[int, np.ndarray] = {}
+
     def constants(n_sub: int) -> np.ndarray:
+        """Constant vector for substeps h = T / n_sub."""
+        if n_sub in cst_cache:
+            return cst_cache[n_sub]
         h = T / n_sub
         vals: dict[str, Any] = {"k": kv, "M": Mv, "h": h}
         if method == "etd":
@@ -1058,10 +1135,10 @@ def _simulate(
         else:
             vals["sc"] = eps ** (-np.arange(n, dtype=float))  # rho_hat_j = xi_j / eps^(j-1)
             vals.update(l=lv, inv_eps=1.0 / eps, eps_rm1=eps ** (r - 1))
-        return layout.pack(vals)
+        cst_cache[n_sub] = layout.pack(vals)
+        return cst_cache[n_sub]
 
     cst_c = constants(n_coarse)
-    cst_f = constants(n_fine)
     glob = np.array([c, gamma1, math.sqrt(eps), K, thr, T])
     NR = N * R
     P = np.tile(model.params.T, (1, R))  # (n_p, NR), run-major
@@ -1071,7 +1148,7 @@ def _simulate(
     xz = np.concatenate([x0, z0], axis=2).reshape(NR, n_x + n_z).T  # (n_x+n_z, NR)
     S = np.zeros((n_s, NR))
     S[: n_x + n_z] = xz
-    rec0 = np.asarray(fns["zih_records0"](S, 0.0, IDX, P, cst_c))  # e(0) = rho_ext(0)
+    rec0 = np.asarray(fns["zih_records0"](S, 0.0, IDX, P, cst_c))
     n_rec = rec0.shape[0]
     o = _RecOffsets(r)
     e0 = rec0[o.rho_hat] + rec0[o.e]  # = [rho; F] at t = 0, so e(0) = this (rho_hat(0) = 0)
@@ -1081,7 +1158,7 @@ def _simulate(
         S[n_x + n_z :] = eta0
         rec0 = np.asarray(fns["zih_records0"](S, 0.0, IDX, P, cst_c))
     cap = max(1, math.ceil(_MAX_FINE_EPS * eps / T))
-    if n_fine != n_coarse:
+    if n_fine > n_coarse:
         n_fine_int = min(steps, _homogeneous_decay(E, eps, T, eta0, sc_etd, _FINE_TOL, cap))
     else:
         n_fine_int = 0
@@ -1090,10 +1167,7 @@ def _simulate(
         tau0_v = m0 * T
     else:
         tau0_v = float(tau0)
-    if sigma is None:
-        sigma_v = None
-    else:
-        sigma_v = float(sigma)
+    sigma_v = None if sigma is None else float(sigma)
 
     # ---- main loop -------------------------------------------------------------------
     chi = np.zeros((1, NR))
@@ -1101,27 +1175,14 @@ def _simulate(
     dead = np.zeros((1, R))
     acc = [_RunAccumulator(N, r, n_x, n_z, K, tau0_v, decimate, rec_names) for _ in range(R)]
     for ridx in range(R):
-        acc[ridx].add_initial(rec0[:, ridx * N : (ridx + 1) * N], S[:, ridx * N : (ridx + 1) * N],
-                              o, beta0)
+        sl = slice(ridx * N, (ridx + 1) * N)
+        acc[ridx].add_initial(rec0[:, sl], S[:, sl], o, beta0)
     succ_f = success.astype(float)
-    kk = 0
-    t_loop = time.perf_counter()
-    n_calls = 0
-    while kk < steps and not np.all(dead > 0):
-        if kk < n_fine_int:
-            fn, n_chunk, cst = fns["zih_chunk_fine"], comp["fine_chunk"], cst_f
-        else:
-            fn, n_chunk, cst = fns["zih_chunk_coarse"], chunk, cst_c
-        n_valid = min(n_chunk, steps - kk)
-        TK = ((kk + np.arange(n_chunk)) * T)[None, :]
-        SK = np.zeros((R, n_chunk))
-        SK1 = np.zeros((R, n_chunk))
-        SK[:, :n_valid] = succ_f[:, kk : kk + n_valid]
-        SK1[:, :n_valid] = succ_f[:, kk + 1 : kk + 1 + n_valid]
-        out = fn(S, chi, beta, dead, TK, SK.T.reshape(1, -1), SK1.T.reshape(1, -1), P, IDX, L,
-                 cst, glob)
-        n_calls += 1
-        S_all, chi_all, beta_all, dead_all, rec_all = (np.asarray(v) for v in out)
+    counters = {"compiled_calls": 0, "refined_intervals": 0, "max_substeps": n_coarse,
+                "stiffness_unresolved_intervals": 0}
+
+    def absorb(k_start, n_valid, n_chunk, S_all, chi_all, beta_all, dead_all, rec_all):
+        """Hand n_valid accepted intervals to the accumulators; return the final state."""
         S_all = S_all.reshape(n_s, n_chunk, R, N)
         chi_all = chi_all.reshape(n_chunk, R, N)
         beta_all = beta_all.reshape(n_chunk, R)
@@ -1131,16 +1192,88 @@ def _simulate(
             if dead[0, ridx] > 0:
                 continue
             acc[ridx].add_chunk(
-                kk, n_valid, T, S_all[:, :n_valid, ridx], chi_all[:n_valid, ridx],
-                beta_all[:n_valid, ridx], dead_all[:n_valid, ridx], rec_all[:, :n_valid, ridx],
-                success[ridx], o,
+                k_start, n_valid, T, S_all[:, :n_valid, ridx], chi_all[:n_valid, ridx],
+                beta_all[:n_valid, ridx], dead_all[:n_valid, ridx],
+                rec_all[:, :n_valid, ridx], success[ridx], o,
             )
         last = n_valid - 1
-        S = S_all[:, last].reshape(n_s, NR)
-        chi = chi_all[last].reshape(1, NR)
-        beta = beta_all[last].reshape(1, R)
-        dead = dead_all[last].reshape(1, R)
-        kk += n_valid
+        return (
+            S_all[:, last].reshape(n_s, NR),
+            chi_all[last].reshape(1, NR),
+            beta_all[last].reshape(1, R),
+            dead_all[last].reshape(1, R),
+        )
+
+    def refined_interval(kk: int, n_total: int):
+        """Interval kk with at least n_total substeps, escalating while stiff."""
+        chiM = chi.reshape(R, N)
+        lchi = (chiM @ L.T).reshape(1, NR)
+        sk = np.repeat(success[:, kk], N)[None, :]
+        v = np.where(sk, -c * lchi, 0.0)
+        alive = dead[0] == 0
+        n_total = max(int(n_total), _PIECE)
+        while True:
+            m_p = math.ceil(n_total / _PIECE)
+            n_total = m_p * _PIECE
+            cst = constants(n_total)
+            X = S
+            sat = np.zeros((n, NR))
+            stiff = np.zeros(R)
+            for q in range(m_p):
+                t0 = kk * T + q * _PIECE * (T / n_total)
+                X, sat_q, st_q = fns["zih_piece"](X, t0, v, P, IDX, cst)
+                counters["compiled_calls"] += 1
+                sat = np.maximum(sat, np.asarray(sat_q))
+                stiff = np.maximum(stiff, np.nan_to_num(np.asarray(st_q).ravel(), nan=0.0))
+            worst = float(np.max(stiff[alive])) if alive.any() else 0.0
+            if worst <= _STIFF_MAX or not math.isfinite(worst):
+                break
+            if n_total >= _MAX_SUBSTEPS:
+                counters["stiffness_unresolved_intervals"] += 1
+                break
+            n_total = min(_MAX_SUBSTEPS, max(4 * n_total,
+                                              math.ceil(n_total * worst / _STIFF_TARGET)))
+        counters["max_substeps"] = max(counters["max_substeps"], n_total)
+        out = fns["zih_update"](S, X, sat, chi, beta, dead, (kk + 1) * T,
+                                succ_f[:, kk + 1][None, :], v, P, IDX, cst, glob)
+        counters["compiled_calls"] += 1
+        return [np.asarray(a) for a in out]
+
+    kk = 0
+    t_loop = time.perf_counter()
+    while kk < steps and not np.all(dead > 0):
+        if kk < n_fine_int:
+            outs = refined_interval(kk, n_fine)
+            counters["refined_intervals"] += 1
+            S, chi, beta, dead = absorb(kk, 1, 1, *outs)
+            kk += 1
+            continue
+        n_valid = min(chunk, steps - kk)
+        TK = ((kk + np.arange(chunk)) * T)[None, :]
+        SK = np.zeros((R, chunk))
+        SK1 = np.zeros((R, chunk))
+        SK[:, :n_valid] = succ_f[:, kk : kk + n_valid]
+        SK1[:, :n_valid] = succ_f[:, kk + 1 : kk + 1 + n_valid]
+        out = fns["zih_chunk"](S, chi, beta, dead, TK, SK.T.reshape(1, -1),
+                               SK1.T.reshape(1, -1), P, IDX, L, cst_c, glob)
+        counters["compiled_calls"] += 1
+        S_all, chi_all, beta_all, dead_all, rec_all, stiff_all = (np.asarray(a) for a in out)
+        # the first interval whose explicit stages were too stiff (for a run alive before it)
+        stiff_all = stiff_all.reshape(chunk, R)[:n_valid]
+        dead_before = np.vstack([dead, dead_all.reshape(chunk, R)[: n_valid - 1]]) > 0
+        flagged = (stiff_all > _STIFF_MAX) & ~dead_before
+        rows = np.flatnonzero(flagged.any(axis=1))
+        j = int(rows[0]) if rows.size else n_valid
+        if j > 0:
+            S, chi, beta, dead = absorb(kk, j, chunk, S_all, chi_all, beta_all, dead_all,
+                                        rec_all)
+            kk += j
+        if j < n_valid:
+            worst = float(stiff_all[j][flagged[j]].max())
+            outs = refined_interval(kk, math.ceil(n_coarse * worst / _STIFF_TARGET))
+            counters["refined_intervals"] += 1
+            S, chi, beta, dead = absorb(kk, 1, 1, *outs)
+            kk += 1
     loop_seconds = time.perf_counter() - t_loop
 
     metadata = {
@@ -1154,7 +1287,8 @@ def _simulate(
         "build_seconds": build_seconds,
         "loop_seconds": loop_seconds,
         "total_seconds": time.perf_counter() - t_start,
-        "compiled_calls": n_calls,
+        **counters,
+        "stiffness_threshold": _STIFF_MAX,
         "method": method,
         "scheme": (
             "ETDRK4 (Cox-Matthews) on [x; z; eta], eta = scaled ESO error; plant rows RK4"
@@ -1164,6 +1298,7 @@ def _simulate(
         "substeps_fine": n_fine,
         "substeps_coarse": n_coarse,
         "fine_intervals": n_fine_int,
+        "piece_substeps": _PIECE,
         "chunk": chunk,
         "runs": R,
         "casadi_version": ca.__version__,

@@ -47,12 +47,11 @@ def _draw(ax: Any, res: LinearSimulation, run: int, component: int, title: str |
             f"component must be in 0..{res.order - 1}, got {component}", field="plot.component"
         )
     ks = res.record_steps
-    xs = res.x[:, run, :, component]
+    delta = res.delta()[:, run, :, component]
     stop = int(max(res.diverged_at[run], res.halted_at[run] if res.scheme == "feng-ishii" else -1))
     if stop >= 0:  # a stopped run is drawn up to the attempt where it stopped
         keep = ks <= stop
-        ks, xs = ks[keep], xs[keep]
-    delta = xs - xs.mean(axis=1, keepdims=True)
+        ks, delta = ks[keep], delta[keep]
     spans = _failure_spans(res.success[run])
     if spans:
         # One collection for all spans: thousands of attempts under 95% DoS stay cheap.

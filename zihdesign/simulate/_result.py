@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import SimulationError
+
 __all__ = ["LinearSimulation"]
 
 #: Keys of :meth:`LinearSimulation.summary` for one run (the CLI's simulation.json).
@@ -56,6 +58,7 @@ _ARRAY_DTYPES: dict[str, Any] = {
     "h": np.float64,
     "chi": np.float64,
     "xhat": np.float64,
+    "disagreement": np.float64,
     "beta": np.float64,
     "argument": np.float64,
     "codes": np.int64,
@@ -68,6 +71,7 @@ _TRAJECTORY_FIELDS = (
     "h",
     "chi",
     "xhat",
+    "disagreement",
     "beta",
     "argument",
     "codes",
@@ -204,6 +208,10 @@ class LinearSimulation:
         ``(n_rec, runs, N)`` (zooming-in-and-holding).
     xhat : numpy.ndarray or None
         ``(n_rec, runs, N, r)`` (baseline).
+    disagreement : numpy.ndarray or None
+        ``(n_rec, runs, N, r)``, ``x_i - mean_j x_j`` computed without the common mode
+        (baseline only: there the common mode grows like ``A^k`` and subtracting the
+        mean from ``x`` would lose all digits; use :meth:`delta`).
     beta : numpy.ndarray or None
         ``(n_rec, runs)`` scaling function.
     argument : numpy.ndarray or None
@@ -246,6 +254,7 @@ class LinearSimulation:
     h: np.ndarray | None = None
     chi: np.ndarray | None = None
     xhat: np.ndarray | None = None
+    disagreement: np.ndarray | None = None
     beta: np.ndarray | None = None
     argument: np.ndarray | None = None
     codes: np.ndarray | None = None
@@ -318,6 +327,20 @@ class LinearSimulation:
             return None
         per = self.directed_links * self.bits_per_link_per_attempt
         return self.successful_transmissions * per
+
+    def delta(self) -> np.ndarray:
+        """``(n_rec, runs, N, r)`` disagreement ``delta_i = x_i - (1/N) sum_j x_j``.
+
+        The quantity of the paper's Figs. 5-6 (``delta_i1`` is ``[..., 0]``).
+        """
+        if self.disagreement is not None:
+            return self.disagreement
+        if self.x is None:
+            raise SimulationError(
+                "no recorded trajectories; simulate with record='full' or a decimation",
+                field="simulate.record",
+            )
+        return self.x - self.x.mean(axis=2, keepdims=True)
 
     # ------------------------------------------------------------------ summary
     def _run_summary(self, i: int) -> dict[str, Any]:
