@@ -47,25 +47,37 @@ def main() -> None:
 
     med, s = timed(lambda: synthesize(star, theorem="1", T=0.05, C_h=45, K=1), args.repeat)
     assert s.certificate.certified
-    rows.append(("synthesis N=5, Thm 1, K=1", med, 0.5, f"gamma1 = 1 - {s.parameters.one_minus_gamma1:.6g}"))
+    rows.append(
+        ("synthesis N=5, Thm 1, K=1", med, 0.5, f"gamma1 = 1 - {s.parameters.one_minus_gamma1:.6g}")
+    )
 
     med, t = timed(lambda: pareto_table(star, theorem="1", T=0.05, C_h=45, K_max=16), args.repeat)
     rows.append(("Pareto table N=5, K=1..16", med, 5.0, f"K=16: gamma1 = {t.rows[-1].gamma1:.6g}"))
 
-    for name, build in (("ring N=100000", lambda: family("ring", 100_000)),
-                        ("grid 316x316", lambda: family("grid", [316, 316]))):
+    for name, build in (
+        ("ring N=100000", lambda: family("ring", 100_000)),
+        ("grid 316x316", lambda: family("grid", [316, 316])),
+    ):
+
         def job(build=build):
             spec = build().spectrum()
             return spec, synthesize(spec, theorem="1", T=1.0, C_h=1.0, K=1)
 
         med, (spec, s) = timed(job, max(1, args.repeat // 2))
-        fr = Theorem1Frontier(spec.n, spec.lambda2_bounds[0], spec.lambda_max_bounds[1],
-                              spec.max_degree, 1.0)
+        fr = Theorem1Frontier(
+            spec.n, spec.lambda2_bounds[0], spec.lambda_max_bounds[1], spec.max_degree, 1.0
+        )
         rel = abs(s.parameters.one_minus_gamma1 / fr.closed_form_delta(1) - 1)
         assert s.certificate.certified
-        rows.append((f"spectrum + synthesis, {name}", med, 30.0,
-                     f"lambda2 = {spec.lambda2:.6e}, 1 - gamma1 = {s.parameters.one_minus_gamma1:.6e} "
-                     f"(closed form rel. diff {rel:.1e}), peak {peak_mib(job):.0f} MiB"))
+        rows.append(
+            (
+                f"spectrum + synthesis, {name}",
+                med,
+                30.0,
+                f"lambda2 = {spec.lambda2:.6e}, 1 - gamma1 = {s.parameters.one_minus_gamma1:.6e} "
+                f"(closed form rel. diff {rel:.1e}), peak {peak_mib(job):.0f} MiB",
+            )
+        )
 
     print(f"{'benchmark':<42} {'median s':>9} {'target s':>9}  result")
     for name, med, target, note in rows:

@@ -27,8 +27,12 @@ def path_l2(n):
         (family("ring", 2000), ring_l2(2000), 4.0, 2),
         (family("path", 2000), path_l2(2000), 4 * math.cos(math.pi / 4000) ** 2, 2),
         (family("complete", 40), 40.0, 40.0, 39),
-        (family("grid", [30, 40]), path_l2(40), 4 * math.cos(math.pi / 60) ** 2
-         + 4 * math.cos(math.pi / 80) ** 2, 4),
+        (
+            family("grid", [30, 40]),
+            path_l2(40),
+            4 * math.cos(math.pi / 60) ** 2 + 4 * math.cos(math.pi / 80) ** 2,
+            4,
+        ),
         (family("petersen"), 2.0, 5.0, 3),
     ],
     ids=["star5", "ring2000", "path2000", "complete40", "grid30x40", "petersen"],
@@ -102,7 +106,10 @@ def test_laplacian_rows_sum_to_zero_and_lambda2_positive(n, seed, p):
         (lambda: Graph.from_adjacency([[0, 1], [0, 0]]), "directed graphs are outside the theory"),
         (lambda: Graph.from_adjacency([[0, -1], [-1, 0]]), "negative weight"),
         (lambda: Graph.from_adjacency([[1, 1], [1, 0]]), "self-loop"),
-        (lambda: Graph.from_edges([[1, 2], [3, 4], [4, 5]]), "disconnected: 2 components of sizes 3, 2"),
+        (
+            lambda: Graph.from_edges([[1, 2], [3, 4], [4, 5]]),
+            "disconnected: 2 components of sizes 3, 2",
+        ),
         (lambda: Graph.from_adjacency([[0]]), "at least 2 agents"),
         (lambda: Graph.from_edges([[1, 1]]), "self-loop"),
         (lambda: Graph.from_edges([[0, 1]]), "numbered 1..N"),

@@ -44,21 +44,41 @@ BAD_SPECS = [
     (BASE.replace("T = 0.05\n", ""), "network.T: required key is missing"),
     (BASE.replace('theorem = "1"', 'theorem = "7"'), "design.theorem"),
     (BASE.replace("edges = [[1, 2], [1, 3], [1, 4], [1, 5]]", 'family = "ring"\nn = 1'), "n >= 3"),
-    (BASE.replace("edges = [[1, 2], [1, 3], [1, 4], [1, 5]]", "edges = [[1, 2], [3, 4]]"),
-     "disconnected: 2 components of sizes 2, 2"),
-    (BASE.replace("edges = [[1, 2], [1, 3], [1, 4], [1, 5]]", "adjacency = [[0, 1], [0, 0]]"),
-     "directed graphs are outside the theory"),
-    (BASE.replace("edges = [[1, 2], [1, 3], [1, 4], [1, 5]]", "adjacency = [[0, -1], [-1, 0]]"),
-     "negative weight"),
-    (BASE.replace("edges = [[1, 2], [1, 3], [1, 4], [1, 5]]", "adjacency = [[1, 1], [1, 0]]"),
-     "self-loop"),
-    (BASE.replace("edges = [[1, 2], [1, 3], [1, 4], [1, 5]]", "adjacency = [[0, 1, 0], [1, 0, 1]]"),
-     "must be square"),
-    (BASE.replace("edges = [[1, 2], [1, 3], [1, 4], [1, 5]]", "adjacency = [[0, nan], [nan, 0]]"),
-     "non-finite"),
+    (
+        BASE.replace("edges = [[1, 2], [1, 3], [1, 4], [1, 5]]", "edges = [[1, 2], [3, 4]]"),
+        "disconnected: 2 components of sizes 2, 2",
+    ),
+    (
+        BASE.replace("edges = [[1, 2], [1, 3], [1, 4], [1, 5]]", "adjacency = [[0, 1], [0, 0]]"),
+        "directed graphs are outside the theory",
+    ),
+    (
+        BASE.replace("edges = [[1, 2], [1, 3], [1, 4], [1, 5]]", "adjacency = [[0, -1], [-1, 0]]"),
+        "negative weight",
+    ),
+    (
+        BASE.replace("edges = [[1, 2], [1, 3], [1, 4], [1, 5]]", "adjacency = [[1, 1], [1, 0]]"),
+        "self-loop",
+    ),
+    (
+        BASE.replace(
+            "edges = [[1, 2], [1, 3], [1, 4], [1, 5]]", "adjacency = [[0, 1, 0], [1, 0, 1]]"
+        ),
+        "must be square",
+    ),
+    (
+        BASE.replace(
+            "edges = [[1, 2], [1, 3], [1, 4], [1, 5]]", "adjacency = [[0, nan], [nan, 0]]"
+        ),
+        "non-finite",
+    ),
     (BASE.replace("edges = [[1, 2], [1, 3], [1, 4], [1, 5]]", "edges = [[1, 1]]"), "self-loop"),
-    (BASE.replace("edges = [[1, 2], [1, 3], [1, 4], [1, 5]]", "edges = [[1, 2]]\nadjacency = [[0]]"),
-     "exactly one of edges, adjacency or family"),
+    (
+        BASE.replace(
+            "edges = [[1, 2], [1, 3], [1, 4], [1, 5]]", "edges = [[1, 2]]\nadjacency = [[0]]"
+        ),
+        "exactly one of edges, adjacency or family",
+    ),
     (BASE.replace("C_h = 45", "C_h = -1"), "initial.C_h"),
     (BASE + "beta0_margin = 1.0\n", "beta0_margin must be > 1"),
     (BASE + "gamma1 = 0.99\n", "smallest certified gamma1 for K = 1"),
@@ -82,8 +102,9 @@ def test_bad_specs_one_line_exit_2(tmp_path, text, message):
 
 def test_console_script_prints_no_traceback(tmp_path):
     p = write(tmp_path, BASE + "bogus = 1\n")
-    res = subprocess.run([sys.executable, "-m", "zihdesign", "design", str(p)],
-                         capture_output=True, text=True)
+    res = subprocess.run(
+        [sys.executable, "-m", "zihdesign", "design", str(p)], capture_output=True, text=True
+    )
     assert res.returncode == 2
     assert res.stderr.strip().count("\n") == 0 and "Traceback" not in res.stderr
     assert "unknown key 'bogus'" in res.stderr
@@ -95,12 +116,19 @@ def test_design_writes_design_json(tmp_path, examples_dir):
     assert res.exit_code == 0, res.output
     d = json.loads((out / "design.json").read_text())
     assert d["graph"]["N"] == 5 and d["graph"]["lambda2"] == pytest.approx(1.0, rel=1e-12)
-    assert d["parameters"]["K"] == 1 and d["parameters"]["levels"] == 3 and d["parameters"]["bits"] == 2
+    assert (
+        d["parameters"]["K"] == 1
+        and d["parameters"]["levels"] == 3
+        and d["parameters"]["bits"] == 2
+    )
     assert set(d["synthesized"]) == {"c", "gamma1", "eps0", "beta0"}
     assert d["certificate"]["theorem"] == "3" and d["certificate"]["certified"] is True
     assert {"name", "equation", "value", "bound", "relation", "margin", "holds"} <= set(
-        d["certificate"]["conditions"][0])
-    assert d["C_h"]["true_bound"] == pytest.approx(190.97, abs=1e-9)  # agent 3: -0.25*26.76 + 197.66
+        d["certificate"]["conditions"][0]
+    )
+    assert d["C_h"]["true_bound"] == pytest.approx(
+        190.97, abs=1e-9
+    )  # agent 3: -0.25*26.76 + 197.66
     back = z.Design.from_dict(d)
     assert back.to_dict()["parameters"] == d["parameters"]
     assert "CERTIFIED" in res.output
@@ -111,7 +139,9 @@ def test_certify_exit_codes(examples_dir):
     assert ok.exit_code == 0 and "(25)" in ok.output and "smallest K = 8" in ok.output
     bad = runner.invoke(app, ["certify", os.path.join(examples_dir, "paper_vb_k1.toml")])
     assert bad.exit_code == 3 and "FAIL" in bad.output and "(134)" in bad.output
-    cb = runner.invoke(app, ["certify", os.path.join(examples_dir, "paper_vb_k1600.toml"), "--json"])
+    cb = runner.invoke(
+        app, ["certify", os.path.join(examples_dir, "paper_vb_k1600.toml"), "--json"]
+    )
     assert cb.exit_code == 3
     cert = json.loads(cb.output)
     failed = [c for c in cert["conditions"] if not c["holds"]]

@@ -54,7 +54,9 @@ def test_recipe_matches_theorem1_when_cap_is_slack():
     fr = Theorem1Frontier(5, 1.0, 5.0, 4.0, 1.0)
     assert rec.best(1).one_minus_gamma1 == pytest.approx(fr.closed_form_delta(1), rel=1e-7)
     # eps_u = 1/(1 + sqrt(1 + B/A)), A = sqrt(5)*25, B = 2*4
-    assert rec.best(1).eps0 == pytest.approx(1 / (1 + math.sqrt(1 + 8 / (25 * math.sqrt(5)))), rel=1e-12)
+    assert rec.best(1).eps0 == pytest.approx(
+        1 / (1 + math.sqrt(1 + 8 / (25 * math.sqrt(5)))), rel=1e-12
+    )
 
 
 def test_theorem2_recipe_reproduces_paper_gamma1():
@@ -96,8 +98,13 @@ def test_infeasible_gamma1_states_best_value():
         synthesize(PAPER, theorem="3", T=1.0, C_h=45, K=1, one_minus_gamma1=0.02)
 
 
-@given(st.sampled_from(["ring", "path", "star", "complete"]), st.integers(3, 40),
-       st.integers(1, 12), st.sampled_from([0.05, 0.5, 1.0]), st.sampled_from(["1", "2", "3"]))
+@given(
+    st.sampled_from(["ring", "path", "star", "complete"]),
+    st.integers(3, 40),
+    st.integers(1, 12),
+    st.sampled_from([0.05, 0.5, 1.0]),
+    st.sampled_from(["1", "2", "3"]),
+)
 def test_every_synthesized_design_certifies(fam, n, K, T, theorem):
     s = synthesize(family(fam, n).spectrum(), theorem=theorem, T=T, C_h=10.0, K=K)
     assert s.certificate.certified
@@ -141,7 +148,9 @@ def test_total_solver_failure_is_unknown_not_infeasible(monkeypatch):
 
     from zihdesign.synthesis import _theorem1
 
-    monkeypatch.setattr(cp.Problem, "solve", lambda self, *a, **k: (_ for _ in ()).throw(cp.SolverError("x")))
+    monkeypatch.setattr(
+        cp.Problem, "solve", lambda self, *a, **k: (_ for _ in ()).throw(cp.SolverError("x"))
+    )
 
     class Bad:
         success = False
@@ -171,7 +180,14 @@ def test_pareto_columns():
     assert "K,levels,bits" in t.to_csv().splitlines()[0]
     for row in t.rows:
         assert certify(
-            __import__("zihdesign").ProtocolParameters(T=0.05, K=row.K, c=row.c,
-                                                       one_minus_gamma1=row.one_minus_gamma1,
-                                                       beta0=row.beta0, C_h=45),
-            PAPER, theorem="1").certified
+            __import__("zihdesign").ProtocolParameters(
+                T=0.05,
+                K=row.K,
+                c=row.c,
+                one_minus_gamma1=row.one_minus_gamma1,
+                beta0=row.beta0,
+                C_h=45,
+            ),
+            PAPER,
+            theorem="1",
+        ).certified

@@ -21,8 +21,11 @@ def cond(cert, equation, contains=""):
 
 def test_va_k10_theorem1_certified_and_K1():
     # Section V-A, K = 10: c = 1, gamma1 = 0.96, beta0 = 10, T = 0.05, C_h = 45.
-    cert = certify(P(T=0.05, K=10, c=1.0, one_minus_gamma1=1 - 0.96, beta0=10, C_h=45, k=(4, 4)),
-                   PAPER, theorem="1")
+    cert = certify(
+        P(T=0.05, K=10, c=1.0, one_minus_gamma1=1 - 0.96, beta0=10, C_h=45, k=(4, 4)),
+        PAPER,
+        theorem="1",
+    )
     assert cert.certified
     # (51): rho_h = max(|1 - 0.05|, |1 - 0.25|) = 0.95
     assert cond(cert, "(24)", "rho_h").bound == pytest.approx(0.95, abs=1e-15)
@@ -38,8 +41,11 @@ def test_va_k10_theorem1_certified_and_K1():
 
 def test_va_k1_theorem2_certified():
     # Section V-A, K = 1: eps0 = 0.9, c = 0.5, gamma1 = 0.9975, beta0 = 35 (Theorem 2).
-    cert = certify(P(T=0.05, K=1, c=0.5, one_minus_gamma1=0.0025, beta0=35, C_h=45, k=(4, 4),
-                     eps0=0.9), PAPER, theorem="2")
+    cert = certify(
+        P(T=0.05, K=1, c=0.5, one_minus_gamma1=0.0025, beta0=35, C_h=45, k=(4, 4), eps0=0.9),
+        PAPER,
+        theorem="2",
+    )
     assert cert.certified
     # c_m = 2*0.9/0.05 / (sqrt(5)*25 + 2*0.9*4 + 3*0.1*0.9)
     cm = 36 / (math.sqrt(5) * 25 + 7.2 + 0.27)
@@ -89,8 +95,12 @@ def test_borderline_beta0_is_rechecked():
     bound = q.beta0_bound_thm1(q.FLOAT, x, d, 10, 45.0, 1.0, 5.0)
     exact = q.beta0_bound_thm1(q.mp_backend(60), x, d, 10, 45.0, 1.0, 5.0)
     for beta0 in (math.nextafter(bound, 0), bound, math.nextafter(bound, math.inf)):
-        c = cond(certify(P(T=0.05, K=10, c=1.0, one_minus_gamma1=d, beta0=beta0, C_h=45),
-                         PAPER, theorem="1"), "(28)")
+        c = cond(
+            certify(
+                P(T=0.05, K=10, c=1.0, one_minus_gamma1=d, beta0=beta0, C_h=45), PAPER, theorem="1"
+            ),
+            "(28)",
+        )
         assert c.decided_by.startswith("mpmath")
         assert c.holds == (beta0 > exact)
 
@@ -119,6 +129,8 @@ def test_round_trip():
 
     p = P(T=0.05, K=10, c=1.0, one_minus_gamma1=0.04, beta0=10, C_h=45, k=(4, 4))
     cert = certify(p, PAPER, theorem="1")
-    back = Certificate.from_dict(cert.to_dict(), parameters=P.from_dict(p.to_dict()), spectrum=PAPER)
+    back = Certificate.from_dict(
+        cert.to_dict(), parameters=P.from_dict(p.to_dict()), spectrum=PAPER
+    )
     assert back.to_dict() == cert.to_dict()
     assert P.from_dict(p.to_dict()) == p

@@ -93,8 +93,10 @@ def _linear_plant(table: dict, T: float):
     allowed = {"type", "A", "B"}
     for key in table:
         if key not in allowed:
-            raise SpecError(f"unknown key {key!r} for a linear plant; valid keys: type, A, B",
-                            field=f"plant.{key}")
+            raise SpecError(
+                f"unknown key {key!r} for a linear plant; valid keys: type, A, B",
+                field=f"plant.{key}",
+            )
     for key in ("A", "B"):
         if key not in table:
             raise SpecError("required key is missing", field=f"plant.{key}")
@@ -120,14 +122,16 @@ def build_problem(spec: Spec | str | Path | dict) -> Problem:
 
             plant = StrictFeedbackPlant.from_table(spec.plant, n_agents=graph.n, where="plant")
         else:
-            raise SpecError(f"unknown plant type {ptype!r}; valid: linear, strict-feedback",
-                            field="plant.type")
+            raise SpecError(
+                f"unknown plant type {ptype!r}; valid: linear, strict-feedback", field="plant.type"
+            )
     theorem = spec.design.theorem
     if theorem == "auto":
         theorem = "3" if ptype == "linear" else "1"
     if ptype == "linear" and theorem != "3":
-        raise SpecError(f"a linear plant is covered by Theorem 3, not Theorem {theorem}",
-                        field="design.theorem")
+        raise SpecError(
+            f"a linear plant is covered by Theorem 3, not Theorem {theorem}", field="design.theorem"
+        )
     if ptype == "strict-feedback" and theorem == "3":
         raise SpecError("Theorem 3 is for known linear agents; use 1 or 2", field="design.theorem")
 
@@ -136,16 +140,22 @@ def build_problem(spec: Spec | str | Path | dict) -> Problem:
     if r is None and k:
         r = len(k) + 1
     if r is not None and k and len(k) != r - 1:
-        raise SpecError(f"k needs r - 1 = {r - 1} entries for r = {r} states, got {len(k)}",
-                        field="design.k")
-    initial = (InitialSet.from_section(spec.initial, n_agents=graph.n,
-                                       n_states=_initial_dim(plant, ptype, r, spec))
-               if spec.initial is not None else InitialSet())
+        raise SpecError(
+            f"k needs r - 1 = {r - 1} entries for r = {r} states, got {len(k)}", field="design.k"
+        )
+    initial = (
+        InitialSet.from_section(
+            spec.initial, n_agents=graph.n, n_states=_initial_dim(plant, ptype, r, spec)
+        )
+        if spec.initial is not None
+        else InitialSet()
+    )
     C_h_true, source = None, ""
     if not initial.empty:
         if not k and r is None:
-            raise SpecError("initial states need design.k (or a [plant]) to compute h_i(0)",
-                            field="design.k")
+            raise SpecError(
+                "initial states need design.k (or a [plant]) to compute h_i(0)", field="design.k"
+            )
         w = _h_weights(plant, ptype, canonical, k, spec)
         if w is not None:
             C_h_true, source = initial.sup_abs_linear(w)
@@ -153,8 +163,19 @@ def build_problem(spec: Spec | str | Path | dict) -> Problem:
             C_h_true, source = plant.sup_abs_h(np.asarray(k), initial)
     if spec.initial is None:
         raise SpecError("give an [initial] section with states, box or C_h", field="initial")
-    return Problem(spec, graph, spectrum, plant, canonical, tuple(k), k_choice, theorem,
-                   initial, C_h_true, source)
+    return Problem(
+        spec,
+        graph,
+        spectrum,
+        plant,
+        canonical,
+        tuple(k),
+        k_choice,
+        theorem,
+        initial,
+        C_h_true,
+        source,
+    )
 
 
 def _initial_dim(plant, ptype, r, spec) -> int | None:
@@ -163,8 +184,9 @@ def _initial_dim(plant, ptype, r, spec) -> int | None:
     return r
 
 
-def _gains(spec: Spec, ptype: str | None, r: int | None, canonical, n_agents: int
-           ) -> tuple[list[float], dict | None]:
+def _gains(
+    spec: Spec, ptype: str | None, r: int | None, canonical, n_agents: int
+) -> tuple[list[float], dict | None]:
     """k as given, or by the documented default (poles, python-control placement).
 
     ``k_method = "optimize"`` (linear agents) minimizes C_h over the initial states or
@@ -192,9 +214,11 @@ def _gains(spec: Spec, ptype: str | None, r: int | None, canonical, n_agents: in
                 b = np.asarray(init.box, dtype=float)
                 kw["box"] = (b[:, 0], b[:, 1])
             else:
-                raise SpecError("k_method = \"optimize\" minimizes C_h over initial.states (or "
-                                "initial.box for a plant already in canonical form)",
-                                field="design.k_method")
+                raise SpecError(
+                    'k_method = "optimize" minimizes C_h over initial.states (or '
+                    "initial.box for a plant already in canonical form)",
+                    field="design.k_method",
+                )
         g = choose_discrete_k(r, **kw)
         return list(g.k), g.to_dict()
     if ptype == "strict-feedback":
@@ -219,9 +243,13 @@ def _h_weights(plant, ptype, canonical, k, spec) -> np.ndarray | None:
 
 def _fixed(problem: Problem) -> dict:
     d = problem.spec.design
-    return {"K": problem.spec.network.quantizer_K, "c": None if d.c is None else float(d.c),
-            "one_minus_gamma1": d.delta, "eps0": None if d.eps0 is None else float(d.eps0),
-            "beta0": None if d.beta0 is None else float(d.beta0)}
+    return {
+        "K": problem.spec.network.quantizer_K,
+        "c": None if d.c is None else float(d.c),
+        "one_minus_gamma1": d.delta,
+        "eps0": None if d.eps0 is None else float(d.eps0),
+        "beta0": None if d.beta0 is None else float(d.beta0),
+    }
 
 
 def _plant_block(problem: Problem) -> dict | None:
@@ -243,26 +271,50 @@ def _reproducibility(spec: Spec, argv: list[str] | None) -> dict:
             versions[pkg] = md.version(pkg)
         except md.PackageNotFoundError:  # pragma: no cover
             versions[pkg] = None
-    return {"spec_sha256": spec_hash(spec), "python": platform.python_version(),
-            "packages": versions, "command": argv if argv is not None else list(sys.argv)}
+    return {
+        "spec_sha256": spec_hash(spec),
+        "python": platform.python_version(),
+        "packages": versions,
+        "command": argv if argv is not None else list(sys.argv),
+    }
 
 
-def _make_design(problem: Problem, params: ProtocolParameters, cert, synthesized, solver,
-                 argv) -> Design:
-    extras: dict[str, Any] = {"gains": problem.k_choice,
-                              "reproducibility": _reproducibility(problem.spec, argv)}
+def _make_design(
+    problem: Problem, params: ProtocolParameters, cert, synthesized, solver, argv
+) -> Design:
+    extras: dict[str, Any] = {
+        "gains": problem.k_choice,
+        "reproducibility": _reproducibility(problem.spec, argv),
+    }
     if problem.plant is not None and hasattr(problem.plant, "normal_form_dict"):
         extras["normal_form"] = problem.plant.normal_form_dict()
     given = problem.spec.initial.C_h if problem.spec.initial else None
     return Design(
-        problem.spec.name, problem.spectrum, params, cert, tuple(synthesized),
-        {"value": params.C_h, "source": "given" if given is not None else problem.C_h_source,
-         "true_bound": problem.C_h_true, "true_bound_over": problem.C_h_source or None},
-        solver, _plant_block(problem), None, extras)
+        problem.spec.name,
+        problem.spectrum,
+        params,
+        cert,
+        tuple(synthesized),
+        {
+            "value": params.C_h,
+            "source": "given" if given is not None else problem.C_h_source,
+            "true_bound": problem.C_h_true,
+            "true_bound_over": problem.C_h_source or None,
+        },
+        solver,
+        _plant_block(problem),
+        None,
+        extras,
+    )
 
 
-def design(spec: Spec | str | Path | dict, *, verify: bool = False, argv: list[str] | None = None,
-           **simulate_options) -> Design:
+def design(
+    spec: Spec | str | Path | dict,
+    *,
+    verify: bool = False,
+    argv: list[str] | None = None,
+    **simulate_options,
+) -> Design:
     """Synthesize what the spec leaves free, certify it, and optionally verify it.
 
     Parameters
@@ -284,10 +336,18 @@ def design(spec: Spec | str | Path | dict, *, verify: bool = False, argv: list[s
     problem = build_problem(spec)
     fx = _fixed(problem)
     d = problem.spec.design
-    syn = synthesize(problem.spectrum, theorem=problem.theorem, T=float(problem.spec.network.T),
-                     C_h=problem.C_h, k=problem.k, beta0_margin=float(d.beta0_margin),
-                     rtol=float(d.rtol), C_h_true=problem.C_h_true,
-                     C_h_source=problem.C_h_source, **fx)
+    syn = synthesize(
+        problem.spectrum,
+        theorem=problem.theorem,
+        T=float(problem.spec.network.T),
+        C_h=problem.C_h,
+        k=problem.k,
+        beta0_margin=float(d.beta0_margin),
+        rtol=float(d.rtol),
+        C_h_true=problem.C_h_true,
+        C_h_source=problem.C_h_source,
+        **fx,
+    )
     out = _make_design(problem, syn.parameters, syn.certificate, syn.synthesized, syn.solver, argv)
     if verify:
         from .simulate._verify import verify_design
@@ -307,32 +367,56 @@ def check(spec: Spec | str | Path | dict, *, argv: list[str] | None = None) -> D
     missing = [name for name in ("K", "c", "beta0") if fx[name] is None]
     if fx["one_minus_gamma1"] is None:
         if problem.theorem != "1" and fx["eps0"] is not None and fx["c"] is not None:
-            fx["one_minus_gamma1"] = (1 - fx["eps0"]) * fx["c"] * float(problem.spec.network.T) \
+            fx["one_minus_gamma1"] = (
+                (1 - fx["eps0"])
+                * fx["c"]
+                * float(problem.spec.network.T)
                 * problem.spectrum.lambda2
+            )
         else:
             missing.append("gamma1")
     if missing:
         where = {"K": "network.K"}.get(missing[0], f"design.{missing[0]}")
-        raise SpecError(f"certify needs every parameter; missing: {', '.join(missing)} "
-                        "(run `zihdesign design` to synthesize them)", field=where)
-    params = ProtocolParameters(T=float(problem.spec.network.T), K=int(fx["K"]), c=fx["c"],
-                                one_minus_gamma1=fx["one_minus_gamma1"], beta0=fx["beta0"],
-                                C_h=problem.C_h, k=problem.k,
-                                eps0=fx["eps0"] if problem.theorem != "1" else None)
+        raise SpecError(
+            f"certify needs every parameter; missing: {', '.join(missing)} "
+            "(run `zihdesign design` to synthesize them)",
+            field=where,
+        )
+    params = ProtocolParameters(
+        T=float(problem.spec.network.T),
+        K=int(fx["K"]),
+        c=fx["c"],
+        one_minus_gamma1=fx["one_minus_gamma1"],
+        beta0=fx["beta0"],
+        C_h=problem.C_h,
+        k=problem.k,
+        eps0=fx["eps0"] if problem.theorem != "1" else None,
+    )
     if problem.theorem == "1" and fx["eps0"] is not None:
         raise SpecError("eps0 belongs to Theorems 2 and 3", field="design.eps0")
-    cert = certify(params, problem.spectrum, theorem=problem.theorem, C_h_true=problem.C_h_true,
-                   C_h_source=problem.C_h_source)
+    cert = certify(
+        params,
+        problem.spectrum,
+        theorem=problem.theorem,
+        C_h_true=problem.C_h_true,
+        C_h_source=problem.C_h_source,
+    )
     return _make_design(problem, params, cert, (), {}, argv)
 
 
-def pareto(spec: Spec | str | Path | dict, *, K_max: int | None = None,
-           shrink: float = 1e3) -> ParetoTable:
+def pareto(
+    spec: Spec | str | Path | dict, *, K_max: int | None = None, shrink: float = 1e3
+) -> ParetoTable:
     """The certified Pareto table K = 1..K_max (bits against the fastest gamma1)."""
     problem = build_problem(spec)
     d = problem.spec.design
-    return pareto_table(problem.spectrum, theorem=problem.theorem, T=float(problem.spec.network.T),
-                        C_h=problem.C_h, k=problem.k, K_max=int(K_max or d.K_max), shrink=shrink,
-                        beta0_margin=float(d.beta0_margin))
-
-
+    return pareto_table(
+        problem.spectrum,
+        theorem=problem.theorem,
+        T=float(problem.spec.network.T),
+        C_h=problem.C_h,
+        k=problem.k,
+        K_max=int(K_max or d.K_max),
+        shrink=shrink,
+        beta0_margin=float(d.beta0_margin),
+    )

@@ -95,12 +95,31 @@ class Design:
         spectrum = Spectrum.from_dict(d["graph"])
         params = ProtocolParameters.from_dict(d["parameters"])
         cert = Certificate.from_dict(d["certificate"], parameters=params, spectrum=spectrum)
-        known = {"zihdesign_version", "name", "graph", "parameters", "synthesized", "C_h",
-                 "certificate", "solver", "plant", "verification"}
-        return cls(d.get("name"), spectrum, params, cert, tuple(d.get("synthesized", ())),
-                   dict(d.get("C_h", {})), dict(d.get("solver", {})), d.get("plant"),
-                   d.get("verification"), {k: v for k, v in d.items() if k not in known},
-                   d.get("zihdesign_version", __version__))
+        known = {
+            "zihdesign_version",
+            "name",
+            "graph",
+            "parameters",
+            "synthesized",
+            "C_h",
+            "certificate",
+            "solver",
+            "plant",
+            "verification",
+        }
+        return cls(
+            d.get("name"),
+            spectrum,
+            params,
+            cert,
+            tuple(d.get("synthesized", ())),
+            dict(d.get("C_h", {})),
+            dict(d.get("solver", {})),
+            d.get("plant"),
+            d.get("verification"),
+            {k: v for k, v in d.items() if k not in known},
+            d.get("zihdesign_version", __version__),
+        )
 
     @classmethod
     def from_json(cls, source: str | Path) -> Design:
@@ -143,5 +162,7 @@ class Design:
 
     def __repr__(self) -> str:
         p = self.parameters
-        return (f"Design({self.name!r}, theorem={self.certificate.theorem}, {self.status}, "
-                f"K={p.K}, c={p.c:.6g}, gamma1=1-{p.one_minus_gamma1:.6g}, beta0={p.beta0:.6g})")
+        return (
+            f"Design({self.name!r}, theorem={self.certificate.theorem}, {self.status}, "
+            f"K={p.K}, c={p.c:.6g}, gamma1=1-{p.one_minus_gamma1:.6g}, beta0={p.beta0:.6g})"
+        )

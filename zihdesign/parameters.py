@@ -68,7 +68,9 @@ class ProtocolParameters:
         if isinstance(self.K, bool) or not isinstance(self.K, int) or self.K < 1:
             raise SpecError(f"must be an integer >= 1, got {self.K!r}", field="network.K")
         object.__setattr__(self, "c", _finite("design.c", self.c))
-        object.__setattr__(self, "one_minus_gamma1", _finite("design.gamma1", self.one_minus_gamma1))
+        object.__setattr__(
+            self, "one_minus_gamma1", _finite("design.gamma1", self.one_minus_gamma1)
+        )
         object.__setattr__(self, "beta0", _finite("design.beta0", self.beta0))
         object.__setattr__(self, "C_h", _finite("initial.C_h", self.C_h))
         object.__setattr__(self, "k", tuple(_finite("design.k", v) for v in self.k))
@@ -124,8 +126,14 @@ class ProtocolParameters:
         if omg is None:
             omg = 1.0 - float(d["gamma1"])
         return cls(
-            T=d["T"], K=int(d["K"]), c=d["c"], one_minus_gamma1=omg, beta0=d["beta0"],
-            C_h=d["C_h"], k=tuple(d.get("k", ())), eps0=d.get("eps0"),
+            T=d["T"],
+            K=int(d["K"]),
+            c=d["c"],
+            one_minus_gamma1=omg,
+            beta0=d["beta0"],
+            C_h=d["C_h"],
+            k=tuple(d.get("k", ())),
+            eps0=d.get("eps0"),
         )
 
     def __repr__(self) -> str:

@@ -8,7 +8,7 @@ import sys
 import tempfile
 import warnings
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -51,12 +51,25 @@ def _show_warnings(caught) -> None:
 @app.command()
 def design(
     spec: SpecArg,
-    out: Annotated[Optional[Path], typer.Option("-o", "--out", help="Output folder for design.json.")] = None,
-    verify: Annotated[bool, typer.Option("--verify", help="Simulate the design under the spec's [dos].")] = False,
-    report: Annotated[bool, typer.Option("--report", help="Also write report.html / report.md.")] = False,
-    baseline: Annotated[Optional[str], typer.Option("--baseline", help="With --verify: also run 'feng-ishii'.")] = None,
-    runs: Annotated[Optional[int], typer.Option("--runs", help="With --verify: Monte-Carlo runs.")] = None,
-    seed: Annotated[Optional[int], typer.Option("--seed", help="With --verify: seed of patterns and initial states.")] = None,
+    out: Annotated[
+        Path | None, typer.Option("-o", "--out", help="Output folder for design.json.")
+    ] = None,
+    verify: Annotated[
+        bool, typer.Option("--verify", help="Simulate the design under the spec's [dos].")
+    ] = False,
+    report: Annotated[
+        bool, typer.Option("--report", help="Also write report.html / report.md.")
+    ] = False,
+    baseline: Annotated[
+        str | None, typer.Option("--baseline", help="With --verify: also run 'feng-ishii'.")
+    ] = None,
+    runs: Annotated[
+        int | None, typer.Option("--runs", help="With --verify: Monte-Carlo runs.")
+    ] = None,
+    seed: Annotated[
+        int | None,
+        typer.Option("--seed", help="With --verify: seed of patterns and initial states."),
+    ] = None,
 ) -> None:
     """Synthesize what the spec leaves free, certify it and write OUT/design.json."""
     import zihdesign as z
@@ -64,7 +77,11 @@ def design(
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            opts = {"baseline": baseline, "runs": runs, "seed": seed, "progress": True} if verify else {}
+            opts = (
+                {"baseline": baseline, "runs": runs, "seed": seed, "progress": True}
+                if verify
+                else {}
+            )
             d = z.design(spec, verify=verify, argv=["zihdesign", *sys.argv[1:]], **opts)
             if out is not None:
                 write_atomic(out / "design.json", d.to_json() + "\n")
@@ -83,8 +100,10 @@ def design(
 
 
 @app.command()
-def certify(spec: SpecArg,
-            as_json: Annotated[bool, typer.Option("--json", help="Print the certificate as JSON.")] = False) -> None:
+def certify(
+    spec: SpecArg,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the certificate as JSON.")] = False,
+) -> None:
     """Check the parameters the spec gives; exit 0 if certified, 3 if a condition fails."""
     import zihdesign as z
 
@@ -105,7 +124,9 @@ def certify(spec: SpecArg,
 @app.command()
 def pareto(
     spec: SpecArg,
-    k_max: Annotated[Optional[int], typer.Option("--k-max", help="Largest K (default design.K_max = 16).")] = None,
+    k_max: Annotated[
+        int | None, typer.Option("--k-max", help="Largest K (default design.K_max = 16).")
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
     as_csv: Annotated[bool, typer.Option("--csv", help="Print CSV.")] = False,
 ) -> None:
@@ -126,25 +147,38 @@ def pareto(
     elif as_csv:
         typer.echo(table.to_csv(), nl=False)
     else:
-        typer.echo(f"Theorem {table.theorem}, N = {table.spectrum.n}; transmissions = successful "
-                   f"transmissions for beta to shrink by {table.shrink:g}")
-        typer.echo(f"{'K':>4} {'levels':>6} {'bits':>4} {'1 - gamma1*':>14} {'c*':>12} "
-                   f"{'eps0':>8} {'beta0':>10} {'transmissions':>14} pareto")
+        typer.echo(
+            f"Theorem {table.theorem}, N = {table.spectrum.n}; transmissions = successful "
+            f"transmissions for beta to shrink by {table.shrink:g}"
+        )
+        typer.echo(
+            f"{'K':>4} {'levels':>6} {'bits':>4} {'1 - gamma1*':>14} {'c*':>12} "
+            f"{'eps0':>8} {'beta0':>10} {'transmissions':>14} pareto"
+        )
         for r in table.rows:
             eps = f"{r.eps0:.4f}" if r.eps0 is not None else "-"
-            typer.echo(f"{r.K:>4} {r.levels:>6} {r.bits:>4} {r.one_minus_gamma1:>14.6e} "
-                       f"{r.c:>12.6g} {eps:>8} {r.beta0:>10.4g} {r.transmissions:>14.6g} "
-                       f"{'*' if r.pareto else ''}")
+            typer.echo(
+                f"{r.K:>4} {r.levels:>6} {r.bits:>4} {r.one_minus_gamma1:>14.6e} "
+                f"{r.c:>12.6g} {eps:>8} {r.beta0:>10.4g} {r.transmissions:>14.6g} "
+                f"{'*' if r.pareto else ''}"
+            )
 
 
 @app.command()
 def simulate(
     spec: SpecArg,
     out: Annotated[Path, typer.Option("-o", "--out", help="Output folder.")] = Path("out"),
-    baseline: Annotated[Optional[str], typer.Option("--baseline", help="Also run 'feng-ishii' on the same attack.")] = None,
-    runs: Annotated[Optional[int], typer.Option("--runs", help="Monte-Carlo runs (initial states from [initial] box).")] = None,
-    seed: Annotated[Optional[int], typer.Option("--seed", help="Seed of the DoS patterns and initial states.")] = None,
-    steps: Annotated[Optional[int], typer.Option("--steps", help="Transmission attempts.")] = None,
+    baseline: Annotated[
+        str | None, typer.Option("--baseline", help="Also run 'feng-ishii' on the same attack.")
+    ] = None,
+    runs: Annotated[
+        int | None,
+        typer.Option("--runs", help="Monte-Carlo runs (initial states from [initial] box)."),
+    ] = None,
+    seed: Annotated[
+        int | None, typer.Option("--seed", help="Seed of the DoS patterns and initial states.")
+    ] = None,
+    steps: Annotated[int | None, typer.Option("--steps", help="Transmission attempts.")] = None,
 ) -> None:
     """Verify the spec's design by simulation under its [dos] attack.
 
@@ -158,7 +192,9 @@ def simulate(
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            v = z.simulate(spec, runs=runs, seed=seed, steps=steps, baseline=baseline, progress=True)
+            v = z.simulate(
+                spec, runs=runs, seed=seed, steps=steps, baseline=baseline, progress=True
+            )
             paths = v.save(out)
     except ZihError as exc:
         _fail(exc)
@@ -167,25 +203,35 @@ def simulate(
     agg = s.get("aggregate")
     typer.echo(f"design: {v.design!r}")
     if agg:
-        typer.echo(f"runs: {s['runs']}, consensus rate {agg['consensus_rate']:.3f}, worst final "
-                   f"consensus error {agg['worst_final_consensus_error']:.3g}, runs with "
-                   f"quantizer saturation {agg['runs_with_saturation']}")
+        typer.echo(
+            f"runs: {s['runs']}, consensus rate {agg['consensus_rate']:.3f}, worst final "
+            f"consensus error {agg['worst_final_consensus_error']:.3g}, runs with "
+            f"quantizer saturation {agg['runs_with_saturation']}"
+        )
     else:
-        typer.echo(f"attempts {s['attempts']}, successful {s['successful_transmissions']}, DoS "
-                   f"fraction {s['dos_fraction']:.3f}, longest loss run {s['max_consecutive_losses']}")
-        typer.echo(f"final consensus error {s['final_consensus_error']:.6g} "
-                   f"(consensus reached: {s['consensus_reached']}, tolerance {s['consensus_tolerance']:g}); "
-                   f"quantizer saturations {s['quantizer_saturations']}")
+        typer.echo(
+            f"attempts {s['attempts']}, successful {s['successful_transmissions']}, DoS "
+            f"fraction {s['dos_fraction']:.3f}, longest loss run {s['max_consecutive_losses']}"
+        )
+        typer.echo(
+            f"final consensus error {s['final_consensus_error']:.6g} "
+            f"(consensus reached: {s['consensus_reached']}, tolerance {s['consensus_tolerance']:g}); "
+            f"quantizer saturations {s['quantizer_saturations']}"
+        )
         if s.get("predicted_consensus_state") is not None:
-            typer.echo(f"final mean state {s['final_mean_state']}, predicted (127) "
-                       f"{s['predicted_consensus_state']}")
+            typer.echo(
+                f"final mean state {s['final_mean_state']}, predicted (127) "
+                f"{s['predicted_consensus_state']}"
+            )
     if "baseline" in s:
         b = s["baseline"]
         err = b.get("final_consensus_error")
         if isinstance(err, list):
             err = max(err)
-        typer.echo(f"baseline feng-ishii: final consensus error {err:.6g}, "
-                   f"bits per link per attempt {b.get('bits_per_link_per_attempt')}")
+        typer.echo(
+            f"baseline feng-ishii: final consensus error {err:.6g}, "
+            f"bits per link per attempt {b.get('bits_per_link_per_attempt')}"
+        )
     for p in paths.values():
         typer.echo(f"wrote {p}")
 

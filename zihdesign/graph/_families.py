@@ -68,9 +68,7 @@ def family(
         return _from_pairs(i, j, n, f"complete({n})")
     if key == "grid":
         if not isinstance(n, (list, tuple)) or len(n) != 2:
-            raise GraphError(
-                f"family 'grid' needs n = [rows, cols], got {n!r}", field="graph.n"
-            )
+            raise GraphError(f"family 'grid' needs n = [rows, cols], got {n!r}", field="graph.n")
         rows = _need_int(n[0], 1, key)
         cols = _need_int(n[1], 1, key)
         if rows * cols < 2:
@@ -106,7 +104,9 @@ def family(
                 field="graph.radius",
             )
         try:
-            return _from_pairs(pairs[:, 0], pairs[:, 1], n, f"random-geometric({n}, r={radius:.4g}, seed={seed})")
+            return _from_pairs(
+                pairs[:, 0], pairs[:, 1], n, f"random-geometric({n}, r={radius:.4g}, seed={seed})"
+            )
         except GraphError as exc:
             raise GraphError(
                 f"{exc.args[0].split(': ', 1)[-1]}; raise graph.radius or change graph.seed",

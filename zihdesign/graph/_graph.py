@@ -169,9 +169,13 @@ class Graph:
                     field=where,
                 )
             if arr.shape[0] != arr.shape[1]:
-                raise GraphError(f"adjacency matrix must be square, got shape {arr.shape}", field=where)
+                raise GraphError(
+                    f"adjacency matrix must be square, got shape {arr.shape}", field=where
+                )
             if not np.all(np.isfinite(arr)):
-                raise GraphError("adjacency matrix has non-finite entries (nan or inf)", field=where)
+                raise GraphError(
+                    "adjacency matrix has non-finite entries (nan or inf)", field=where
+                )
             adj = sp.csr_array(arr)
         return cls(adj, name or f"adjacency(N={adj.shape[0]})", where)
 

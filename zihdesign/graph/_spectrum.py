@@ -19,7 +19,6 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import scipy.linalg as sla
-import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import GraphError
@@ -61,8 +60,13 @@ class Spectrum:
     def exact(cls, n: int, lambda2: float, lambda_max: float, max_degree: float) -> Spectrum:
         """A spectrum given by value (no enclosure), e.g. from closed-form formulas."""
         return cls(
-            int(n), float(lambda2), float(lambda_max), float(max_degree),
-            (float(lambda2), float(lambda2)), (float(lambda_max), float(lambda_max)), "given",
+            int(n),
+            float(lambda2),
+            float(lambda_max),
+            float(max_degree),
+            (float(lambda2), float(lambda2)),
+            (float(lambda_max), float(lambda_max)),
+            "given",
         )
 
     def to_dict(self) -> dict:
@@ -77,8 +81,13 @@ class Spectrum:
     def from_dict(cls, d: dict) -> Spectrum:
         """Inverse of :meth:`to_dict`."""
         return cls(
-            int(d["N"]), float(d["lambda2"]), float(d["lambda_max"]), float(d["max_degree"]),
-            tuple(d["lambda2_bounds"]), tuple(d["lambda_max_bounds"]), d["method"],
+            int(d["N"]),
+            float(d["lambda2"]),
+            float(d["lambda_max"]),
+            float(d["max_degree"]),
+            tuple(d["lambda2_bounds"]),
+            tuple(d["lambda_max_bounds"]),
+            d["method"],
         )
 
     def __repr__(self) -> str:
@@ -108,7 +117,15 @@ def _dense(graph) -> Spectrum:
             "the graph is too weakly connected for a certificate",
             field="graph",
         )
-    return Spectrum(graph.n, lam2, lamn, graph.max_degree, (lo2, hi2), (lon, min(hin, 2 * graph.max_degree)), "dense")
+    return Spectrum(
+        graph.n,
+        lam2,
+        lamn,
+        graph.max_degree,
+        (lo2, hi2),
+        (lon, min(hin, 2 * graph.max_degree)),
+        "dense",
+    )
 
 
 def _sparse(graph) -> Spectrum:
@@ -119,7 +136,9 @@ def _sparse(graph) -> Spectrum:
     try:
         solve = spla.factorized(lg)
     except RuntimeError as exc:  # pragma: no cover - singular only if disconnected
-        raise GraphError(f"grounded Laplacian could not be factorized: {exc}", field="graph") from exc
+        raise GraphError(
+            f"grounded Laplacian could not be factorized: {exc}", field="graph"
+        ) from exc
 
     def pinv_apply(b: np.ndarray) -> np.ndarray:
         b = np.asarray(b, dtype=float).ravel()
@@ -195,7 +214,9 @@ def laplacian_spectrum(graph, *, method: str = "auto", dense_max: int = 2000) ->
     Spectrum
     """
     if method not in ("auto", "dense", "sparse"):
-        raise GraphError(f"unknown spectrum method {method!r}; valid: auto, dense, sparse", field="method")
+        raise GraphError(
+            f"unknown spectrum method {method!r}; valid: auto, dense, sparse", field="method"
+        )
     if method == "auto":
         method = "dense" if graph.n <= dense_max else "sparse"
     if method == "sparse" and graph.n < 4:

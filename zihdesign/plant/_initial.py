@@ -40,24 +40,37 @@ class InitialSet:
             if states.ndim != 2 or states.shape[0] != n_agents:
                 raise SpecError(
                     f"needs one row per agent ({n_agents} rows), got shape {states.shape}",
-                    field="initial.states")
+                    field="initial.states",
+                )
             if n_states is not None and states.shape[1] != n_states:
-                raise SpecError(f"each row needs {n_states} states, got {states.shape[1]}",
-                                field="initial.states")
+                raise SpecError(
+                    f"each row needs {n_states} states, got {states.shape[1]}",
+                    field="initial.states",
+                )
             if not np.all(np.isfinite(states)):
                 raise SpecError("states must be finite", field="initial.states")
         if section.box is not None:
             box = np.asarray(section.box, dtype=float)
             if box.ndim != 2 or box.shape[1] != 2:
-                raise SpecError(f"box is a list of [lo, hi] per state, got shape {box.shape}",
-                                field="initial.box")
+                raise SpecError(
+                    f"box is a list of [lo, hi] per state, got shape {box.shape}",
+                    field="initial.box",
+                )
             if n_states is not None and box.shape[0] != n_states:
-                raise SpecError(f"box needs {n_states} rows (one per state), got {box.shape[0]}",
-                                field="initial.box")
+                raise SpecError(
+                    f"box needs {n_states} rows (one per state), got {box.shape[0]}",
+                    field="initial.box",
+                )
             if not np.all(np.isfinite(box)) or np.any(box[:, 0] > box[:, 1]):
-                bad = int(np.flatnonzero(~(box[:, 0] <= box[:, 1]))[0]) if np.any(box[:, 0] > box[:, 1]) else 0
-                raise SpecError(f"each row must be finite with lo <= hi (row {bad})",
-                                field=f"initial.box[{bad}]")
+                bad = (
+                    int(np.flatnonzero(~(box[:, 0] <= box[:, 1]))[0])
+                    if np.any(box[:, 0] > box[:, 1])
+                    else 0
+                )
+                raise SpecError(
+                    f"each row must be finite with lo <= hi (row {bad})",
+                    field=f"initial.box[{bad}]",
+                )
         if states is None and box is None:
             return cls(None, None, section.coordinates)
         return cls(states, box, section.coordinates)

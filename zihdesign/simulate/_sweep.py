@@ -58,25 +58,36 @@ class DosSweep:
 
     def to_dict(self) -> dict:
         """JSON-ready dict."""
-        return {"model": self.model, "runs": self.runs, "steps": self.steps, "seed": self.seed,
-                "relative_tolerance": self.relative_tolerance,
-                "theoretical_baseline_level": self.theoretical_baseline_level,
-                "baseline_breakdown": self.breakdown("baseline"),
-                "zih_breakdown": self.breakdown("zih"),
-                "rows": [asdict(r) for r in self.rows]}
+        return {
+            "model": self.model,
+            "runs": self.runs,
+            "steps": self.steps,
+            "seed": self.seed,
+            "relative_tolerance": self.relative_tolerance,
+            "theoretical_baseline_level": self.theoretical_baseline_level,
+            "baseline_breakdown": self.breakdown("baseline"),
+            "zih_breakdown": self.breakdown("zih"),
+            "rows": [asdict(r) for r in self.rows],
+        }
 
     def plot(self, ax=None):
         """Consensus rate of both schemes against the DoS level."""
         import matplotlib.pyplot as plt
 
         if ax is None:
-            fig, ax = plt.subplots(figsize=(6.0, 3.4), constrained_layout=True)
+            _, ax = plt.subplots(figsize=(6.0, 3.4), constrained_layout=True)
         lv = [r.level for r in self.rows]
         ax.plot(lv, [r.zih_consensus_rate for r in self.rows], "o-", label="zooming-in and holding")
-        ax.plot(lv, [r.baseline_consensus_rate for r in self.rows], "s-", label="Feng-Ishii baseline")
+        ax.plot(
+            lv, [r.baseline_consensus_rate for r in self.rows], "s-", label="Feng-Ishii baseline"
+        )
         if self.theoretical_baseline_level is not None:
-            ax.axvline(self.theoretical_baseline_level, color="0.5", ls="--",
-                       label="baseline's certified level")
+            ax.axvline(
+                self.theoretical_baseline_level,
+                color="0.5",
+                ls="--",
+                label="baseline's certified level",
+            )
         ax.set_xlabel(f"DoS level ({self.model} loss probability)")
         ax.set_ylabel("consensus rate")
         ax.set_ylim(-0.05, 1.05)
@@ -84,8 +95,16 @@ class DosSweep:
         return ax.figure
 
 
-def dos_level_sweep(spec, levels, *, runs: int = 20, steps: int | None = None, seed: int = 0,
-                    model: str = "bernoulli", relative_tolerance: float = 1e-6) -> DosSweep:
+def dos_level_sweep(
+    spec,
+    levels,
+    *,
+    runs: int = 20,
+    steps: int | None = None,
+    seed: int = 0,
+    model: str = "bernoulli",
+    relative_tolerance: float = 1e-6,
+) -> DosSweep:
     """Run our design and the Feng-Ishii baseline on the same random attacks per level.
 
     Parameters
@@ -105,33 +124,78 @@ def dos_level_sweep(spec, levels, *, runs: int = 20, steps: int | None = None, s
         raise SimulationError(f"unknown sweep model {model!r}; valid: bernoulli", field="model")
     problem = build_problem(spec)
     if problem.spec.baseline is None or problem.canonical is None:
-        raise SimulationError("the sweep needs a linear plant and a [baseline] table", field="baseline")
+        raise SimulationError(
+            "the sweep needs a linear plant and a [baseline] table", field="baseline"
+        )
     d = design(problem.spec)
     p, b = d.parameters, problem.spec.baseline
     steps = int(steps or problem.spec.simulate.steps or 200)
     init = problem.initial
     rng_x = np.random.default_rng([seed, 1])
-    x0 = (init.sample(problem.graph.n, runs, rng_x) if init.box is not None
-          else np.broadcast_to(init.states, (runs, *init.states.shape)).copy())
+    x0 = (
+        init.sample(problem.graph.n, runs, rng_x)
+        if init.box is not None
+        else np.broadcast_to(init.states, (runs, *init.states.shape)).copy()
+    )
     lap = problem.graph.laplacian
     rows = []
     for i, lev in enumerate(levels):
         if not 0 <= lev < 1:
             raise SimulationError(f"levels must lie in [0, 1), got {lev}", field="levels")
-        success = Bernoulli(lev).sample_batch(runs, steps + 1, T=p.T,
-                                              rng=np.random.default_rng([seed, 0, i]))
-        ours = simulate_zih_linear(problem.canonical, p.k, lap, x0_user=x0, success=success,
-                                   T=p.T, c=p.c, gamma1=p.gamma1, one_minus_gamma1=p.one_minus_gamma1,
-                                   beta0=p.beta0, K=p.K, record="summary")
-        theirs = simulate_feng_ishii(problem.plant.A, problem.plant.B, lap, Kc=b.Kc, gamma1=b.gamma1,
-                                     gamma2=b.gamma2, beta0=b.beta0, K=b.K, success=success, x0=x0,
-                                     record="summary")
+        success = Bernoulli(lev).sample_batch(
+            runs, steps + 1, T=p.T, rng=np.random.default_rng([seed, 0, i])
+        )
+        ours = simulate_zih_linear(
+            problem.canonical,
+            p.k,
+            lap,
+            x0_user=x0,
+            success=success,
+            T=p.T,
+            c=p.c,
+            gamma1=p.gamma1,
+            one_minus_gamma1=p.one_minus_gamma1,
+            beta0=p.beta0,
+            K=p.K,
+            record="summary",
+        )
+        theirs = simulate_feng_ishii(
+            problem.plant.A,
+            problem.plant.B,
+            lap,
+            Kc=b.Kc,
+            gamma1=b.gamma1,
+            gamma2=b.gamma2,
+            beta0=b.beta0,
+            K=b.K,
+            success=success,
+            x0=x0,
+            record="summary",
+        )
         scale = np.maximum(np.max(np.abs(theirs.final_state), axis=(1, 2)), 1.0)
         rel = theirs.final_consensus_error / scale
-        ok_b = (theirs.quantizer_saturations == 0) & (rel < relative_tolerance) & (theirs.diverged_at < 0)
-        rows.append(DosSweepRow(
-            float(lev), float(np.mean(ours.dos_fraction)), float(np.mean(ours.consensus_reached)),
-            float(np.mean(ours.quantizer_saturations > 0)), float(np.mean(ok_b)),
-            float(np.mean(theirs.quantizer_saturations > 0)), float(np.median(rel))))
-    return DosSweep(model, tuple(rows), runs, steps, seed, relative_tolerance,
-                    feng_ishii_level_bound(float(b.gamma1), float(b.gamma2)))
+        ok_b = (
+            (theirs.quantizer_saturations == 0)
+            & (rel < relative_tolerance)
+            & (theirs.diverged_at < 0)
+        )
+        rows.append(
+            DosSweepRow(
+                float(lev),
+                float(np.mean(ours.dos_fraction)),
+                float(np.mean(ours.consensus_reached)),
+                float(np.mean(ours.quantizer_saturations > 0)),
+                float(np.mean(ok_b)),
+                float(np.mean(theirs.quantizer_saturations > 0)),
+                float(np.median(rel)),
+            )
+        )
+    return DosSweep(
+        model,
+        tuple(rows),
+        runs,
+        steps,
+        seed,
+        relative_tolerance,
+        feng_ishii_level_bound(float(b.gamma1), float(b.gamma2)),
+    )

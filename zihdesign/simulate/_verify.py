@@ -8,6 +8,7 @@ patterns and initial states, and packages the result for simulation.json.
 
 from __future__ import annotations
 
+import itertools
 import json
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -68,8 +69,11 @@ class Verification:
 
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        paths = {"json": out / "simulation.json", "npz": out / "trajectories.npz",
-                 "png": out / "consensus.png"}
+        paths = {
+            "json": out / "simulation.json",
+            "npz": out / "trajectories.npz",
+            "png": out / "consensus.png",
+        }
         text = json.dumps(self.summary(), indent=2, allow_nan=True)
         tmp_npz = out / ".trajectories.tmp.npz"
         self.trace.save_npz(tmp_npz)
@@ -167,13 +171,20 @@ def simulate(
     x_rng = np.random.default_rng([base_seed, 1])
     tol = tolerance if tolerance is not None else sim.tolerance
     ptype = spec.plant.get("type") if spec.plant else None
-    dos_info = {**table, "seed": dos_seed, "runs": runs, "steps": steps,
-                "initial_states_seed": base_seed}
+    dos_info = {
+        **table,
+        "seed": dos_seed,
+        "runs": runs,
+        "steps": steps,
+        "initial_states_seed": base_seed,
+    }
     if ptype == "linear":
         out = _simulate_linear(problem, design, success, runs, x_rng, tol, baseline, progress)
     elif ptype == "strict-feedback":
         if baseline:
-            raise SpecError("the Feng-Ishii baseline is for known linear agents", field="--baseline")
+            raise SpecError(
+                "the Feng-Ishii baseline is for known linear agents", field="--baseline"
+            )
         out = _simulate_nonlinear(problem, design, success, runs, x_rng, tol, progress)
     else:
         raise SpecError("simulation needs a [plant] (linear or strict-feedback)", field="plant")
@@ -194,8 +205,8 @@ def _x0(problem, runs: int, rng) -> np.ndarray:
 
 def _chunks(runs: int, progress: bool):
     size = max(1, min(runs, 100))
-    edges = list(range(0, runs, size)) + [runs]
-    spans = list(zip(edges[:-1], edges[1:]))
+    edges = [*range(0, runs, size), runs]
+    spans = list(itertools.pairwise(edges))
     if progress and len(spans) > 1:
         from rich.progress import track
 
@@ -210,13 +221,21 @@ def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progres
     lap = problem.graph.laplacian
     x0 = _x0(problem, runs, rng)
     n, r = x0.shape[1], x0.shape[2]
-    kw = dict(T=p.T, c=p.c, gamma1=p.gamma1, one_minus_gamma1=p.one_minus_gamma1,
-              beta0=p.beta0, K=p.K, consensus_tolerance=tol)
+    kw = dict(
+        T=p.T,
+        c=p.c,
+        gamma1=p.gamma1,
+        one_minus_gamma1=p.one_minus_gamma1,
+        beta0=p.beta0,
+        K=p.K,
+        consensus_tolerance=tol,
+    )
     small = runs * (success.shape[1]) * n * r <= _FULL_RECORD_LIMIT
 
     def ours(sl, record):
-        return simulate_zih_linear(problem.canonical, p.k, lap, x0_user=x0[sl], success=success[sl],
-                                   record=record, **kw)
+        return simulate_zih_linear(
+            problem.canonical, p.k, lap, x0_user=x0[sl], success=success[sl], record=record, **kw
+        )
 
     bcfg = None
     if baseline:
@@ -224,18 +243,30 @@ def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progres
             raise SpecError(f"unknown baseline {baseline!r}; valid: feng-ishii", field="--baseline")
         bcfg = problem.spec.baseline
         if bcfg is None:
-            raise SpecError("--baseline feng-ishii needs a [baseline] table with Kc, gamma1, "
-                            "gamma2, beta0, K (the paper's AUV values: Kc = [0.0720, -0.4426, "
-                            "0.4029], gamma1 = 0.9, gamma2 = 4.8, beta0 = 100, K = 1600)",
-                            field="baseline")
+            raise SpecError(
+                "--baseline feng-ishii needs a [baseline] table with Kc, gamma1, "
+                "gamma2, beta0, K (the paper's AUV values: Kc = [0.0720, -0.4426, "
+                "0.4029], gamma1 = 0.9, gamma2 = 4.8, beta0 = 100, K = 1600)",
+                field="baseline",
+            )
         if len(bcfg.Kc) != r:
             raise SpecError(f"Kc needs {r} entries, got {len(bcfg.Kc)}", field="baseline.Kc")
 
     def theirs(sl, record):
-        return simulate_feng_ishii(problem.plant.A, problem.plant.B, lap, Kc=bcfg.Kc,
-                                   gamma1=bcfg.gamma1, gamma2=bcfg.gamma2, beta0=bcfg.beta0,
-                                   K=bcfg.K, success=success[sl], x0=x0[sl], record=record,
-                                   consensus_tolerance=tol)
+        return simulate_feng_ishii(
+            problem.plant.A,
+            problem.plant.B,
+            lap,
+            Kc=bcfg.Kc,
+            gamma1=bcfg.gamma1,
+            gamma2=bcfg.gamma2,
+            beta0=bcfg.beta0,
+            K=bcfg.K,
+            success=success[sl],
+            x0=x0[sl],
+            record=record,
+            consensus_tolerance=tol,
+        )
 
     results, bres = [], []
     spans = [(0, runs)] if small else _chunks(runs, progress)
@@ -277,9 +308,26 @@ def _simulate_nonlinear(problem, design, success, runs, rng, tol, progress):
     return simulate_nonlinear_problem(problem, design, success, runs, rng, tol, progress)
 
 
-def verify_design(problem, design, *, runs=None, seed=None, steps=None, baseline=None,
-                  tolerance=None, progress=False):
+def verify_design(
+    problem,
+    design,
+    *,
+    runs=None,
+    seed=None,
+    steps=None,
+    baseline=None,
+    tolerance=None,
+    progress=False,
+):
     """Simulate a design and return it with ``verification`` filled in."""
-    v = simulate(problem.spec, runs=runs, seed=seed, steps=steps, baseline=baseline,
-                 design=design, tolerance=tolerance, progress=progress)
+    v = simulate(
+        problem.spec,
+        runs=runs,
+        seed=seed,
+        steps=steps,
+        baseline=baseline,
+        design=design,
+        tolerance=tolerance,
+        progress=progress,
+    )
     return replace(design, verification=v.summary())

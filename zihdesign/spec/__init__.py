@@ -1,7 +1,22 @@
 """Spec files (TOML, version 1)."""
 
 from ._load import load_spec, spec_hash
-from ._schema import DesignSection, GraphSection, InitialSection, NetworkSection, SimulateSection, Spec
+from ._schema import (
+    DesignSection,
+    GraphSection,
+    InitialSection,
+    NetworkSection,
+    SimulateSection,
+    Spec,
+)
 
-__all__ = ["DesignSection", "GraphSection", "InitialSection", "NetworkSection",
-           "SimulateSection", "Spec", "load_spec", "spec_hash"]
+__all__ = [
+    "DesignSection",
+    "GraphSection",
+    "InitialSection",
+    "NetworkSection",
+    "SimulateSection",
+    "Spec",
+    "load_spec",
+    "spec_hash",
+]

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import hashlib
-import tomllib
 from pathlib import Path
 from typing import Any
 
+import tomllib
 from pydantic import ValidationError
 
 from ..errors import SpecError
@@ -30,19 +30,31 @@ def _loc(loc: tuple) -> str:
 def _explain(err: ValidationError) -> SpecError:
     errs = err.errors(include_url=False)
     e = errs[0]
-    number = (len(errs) > 1 and "int" in e["loc"]
-              and tuple("float" if p == "int" else p for p in e["loc"]) == errs[1]["loc"])
+    number = (
+        len(errs) > 1
+        and "int" in e["loc"]
+        and tuple("float" if p == "int" else p for p in e["loc"]) == errs[1]["loc"]
+    )
     # pydantic reports union members separately ("edges.0.1.int"); keep the real path
-    loc = tuple(p for p in e["loc"] if p not in ("int", "float", "str", "list[int]",
-                                                 "function-after[_one_source(), GraphSection]"))
-    loc = tuple(p for p in loc if not (isinstance(p, str) and p.startswith(("function-", "list[", "constrained"))))
+    loc = tuple(
+        p
+        for p in e["loc"]
+        if p
+        not in ("int", "float", "str", "list[int]", "function-after[_one_source(), GraphSection]")
+    )
+    loc = tuple(
+        p
+        for p in loc
+        if not (isinstance(p, str) and p.startswith(("function-", "list[", "constrained")))
+    )
     typ = e["type"]
     where = _loc(loc)
     if typ == "extra_forbidden":
         parent = _loc(loc[:-1])
         valid = _valid_keys(loc[:-1])
         return SpecError(
-            f"unknown key {loc[-1]!r}" + (f" in [{parent}]" if parent else "")
+            f"unknown key {loc[-1]!r}"
+            + (f" in [{parent}]" if parent else "")
             + (f"; valid keys: {', '.join(valid)}" if valid else ""),
             field=where,
         )
@@ -95,8 +107,9 @@ def load_spec(source: str | Path | dict) -> Spec:
         data = source
     else:
         text = None
-        if isinstance(source, Path) or (isinstance(source, str) and "\n" not in source
-                                        and source.endswith(".toml")):
+        if isinstance(source, Path) or (
+            isinstance(source, str) and "\n" not in source and source.endswith(".toml")
+        ):
             path = Path(source)
             if not path.is_file():
                 raise SpecError(f"no such spec file: {path}", field="spec")

@@ -42,7 +42,7 @@ class GraphSection(_Section):
                 + (f" (got {', '.join(given)})" if given else "")
             )
         if self.family is None and any(v is not None for v in (self.seed, self.radius)):
-            raise ValueError("seed and radius belong to family = \"random-geometric\"")
+            raise ValueError('seed and radius belong to family = "random-geometric"')
         if self.family is None and self.n is not None and self.adjacency is not None:
             raise ValueError("n is implied by the adjacency matrix; remove it")
         return self
@@ -68,7 +68,9 @@ class NetworkSection(_Section):
         if self.levels is not None and (self.levels < 3 or self.levels % 2 == 0):
             raise ValueError(f"@levels = 2K + 1 must be odd and >= 3, got {self.levels}")
         if self.bits is not None and self.bits < 2:
-            raise ValueError(f"@bits must be >= 2 (the smallest quantizer, 3 levels, needs 2), got {self.bits}")
+            raise ValueError(
+                f"@bits must be >= 2 (the smallest quantizer, 3 levels, needs 2), got {self.bits}"
+            )
         return self
 
     @property
@@ -164,6 +166,7 @@ class SimulateSection(_Section):
         if self.tolerance is not None and not self.tolerance > 0:
             raise ValueError(f"@tolerance must be > 0, got {self.tolerance}")
         return self
+
     horizon: Number | None = None
     eps: Number | None = None
 

@@ -49,8 +49,12 @@ class ParetoTable:
 
     def to_dict(self) -> dict:
         """JSON-ready dict."""
-        return {"theorem": self.theorem, "shrink": self.shrink,
-                "graph": self.spectrum.to_dict(), "rows": [r.to_dict() for r in self.rows]}
+        return {
+            "theorem": self.theorem,
+            "shrink": self.shrink,
+            "graph": self.spectrum.to_dict(),
+            "rows": [r.to_dict() for r in self.rows],
+        }
 
     def to_csv(self) -> str:
         """The rows as CSV text."""
@@ -59,8 +63,12 @@ class ParetoTable:
         w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
         w.writeheader()
         for r in self.rows:
-            w.writerow({k: ("" if v is None else repr(v) if isinstance(v, float) else v)
-                        for k, v in r.to_dict().items()})
+            w.writerow(
+                {
+                    k: ("" if v is None else repr(v) if isinstance(v, float) else v)
+                    for k, v in r.to_dict().items()
+                }
+            )
         return buf.getvalue()
 
     def plot(self, ax=None, *, mark_K: int | None = None, paper: tuple | None = None):
@@ -73,17 +81,26 @@ class ParetoTable:
         return f"ParetoTable(theorem={self.theorem!r}, K=1..{self.rows[-1].K}, N={self.spectrum.n})"
 
 
-def pareto_table(spectrum: Spectrum, *, theorem: str, T: float, C_h: float, k=(),
-                 K_max: int = 16, shrink: float = 1e3,
-                 beta0_margin: float = DEFAULT_BETA0_MARGIN) -> ParetoTable:
+def pareto_table(
+    spectrum: Spectrum,
+    *,
+    theorem: str,
+    T: float,
+    C_h: float,
+    k=(),
+    K_max: int = 16,
+    shrink: float = 1e3,
+    beta0_margin: float = DEFAULT_BETA0_MARGIN,
+) -> ParetoTable:
     """Synthesize the fastest certified design for every K = 1..K_max."""
     rows = []
     for K in range(1, K_max + 1):
-        s = synthesize(spectrum, theorem=theorem, T=T, C_h=C_h, k=k, K=K,
-                       beta0_margin=beta0_margin)
+        s = synthesize(spectrum, theorem=theorem, T=T, C_h=C_h, k=k, K=K, beta0_margin=beta0_margin)
         p = s.parameters
         tx = math.ceil(math.log(shrink) / -math.log1p(-p.one_minus_gamma1))
-        rows.append([K, p.levels, p.bits, p.gamma1, p.one_minus_gamma1, p.c, p.eps0, p.beta0, float(tx)])
+        rows.append(
+            [K, p.levels, p.bits, p.gamma1, p.one_minus_gamma1, p.c, p.eps0, p.beta0, float(tx)]
+        )
     out = []
     for i, r in enumerate(rows):
         dominated = any(o[2] <= r[2] and o[4] > r[4] for j, o in enumerate(rows) if j != i)

@@ -43,11 +43,21 @@ class Synthesis:
 
 
 def _corner_max(fn, spectrum: Spectrum) -> float:
-    return max(fn(l2, ln) for l2 in set(spectrum.lambda2_bounds) for ln in set(spectrum.lambda_max_bounds))
+    return max(
+        fn(l2, ln) for l2 in set(spectrum.lambda2_bounds) for ln in set(spectrum.lambda_max_bounds)
+    )
 
 
-def beta0_minimum(spectrum: Spectrum, *, theorem: str, T: float, K: int, c: float,
-                  one_minus_gamma1: float, C_h: float) -> float:
+def beta0_minimum(
+    spectrum: Spectrum,
+    *,
+    theorem: str,
+    T: float,
+    K: int,
+    c: float,
+    one_minus_gamma1: float,
+    C_h: float,
+) -> float:
     """The infimum of beta0 allowed by (28) (Theorems 1, 2) or (134) (Theorem 3)."""
     x = c * T
     fn = qt.beta0_bound_thm3 if theorem == "3" else qt.beta0_bound_thm1
@@ -89,8 +99,10 @@ def synthesize(
         When the solvers fail (status unknown; never reported as infeasible).
     """
     if beta0_margin <= 1:
-        raise SpecError(f"must be > 1 (beta0 > bound is strict), got {beta0_margin!r}",
-                        field="design.beta0_margin")
+        raise SpecError(
+            f"must be > 1 (beta0 > bound is strict), got {beta0_margin!r}",
+            field="design.beta0_margin",
+        )
     free: list[str] = []
     log = SolverLog()
     l2lo, l2hi = spectrum.lambda2_bounds
@@ -98,13 +110,17 @@ def synthesize(
     n, ds = spectrum.n, spectrum.max_degree
 
     if K is None and one_minus_gamma1 is None:
-        raise SpecError("give network.K (or levels / bits) or design.gamma1; "
-                        "with both free there is no single best design (see `zihdesign pareto`)",
-                        field="network.K")
+        raise SpecError(
+            "give network.K (or levels / bits) or design.gamma1; "
+            "with both free there is no single best design (see `zihdesign pareto`)",
+            field="network.K",
+        )
     if theorem == "1":
         if eps0 is not None:
-            raise SpecError("eps0 belongs to Theorems 2 and 3; remove it or set design.theorem",
-                            field="design.eps0")
+            raise SpecError(
+                "eps0 belongs to Theorems 2 and 3; remove it or set design.theorem",
+                field="design.eps0",
+            )
         fr = Theorem1Frontier(n, l2lo, lnhi, ds, T, log=log)
         if K is None:
             c_free = c is None
@@ -122,7 +138,9 @@ def synthesize(
                     f"no c certifies gamma1 = {1 - one_minus_gamma1:.12g} with K = {K} "
                     f"(Theorem 1); the smallest certified gamma1 for K = {K} is "
                     f"1 - {db:.6g} = {1 - db:.12g} (c = {xb / T:.6g})",
-                    best={"gamma1": 1 - db, "one_minus_gamma1": db, "c": xb / T}, field="design.gamma1")
+                    best={"gamma1": 1 - db, "one_minus_gamma1": db, "c": xb / T},
+                    field="design.gamma1",
+                )
             c = x / T
             free.append("c")
         elif one_minus_gamma1 is None:
@@ -149,7 +167,9 @@ def synthesize(
                 raise InfeasibleError(
                     f"c = {c:g} is not below min(2/(T(lambda2+lambda_N)), c_m(eps0)) for any "
                     f"eps0 in (0, 1) with K = {K}; (97) needs c < {min(rec.cbar, rec.c_m(K, 1 - 1e-15)):.6g}",
-                    best={"c": min(rec.cbar, rec.c_m(K, 1 - 1e-15))}, field="design.c")
+                    best={"c": min(rec.cbar, rec.c_m(K, 1 - 1e-15))},
+                    field="design.c",
+                )
             eps0 = e
             one_minus_gamma1 = (1 - eps0) * c * T * l2lo
             free += ["gamma1", "eps0"]
@@ -161,7 +181,9 @@ def synthesize(
                     f"gamma1 = {1 - one_minus_gamma1:.12g} cannot be certified by Theorem "
                     f"{theorem} with K = {K}: (97)-(98) need gamma1 > {1 - sup:.12g} "
                     f"(1 - gamma1 < {sup:.6g})",
-                    best={"gamma1": 1 - sup, "one_minus_gamma1": sup}, field="design.gamma1")
+                    best={"gamma1": 1 - sup, "one_minus_gamma1": sup},
+                    field="design.gamma1",
+                )
             c, eps0 = pt.c, pt.eps0
             free += ["c", "eps0"]
         elif eps0 is None:
@@ -175,26 +197,39 @@ def synthesize(
         if eps0 is None and c:
             eps0 = 1 - one_minus_gamma1 / (c * T * spectrum.lambda2)
     if beta0 is None:
-        bmin = beta0_minimum(spectrum, theorem=theorem, T=T, K=K, c=c,
-                             one_minus_gamma1=one_minus_gamma1, C_h=C_h)
+        bmin = beta0_minimum(
+            spectrum, theorem=theorem, T=T, K=K, c=c, one_minus_gamma1=one_minus_gamma1, C_h=C_h
+        )
         beta0 = beta0_margin * bmin
         free.append("beta0")
-    params = ProtocolParameters(T=T, K=int(K), c=float(c), one_minus_gamma1=float(one_minus_gamma1),
-                                beta0=float(beta0), C_h=float(C_h), k=tuple(k),
-                                eps0=None if eps0 is None else float(eps0))
+    params = ProtocolParameters(
+        T=T,
+        K=int(K),
+        c=float(c),
+        one_minus_gamma1=float(one_minus_gamma1),
+        beta0=float(beta0),
+        C_h=float(C_h),
+        k=tuple(k),
+        eps0=None if eps0 is None else float(eps0),
+    )
     cert = certify(params, spectrum, theorem=theorem, C_h_true=C_h_true, C_h_source=C_h_source)
     if not cert.certified and free:
         failed = "; ".join(f"{c.equation} {c.name}" for c in cert.failed)
         given_fail = [c for c in cert.failed if c.equation == "Sec. III-B"]
         if given_fail:
-            raise InfeasibleError(given_fail[0].note + "; remove initial.C_h to use the true bound",
-                                  field="initial.C_h")
-        if set(free) <= {"beta0"} or "c" not in free and "gamma1" not in free:
+            raise InfeasibleError(
+                given_fail[0].note + "; remove initial.C_h to use the true bound",
+                field="initial.C_h",
+            )
+        if set(free) <= {"beta0"} or ("c" not in free and "gamma1" not in free):
             raise InfeasibleError(
                 f"the given parameters cannot be completed to a certified design: {failed}",
-                field="design")
-        raise SolverError(f"the synthesized design failed its own certificate ({failed}); "
-                          "status unknown — try a larger design rtol")
+                field="design",
+            )
+        raise SolverError(
+            f"the synthesized design failed its own certificate ({failed}); "
+            "status unknown — try a larger design rtol"
+        )
     return Synthesis(params, cert, tuple(free), log.to_dict())
 
 
@@ -203,14 +238,18 @@ def _thm1_delta_for_c(fr: Theorem1Frontier, x: float, K: int, rtol: float) -> fl
     if not (0 < x < 2 / fr.ln) or g_sup <= 0:
         raise InfeasibleError(
             f"c = {x / fr.T:g} violates (23): c must lie in (0, {2 / (fr.T * fr.ln):.6g})",
-            best={"c_max": 2 / (fr.T * fr.ln)}, field="design.c")
+            best={"c_max": 2 / (fr.T * fr.ln)},
+            field="design.c",
+        )
     lo, hi = 0.0, g_sup
     if not fr.admissible(x, hi * 1e-12, K):
         kmin = math.floor(fr.k1(x, 0.0) - 0.5) + 1
         raise InfeasibleError(
             f"c = {x / fr.T:g} cannot be certified with K = {K}: K_1 >= {fr.k1(x, 0.0):.6g} "
             f"for every gamma1 < 1, so (25) needs K >= {kmin}",
-            best={"K": kmin}, field="design.c")
+            best={"K": kmin},
+            field="design.c",
+        )
     lo = hi * 1e-12
     while hi - lo > rtol * lo:
         mid = 0.5 * (lo + hi)
@@ -221,14 +260,17 @@ def _thm1_delta_for_c(fr: Theorem1Frontier, x: float, K: int, rtol: float) -> fl
     return lo
 
 
-def _thm1_min_k(fr: Theorem1Frontier, spectrum: Spectrum, delta: float, c: float | None,
-                T: float) -> tuple[int, float | None]:
+def _thm1_min_k(
+    fr: Theorem1Frontier, spectrum: Spectrum, delta: float, c: float | None, T: float
+) -> tuple[int, float | None]:
     if not 0 < delta < one_minus_rho_h_sup(fr.l2, fr.ln):
         floor = rho_h_floor(fr.l2, fr.ln)
         raise InfeasibleError(
             f"gamma1 = {1 - delta:.12g} is not above rho_h for any c: every certified gamma1 "
             f"exceeds (lambda_N - lambda2)/(lambda_N + lambda2) = {floor:.12g}",
-            best={"gamma1": floor}, field="design.gamma1")
+            best={"gamma1": floor},
+            field="design.gamma1",
+        )
     if c is None:
         res = fr.min_k1(delta)
         if res is None:
@@ -238,8 +280,9 @@ def _thm1_min_k(fr: Theorem1Frontier, spectrum: Spectrum, delta: float, c: float
         x = c * T
         k1 = fr.k1(x, delta)
         if not math.isfinite(k1):
-            raise InfeasibleError(f"gamma1 = {1 - delta:.12g} is not above rho_h for c = {c:g}",
-                                  field="design.gamma1")
+            raise InfeasibleError(
+                f"gamma1 = {1 - delta:.12g} is not above rho_h for c = {c:g}", field="design.gamma1"
+            )
     K = math.floor(k1 - 0.5) + 1
     while not fr.admissible(x, delta, K) and K < _K_MAX:
         K += 1
@@ -252,15 +295,18 @@ def _thm23_min_k(rec: Recipe23, delta: float, l2: float, ln: float) -> int:
         raise InfeasibleError(
             f"gamma1 = {1 - delta:.12g} cannot be certified by (97)-(98) for any K: "
             f"gamma1 must exceed 1 - 2 lambda2/(lambda2 + lambda_N) = {1 - cap:.12g}",
-            best={"gamma1": 1 - cap}, field="design.gamma1")
+            best={"gamma1": 1 - cap},
+            field="design.gamma1",
+        )
     if rec.eps0_for_delta(1, delta) is not None:
         return 1
     lo, hi = 1, 2
     while rec.eps0_for_delta(hi, delta) is None:
         lo, hi = hi, hi * 2
         if hi > _K_MAX:
-            raise InfeasibleError(f"gamma1 = {1 - delta:.12g} needs K > {_K_MAX}",
-                                  field="design.gamma1")
+            raise InfeasibleError(
+                f"gamma1 = {1 - delta:.12g} needs K > {_K_MAX}", field="design.gamma1"
+            )
     while hi - lo > 1:
         mid = (lo + hi) // 2
         if rec.eps0_for_delta(mid, delta) is None:

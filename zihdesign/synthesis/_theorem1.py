@@ -26,7 +26,6 @@ import warnings
 from dataclasses import dataclass, field
 
 import cvxpy as cp
-
 from scipy.optimize import minimize_scalar
 
 from ..errors import SolverError
@@ -53,8 +52,12 @@ class SolverLog:
         self.statuses[status] = self.statuses.get(status, 0) + 1
 
     def to_dict(self) -> dict:
-        return {"calls": self.calls, "statuses": dict(self.statuses),
-                "retries": self.retries, "fallbacks": self.fallbacks}
+        return {
+            "calls": self.calls,
+            "statuses": dict(self.statuses),
+            "retries": self.retries,
+            "fallbacks": self.fallbacks,
+        }
 
 
 class Theorem1Frontier:
@@ -73,8 +76,16 @@ class Theorem1Frontier:
         Sampling period.
     """
 
-    def __init__(self, n: int, lambda2: float, lambda_max: float, max_degree: float, T: float,
-                 *, log: SolverLog | None = None) -> None:
+    def __init__(
+        self,
+        n: int,
+        lambda2: float,
+        lambda_max: float,
+        max_degree: float,
+        T: float,
+        *,
+        log: SolverLog | None = None,
+    ) -> None:
         self.n, self.l2, self.ln, self.ds, self.T = n, lambda2, lambda_max, max_degree, T
         self.S = math.sqrt(n)
         self.qr = lambda2 / lambda_max
@@ -130,8 +141,9 @@ class Theorem1Frontier:
         if tau >= sig_hi:
             return None
         self._tau.value = tau
-        for attempt, opts in enumerate(({}, {"max_iter": 500, "tol_gap_abs": 1e-12,
-                                             "tol_gap_rel": 1e-12, "tol_feas": 1e-12})):
+        for attempt, opts in enumerate(
+            ({}, {"max_iter": 500, "tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12})
+        ):
             if attempt:
                 self.log.retries += 1
             try:
@@ -157,8 +169,9 @@ class Theorem1Frontier:
             return self.A * s + s * s / g if g > 0 else math.inf
 
         lo = tau * (1 + 1e-12)
-        res = minimize_scalar(phi, bounds=(lo, sig_hi), method="bounded",
-                              options={"xatol": 1e-12 * max(tau, 1e-300)})
+        res = minimize_scalar(
+            phi, bounds=(lo, sig_hi), method="bounded", options={"xatol": 1e-12 * max(tau, 1e-300)}
+        )
         if not res.success or not math.isfinite(res.fun):
             raise SolverError(
                 "Clarabel and the scalar fallback both failed on the Theorem 1 subproblem "
@@ -228,5 +241,3 @@ def rho_h_floor(lambda2: float, lambda_max: float) -> float:
 def one_minus_rho_h_sup(lambda2: float, lambda_max: float) -> float:
     """sup over c of 1 - rho_h = 2 lambda2 / (lambda2 + lambda_N)."""
     return 2 * lambda2 / (lambda2 + lambda_max)
-
-

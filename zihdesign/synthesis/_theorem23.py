@@ -41,7 +41,13 @@ class Recipe23:
 
     def __init__(self, n, lambda2_lo, lambda2_hi, lambda_max, max_degree, T) -> None:
         self.n, self.l2, self.l2hi, self.ln, self.ds, self.T = (
-            n, lambda2_lo, lambda2_hi, lambda_max, max_degree, T)
+            n,
+            lambda2_lo,
+            lambda2_hi,
+            lambda_max,
+            max_degree,
+            T,
+        )
         self.A = math.sqrt(n) * lambda_max**2
         self.B = 2 * lambda2_lo * max_degree
         self.cbar = qt.c_bar_thm2(qt.FLOAT, T, lambda2_hi, lambda_max)

@@ -100,12 +100,17 @@ class Certificate:
         }
 
     @classmethod
-    def from_dict(cls, d: dict, *, parameters: ProtocolParameters, spectrum: Spectrum) -> Certificate:
+    def from_dict(
+        cls, d: dict, *, parameters: ProtocolParameters, spectrum: Spectrum
+    ) -> Certificate:
         """Inverse of :meth:`to_dict`, given the parameters and spectrum it was made for."""
         return cls(
-            d["theorem"], bool(d["certified"]),
+            d["theorem"],
+            bool(d["certified"]),
             tuple(Condition.from_dict(c) for c in d["conditions"]),
-            parameters, spectrum, tuple(d.get("notes", ())),
+            parameters,
+            spectrum,
+            tuple(d.get("notes", ())),
         )
 
     def table(self) -> str:
@@ -150,10 +155,14 @@ def _margin(rel: str, value, bound):
     return bound - value if rel in ("<", "<=") else value - bound
 
 
-def _decide(name, eq, rel, fn: _Eval, spectrum: Spectrum, note: str = "",
-            margin_fn: Callable | None = None) -> Condition:
-    corners = [(a, b) for a in sorted(set(spectrum.lambda2_bounds))
-               for b in sorted(set(spectrum.lambda_max_bounds))]
+def _decide(
+    name, eq, rel, fn: _Eval, spectrum: Spectrum, note: str = "", margin_fn: Callable | None = None
+) -> Condition:
+    corners = [
+        (a, b)
+        for a in sorted(set(spectrum.lambda2_bounds))
+        for b in sorted(set(spectrum.lambda_max_bounds))
+    ]
 
     def worst(m: q.Backend):
         best = None
@@ -219,70 +228,151 @@ def certify(
     def add(*a, **kw):
         conds.append(_decide(*a, spectrum=spectrum, **kw))
 
-    add("gamma1 < 1", "(24)" if theorem == "1" else "(98)", "<",
+    add(
+        "gamma1 < 1",
+        "(24)" if theorem == "1" else "(98)",
+        "<",
         lambda m, l2, ln: (1 - m.num(p.one_minus_gamma1), m.num(1)),
-        margin_fn=lambda m, l2, ln: m.num(p.one_minus_gamma1))
+        margin_fn=lambda m, l2, ln: m.num(p.one_minus_gamma1),
+    )
     if theorem == "1":
         add("c > 0", "(23)", ">", lambda m, l2, ln: (m.num(p.c), m.num(0)))
-        add("c < 2/(T lambda_N)", "(23)", "<",
-            lambda m, l2, ln: (m.num(p.c), 2 / (m.num(p.T) * m.num(ln))))
-        add("gamma1 > rho_h (51)", "(24)", ">",
+        add(
+            "c < 2/(T lambda_N)",
+            "(23)",
+            "<",
+            lambda m, l2, ln: (m.num(p.c), 2 / (m.num(p.T) * m.num(ln))),
+        )
+        add(
+            "gamma1 > rho_h (51)",
+            "(24)",
+            ">",
             lambda m, l2, ln: (1 - m.num(p.one_minus_gamma1), q.rho_h(m, x, l2, ln)),
-            margin_fn=lambda m, l2, ln: q.gamma_minus_rho(m, x, p.one_minus_gamma1, l2, ln))
-        k1 = q.K1(q.FLOAT, x, p.one_minus_gamma1, n, spectrum.lambda2_bounds[0],
-                  spectrum.lambda_max_bounds[1], ds)
+            margin_fn=lambda m, l2, ln: q.gamma_minus_rho(m, x, p.one_minus_gamma1, l2, ln),
+        )
+        k1 = q.K1(
+            q.FLOAT,
+            x,
+            p.one_minus_gamma1,
+            n,
+            spectrum.lambda2_bounds[0],
+            spectrum.lambda_max_bounds[1],
+            ds,
+        )
         kmin = math.floor(k1 - 0.5) + 1 if math.isfinite(k1) else math.inf
-        add("K >= floor(K1 - 1/2) + 1, K1 of (27)", "(25)", ">=",
+        add(
+            "K >= floor(K1 - 1/2) + 1, K1 of (27)",
+            "(25)",
+            ">=",
             lambda m, l2, ln: (m.num(p.K), _kmin(m, x, p, n, l2, ln, ds)),
-            margin_fn=lambda m, l2, ln: m.num(p.K) + m.num(0.5) - q.K1(m, x, p.one_minus_gamma1, n, l2, ln, ds),
-            note=f"K1 = {k1:.10g}, smallest K = {kmin}")
+            margin_fn=lambda m, l2, ln: (
+                m.num(p.K) + m.num(0.5) - q.K1(m, x, p.one_minus_gamma1, n, l2, ln, ds)
+            ),
+            note=f"K1 = {k1:.10g}, smallest K = {kmin}",
+        )
         # (25) is K1 < K + 1/2; the margin function already encodes the strictness.
         conds[-1] = _strict(conds[-1])
-        add("beta0 > max{2cT lamN C_h/(gamma1(K+1/2)), 4 C_h gamma1(gamma1-rho_h)/(cT lamN)}",
-            "(28)", ">",
-            lambda m, l2, ln: (m.num(p.beta0),
-                               q.beta0_bound_thm1(m, x, p.one_minus_gamma1, p.K, p.C_h, l2, ln)))
+        add(
+            "beta0 > max{2cT lamN C_h/(gamma1(K+1/2)), 4 C_h gamma1(gamma1-rho_h)/(cT lamN)}",
+            "(28)",
+            ">",
+            lambda m, l2, ln: (
+                m.num(p.beta0),
+                q.beta0_bound_thm1(m, x, p.one_minus_gamma1, p.K, p.C_h, l2, ln),
+            ),
+        )
     else:
         add("c > 0", "(97)", ">", lambda m, l2, ln: (m.num(p.c), m.num(0)))
-        add("c < 2/(T(lambda2 + lambda_N))", "(97)", "<",
-            lambda m, l2, ln: (m.num(p.c), q.c_bar_thm2(m, p.T, l2, ln)))
+        add(
+            "c < 2/(T(lambda2 + lambda_N))",
+            "(97)",
+            "<",
+            lambda m, l2, ln: (m.num(p.c), q.c_bar_thm2(m, p.T, l2, ln)),
+        )
         if p.c > 0:
-            add("eps0 = 1 - (1-gamma1)/(c T lambda2) > 0", "(98)", ">",
-                lambda m, l2, ln: (_implied_eps0(m, p, l2), m.num(0)))
-            add("eps0 = 1 - (1-gamma1)/(c T lambda2) < 1", "(98)", "<",
-                lambda m, l2, ln: (_implied_eps0(m, p, l2), m.num(1)))
-            add("c < c_m(eps0)", "(97)", "<",
-                lambda m, l2, ln: (m.num(p.c),
-                                   q.c_m(m, p.K, _implied_eps0(m, p, l2), p.T, n, l2, ln, ds)))
+            add(
+                "eps0 = 1 - (1-gamma1)/(c T lambda2) > 0",
+                "(98)",
+                ">",
+                lambda m, l2, ln: (_implied_eps0(m, p, l2), m.num(0)),
+            )
+            add(
+                "eps0 = 1 - (1-gamma1)/(c T lambda2) < 1",
+                "(98)",
+                "<",
+                lambda m, l2, ln: (_implied_eps0(m, p, l2), m.num(1)),
+            )
+            add(
+                "c < c_m(eps0)",
+                "(97)",
+                "<",
+                lambda m, l2, ln: (
+                    m.num(p.c),
+                    q.c_m(m, p.K, _implied_eps0(m, p, l2), p.T, n, l2, ln, ds),
+                ),
+            )
             if p.eps0 is not None:
                 implied = 1 - p.one_minus_gamma1 / (p.c * p.T * spectrum.lambda2)
                 delta98 = (1 - p.eps0) * p.c * p.T * spectrum.lambda2
                 tol = 1e-9 * max(abs(p.one_minus_gamma1), 1e-300)
                 gap = abs(delta98 - p.one_minus_gamma1)
-                conds.append(Condition(
-                    "gamma1 = 1 - (1 - eps0) c T lambda2 (given eps0)", "(98)", p.one_minus_gamma1,
-                    delta98, "=", tol - gap, gap <= tol, "float64",
-                    f"value and bound are 1 - gamma1 (relative tolerance 1e-9); the given c and "
-                    f"gamma1 imply eps0 = {implied:.10g}",
-                ))
+                conds.append(
+                    Condition(
+                        "gamma1 = 1 - (1 - eps0) c T lambda2 (given eps0)",
+                        "(98)",
+                        p.one_minus_gamma1,
+                        delta98,
+                        "=",
+                        tol - gap,
+                        gap <= tol,
+                        "float64",
+                        f"value and bound are 1 - gamma1 (relative tolerance 1e-9); the given c and "
+                        f"gamma1 imply eps0 = {implied:.10g}",
+                    )
+                )
         if theorem == "2":
-            add("beta0 > max{2cT lamN C_h/(gamma1(K+1/2)), 4 C_h gamma1(gamma1-rho_h)/(cT lamN)}",
-                "(28)", ">",
-                lambda m, l2, ln: (m.num(p.beta0),
-                                   q.beta0_bound_thm1(m, x, p.one_minus_gamma1, p.K, p.C_h, l2, ln)))
+            add(
+                "beta0 > max{2cT lamN C_h/(gamma1(K+1/2)), 4 C_h gamma1(gamma1-rho_h)/(cT lamN)}",
+                "(28)",
+                ">",
+                lambda m, l2, ln: (
+                    m.num(p.beta0),
+                    q.beta0_bound_thm1(m, x, p.one_minus_gamma1, p.K, p.C_h, l2, ln),
+                ),
+            )
         else:
-            add("beta0 > max{C_h/(K+1/2), 2 C_h(gamma1-rho_h)(cT lamN+2 gamma1)/(cT lamN)}",
-                "(134)", ">",
-                lambda m, l2, ln: (m.num(p.beta0),
-                                   q.beta0_bound_thm3(m, x, p.one_minus_gamma1, p.K, p.C_h, l2, ln)))
+            add(
+                "beta0 > max{C_h/(K+1/2), 2 C_h(gamma1-rho_h)(cT lamN+2 gamma1)/(cT lamN)}",
+                "(134)",
+                ">",
+                lambda m, l2, ln: (
+                    m.num(p.beta0),
+                    q.beta0_bound_thm3(m, x, p.one_minus_gamma1, p.K, p.C_h, l2, ln),
+                ),
+            )
     if C_h_true is not None:
         ok = p.C_h >= C_h_true
-        note = "" if ok else (
-            f"the given C_h = {p.C_h:g} is not a bound: max_i |h_i(0)| = {C_h_true:.6g}"
-            + (f" over {C_h_source}" if C_h_source else "")
+        note = (
+            ""
+            if ok
+            else (
+                f"the given C_h = {p.C_h:g} is not a bound: max_i |h_i(0)| = {C_h_true:.6g}"
+                + (f" over {C_h_source}" if C_h_source else "")
+            )
         )
-        conds.append(Condition("C_h >= max_i |h_i(0)|", "Sec. III-B", p.C_h, float(C_h_true), ">=",
-                               p.C_h - float(C_h_true), bool(ok), "float64", note))
+        conds.append(
+            Condition(
+                "C_h >= max_i |h_i(0)|",
+                "Sec. III-B",
+                p.C_h,
+                float(C_h_true),
+                ">=",
+                p.C_h - float(C_h_true),
+                bool(ok),
+                "float64",
+                note,
+            )
+        )
         if not ok:
             notes.append(note)
     certified = all(c.holds for c in conds)
@@ -299,4 +389,6 @@ def _kmin(m, x, p, n, l2, ln, ds):
 def _strict(c: Condition) -> Condition:
     # K >= floor(K1 - 1/2) + 1  <=>  K1 < K + 1/2, so the margin must be > 0 strictly.
     holds = c.margin > 0
-    return Condition(c.name, c.equation, c.value, c.bound, c.relation, c.margin, holds, c.decided_by, c.note)
+    return Condition(
+        c.name, c.equation, c.value, c.bound, c.relation, c.margin, holds, c.decided_by, c.note
+    )

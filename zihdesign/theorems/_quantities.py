@@ -9,15 +9,16 @@ on large sparse graphs delta can be far below the spacing of doubles near 1.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import mpmath
 
 __all__ = [
     "FLOAT",
-    "Backend",
     "K1",
+    "Backend",
     "beta0_bound_thm1",
     "beta0_bound_thm3",
     "c_bar_thm2",
@@ -88,7 +89,10 @@ def K1(m: Backend, x, delta, n, lam2, lamn, dstar):
 
 
 def beta0_bound_thm1(m: Backend, x, delta, K, c_h, lam2, lamn):
-    """Right-hand side of (28): max{2cT lamN C_h / (gamma1 (K + 1/2)), 4 C_h gamma1 (gamma1 - rho_h) / (cT lamN)}."""
+    """Right-hand side of (28).
+
+    max{2cT lamN C_h / (gamma1 (K + 1/2)), 4 C_h gamma1 (gamma1 - rho_h) / (cT lamN)}.
+    """
     gamma1 = 1 - m.num(delta)
     x = m.num(x)
     lamn_ = m.num(lamn)
@@ -100,7 +104,10 @@ def beta0_bound_thm1(m: Backend, x, delta, K, c_h, lam2, lamn):
 
 
 def beta0_bound_thm3(m: Backend, x, delta, K, c_h, lam2, lamn):
-    """Right-hand side of (134): max{C_h / (K + 1/2), 2 C_h (gamma1 - rho_h)(cT lamN + 2 gamma1) / (cT lamN)}."""
+    """Right-hand side of (134).
+
+    max{C_h / (K + 1/2), 2 C_h (gamma1 - rho_h)(cT lamN + 2 gamma1) / (cT lamN)}.
+    """
     gamma1 = 1 - m.num(delta)
     x = m.num(x)
     lamn_ = m.num(lamn)
@@ -122,7 +129,9 @@ def c_m(m: Backend, K, eps0, T, n, lam2, lamn, dstar):
     e = m.num(eps0)
     l2 = m.num(lam2)
     K = m.num(K)
-    den = m.sqrt(m.num(n)) * m.num(lamn) ** 2 + 2 * e * l2 * m.num(dstar) + (2 * K + 1) * (
-        1 - e
-    ) * e * l2**2
+    den = (
+        m.sqrt(m.num(n)) * m.num(lamn) ** 2
+        + 2 * e * l2 * m.num(dstar)
+        + (2 * K + 1) * (1 - e) * e * l2**2
+    )
     return 2 * K * e * l2 / (m.num(T) * den)
