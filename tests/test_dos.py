@@ -55,8 +55,14 @@ TABLES = [
     {"model": "persis-tesi", "eta": 2, "tau_D": 0.3, "kappa": 0.5, "T_D": 2, "mode": "random"},
     {"model": "bernoulli", "p": 1.0},
     {"model": "gilbert-elliott", "p_gb": 0.1, "p_bg": 0.3, "start": "bad"},
-    {"model": "gilbert-elliott", "p_gb": 0.1, "p_bg": 0.3, "loss_good": 0.1, "loss_bad": 0.8,
-     "start": "stationary"},
+    {
+        "model": "gilbert-elliott",
+        "p_gb": 0.1,
+        "p_bg": 0.3,
+        "loss_good": 0.1,
+        "loss_bad": 0.8,
+        "start": "stationary",
+    },
     {"model": "periodic", "period": 1.0, "duration": 0.5},
 ]
 
@@ -87,10 +93,19 @@ def test_pattern_figures_hand_computed():
     assert p.attack_intervals() == [(0.5, 1.5), (2.0, 2.5), (3.5, 5.0)]
     assert p.attempt_times()[-1] == pytest.approx(4.5)
     s = p.summary()
-    assert {k: s[k] for k in ("failed_fraction", "max_consecutive_losses",
-                              "successful_transmissions", "n_attempts")} == {
-        "failed_fraction": pytest.approx(0.6), "max_consecutive_losses": 3,
-        "successful_transmissions": 4, "n_attempts": 10,
+    assert {
+        k: s[k]
+        for k in (
+            "failed_fraction",
+            "max_consecutive_losses",
+            "successful_transmissions",
+            "n_attempts",
+        )
+    } == {
+        "failed_fraction": pytest.approx(0.6),
+        "max_consecutive_losses": 3,
+        "successful_transmissions": 4,
+        "n_attempts": 10,
     }
     json.dumps(s)
 
@@ -260,8 +275,14 @@ def test_every_model_keeps_attempt_0_and_batch_shape(table):
 
 
 @pytest.mark.parametrize(
-    "table", [t for t in TABLES if t["model"] not in ("none", "instants", "periodic")
-              and t.get("mode") not in ("worst", "greedy") and t.get("p") != 1.0],
+    "table",
+    [
+        t
+        for t in TABLES
+        if t["model"] not in ("none", "instants", "periodic")
+        and t.get("mode") not in ("worst", "greedy")
+        and t.get("p") != 1.0
+    ],
     ids=lambda t: t["model"],
 )
 def test_random_models_differ_between_seeds_and_need_rng(table):
@@ -435,8 +456,11 @@ def test_sustained_degenerate_ranges():
         ({"attack": (0, "9"), "free": (0, 1)}, "dos.attack[1]", "duration"),
         ({"attack": (0, math.inf), "free": (0, 1)}, "dos.attack[1]", "finite"),
         ({"attack": (0, 1), "free": (0, 1), "start": "on"}, "dos.start", "'free', 'attack'"),
-        ({"attack": (0, 1), "free": (0, 1), "free_covers_attempt": 1}, "dos.free_covers_attempt",
-         "true or false"),
+        (
+            {"attack": (0, 1), "free": (0, 1), "free_covers_attempt": 1},
+            "dos.free_covers_attempt",
+            "true or false",
+        ),
     ],
 )
 def test_sustained_rejects(kwargs, field, match):
@@ -464,8 +488,9 @@ def test_bounded_never_exceeds_omega(omega, p, seed):
     batch = model.sample_batch(4, 400, T=0.1, rng=seed)
     assert batch[:, 0].all()
     assert batch_summary(batch)["max_consecutive_losses"].max() <= omega
-    np.testing.assert_array_equal(model.sample(400, T=0.1, rng=seed).success,
-                                  _bounded_reference(omega, p, 400, seed))
+    np.testing.assert_array_equal(
+        model.sample(400, T=0.1, rng=seed).success, _bounded_reference(omega, p, 400, seed)
+    )
 
 
 @given(omega=st.integers(0, 40), n=st.integers(1, 3000))
@@ -559,8 +584,9 @@ def test_periodic_hand_computed():
     assert m.omega(0.1) == 3 and m.attacked_fraction() == pytest.approx(0.3)
     # Long horizon: no drift from float error in kT.
     q = Periodic(1.0, 0.5).sample(100_000, T=T_PAPER)
-    assert {m_ for _, m_ in q.failure_runs()} == {10} | ({9} if q.failure_runs()[0][1] == 9
-                                                         else set())
+    assert {m_ for _, m_ in q.failure_runs()} == {10} | (
+        {9} if q.failure_runs()[0][1] == 9 else set()
+    )
     assert q.failed_fraction == pytest.approx(0.5, abs=1e-4)
     assert Periodic(1.0, 0.99).omega(0.05) is None
 
@@ -725,8 +751,16 @@ def test_persis_tesi_figures_rejects():
 
 # =========================================================================== spec tables
 def test_models_and_keys():
-    assert MODELS == ("none", "instants", "sustained", "bounded", "persis-tesi", "bernoulli",
-                      "gilbert-elliott", "periodic")
+    assert MODELS == (
+        "none",
+        "instants",
+        "sustained",
+        "bounded",
+        "persis-tesi",
+        "bernoulli",
+        "gilbert-elliott",
+        "periodic",
+    )
     assert set(MODEL_KEYS) == set(MODELS)
     assert MODEL_KEYS["sustained"] == ("attack", "free", "start", "free_covers_attempt")
     assert {t["model"] for t in TABLES} == set(MODELS)
@@ -742,15 +776,18 @@ def test_spec_round_trip(table):
     assert again == model
     assert DosModel.from_dict(d) == model
     assert repr(again) == repr(model)
-    np.testing.assert_array_equal(again.sample_batch(2, 100, T=0.1, rng=4),
-                                  model.sample_batch(2, 100, T=0.1, rng=4))
+    np.testing.assert_array_equal(
+        again.sample_batch(2, 100, T=0.1, rng=4), model.sample_batch(2, 100, T=0.1, rng=4)
+    )
 
 
 def test_spec_example_from_brief():
     m = make_dos_model({"model": "sustained", "attack": [0, 95], "free": [0, 5], "seed": 3})
     assert m == SustainedAttack((0.0, 95.0), (0.0, 5.0))
-    assert make_dos_model({"model": "Persis_Tesi", "eta": 1, "tau_D": 1, "kappa": 1,
-                           "T_D": 2}).name == "persis-tesi"
+    assert (
+        make_dos_model({"model": "Persis_Tesi", "eta": 1, "tau_D": 1, "kappa": 1, "T_D": 2}).name
+        == "persis-tesi"
+    )
     for name, table in PAPER_SCENARIOS.items():
         assert make_dos_model(dict(table)).name == table["model"], name
 
@@ -762,8 +799,11 @@ def test_spec_example_from_brief():
         ({}, "dos.model", "missing key 'model'"),
         ({"model": 3}, "dos.model", "must be a string"),
         ({"model": "bernoulli", "p": 0.1, "q": 2}, "dos.q", "valid keys: model, seed, p"),
-        ({"model": "sustained", "attack": [0, 9], "free": [0, 1], "duration": 3},
-         "dos.duration", "attack, free, start, free_covers_attempt"),
+        (
+            {"model": "sustained", "attack": [0, 9], "free": [0, 1], "duration": 3},
+            "dos.duration",
+            "attack, free, start, free_covers_attempt",
+        ),
         ({"model": "sustained", "attack": [0, 9]}, "dos.free", "requires key 'free'"),
         ({"model": "instants"}, "dos.fail", "requires key 'fail'"),
         ({"model": "instants", "fail": [0, 10]}, "dos.fail[0]", "always successful"),
@@ -775,8 +815,11 @@ def test_spec_example_from_brief():
         ({"model": "bernoulli", "p": 0.1, "seed": "x"}, "dos.seed", "integer"),
         ({"model": "bernoulli", "p": 0.1, "seed": -1}, "dos.seed", ">= 0"),
         ({"model": "periodic", "period": 1}, "dos.duration", "requires key"),
-        ({"model": "persis-tesi", "eta": 1, "tau_d": 1, "kappa": 1, "T_D": 2}, "dos.tau_d",
-         "valid keys"),
+        (
+            {"model": "persis-tesi", "eta": 1, "tau_d": 1, "kappa": 1, "T_D": 2},
+            "dos.tau_d",
+            "valid keys",
+        ),
         ({"model": "none", "_where": "x"}, "dos._where", "unknown key"),
     ],
 )

@@ -201,6 +201,12 @@ def test_rejected_with_message(text, needle):
     assert needle in error_of(text)
 
 
+def test_long_names_are_clipped_in_messages():
+    for text in ("a" * 500 + " + x1", "x1." + "a" * 500, "a" * 500 + "(x1)"):
+        msg = error_of(text)
+        assert "a" * 41 not in msg and "..." in msg
+
+
 def test_error_columns_refer_to_the_original_text():
     # '^' becomes '**' internally; the column still points into the user's text.
     assert "unknown name 'foo' (column 11)" in error_of("x1^2 + x2^foo")

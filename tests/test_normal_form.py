@@ -205,8 +205,11 @@ def test_rho_matrix(paper, curved):
     np.testing.assert_array_equal(M, np.tril(np.ones((3, 3))))
     assert curved.rho_matrix() is None
     p = plant(
-        {"states": ["x1", "x2"], "equations": {"x1": "a*x1 + x2", "x2": "u"},
-         "parameters": {"a": "i"}},
+        {
+            "states": ["x1", "x2"],
+            "equations": {"x1": "a*x1 + x2", "x2": "u"},
+            "parameters": {"a": "i"},
+        },
         n=3,
     )
     np.testing.assert_array_equal(p.rho_matrix(p.parameter_values[2]), [[1, 0], [3, 1]])
@@ -434,6 +437,36 @@ def test_structure_accepts_equivalent_forms():
     assert sympy.simplify(p.rho[1] - (p.symbols["x1"] + p.symbols["x2"])) == 0
     # Non-smooth functions of parameters only are fine, and so is abs in the last equation.
     plant(equations=equations(x1="abs(p1)*x1 + x2", x3="-abs(x3) + u + z + w"))
+
+
+def test_structure_check_is_fast_and_never_guesses():
+    import time
+
+    start = time.perf_counter()
+    # A high power that is clearly not 1: decided numerically, no symbolic expansion.
+    with pytest.raises(EquationError, match=r"coefficient of x2 is \(x1\*\*2 \+ x1"):
+        plant(equations=equations(x1="x2*(x1 + x1^2 + sin(x1))^64 + (x1 + 2)^64"))
+    # Numerically 1 but too big to prove cheaply: rejected, not silently accepted.
+    with pytest.raises(EquationError, match="could not be proven to equal 1"):
+        plant(equations=equations(x1="x2*(sin(x1)^2 + cos(x1)^2)^64"))
+    with pytest.raises(EquationError, match="could not be proven to equal 1"):
+        plant(equations=equations(x1="x2*(1 + 1e-13*x1)"))
+    # Large but legal dynamics still give a normal form quickly.
+    p = plant(equations=equations(x1="(x1 + x1^3 + sin(x1)*exp(x1))^64 + x2", x2="(x1*x2)^64 + x3"))
+    assert p.relative_degree == 3
+    assert time.perf_counter() - start < 10
+
+
+def test_normal_form_size_is_bounded(monkeypatch):
+    from zihdesign.plant import _strict_feedback
+
+    # A small limit keeps the test fast; the growth per Lie derivative is the same.
+    monkeypatch.setattr(_strict_feedback, "MAX_NORMAL_FORM_NODES", 500)
+    states = [f"x{k}" for k in range(1, 7)]
+    eqs = {states[k]: f"tanh(x{k + 1}*x1)*sin(x{k + 1}) + x{k + 2}" for k in range(5)}
+    eqs["x6"] = "u"
+    with pytest.raises(PlantError, match=r"the normal form is too large: rho_5 has \d+ nodes"):
+        plant({"states": states, "equations": eqs}, n=2)
 
 
 def test_sign_in_last_equation_warns():

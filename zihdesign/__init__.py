@@ -6,7 +6,7 @@ subpackages :mod:`zihdesign.graph`, :mod:`zihdesign.theorems`,
 :mod:`zihdesign.synthesis`, :mod:`zihdesign.spec`.
 """
 
-from ._api import Problem, build_problem, check, design, pareto
+from ._api import Problem, build_problem, check, design, normal_form, pareto
 from ._design import Design
 from ._version import __version__
 from .errors import InfeasibleError, SolverError, SpecError, ZihError
@@ -39,6 +39,7 @@ __all__ = [
     "design",
     "family",
     "load_spec",
+    "normal_form",
     "pareto",
     "pareto_table",
     "simulate",

@@ -23,7 +23,7 @@ from .spec import Spec, load_spec, spec_hash
 from .synthesis import ParetoTable, pareto_table, synthesize
 from .theorems import certify
 
-__all__ = ["Problem", "build_graph", "build_problem", "check", "design", "pareto"]
+__all__ = ["Problem", "build_graph", "build_problem", "check", "design", "normal_form", "pareto"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -135,7 +135,9 @@ def build_problem(spec: Spec | str | Path | dict) -> Problem:
     if ptype == "strict-feedback" and theorem == "3":
         raise SpecError("Theorem 3 is for known linear agents; use 1 or 2", field="design.theorem")
 
-    r = plant.r if plant is not None else None
+    r = None
+    if plant is not None:
+        r = plant.r if ptype == "linear" else plant.relative_degree
     k, k_choice = _gains(spec, ptype, r, canonical, graph.n)
     if r is None and k:
         r = len(k) + 1
@@ -156,11 +158,10 @@ def build_problem(spec: Spec | str | Path | dict) -> Problem:
             raise SpecError(
                 "initial states need design.k (or a [plant]) to compute h_i(0)", field="design.k"
             )
-        w = _h_weights(plant, ptype, canonical, k, spec)
-        if w is not None:
-            C_h_true, source = initial.sup_abs_linear(w)
-        elif ptype == "strict-feedback":
-            C_h_true, source = plant.sup_abs_h(np.asarray(k), initial)
+        if ptype == "strict-feedback":
+            C_h_true, source = _sup_abs_h_strict_feedback(plant, k, initial)
+        else:
+            C_h_true, source = initial.sup_abs_linear(_h_weights(canonical, k))
     if spec.initial is None:
         raise SpecError("give an [initial] section with states, box or C_h", field="initial")
     return Problem(
@@ -180,7 +181,7 @@ def build_problem(spec: Spec | str | Path | dict) -> Problem:
 
 def _initial_dim(plant, ptype, r, spec) -> int | None:
     if ptype == "strict-feedback":
-        return None  # checked by the plant (states and zero states)
+        return r + len(plant.zero_states)  # chain states, then zero-dynamics states
     return r
 
 
@@ -229,16 +230,51 @@ def _gains(
     return [], None
 
 
-def _h_weights(plant, ptype, canonical, k, spec) -> np.ndarray | None:
-    """Row vector w with h = w . x(0) in the coordinates of the initial set, if linear."""
+def _h_weights(canonical, k) -> np.ndarray:
+    """Row vector w with h = w . x(0) in the coordinates of the initial set.
+
+    Linear plants: h is evaluated in the canonical form, x_c = P x, so w = [k, 1] P.
+    Without a plant the initial set is already in canonical coordinates.
+    """
     kk = np.append(np.asarray(k, dtype=float), 1.0)
-    if ptype == "linear":
-        return kk @ np.asarray(canonical.P)
-    if ptype is None:
-        return kk
-    # strict-feedback: h is linear in rho, so a normal-form initial set is handled by
-    # the plant together with the zero states; original coordinates need the plant too
-    return None
+    return kk if canonical is None else kk @ np.asarray(canonical.P)
+
+
+def _sup_abs_h_strict_feedback(plant, k, initial: InitialSet) -> tuple[float, str]:
+    """sup_i |h_i(0)| for strict-feedback agents (h = [k, 1] . rho, eq. (2)).
+
+    In normal-form coordinates h is linear in rho, so states and boxes are exact. In the
+    original coordinates explicit states are mapped through rho(x); a box is exact when
+    the coordinate change is linear (rho = M x, as in the paper's (18)), agent by agent
+    since the parameters may differ between agents.
+    """
+    r = plant.relative_degree
+    kk = np.append(np.asarray(k, dtype=float), 1.0)
+    P = np.asarray(plant.parameter_values)
+    if initial.coordinates == "normal-form":
+        if initial.states is not None:
+            return float(np.max(np.abs(initial.states[:, :r] @ kk))), "the initial states"
+        from .plant._initial import sup_abs_linear_over_box
+
+        return sup_abs_linear_over_box(kk, initial.box[:r]), "the initial box (normal form)"
+    if initial.states is not None:
+        h = plant.h_from_x(kk[:-1], initial.states[:, :r], P if P.size else None)
+        return float(np.max(np.abs(h))), "the initial states"
+    from .plant._initial import sup_abs_linear_over_box
+
+    best = 0.0
+    rows = P if P.size else [None] * initial.box.shape[0]
+    for p in rows if P.size else [None]:
+        M = plant.rho_matrix(p)
+        if M is None:
+            raise SpecError(
+                "the initial box is in the original states of a plant whose normal-form "
+                "coordinates are nonlinear in them; give coordinates = \"normal-form\", "
+                "explicit states, or initial.C_h",
+                field="initial.box",
+            )
+        best = max(best, sup_abs_linear_over_box(kk @ np.asarray(M), initial.box[:r]))
+    return best, "the initial box"
 
 
 def _fixed(problem: Problem) -> dict:
@@ -402,6 +438,25 @@ def check(spec: Spec | str | Path | dict, *, argv: list[str] | None = None) -> D
         C_h_source=problem.C_h_source,
     )
     return _make_design(problem, params, cert, (), {}, argv)
+
+
+def normal_form(spec: Spec | str | Path | dict) -> dict:
+    """The normal form (32) of a strict-feedback spec's plant.
+
+    Returns ``{"rho": [...], "F": "...", "F0": [...], "inverse": {...}}`` with
+    expressions in sympy syntax (rho in the original states; F and F0 in rho1..rhor,
+    the zero states, disturbances and parameters).
+    """
+    spec = _as_spec(spec)
+    if spec.plant is None or spec.plant.get("type") != "strict-feedback":
+        raise SpecError(
+            'normal-form needs a [plant] with type = "strict-feedback"', field="plant.type"
+        )
+    from .plant._strict_feedback import StrictFeedbackPlant
+
+    graph = build_graph(spec.graph)
+    plant = StrictFeedbackPlant.from_table(spec.plant, n_agents=graph.n, where="plant")
+    return plant.normal_form_dict()
 
 
 def pareto(

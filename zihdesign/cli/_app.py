@@ -236,6 +236,33 @@ def simulate(
         typer.echo(f"wrote {p}")
 
 
+@app.command("normal-form")
+def normal_form(
+    spec: SpecArg,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """The normal form (32) of a strict-feedback plant: rho_j, F, F0 and the inverse map."""
+    import zihdesign as z
+
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            nf = z.normal_form(spec)
+    except ZihError as exc:
+        _fail(exc)
+    _show_warnings(caught)
+    if as_json:
+        typer.echo(json.dumps(nf, indent=2))
+        return
+    for j, e in enumerate(nf["rho"], start=1):
+        typer.echo(f"rho{j} = {e}")
+    typer.echo(f"rho{len(nf['rho']) + 1} = F = {nf['F']}")
+    for j, e in enumerate(nf["F0"], start=1):
+        typer.echo(f"F0[{j}] = {e}")
+    for name, e in nf["inverse"].items():
+        typer.echo(f"{name} = {e}")
+
+
 def main() -> None:
     """Console-script entry point."""
     try:

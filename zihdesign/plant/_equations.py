@@ -306,7 +306,7 @@ def _parse(source: str, columns: list[int], field: str) -> ast.expr:
         if exc.offset is not None and exc.lineno in (None, 1):
             k = min(max(exc.offset - 1, 0), len(columns) - 1)
             col = f" at column {columns[k] + 1}"
-        msg = (exc.msg or "invalid syntax").splitlines()[0] if exc.msg else "invalid syntax"
+        msg = exc.msg.splitlines()[0] if exc.msg else "invalid syntax"
         raise EquationError(f"syntax error{col}: {msg}", field=field) from None
     except (RecursionError, MemoryError, ValueError):
         raise EquationError(
@@ -328,6 +328,11 @@ def _parse(source: str, columns: list[int], field: str) -> ast.expr:
             field=field,
         )
     return body[0].value
+
+
+def _clip(name: str, limit: int = 40) -> str:
+    # Names in messages are user text; keep the one-line messages short.
+    return name if len(name) <= limit else name[: limit - 3] + "..."
 
 
 def _bits(q: sympy.Rational) -> int:
@@ -437,7 +442,7 @@ class _Builder:
         if isinstance(node, ast.Call):
             return self._call(node)
         if isinstance(node, ast.Attribute):
-            raise self._not_allowed(f"attribute access '.{node.attr}'", node)
+            raise self._not_allowed(f"attribute access '.{_clip(node.attr)}'", node)
         what = _REJECTED.get(type(node), f"'{type(node).__name__}' expressions")
         raise self._not_allowed(what, node)
 
@@ -466,7 +471,9 @@ class _Builder:
             )
         declared = list(self.names)
         shown = ", ".join(declared[:30]) + (", ..." if len(declared) > 30 else "")
-        return self._error(f"unknown name '{name}'{self._at(node)}; declared: {shown or '(none)'}")
+        return self._error(
+            f"unknown name '{_clip(name)}'{self._at(node)}; declared: {shown or '(none)'}"
+        )
 
     def _name(self, node: ast.Name) -> sympy.Expr:
         if node.id in self.names:
@@ -584,14 +591,14 @@ class _Builder:
     def _call(self, node: ast.Call) -> sympy.Expr:
         func = node.func
         if isinstance(func, ast.Attribute):
-            raise self._not_allowed(f"attribute access '.{func.attr}'", func)
+            raise self._not_allowed(f"attribute access '.{_clip(func.attr)}'", func)
         if not isinstance(func, ast.Name):
             raise self._not_allowed(
                 "calling anything but a function name",
                 node,
                 f"; allowed functions: {_ALLOWED_FUNCTIONS_TEXT}",
             )
-        name = func.id
+        name = _clip(func.id)
         if name not in FUNCTIONS:
             if name in self.names:
                 raise self._error(

@@ -33,7 +33,7 @@ from .._warnings import ZihWarning
 from ..errors import EquationError, GainError, PlantError
 from ._equations import expression_to_text, parse_expression, validate_name
 
-__all__ = ["StrictFeedbackPlant", "h_from_rho"]
+__all__ = ["MAX_NORMAL_FORM_NODES", "StrictFeedbackPlant", "h_from_rho"]
 
 PLANT_TYPE = "strict-feedback"
 _VALID_KEYS = (
@@ -51,6 +51,11 @@ _RESERVED = {
     "i": "'i' is reserved for the agent index",
 }
 _RHO_RE = re.compile(r"^rho[0-9]+$")
+#: Largest accepted size (syntax-tree nodes, shared subtrees counted at each use) of any
+#: expression of the normal form. Each Lie derivative can multiply the size several times
+#: (a chain of 8 states with products of tanh and sin reaches millions of nodes), so the
+#: derivation stops with an error instead of running for hours.
+MAX_NORMAL_FORM_NODES = 50_000
 _NONSMOOTH = (sympy.Abs, sympy.sign, sympy.Min, sympy.Max)
 _NONSMOOTH_TEXT = "abs, sign, sat, min and max"
 
@@ -151,14 +156,64 @@ def _sx_column(items: Sequence[Any]) -> casadi.SX:
     return casadi.vertcat(*[v if isinstance(v, casadi.SX) else casadi.SX(v) for v in items])
 
 
-def _is_one(c: sympy.Expr) -> bool:
-    if c == 1:
+# Bounds for attempting sympy.simplify on an identity: simplify has no time limit and can
+# run for minutes on e.g. (x1 + x1**2 + sin(x1))**64 - 1, so it is only tried on small
+# expressions with small integer powers.
+_SIMPLIFY_MAX_OPS = 40
+_SIMPLIFY_MAX_POWER = 6
+
+
+def _same(a: sympy.Expr, b: sympy.Expr) -> bool | None:
+    """Decide whether ``a == b`` identically, without risking an unbounded computation.
+
+    Returns True when the two are structurally equal or sympy proves it, False when they
+    differ numerically at some random point, and None when they agree numerically
+    everywhere tried but no proof was found.
+    """
+    diff = a - b
+    if diff == 0:
         return True
-    if c.is_Number:
+    if diff.is_Number:
         return False
-    # Only reached for coefficients that are not literally 1 (e.g. 1 + sin(x)**2 + cos(x)**2
-    # - 1); simplify decides the rare identities.
-    return sympy.simplify(c - 1) == 0
+    syms = sorted(diff.free_symbols, key=str)
+    rng = np.random.default_rng(20220716)
+    # Signed and positive points: the positive ones stay inside the domain of log/sqrt.
+    pts = np.concatenate([rng.uniform(-2, 2, (8, len(syms))), rng.uniform(0.1, 2, (8, len(syms)))])
+    leaves = {sym: pts[:, k] for k, sym in enumerate(syms)}
+    va = _numpy_eval(a, leaves, (len(pts),))
+    vb = _numpy_eval(b, leaves, (len(pts),))
+    ok = np.isfinite(va) & np.isfinite(vb)
+    scale = np.maximum(1.0, np.maximum(np.abs(va), np.abs(vb)))
+    if np.any(np.abs(va - vb)[ok] > 1e-9 * scale[ok]):
+        return False
+    powers = [abs(int(e.exp)) for e in diff.atoms(sympy.Pow) if e.exp.is_Integer]
+    if sympy.count_ops(diff) <= _SIMPLIFY_MAX_OPS and max(powers, default=0) <= _SIMPLIFY_MAX_POWER:
+        if sympy.simplify(diff) == 0:
+            return True
+    return None
+
+
+def _tree_size(expr: sympy.Basic) -> int:
+    """Number of nodes of the expression tree, computed over the shared DAG (cheap)."""
+    memo: dict[sympy.Basic, int] = {}
+    stack = [expr]
+    while stack:  # post-order without recursion
+        e = stack[-1]
+        if e in memo:
+            stack.pop()
+            continue
+        pending = [a for a in e.args if a not in memo]
+        if pending:
+            stack.extend(pending)
+            continue
+        memo[e] = 1 + sum(memo[a] for a in e.args)
+        stack.pop()
+    return memo[expr]
+
+
+def _short(expr: sympy.Expr, limit: int = 120) -> str:
+    text = expression_to_text(expr)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def h_from_rho(k: Sequence[float], rho: Any) -> np.ndarray:
@@ -346,13 +401,12 @@ class StrictFeedbackPlant:
         ]
         for group, names in groups:
             for k, name in enumerate(names):
-                here = (
-                    f"{w}.{group}"
-                    if group == "input"
-                    else (
-                        f"{w}.parameters.{name}" if group == "parameters" else f"{w}.{group}[{k}]"
-                    )
-                )
+                if group == "input":
+                    here = f"{w}.input"
+                elif group == "parameters":
+                    here = f"{w}.parameters.{name}"
+                else:
+                    here = f"{w}.{group}[{k}]"
                 validate_name(name, here)
                 if name in _RESERVED:
                     raise EquationError(f"invalid name {name!r}: {_RESERVED[name]}", field=here)
@@ -390,6 +444,7 @@ class StrictFeedbackPlant:
         hints = {name: "a parameter may depend only on the agent index i" for name in self._sym}
         hints["t"] = "parameters are constant in time; time-varying terms go in signals"
         exprs: dict[str, sympy.Expr | None] = {}
+        stored: dict[str, Any] = {}  # lists become tuples, so the plant stays immutable
         columns = []
         for name, value in self.parameters.items():
             here = f"{w}.parameters.{name}"
@@ -412,6 +467,7 @@ class StrictFeedbackPlant:
                         )
                 columns.append(np.array(vals, dtype=float))
                 exprs[name] = None
+                stored[name] = tuple(float(v) for v in vals)
                 continue
             expr = parse_expression(value, names={"i": i_sym}, field=here, hints=hints)
             col = _numpy_eval(expr, {i_sym: np.arange(1.0, n + 1.0)}, (n,)).copy()
@@ -422,10 +478,12 @@ class StrictFeedbackPlant:
                 )
             columns.append(col)
             exprs[name] = expr
+            stored[name] = value
         values = np.column_stack(columns) if columns else np.zeros((n, 0))
         values.setflags(write=False)
         object.__setattr__(self, "parameter_values", values)
         object.__setattr__(self, "_param_exprs", MappingProxyType(exprs))
+        object.__setattr__(self, "parameters", MappingProxyType(stored))
 
     def _parse_equations(self) -> None:
         w = self.where
@@ -515,18 +573,22 @@ class StrictFeedbackPlant:
                 )
             if coeff.has(nxt):
                 raise EquationError(f"{proto}, but {nxt} enters nonlinearly", field=here)
-            if not _is_one(coeff):
+            verdict = _same(coeff, sympy.S.One)
+            if verdict is False:
                 raise EquationError(
-                    f"{proto}, but the coefficient of {nxt} is {expression_to_text(coeff)}, not 1",
+                    f"{proto}, but the coefficient of {nxt} is {_short(coeff)}, not 1",
                     field=here,
                 )
-            f_j = e - nxt
-            if f_j.has(nxt):
-                f_j = sympy.simplify(f_j)
-                if f_j.has(nxt):  # pragma: no cover - coefficient 1 implies this cancels
-                    raise EquationError(
-                        f"{proto}, but {nxt} appears beyond the linear term", field=here
-                    )
+            if verdict is None:
+                raise EquationError(
+                    f"{proto}, but the coefficient of {nxt} is {_short(coeff)}, "
+                    f"which could not be proven to equal 1; write the equation as f + {nxt}",
+                    field=here,
+                )
+            # e is affine in nxt with coefficient 1 (the coefficient is free of nxt), so
+            # setting nxt = 0 leaves exactly f_j; f_j + nxt is the canonical form used for
+            # the normal form, also when the 1 only appeared after simplification.
+            f_j = e.xreplace({nxt: sympy.S.Zero})
             if j < r - 1:
                 rough = [a for a in f_j.atoms(*_NONSMOOTH) if a.free_symbols & set(x)]
                 if rough:
@@ -535,7 +597,7 @@ class StrictFeedbackPlant:
                         f"f_{j + 1} is differentiated {times} time{'s' if times > 1 else ''} "
                         f"to build the normal form, so it must be smooth (C^{r - j}); "
                         f"{_NONSMOOTH_TEXT} of states are not allowed in {name}' "
-                        f"(found {expression_to_text(rough[0])})",
+                        f"(found {_short(rough[0])})",
                         field=here,
                     )
             elif f_j.atoms(sympy.sign):
@@ -599,15 +661,28 @@ class StrictFeedbackPlant:
         s = self._s
         x, rho_s = s["x"], s["rho"]
         r = len(x)
-        # Drift vector field of the chain: x_j' for j < r (free of u and w by the structure
-        # check), and f_r = x_r' - u for the last state.
-        drift = [self._rhs[n] for n in self.states[:-1]] + [self._f[-1]]
+        # Drift vector field of the chain in the canonical form of the structure check:
+        # f_j + x_{j+1} for j < r (free of u and w), and f_r = x_r' - u for the last state.
+        drift = [self._f[j] + x[j + 1] for j in range(r - 1)] + [self._f[-1]]
+
+        def bounded(expr: sympy.Expr, what: str) -> sympy.Expr:
+            n = _tree_size(expr)
+            if n > MAX_NORMAL_FORM_NODES:
+                raise PlantError(
+                    f"the normal form is too large: {what} has {n} nodes (limit "
+                    f"{MAX_NORMAL_FORM_NODES}); simplify f_1..f_{r - 1} or reduce the chain",
+                    field=f"{w}.equations",
+                )
+            return expr
+
         rho = [x[0]]
         for j in range(1, r):
             # rho_{j} depends on x_1..x_{j} only, so its Lie derivative needs those rows.
             prev = rho[-1]
-            rho.append(sum((sympy.diff(prev, x[k]) * drift[k] for k in range(j)), sympy.S.Zero))
+            nxt = sum((sympy.diff(prev, x[k]) * drift[k] for k in range(j)), sympy.S.Zero)
+            rho.append(bounded(nxt, f"rho_{j + 1}"))
         F_x = sum((sympy.diff(rho[-1], x[k]) * drift[k] for k in range(r)), sympy.S.Zero)
+        bounded(F_x, "F")
 
         # Inverse map: rho_j = x_j + g_j(x_1..x_{j-1}), so solve one state at a time; each
         # equation is linear in the new unknown once the earlier ones are substituted.
@@ -619,30 +694,31 @@ class StrictFeedbackPlant:
             if a.has(x[j]) or a.free_symbols & set(x) or a == 0:
                 raise PlantError(
                     f"cannot invert the normal-form map: rho_{j + 1} = "
-                    f"{expression_to_text(rho[j])} is not linear in {x[j]} with a constant "
+                    f"{_short(rho[j])} is not linear in {x[j]} with a constant "
                     "coefficient",
                     field=here,
                 )
             b = e - a * x[j]
-            if b.has(x[j]):
-                b = sympy.simplify(b)
-            if b.has(x[j]):
+            # By construction rho_j = x_j + g_j(x_1..x_{j-1}), so this cannot fail.
+            if b.has(x[j]):  # pragma: no cover
                 raise PlantError(
                     f"cannot invert the normal-form map: failed to solve rho_{j + 1} = "
-                    f"{expression_to_text(rho[j])} for {x[j]}",
+                    f"{_short(rho[j])} for {x[j]}",
                     field=here,
                 )
-            inv[x[j]] = (rho_s[j] - b) / a if a != 1 else rho_s[j] - b
+            inv[x[j]] = bounded(
+                (rho_s[j] - b) / a if a != 1 else rho_s[j] - b, f"the inverse x_{j + 1}(rho)"
+            )
         for j in range(r):
-            back = rho[j].xreplace(inv) - rho_s[j]
-            if back != 0 and sympy.simplify(back) != 0:
+            back = rho[j].xreplace(inv)
+            if _same(back, rho_s[j]) is not True:  # pragma: no cover - exact by construction
                 raise PlantError(
                     f"the inverse of the normal-form map fails for rho_{j + 1} "
-                    f"(residual {expression_to_text(back)})",
+                    f"(residual {_short(back - rho_s[j])})",
                     field=f"{w}.equations.{self.states[j]}",
                 )
-        F = F_x.xreplace(inv)
-        F0 = tuple(self._rhs[n].xreplace(inv) for n in self.zero_states)
+        F = bounded(F_x.xreplace(inv), "F(rho, z, w)")
+        F0 = tuple(bounded(self._rhs[n].xreplace(inv), f"F_0 of {n}") for n in self.zero_states)
         object.__setattr__(self, "rho", tuple(rho))
         object.__setattr__(self, "F_x", F_x)
         object.__setattr__(self, "F", F)

@@ -22,14 +22,21 @@ from ._linear import (
 )
 from ._quantizer import bits_per_sample, quantize
 from ._result import SUMMARY_KEYS, LinearSimulation
+from ._sweep import DosSweep, dos_level_sweep, feng_ishii_level_bound
+from ._verify import Verification, simulate
 
 __all__ = [
     "DIVERGENCE_THRESHOLD",
+    "DosSweep",
     "SUMMARY_KEYS",
     "LinearSimulation",
+    "Verification",
     "bits_per_sample",
     "consensus_limit",
+    "dos_level_sweep",
+    "feng_ishii_level_bound",
     "quantize",
+    "simulate",
     "simulate_feng_ishii",
     "simulate_zih_canonical",
     "simulate_zih_linear",

@@ -86,7 +86,8 @@ def _real_array(value: Any, name: str) -> np.ndarray:
     try:
         arr = np.asarray(value)
     except (TypeError, ValueError) as exc:
-        raise SimulationError(f"expected an array of real numbers ({exc})", field=_f(name)) from None
+        msg = f"expected an array of real numbers ({exc})"
+        raise SimulationError(msg, field=_f(name)) from None
     if arr.dtype == object or arr.dtype.kind not in "biuf":
         raise SimulationError(
             f"expected an array of real numbers, got dtype {arr.dtype}", field=_f(name)
@@ -356,6 +357,45 @@ def consensus_limit(k: Any, x0: Any) -> np.ndarray:
 
 
 # =============================================================================== time loop
+#: Bytes of one precomputed (attempts x runs) table block: bounds the attempts per block,
+#: so the tables stay small next to the O(runs N r) state however many runs there are.
+_CHUNK_BYTES = 1 << 19
+#: "Never stop the encoder"; small enough that ``nmax + 1`` cannot overflow int64.
+_NO_FLOOR = 2**62
+
+
+def _schedule(
+    rows: np.ndarray, first: int, cum_prev_carry: np.ndarray, nmax: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Which runs execute each attempt of a block, and the update counts around it.
+
+    ``rows[t]`` are the DoS flags of attempt ``first + t``. Attempt ``j >= 1`` is
+    executed iff it succeeded and the encoder has not reached its resolution floor, i.e.
+    iff fewer than ``nmax + 1`` updates happened before it; so the first ``nmax + 1``
+    successes are executed and the count after attempt j is
+    ``n(j) = min(#successes in 1..j, nmax + 1)``. Knowing this up front lets the time
+    loop read ``beta(j-1)``, ``beta(j)`` and the executing runs from tables instead of
+    recomputing them with several tiny numpy calls per attempt.
+
+    Returns
+    -------
+    executed, n_before, n_after, suppressed : numpy.ndarray
+        ``(len(rows), runs)``: executed flags, ``n(j-1)``, ``n(j)``, and successes that
+        were suppressed by the floor.
+    """
+    raw = rows.astype(np.int64)
+    if first == 0:
+        raw[0] = 0  # attempt 0 is the initialisation v_0 = 0: nothing is quantized
+    cum = cum_prev_carry + np.cumsum(raw, axis=0)
+    cum_prev = cum - raw
+    ok = cum_prev <= nmax
+    executed = (raw > 0) & ok
+    suppressed = (raw > 0) & ~ok
+    n_after = np.minimum(cum, nmax + 1)
+    n_before = n_after - executed
+    return executed, n_before, n_after, suppressed
+
+
 def _zih_loop(
     kg: np.ndarray,
     lop: Any,
@@ -371,45 +411,51 @@ def _zih_loop(
     threshold: float,
     keep_attempt_stats: bool,
 ) -> dict[str, Any]:
-    """Step (106)/(110), (128) and the encoder for all runs at once.
+    """Step the encoder, (106)/(110) and (128) for all runs at once.
 
-    ``St`` is the DoS pattern transposed to ``(steps+1, runs)`` so that one attempt's
-    flags are a contiguous row. ``nmax[run]`` is the largest count of quantized
-    updates after which the encoder still runs (resolution floor, see module docs).
+    ``St`` is the DoS pattern transposed to ``(steps+1, runs)`` (one attempt's flags
+    are a contiguous row). Iteration ``j`` runs, for the runs whose attempt j was
+    executed, the encoder at attempt j (``chi(j)`` from ``h(j)``, ``chi(j-1)``,
+    ``beta(j-1)``) and then the consensus term of ``u(j)`` (``h(j+1)``) -- both use
+    the same runs, so their columns are gathered once -- and then the plant step to
+    ``x(j+1)`` for every run.
     """
     n_att, runs = St.shape
     steps = n_att - 1
     _, N, r = X0.shape
     f64 = np.float64
+    sparse_op = sp.issparse(lop)
+    # cT folded into the operator: h -= (cT L) chi is one product and one subtraction.
+    M = (lop * cT).tocsr() if sparse_op else np.ascontiguousarray(lop * cT)
 
     # Ring buffer: component l (0-based) at the current time is xb[(p + l) % r].
     xb = np.array(X0.transpose(2, 1, 0), dtype=f64, order="C")  # a copy: X0 may be read-only
     p = 0
     h = xb[r - 1].copy()
     tmp = np.empty((N, runs))
-    for l in range(r - 1):
-        if kg[l] != 0.0:
-            np.multiply(xb[l], kg[l], out=tmp)
+    for m in range(r - 1):
+        if kg[m] != 0.0:
+            np.multiply(xb[m], kg[m], out=tmp)
             h += tmp
     h0 = h.copy()
     chi = np.zeros((N, runs))
-    n_upd = np.zeros(runs, dtype=np.int64)
-    beta = np.full(runs, beta0)
-    btmp = np.empty(runs)
     nu_buf = np.empty((N, runs))
     cod_buf = np.empty((N, runs))
-    nz = [(l, float(kg[l])) for l in range(r - 1) if kg[l] != 0.0]
+    nz = [(m, float(kg[m])) for m in range(r - 1) if kg[m] != 0.0]
 
-    enabled = np.ones(runs, dtype=bool)  # alive and encoder not stopped at the floor
     alive = np.ones(runs, dtype=bool)
-    stopped_after = np.full(runs, -1, dtype=np.int64)
+    any_dead = False
     diverged_at = np.full(runs, -1, dtype=np.int64)
+    halted_at = np.full(runs, -1, dtype=np.int64)
     run_max = np.full(runs, -np.inf)
     sat_count = np.zeros(runs, dtype=np.int64)
     first_sat = np.full(runs, -1, dtype=np.int64)
+    final_beta = np.full(runs, beta0)
     snap: dict[str, np.ndarray] = {}
 
     full = rec is not None
+    jr = 0
+    next_rec = -1
     if full:
         n_rec = rec.shape[0]
         X = np.empty((n_rec, runs, N, r))
@@ -417,135 +463,141 @@ def _zih_loop(
         CHI = np.empty((n_rec, runs, N))
         BETA = np.empty((n_rec, runs))
         ARG = np.full((n_rec, runs, N), np.nan)
-        code_dtype = np.int32 if K < 2**31 else np.int64
-        CODES = np.zeros((n_rec, runs, N), dtype=code_dtype)
-        X[0] = X0
-        H[0] = h.T
-        CHI[0] = 0.0
-        BETA[0] = beta
-        j_next = 1
-        next_rec = int(rec[1]) if n_rec > 1 else -1
+        CODES = np.zeros((n_rec, runs, N), dtype=np.int32 if K < 2**31 else np.int64)
+        next_rec = int(rec[0])
     if keep_attempt_stats:
         MAXARG = np.full((n_att, runs), np.nan)
         SATS = np.zeros((n_att, runs), dtype=np.int64)
-    has_floor = (not ideal) and bool(np.any(nmax < np.iinfo(np.int64).max))
+    has_floor = bool(np.any(nmax < _NO_FLOOR))
+    one_col = sparse_op and runs == 1  # scipy's 1-D csr_matvec beats its 2-D kernel
 
-    cur: Any = None  # runs whose attempt at the current time was executed (slice / idx)
-    for k in range(steps):
-        # -- (106)/(110): consensus term of u(k) only for runs whose attempt k got through.
-        #    Failed attempts skip the product entirely, which also makes the hold exact.
-        if cur is not None:
-            if cur is _ALL:
-                y = lop @ chi
-                y *= cT
-                h -= y
+    cum_carry = np.zeros(runs, dtype=np.int64)
+    stop = False
+    chunk = int(np.clip(_CHUNK_BYTES // (8 * runs), 16, 1024))
+    for c0 in range(0, n_att, chunk):
+        c1 = min(n_att, c0 + chunk)
+        ex, n_b, n_a, sup = _schedule(St[c0:c1], c0, cum_carry, nmax)
+        cum_carry = cum_carry + np.count_nonzero(St[c0:c1], axis=0) - (1 if c0 == 0 else 0)
+        beta_b = beta0 * np.exp(n_b * lg)  # beta(j-1), used by attempt j
+        beta_a = beta0 * np.exp(n_a * lg)  # beta(j): held exactly when n does not move
+        counts = np.count_nonzero(ex, axis=1).tolist()
+        if has_floor and sup.any():
+            hit = sup.any(axis=0) & (halted_at < 0)
+            halted_at[hit] = sup.argmax(axis=0)[hit] + c0
+
+        for j in range(c0, c1):
+            t = j - c0
+            cnt = counts[t]
+            if cnt and any_dead:
+                sel_mask = ex[t] & alive
+                cnt = int(np.count_nonzero(sel_mask))
             else:
-                y = lop @ chi[:, cur]
-                y *= cT
-                h[:, cur] -= y
-
-        # -- (128): x_l(k+1) = x_{l+1}(k); x_r(k+1) = h(k+1) - sum_l k_l x_l(k+1).
-        dst = xb[p]
-        if nz:
-            l0, k0 = nz[0]
-            np.multiply(xb[(p + 1 + l0) % r], -k0, out=dst)
-            for l, kl in nz[1:]:
-                np.multiply(xb[(p + 1 + l) % r], kl, out=tmp)
-                dst -= tmp
-            dst += h
-        else:
-            np.copyto(dst, h)
-        p = (p + 1) % r
-
-        # -- divergence guard: new values are the only ones that can have grown.
-        if dst.max() > threshold or dst.min() < -threshold:
-            bad = np.any(np.abs(dst) > threshold, axis=0) & alive
-            idx_bad = np.flatnonzero(bad)
-            if idx_bad.size:
-                order = [(p + l) % r for l in range(r)]
-                snap.setdefault("x", np.zeros((runs, N, r)))
-                snap.setdefault("h", np.zeros((runs, N)))
-                snap.setdefault("chi", np.zeros((runs, N)))
-                snap["x"][idx_bad] = xb[order][:, :, idx_bad].transpose(2, 1, 0)
-                snap["h"][idx_bad] = h[:, idx_bad].T
-                snap["chi"][idx_bad] = chi[:, idx_bad].T
-                # Zeroed columns stay zero under the linear updates: no overflow later.
-                xb[:, :, idx_bad] = 0.0
-                h[:, idx_bad] = 0.0
-                chi[:, idx_bad] = 0.0
-                diverged_at[idx_bad] = k + 1
-                alive[idx_bad] = False
-                enabled[idx_bad] = False
-                if not alive.any():
-                    break
-
-        # -- encoder/decoders at attempt k+1 (linear encoder, linear_decoder, (100)).
-        s = St[k + 1] & enabled
-        cnt = int(np.count_nonzero(s))
-        recording = full and (k + 1) == next_rec
-        if cnt == 0:
-            cur = None
-        else:
-            cur = _ALL if cnt == runs else np.flatnonzero(s)
-            if cur is _ALL:
-                hs, cs, bs = h, chi, beta
-            else:
-                hs, cs, bs = h[:, cur], chi[:, cur], beta[cur]
-            if ideal:
-                np.copyto(cs, hs)
-            else:
-                if cur is _ALL:
-                    nu, cod = nu_buf, cod_buf
-                    np.subtract(hs, cs, out=nu)
+                sel_mask = ex[t]
+            recording = j == next_rec
+            sel: Any = None
+            if cnt:
+                # -- encoder/decoders at attempt j (linear encoder, linear_decoder, (100)).
+                if cnt == runs:
+                    sel = _ALL
+                    hs, cs, bs = h, chi, beta_b[t]
                 else:
-                    nu = hs - cs
-                    cod = np.empty_like(nu)
-                nu /= bs
-                m, sat = quantize_into(nu, K, cod, axis=0)
-                if recording:
-                    ARG[j_next, cur] = nu.T
-                    CODES[j_next, cur] = cod.T
-                if keep_attempt_stats:
-                    MAXARG[k + 1, cur] = m
-                run_max[cur] = np.maximum(run_max[cur], m)
-                if sat is not None:
-                    sat_count[cur] += sat
-                    hit = np.zeros(runs, dtype=bool)
-                    hit[cur] = sat > 0
-                    first_sat[hit & (first_sat < 0)] = k + 1
+                    sel = np.flatnonzero(sel_mask)
+                    hs, cs, bs = h[:, sel], chi[:, sel], beta_b[t, sel]
+                if ideal:
+                    np.copyto(cs, hs)
+                else:
+                    if sel is _ALL:
+                        nu, cod = nu_buf, cod_buf
+                        np.subtract(hs, cs, out=nu)
+                    else:
+                        nu = hs - cs
+                        cod = np.empty_like(nu)
+                    nu /= bs
+                    m, sat = quantize_into(nu, K, cod, axis=0)
+                    if recording:
+                        ARG[jr, sel] = nu.T
+                        CODES[jr, sel] = cod.T
+                    if sel is _ALL:
+                        np.maximum(run_max, m, out=run_max)
+                    else:
+                        run_max[sel] = np.maximum(run_max[sel], m)
                     if keep_attempt_stats:
-                        SATS[k + 1, cur] = sat
-                cod *= bs
-                cs += cod
-            if cur is not _ALL:
-                chi[:, cur] = cs
-            # (100)/(82): beta = beta0 gamma1^n from the count n of updates (exact hold).
-            n_upd[cur] += 1
-            if cur is _ALL:
-                np.multiply(n_upd, lg, out=btmp)
-                np.exp(btmp, out=btmp)
-                np.multiply(btmp, beta0, out=beta)
-                over = n_upd > nmax if has_floor else None
+                        MAXARG[j, sel] = m
+                    if sat is not None:
+                        sat_count[sel] += sat
+                        hit = np.zeros(runs, dtype=bool)
+                        hit[sel] = sat > 0
+                        first_sat[hit & (first_sat < 0)] = j
+                        if keep_attempt_stats:
+                            SATS[j, sel] = sat
+                    cod *= bs
+                    cs += cod
+                if sel is not _ALL:
+                    chi[:, sel] = cs
+
+            if recording:
+                for m in range(r):
+                    X[jr, :, :, m] = xb[(p + m) % r].T
+                H[jr] = h.T
+                CHI[jr] = chi.T
+                BETA[jr] = beta_a[t]
+                jr += 1
+                next_rec = int(rec[jr]) if jr < n_rec else -1
+            if j == steps:
+                final_beta[:] = beta_a[t]
+                break
+
+            # -- (106)/(110): the consensus term of u(j), only where attempt j got
+            #    through; failed attempts skip the product, which also makes the hold exact.
+            if sel is not None:
+                if one_col:
+                    hs[:, 0] -= M @ cs[:, 0]
+                else:
+                    hs -= M @ cs
+                if sel is not _ALL:
+                    h[:, sel] = hs
+
+            # -- (128): x_l(j+1) = x_{l+1}(j); x_r(j+1) = h(j+1) - sum_l k_l x_l(j+1).
+            dst = xb[p]
+            if nz:
+                l0, k0 = nz[0]
+                np.multiply(xb[(p + 1 + l0) % r], -k0, out=dst)
+                for m, km in nz[1:]:
+                    np.multiply(xb[(p + 1 + m) % r], km, out=tmp)
+                    dst -= tmp
+                dst += h
             else:
-                beta[cur] = beta0 * np.exp(n_upd[cur] * lg)
-                over = None
-                if has_floor:
-                    over = np.zeros(runs, dtype=bool)
-                    over[cur] = n_upd[cur] > nmax[cur]
-            if over is not None and over.any():
-                enabled &= ~over
-                stopped_after[over & (stopped_after < 0)] = k + 1
+                np.copyto(dst, h)
+            p = (p + 1) % r
 
-        if recording:
-            for l in range(r):
-                X[j_next, :, :, l] = xb[(p + l) % r].T
-            H[j_next] = h.T
-            CHI[j_next] = chi.T
-            BETA[j_next] = beta
-            j_next += 1
-            next_rec = int(rec[j_next]) if j_next < n_rec else -1
+            # -- divergence guard: the new component is the only one that can have grown.
+            if dst.max() > threshold or dst.min() < -threshold:
+                bad = np.any(np.abs(dst) > threshold, axis=0) & alive
+                idx_bad = np.flatnonzero(bad)
+                if idx_bad.size:
+                    order = [(p + m) % r for m in range(r)]
+                    snap.setdefault("x", np.zeros((runs, N, r)))
+                    snap.setdefault("h", np.zeros((runs, N)))
+                    snap.setdefault("chi", np.zeros((runs, N)))
+                    snap.setdefault("beta", np.zeros(runs))
+                    snap["x"][idx_bad] = xb[order][:, :, idx_bad].transpose(2, 1, 0)
+                    snap["h"][idx_bad] = h[:, idx_bad].T
+                    snap["chi"][idx_bad] = chi[:, idx_bad].T
+                    snap["beta"][idx_bad] = beta_a[t, idx_bad]
+                    # Zeroed columns stay zero under the linear updates: no overflow later.
+                    xb[:, :, idx_bad] = 0.0
+                    h[:, idx_bad] = 0.0
+                    chi[:, idx_bad] = 0.0
+                    diverged_at[idx_bad] = j + 1
+                    alive[idx_bad] = False
+                    any_dead = True
+                    if not alive.any():
+                        stop = True
+                        break
+        if stop:
+            break
 
-    final_x = xb[[(p + l) % r for l in range(r)]].transpose(2, 1, 0).copy()
+    final_x = xb[[(p + m) % r for m in range(r)]].transpose(2, 1, 0).copy()
     final_h = h.T.copy()
     final_chi = chi.T.copy()
     dead = np.flatnonzero(diverged_at >= 0)
@@ -553,18 +605,20 @@ def _zih_loop(
         final_x[dead] = snap["x"][dead]
         final_h[dead] = snap["h"][dead]
         final_chi[dead] = snap["chi"][dead]
+        final_beta[dead] = snap["beta"][dead]
+        late = (halted_at > diverged_at) & (diverged_at >= 0)
+        halted_at[late] = -1
     out: dict[str, Any] = {
         "final_x": final_x,
         "final_h": final_h,
         "final_chi": final_chi,
-        "final_beta": beta.copy(),
+        "final_beta": final_beta,
         "h0": h0.T.copy(),
-        "n_upd": n_upd,
         "run_max": run_max,
         "sat_count": sat_count,
         "first_sat": first_sat,
         "diverged_at": diverged_at,
-        "stopped_after": stopped_after,
+        "halted_at": halted_at,
     }
     if full:
         for d in dead:
@@ -572,40 +626,29 @@ def _zih_loop(
             X[later, d] = snap["x"][d]
             H[later, d] = snap["h"][d]
             CHI[later, d] = snap["chi"][d]
-            BETA[later, d] = beta[d]
+            BETA[later, d] = snap["beta"][d]
         out.update(x=X, h=H, chi=CHI, beta=BETA, argument=ARG, codes=CODES)
     if keep_attempt_stats:
         out.update(max_argument_per_attempt=MAXARG, saturations_per_attempt=SATS)
     return out
 
 
-def _halted_at(success: np.ndarray, stopped_after: np.ndarray) -> np.ndarray:
-    """First successful attempt after the encoder stopped at the resolution floor."""
-    halted = np.full(success.shape[0], -1, dtype=np.int64)
-    rows = np.flatnonzero(stopped_after >= 0)
-    if rows.size:
-        idx = np.arange(success.shape[1])
-        later = success[rows] & (idx[None, :] > stopped_after[rows, None])
-        has = later.any(axis=1)
-        halted[rows[has]] = later[has].argmax(axis=1)
-    return halted
+def _resolution_nmax(h0: np.ndarray, beta0: float, lg: float, K: int, ideal: bool) -> np.ndarray:
+    """Per run, the largest update count n with ``beta0 e^(n lg) >= floor``.
 
-
-def _resolution_nmax(
-    h0: np.ndarray, beta0: float, lg: float, K: int, ideal: bool
-) -> np.ndarray:
-    """Per run, the largest update count n with ``beta0 e^(n lg) >= floor``."""
-    big = np.iinfo(np.int64).max
+    The floor is ``max(RESOLUTION_ULPS * eps * max_i |h_i(0)| / (K + 1/2), BETA_FLOOR)``:
+    below it the quantizer's whole range is a few ulps of the signal it encodes.
+    """
     runs = h0.shape[1]
     if ideal or lg >= 0.0:
-        return np.full(runs, big, dtype=np.int64)
+        return np.full(runs, _NO_FLOOR, dtype=np.int64)
     scale = np.abs(h0).max(axis=0)
     floor = np.maximum(RESOLUTION_ULPS * np.finfo(float).eps * scale / (K + 0.5), BETA_FLOOR)
     est = np.floor(np.log(floor / beta0) / lg)
-    est = np.clip(est, -1, 2.0**62).astype(np.int64)
+    est = np.clip(est, -1, float(_NO_FLOOR - 2)).astype(np.int64)
     # Settle the estimate against the very formula the loop evaluates.
     for _ in range(3):
-        up = (est + 1 <= 2**62) & (beta0 * np.exp((est + 1) * lg) >= floor)
+        up = (est + 1 < _NO_FLOOR - 1) & (beta0 * np.exp((est + 1) * lg) >= floor)
         est[up] += 1
         down = (est >= 0) & (beta0 * np.exp(np.maximum(est, 0) * lg) < floor)
         est[down] -= 1
@@ -747,7 +790,7 @@ def _simulate_zih(
         successful_transmissions=np.count_nonzero(S[:, 1:], axis=1).astype(np.int64),
         max_consecutive_losses=max_consecutive_losses(S),
         diverged_at=out["diverged_at"],
-        halted_at=_halted_at(S, out["stopped_after"]),
+        halted_at=out["halted_at"],
         consensus_tolerance=tol,
         bits_per_link_per_attempt=None if ideal else bits_per_sample(k_lev),
         directed_links=lap.directed_links,
@@ -911,7 +954,9 @@ def simulate_zih_linear(
         As in :func:`simulate_zih_canonical`.
     x0_user : array_like, shape (N, r) or (runs, N, r)
         Initial states in the user's coordinates.
-    T, c, gamma1, beta0, K, success, one_minus_gamma1, record, ideal, consensus_tolerance, divergence_threshold
+    T, c, gamma1, beta0, K, success
+        As in :func:`simulate_zih_canonical`.
+    one_minus_gamma1, record, ideal, consensus_tolerance, divergence_threshold
         As in :func:`simulate_zih_canonical`.
 
     Returns
@@ -919,7 +964,7 @@ def simulate_zih_linear(
     LinearSimulation
         With ``coordinates == "user"``: recorded and final states, their mean and the
         predicted consensus state (127) are all mapped back by ``x = P_inv x_c``.
-    """  # noqa: E501 -- numpydoc needs the parameter list on one line
+    """
     av, P, P_inv = _canonical_transform(canonical)
     return _simulate_zih(
         av,

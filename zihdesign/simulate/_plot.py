@@ -26,12 +26,16 @@ _TITLES = {
 
 
 def _failure_spans(success: np.ndarray) -> list[tuple[float, float]]:
-    """``(start, width)`` of each maximal run of failed attempts, centred on k."""
+    """``(start, width)`` of each maximal run of failed attempts.
+
+    A failed attempt k covers ``[k, k+1)``: that is the step over which its missing
+    consensus term holds ``h`` (the convention of ``zihdesign.dos`` too).
+    """
     failed = np.r_[0, (~success).astype(np.int8), 0]
     edges = np.diff(failed)
     starts = np.flatnonzero(edges == 1)
     ends = np.flatnonzero(edges == -1)
-    return [(s - 0.5, float(e - s)) for s, e in zip(starts, ends, strict=True)]
+    return [(float(s), float(e - s)) for s, e in zip(starts, ends, strict=True)]
 
 
 def _draw(ax: Any, res: LinearSimulation, run: int, component: int, title: str | None) -> None:

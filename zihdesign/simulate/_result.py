@@ -120,7 +120,7 @@ def consensus_error(states: np.ndarray) -> np.ndarray:
     return (states.max(axis=-2) - states.min(axis=-2)).max(axis=-1)
 
 
-def max_consecutive_losses(success: np.ndarray, *, chunk: int = 256) -> np.ndarray:
+def max_consecutive_losses(success: np.ndarray, *, chunk: int = 32) -> np.ndarray:
     """Longest run of failed attempts per row of a ``(runs, steps+1)`` bool array."""
     runs, length = success.shape
     out = np.zeros(runs, dtype=np.int64)
