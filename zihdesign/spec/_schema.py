@@ -7,6 +7,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, model_validator
 
 __all__ = [
+    "TuningSection",
     "BaselineSection",
     "DesignSection",
     "GraphSection",
@@ -117,6 +118,10 @@ class DesignSection(_Section):
     one_minus_gamma1: Number | None = None
     beta0: Number | None = None
     eps0: Number | None = None
+    eps: Number | None = None
+    l: list[Number] | None = None
+    eso_bandwidth: Number = 1.0
+    M: list[Number] | None = None
     beta0_margin: Number = 1.01
     rtol: Number = 1e-7
     K_max: StrictInt = 16
@@ -129,6 +134,12 @@ class DesignSection(_Section):
             raise ValueError("give gamma1 or one_minus_gamma1, not both")
         if self.eps0 is not None and not 0 < self.eps0 < 1:
             raise ValueError(f"@eps0 must lie in (0, 1), got {self.eps0}")
+        if self.eps is not None and not 0 < self.eps < 1:
+            raise ValueError(f"@eps must lie in (0, 1) (eps < 1 in (10)), got {self.eps}")
+        if not self.eso_bandwidth > 0:
+            raise ValueError(f"@eso_bandwidth must be > 0, got {self.eso_bandwidth}")
+        if self.M is not None and not all(m > 0 for m in self.M):
+            raise ValueError(f"@M saturation bounds must be > 0, got {self.M}")
         if not self.beta0_margin > 1:
             raise ValueError(f"@beta0_margin must be > 1, got {self.beta0_margin}")
         if not 0 < self.rtol < 1e-2:
@@ -145,6 +156,36 @@ class DesignSection(_Section):
         if self.gamma1 is not None:
             return 1.0 - float(self.gamma1)
         return None
+
+
+class TuningSection(_Section):
+    """``[tuning]``: the eps line search of Remark 3 and the saturation bounds M."""
+
+    eps_grid: list[Number] = Field(
+        default_factory=lambda: [0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001]
+    )
+    runs: StrictInt = 8
+    seed: StrictInt = 0
+    sigma: Number = 0.05
+    transient: Number = 2.0
+    horizon: Number = 40.0
+    M_margin: Number = 1.2
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        if not self.eps_grid or not all(0 < e < 1 for e in self.eps_grid):
+            raise ValueError(f"@eps_grid must be a non-empty list in (0, 1), got {self.eps_grid}")
+        if self.runs < 1:
+            raise ValueError(f"@runs must be >= 1, got {self.runs}")
+        if not self.sigma > 0:
+            raise ValueError(f"@sigma must be > 0, got {self.sigma}")
+        if not self.transient >= 0:
+            raise ValueError(f"@transient must be >= 0, got {self.transient}")
+        if not self.horizon > 0:
+            raise ValueError(f"@horizon must be > 0, got {self.horizon}")
+        if not self.M_margin >= 1:
+            raise ValueError(f"@M_margin must be >= 1, got {self.M_margin}")
+        return self
 
 
 class SimulateSection(_Section):
@@ -207,3 +248,4 @@ class Spec(_Section):
     dos: dict[str, Any] | None = None
     simulate: SimulateSection = Field(default_factory=SimulateSection)
     baseline: BaselineSection | None = None
+    tuning: TuningSection = Field(default_factory=TuningSection)
