@@ -21,6 +21,7 @@ from ._linear import (
     simulate_zih_linear,
 )
 from ._quantizer import bits_per_sample, quantize
+from ._margins import MarginStudy, empirical_margins
 from ._result import SUMMARY_KEYS, LinearSimulation
 from ._sweep import DosSweep, dos_level_sweep, feng_ishii_level_bound
 from ._verify import Verification, simulate
@@ -30,10 +31,12 @@ __all__ = [
     "DosSweep",
     "SUMMARY_KEYS",
     "LinearSimulation",
+    "MarginStudy",
     "Verification",
     "bits_per_sample",
     "consensus_limit",
     "dos_level_sweep",
+    "empirical_margins",
     "feng_ishii_level_bound",
     "quantize",
     "simulate",
