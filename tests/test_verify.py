@@ -239,3 +239,15 @@ def test_certified_design_never_saturates_under_bounded_losses(omega, seed, K):
         record="summary",
     )
     assert np.all(r.quantizer_saturations == 0)
+
+
+def test_empirical_margins_k1_beta0_is_tight(examples_dir):
+    """K = 1: (134)'s C_h/(K + 1/2) is exact, so any smaller beta0 saturates at once."""
+    from zihdesign.simulate import empirical_margins
+
+    m = empirical_margins(ex(examples_dir, "auv_k1.toml"), beta0_factors=(1.0, 0.99),
+                          rate_factors=(1.0,), runs=2, steps=300)
+    rows = {(r.knob, r.factor): r for r in m.rows}
+    assert rows[("beta0", 1.0)].certified and rows[("beta0", 1.0)].saturation_rate == 0.0
+    assert not rows[("beta0", 0.99)].certified and rows[("beta0", 0.99)].saturation_rate == 1.0
+    assert m.to_dict()["rows"][0]["knob"] == "beta0"
