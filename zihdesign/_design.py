@@ -53,6 +53,9 @@ class Design:
     verification: dict | None = None
     extras: dict = field(default_factory=dict)
     version: str = __version__
+    #: The full :class:`~zihdesign.Verification` when the design was verified in this
+    #: session (not serialized; design.json keeps its summary in ``verification``).
+    simulation: Any = field(default=None, repr=False, compare=False)
 
     @property
     def certified(self) -> bool:
@@ -153,6 +156,22 @@ class Design:
                 f"DoS fraction = {v.get('dos_fraction')}"
             )
         return "\n".join(lines)
+
+    def report(self, path: str | Path, **kw) -> dict:
+        """Write report.html, report.md and report.pdf into the folder ``path``.
+
+        Keyword arguments go to :func:`zihdesign.report.write_report`; the verification
+        of this session, if any, is included.
+        """
+        from .report import write_report
+
+        kw.setdefault("verification", self.simulation)
+        return write_report(self, path, **kw)
+
+    def _repr_html_(self) -> str:
+        from .report import render_html
+
+        return render_html(self)
 
     def plot(self, **kw):
         """Plot the verification trajectories if present, else the certificate margins."""

@@ -86,9 +86,10 @@ def design(
             if out is not None:
                 write_atomic(out / "design.json", d.to_json() + "\n")
                 if report:
-                    from ..report import write_report
+                    import matplotlib
 
-                    write_report(d, out)
+                    matplotlib.use("Agg")
+                    d.report(out, spec=spec)
     except ZihError as exc:
         _fail(exc)
     _show_warnings(caught)
@@ -234,6 +235,48 @@ def simulate(
         )
     for p in paths.values():
         typer.echo(f"wrote {p}")
+
+
+@app.command()
+def report(
+    design_json: Annotated[Path, typer.Argument(help="A design.json written by `zihdesign design`.")],
+    out: Annotated[Path | None, typer.Option("-o", "--out", help="Output folder (default: beside design.json).")] = None,
+    spec: Annotated[Path | None, typer.Option("--spec", help="The spec (draws the graph; needed for --verify).")] = None,
+    verify: Annotated[bool, typer.Option("--verify", help="Simulate again (needs --spec) for the trajectory plots.")] = False,
+    fmt: Annotated[list[str] | None, typer.Option("--format", help="html, md, pdf (repeatable; default all).")] = None,
+) -> None:
+    """Write report.html, report.md and report.pdf for a design.json."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import zihdesign as z
+
+    from ..report import write_report
+
+    try:
+        if not design_json.is_file():
+            raise z.SpecError(f"no such design file: {design_json}", field="DESIGN_JSON")
+        try:
+            d = z.Design.from_json(design_json)
+        except (KeyError, TypeError, ValueError) as exc:
+            if isinstance(exc, ZihError):
+                raise
+            raise z.SpecError(f"not a zihdesign design.json ({exc})", field="DESIGN_JSON") from None
+        v = None
+        if verify:
+            if spec is None:
+                raise z.SpecError("--verify needs --spec", field="--verify")
+            v = z.simulate(spec, design=d)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            paths = write_report(d, out or design_json.parent, verification=v, spec=spec,
+                                 formats=tuple(fmt) if fmt else ("html", "md", "pdf"))
+    except ZihError as exc:
+        _fail(exc)
+    _show_warnings(caught)
+    for key, p in paths.items():
+        if not key.startswith("figure:"):
+            typer.echo(f"wrote {p}")
 
 
 @app.command("normal-form")

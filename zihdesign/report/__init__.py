@@ -1,0 +1,35 @@
+"""Design reports and figures.
+
+:func:`write_report` writes ``report.html`` (self-contained, opens offline),
+``report.md`` (with its figures as PNG files beside it) and ``report.pdf``;
+:func:`build_report` returns the same in memory as a :class:`Report` (it displays
+itself in notebooks); :func:`render_html` is the short HTML summary (parameters and
+certificate) behind ``Design._repr_html_``. See ``docs/reports.md``.
+"""
+
+from ._plots import (
+    plot_beta,
+    plot_design,
+    plot_eso,
+    plot_graph,
+    plot_monte_carlo,
+    plot_pareto,
+    plot_quantizer,
+)
+from ._report import FORMATS, Report, ReportFigure, build_report, render_html, write_report
+
+__all__ = [
+    "FORMATS",
+    "Report",
+    "ReportFigure",
+    "build_report",
+    "plot_beta",
+    "plot_design",
+    "plot_eso",
+    "plot_graph",
+    "plot_monte_carlo",
+    "plot_pareto",
+    "plot_quantizer",
+    "render_html",
+    "write_report",
+]

@@ -330,4 +330,4 @@ def verify_design(
         tolerance=tolerance,
         progress=progress,
     )
-    return replace(design, verification=v.summary())
+    return replace(design, verification=v.summary(), simulation=v)
