@@ -118,7 +118,7 @@ def dos_level_sweep(
     """
     from .._api import build_problem, design
     from ..dos import Bernoulli
-    from . import simulate_feng_ishii, simulate_zih_linear
+    from ._verify import run_feng_ishii, run_zih_linear
 
     if model != "bernoulli":
         raise SimulationError(f"unknown sweep model {model!r}; valid: bernoulli", field="model")
@@ -137,7 +137,6 @@ def dos_level_sweep(
         if init.box is not None
         else np.broadcast_to(init.states, (runs, *init.states.shape)).copy()
     )
-    lap = problem.graph.laplacian
     rows = []
     for i, lev in enumerate(levels):
         if not 0 <= lev < 1:
@@ -145,33 +144,8 @@ def dos_level_sweep(
         success = Bernoulli(lev).sample_batch(
             runs, steps + 1, T=p.T, rng=np.random.default_rng([seed, 0, i])
         )
-        ours = simulate_zih_linear(
-            problem.canonical,
-            p.k,
-            lap,
-            x0_user=x0,
-            success=success,
-            T=p.T,
-            c=p.c,
-            gamma1=p.gamma1,
-            one_minus_gamma1=p.one_minus_gamma1,
-            beta0=p.beta0,
-            K=p.K,
-            record="summary",
-        )
-        theirs = simulate_feng_ishii(
-            problem.plant.A,
-            problem.plant.B,
-            lap,
-            Kc=b.Kc,
-            gamma1=b.gamma1,
-            gamma2=b.gamma2,
-            beta0=b.beta0,
-            K=b.K,
-            success=success,
-            x0=x0,
-            record="summary",
-        )
+        ours = run_zih_linear(problem, p, x0, success, record="summary")
+        theirs = run_feng_ishii(problem, b, x0, success, record="summary")
         scale = np.maximum(np.max(np.abs(theirs.final_state), axis=(1, 2)), 1.0)
         rel = theirs.final_consensus_error / scale
         ok_b = (

@@ -214,59 +214,80 @@ def _chunks(runs: int, progress: bool):
     return spans
 
 
-def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progress):
-    from . import simulate_feng_ishii, simulate_zih_linear
+def run_zih_linear(problem, params, x0, success, *, record="full", tol=None):
+    """Protocol (101) for the problem's linear agents with the given parameters."""
+    from . import simulate_zih_linear
 
-    p = design.parameters
-    lap = problem.graph.laplacian
-    x0 = _x0(problem, runs, rng)
-    n, r = x0.shape[1], x0.shape[2]
-    kw = dict(
+    p = params
+    return simulate_zih_linear(
+        problem.canonical,
+        p.k,
+        problem.graph.laplacian,
+        x0_user=x0,
+        success=success,
         T=p.T,
         c=p.c,
         gamma1=p.gamma1,
         one_minus_gamma1=p.one_minus_gamma1,
         beta0=p.beta0,
         K=p.K,
+        record=record,
         consensus_tolerance=tol,
     )
+
+
+def run_feng_ishii(problem, bcfg, x0, success, *, record="full", tol=None):
+    """The Feng-Ishii baseline (124), (125), (130) with a ``[baseline]`` table."""
+    from . import simulate_feng_ishii
+
+    return simulate_feng_ishii(
+        problem.plant.A,
+        problem.plant.B,
+        problem.graph.laplacian,
+        Kc=bcfg.Kc,
+        gamma1=bcfg.gamma1,
+        gamma2=bcfg.gamma2,
+        beta0=bcfg.beta0,
+        K=bcfg.K,
+        success=success,
+        x0=x0,
+        record=record,
+        consensus_tolerance=tol,
+    )
+
+
+def baseline_table(problem, r: int):
+    """The spec's ``[baseline]`` table, checked against the plant's order."""
+    bcfg = problem.spec.baseline
+    if bcfg is None:
+        raise SpecError(
+            "--baseline feng-ishii needs a [baseline] table with Kc, gamma1, "
+            "gamma2, beta0, K (the paper's AUV values: Kc = [0.0720, -0.4426, "
+            "0.4029], gamma1 = 0.9, gamma2 = 4.8, beta0 = 100, K = 1600)",
+            field="baseline",
+        )
+    if len(bcfg.Kc) != r:
+        raise SpecError(f"Kc needs {r} entries, got {len(bcfg.Kc)}", field="baseline.Kc")
+    return bcfg
+
+
+def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progress):
+    p = design.parameters
+    x0 = _x0(problem, runs, rng)
+    n, r = x0.shape[1], x0.shape[2]
     small = runs * (success.shape[1]) * n * r <= _FULL_RECORD_LIMIT
 
     def ours(sl, record):
-        return simulate_zih_linear(
-            problem.canonical, p.k, lap, x0_user=x0[sl], success=success[sl], record=record, **kw
-        )
+        return run_zih_linear(problem, p, x0[sl], success[sl], record=record, tol=tol)
 
     bcfg = None
     if baseline:
         if baseline != "feng-ishii":
             raise SpecError(f"unknown baseline {baseline!r}; valid: feng-ishii", field="--baseline")
-        bcfg = problem.spec.baseline
-        if bcfg is None:
-            raise SpecError(
-                "--baseline feng-ishii needs a [baseline] table with Kc, gamma1, "
-                "gamma2, beta0, K (the paper's AUV values: Kc = [0.0720, -0.4426, "
-                "0.4029], gamma1 = 0.9, gamma2 = 4.8, beta0 = 100, K = 1600)",
-                field="baseline",
-            )
-        if len(bcfg.Kc) != r:
-            raise SpecError(f"Kc needs {r} entries, got {len(bcfg.Kc)}", field="baseline.Kc")
+        bcfg = baseline_table(problem, r)
 
     def theirs(sl, record):
-        return simulate_feng_ishii(
-            problem.plant.A,
-            problem.plant.B,
-            lap,
-            Kc=bcfg.Kc,
-            gamma1=bcfg.gamma1,
-            gamma2=bcfg.gamma2,
-            beta0=bcfg.beta0,
-            K=bcfg.K,
-            success=success[sl],
-            x0=x0[sl],
-            record=record,
-            consensus_tolerance=tol,
-        )
+        return run_feng_ishii(problem, bcfg, x0[sl], success[sl], record=record, tol=tol)
 
     results, bres = [], []
     spans = [(0, runs)] if small else _chunks(runs, progress)

@@ -228,6 +228,16 @@ def certify(
     def add(*a, **kw):
         conds.append(_decide(*a, spectrum=spectrum, **kw))
 
+    beta0_28 = (
+        "beta0 > max{2cT lamN C_h/(gamma1(K+1/2)), 4 C_h gamma1(gamma1-rho_h)/(cT lamN)}",
+        "(28)",
+        ">",
+        lambda m, l2, ln: (
+            m.num(p.beta0),
+            q.beta0_bound_thm1(m, x, p.one_minus_gamma1, p.K, p.C_h, l2, ln),
+        ),
+    )
+
     add(
         "gamma1 < 1",
         "(24)" if theorem == "1" else "(98)",
@@ -272,15 +282,7 @@ def certify(
         )
         # (25) is K1 < K + 1/2; the margin function already encodes the strictness.
         conds[-1] = _strict(conds[-1])
-        add(
-            "beta0 > max{2cT lamN C_h/(gamma1(K+1/2)), 4 C_h gamma1(gamma1-rho_h)/(cT lamN)}",
-            "(28)",
-            ">",
-            lambda m, l2, ln: (
-                m.num(p.beta0),
-                q.beta0_bound_thm1(m, x, p.one_minus_gamma1, p.K, p.C_h, l2, ln),
-            ),
-        )
+        add(*beta0_28)
     else:
         add("c > 0", "(97)", ">", lambda m, l2, ln: (m.num(p.c), m.num(0)))
         add(
@@ -331,15 +333,7 @@ def certify(
                     )
                 )
         if theorem == "2":
-            add(
-                "beta0 > max{2cT lamN C_h/(gamma1(K+1/2)), 4 C_h gamma1(gamma1-rho_h)/(cT lamN)}",
-                "(28)",
-                ">",
-                lambda m, l2, ln: (
-                    m.num(p.beta0),
-                    q.beta0_bound_thm1(m, x, p.one_minus_gamma1, p.K, p.C_h, l2, ln),
-                ),
-            )
+            add(*beta0_28)
         else:
             add(
                 "beta0 > max{C_h/(K+1/2), 2 C_h(gamma1-rho_h)(cT lamN+2 gamma1)/(cT lamN)}",
@@ -358,6 +352,7 @@ def certify(
             else (
                 f"the given C_h = {p.C_h:g} is not a bound: max_i |h_i(0)| = {C_h_true:.6g}"
                 + (f" over {C_h_source}" if C_h_source else "")
+                + _beta0_with_true_C_h(p, spectrum, theorem, x, float(C_h_true))
             )
         )
         conds.append(
@@ -377,6 +372,20 @@ def certify(
             notes.append(note)
     certified = all(c.holds for c in conds)
     return Certificate(theorem, certified, tuple(conds), params, spectrum, tuple(notes))
+
+
+def _beta0_with_true_C_h(p, spectrum, theorem, x, c_h_true) -> str:
+    fn = q.beta0_bound_thm3 if theorem == "3" else q.beta0_bound_thm1
+    if not (x > 0 and 0 < p.one_minus_gamma1 < 1):
+        return ""
+    bound = max(
+        fn(q.FLOAT, x, p.one_minus_gamma1, p.K, c_h_true, l2, ln)
+        for l2 in spectrum.lambda2_bounds
+        for ln in spectrum.lambda_max_bounds
+    )
+    eq = "(134)" if theorem == "3" else "(28)"
+    verdict = "holds" if p.beta0 > bound else "fails"
+    return f"; with it, {eq} needs beta0 > {bound:.6g} ({verdict} for beta0 = {p.beta0:g})"
 
 
 def _kmin(m, x, p, n, l2, ln, ds):
