@@ -385,11 +385,31 @@ def design(
         **fx,
     )
     out = _make_design(problem, syn.parameters, syn.certificate, syn.synthesized, syn.solver, argv)
+    out = _with_eso(problem, out, progress=bool(simulate_options.get("progress", False)))
     if verify:
         from .simulate._verify import verify_design
 
         out = verify_design(problem, out, **simulate_options)
     return out
+
+
+def _with_eso(problem: Problem, d: Design, *, progress: bool = False, tune: bool = True) -> Design:
+    """Strict-feedback designs also carry the ESO: l, the saturation bounds M and eps.
+
+    eps and M are not certified by the theorems (Remark 3): M comes from an NLP over
+    the operating set plus simulated envelopes, eps from the seeded Monte-Carlo line
+    search of docs/eso-tuning.md; both are reported in ``extras["eso"]``.
+    """
+    if problem.spec.plant is None or problem.spec.plant.get("type") != "strict-feedback":
+        return d
+    from dataclasses import replace
+
+    from .synthesis._tuning import eso_design
+
+    if not tune and problem.spec.design.eps is None:
+        return d
+    eso = eso_design(problem, d.parameters, progress=progress)
+    return replace(d, extras={**d.extras, "eso": eso})
 
 
 def check(spec: Spec | str | Path | dict, *, argv: list[str] | None = None) -> Design:
@@ -437,7 +457,7 @@ def check(spec: Spec | str | Path | dict, *, argv: list[str] | None = None) -> D
         C_h_true=problem.C_h_true,
         C_h_source=problem.C_h_source,
     )
-    return _make_design(problem, params, cert, (), {}, argv)
+    return _with_eso(problem, _make_design(problem, params, cert, (), {}, argv), tune=False)
 
 
 def normal_form(spec: Spec | str | Path | dict) -> dict:
