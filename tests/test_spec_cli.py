@@ -168,6 +168,8 @@ def test_every_example_runs(examples_dir):
     for name in sorted(os.listdir(examples_dir)):
         if not name.endswith(".toml") or name == "ring_large.toml":
             continue
+        if "nonlinear" in name:  # eps tuning runs Monte-Carlo sets: tests/test_va_reproduction.py
+            continue
         d = z.design(os.path.join(examples_dir, name))
         if name.startswith("paper_vb"):
             assert not d.certified, name  # the paper's own V-B choices (NOTES.md)

@@ -134,3 +134,20 @@ def test_round_trip():
     )
     assert back.to_dict() == cert.to_dict()
     assert P.from_dict(p.to_dict()) == p
+
+
+def test_first_quantized_sample_condition_for_nonlinear_theorems():
+    """(37) at k = 0 quantizes h-bar(T)/beta0 ~ h(0)/beta0: beta0 > C_h/(K + 1/2) is needed.
+
+    (28) alone allows beta0 = 17.4 for K = 1 on the V-A graph (cT lambda_N < 1/2), which
+    would saturate the 2-bit quantizer at the first transmission; zihdesign adds the
+    condition (docs/paper-notes.md). The paper's own V-A choices satisfy it.
+    """
+    p = P(T=0.05, K=1, c=0.319438, one_minus_gamma1=0.00825, beta0=20.0, C_h=45)
+    cert = certify(p, PAPER, theorem="1")
+    c37 = cond(cert, "(37), k=0")
+    assert c37.bound == pytest.approx(45 / 1.5, rel=1e-15) and not c37.holds
+    assert cond(cert, "(28)").holds  # (28) alone would have let it through
+    assert not cert.certified
+    paper_k1 = P(T=0.05, K=1, c=0.5, one_minus_gamma1=0.0025, beta0=35, C_h=45, eps0=0.9)
+    assert cond(certify(paper_k1, PAPER, theorem="2"), "(37), k=0").holds

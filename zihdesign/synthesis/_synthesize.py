@@ -58,10 +58,22 @@ def beta0_minimum(
     one_minus_gamma1: float,
     C_h: float,
 ) -> float:
-    """The infimum of beta0 allowed by (28) (Theorems 1, 2) or (134) (Theorem 3)."""
+    """The infimum of beta0 allowed by (28) (Theorems 1, 2) or (134) (Theorem 3).
+
+    For Theorems 1 and 2 it also covers the first quantized sample, beta0 > C_h/(K + 1/2)
+    (see :func:`zihdesign.theorems.quantities.beta0_first_sample`).
+    """
     x = c * T
-    fn = qt.beta0_bound_thm3 if theorem == "3" else qt.beta0_bound_thm1
-    return _corner_max(lambda l2, ln: fn(qt.FLOAT, x, one_minus_gamma1, K, C_h, l2, ln), spectrum)
+    if theorem == "3":
+        return _corner_max(
+            lambda l2, ln: qt.beta0_bound_thm3(qt.FLOAT, x, one_minus_gamma1, K, C_h, l2, ln),
+            spectrum,
+        )
+    b28 = _corner_max(
+        lambda l2, ln: qt.beta0_bound_thm1(qt.FLOAT, x, one_minus_gamma1, K, C_h, l2, ln),
+        spectrum,
+    )
+    return max(b28, qt.beta0_first_sample(qt.FLOAT, K, C_h))
 
 
 def synthesize(

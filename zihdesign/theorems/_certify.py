@@ -237,6 +237,17 @@ def certify(
             q.beta0_bound_thm1(m, x, p.one_minus_gamma1, p.K, p.C_h, l2, ln),
         ),
     )
+    first_sample = (
+        "beta0 > C_h/(K+1/2) (first quantized sample, zihdesign)",
+        "(37), k=0",
+        ">",
+        lambda m, l2, ln: (m.num(p.beta0), q.beta0_first_sample(m, p.K, p.C_h)),
+    )
+    first_note = (
+        "not among the paper's conditions: at the first successful attempt the encoder "
+        "quantizes h-bar_i(T)/beta0 and h-bar_i(T) ~ h_i(0) once the ESO has converged, "
+        "so (28) alone can saturate the quantizer (docs/paper-notes.md)"
+    )
 
     add(
         "gamma1 < 1",
@@ -283,6 +294,7 @@ def certify(
         # (25) is K1 < K + 1/2; the margin function already encodes the strictness.
         conds[-1] = _strict(conds[-1])
         add(*beta0_28)
+        add(*first_sample, note=first_note)
     else:
         add("c > 0", "(97)", ">", lambda m, l2, ln: (m.num(p.c), m.num(0)))
         add(
@@ -334,6 +346,7 @@ def certify(
                 )
         if theorem == "2":
             add(*beta0_28)
+            add(*first_sample, note=first_note)
         else:
             add(
                 "beta0 > max{C_h/(K+1/2), 2 C_h(gamma1-rho_h)(cT lamN+2 gamma1)/(cT lamN)}",

@@ -21,6 +21,7 @@ __all__ = [
     "Backend",
     "beta0_bound_thm1",
     "beta0_bound_thm3",
+    "beta0_first_sample",
     "c_bar_thm2",
     "c_m",
     "gamma_minus_rho",
@@ -116,6 +117,17 @@ def beta0_bound_thm3(m: Backend, x, delta, K, c_h, lam2, lamn):
     first = c_h / (m.num(K) + m.num(0.5))
     second = 2 * c_h * g * (x * lamn_ + 2 * gamma1) / (x * lamn_)
     return max(first, second)
+
+
+def beta0_first_sample(m: Backend, K, c_h):
+    """C_h / (K + 1/2): keeps the first quantized sample unsaturated.
+
+    At the first successful attempt the encoder quantizes (h-bar_i(T) - chi_i(0)) / beta0
+    with chi_i(0) = 0, and once the ESO has converged h-bar_i(T) ~ h_i(0), so
+    |h_i(0)| / beta0 <= K + 1/2 is needed. (28) does not imply it when cT lambda_N < 1/2
+    (docs/paper-notes.md); (134)'s first term is the same bound for linear agents.
+    """
+    return m.num(c_h) / (m.num(K) + m.num(0.5))
 
 
 def c_bar_thm2(m: Backend, T, lam2, lamn):
