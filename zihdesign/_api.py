@@ -263,16 +263,14 @@ def _sup_abs_h_strict_feedback(plant, k, initial: InitialSet) -> tuple[float, st
     from .plant._initial import sup_abs_linear_over_box
 
     best = 0.0
-    rows = P if P.size else [None] * initial.box.shape[0]
-    for p in rows if P.size else [None]:
+    for p in P if P.size else [None]:
         M = plant.rho_matrix(p)
         if M is None:
-            raise SpecError(
-                "the initial box is in the original states of a plant whose normal-form "
-                "coordinates are nonlinear in them; give coordinates = \"normal-form\", "
-                "explicit states, or initial.C_h",
-                field="initial.box",
-            )
+            # rho(x) is nonlinear: a rigorous interval branch-and-bound upper bound
+            from .plant._bounds import sup_abs_h_box
+
+            upper, _lower = sup_abs_h_box(plant, kk[:-1], initial.box[:r], P if P.size else None)
+            return float(upper), "the initial box (interval upper bound)"
         best = max(best, sup_abs_linear_over_box(kk @ np.asarray(M), initial.box[:r]))
     return best, "the initial box"
 

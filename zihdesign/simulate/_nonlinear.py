@@ -9,7 +9,7 @@ Integration scheme (``method="etd"``, the default)
 --------------------------------------------------
 The simulator knows the true state, so it integrates the ESO in *error coordinates*
 ``e = [rho(x); F(x, z, w)] - rho_hat``.  With ``rho`` the normal-form map (32) and ``F``
-the extended state, the error obeys, exactly,
+the extended state, the error obeys, exactly (u cancels),
 
     e' = (A - L(eps) C) e + B dF/dt,
 
@@ -17,28 +17,43 @@ and in the scaled coordinates ``eta_j = e_j / eps^(r+1-j)``
 
     eta' = (E / eps) eta + B dF/dt,                                  (E from (34))
 
-a *constant* linear stiff part plus a forcing that is Lipschitz with an O(1) constant
-(dF/dt depends on u, which depends on the saturated estimates with gains k and 1).  The
-plant (x, z) is not stiff.  One substep of length ``h`` is the exponential Runge-Kutta
-method ETDRK4 of Cox and Matthews on the stacked state ``[x; z; eta]``: the linear part
-``E/eps`` is propagated exactly through ``exp(hE/eps)`` and the phi-functions (computed
-once with ``scipy.linalg.expm``), the plant rows reduce to classical RK4.  The scheme is
-stable for any ``h / eps`` because the stiff eigenvalues never meet an explicit stage.
-During the initial peaking transient (where u switches on the time scale eps through the
-saturations) the substep is ``<= eps/8``; afterwards a few substeps per sampling interval.
+a *constant* linear stiff part plus a forcing whose Lipschitz constant is O(1).  The
+unsaturated part of u that is linear in eta (``g^T eta``, g = (0, k_1 eps^(r-1), ...,
+k_(r-1) eps, 1)) acts on the plant through the constant input vector ``B_u = df/du``;
+it is put into the linear part too.  One substep of length h is the exponential
+Runge-Kutta method ETDRK4 (Cox and Matthews) for ``X' = A X + N(X, t)`` with
+``X = [x; z; eta]`` and ``A = [[0, B_u g^T], [0, E/eps]]``: ``exp(hA)`` and the
+phi-functions are computed once per step size with ``scipy.linalg.expm`` and enter the
+compiled code as run-time constants; the nonlinear rest N is evaluated at four stages.
+The stiff eigenvalues (about -1/eps) never meet an explicit stage, so the scheme is
+stable for any h/eps and the observer's fast transients are integrated exactly.
+
+Step sizes: a few substeps per sampling interval (``h <= 0.01``) normally; ``h <=
+eps/(8 rho(E))`` during the initial peaking transient (until the homogeneous ESO error
+from the actual e(0) has decayed below 1e-9).  Two events make an interval be redone in
+adaptive pieces (recursively split by 4, within a budget of compiled calls):
+
+* a switch of a saturation of rho-bar (``rho_hat_j`` crossing ``+-M_j``, where u has a
+  kink, or a near-jump during the peaking) - the switch is located to ``1e-6 eps``;
+* stiffness of the explicitly integrated rows (plant and e_(r+1)): Hairer's estimate
+  ``h |N(b) - N(a)| / |b - a|`` from the two stages at ``t + h/2`` above 1 (e.g. the
+  zero dynamics of (18), ``z' = -(x_3^2 + w^2) z``, when x_3 is large).
 
 ``method="direct"`` integrates the ESO (10) itself (scaled ``xi_j = eps^(j-1) rho_hat_j``)
-with classical RK4 and substeps ``<= eps/4``; it does not rely on ``rho`` and ``F`` being
-the exact normal form and serves as a cross-check.
+with classical RK4 and substeps ``<= eps/(4 rho(E))`` (plus the same adaptive pieces); it
+does not need ``rho`` and ``F`` to be the exact normal form (F is then only recorded) and
+serves as a cross-check.
 
 Compilation
 -----------
-A whole chunk of sampling intervals (substeps folded with ``mapaccum``, agents and runs
-with ``map``, encoder / decoder / scaling updates inside) is one CasADi Function, turned
-into C with ``CodeGenerator``, compiled with the system C compiler and cached under the
-user's cache directory, keyed by the SHA-256 of the generated source (which encodes the
-model's expressions, the shapes and the substep counts; all numeric constants are
-run-time inputs).  Without a compiler the CasADi virtual machine is used, with a
+A chunk of sampling intervals (substeps folded with ``mapaccum``, agents and runs with
+``map``, consensus term, encoder / decoder / scaling updates and the divergence check
+inside) is one CasADi Function; so are the adaptive piece and the encoder update.  They
+are turned into C with ``CodeGenerator``, compiled with the system C compiler and
+cached under the user's cache directory, keyed by the SHA-256 of the generated source
+(which encodes the model's expressions, the shapes, the substep count and the chunk
+length; eps, the gains, T, the graph and the parameters are run-time inputs).  Without a
+compiler the CasADi virtual machine runs the same Functions, with a
 :class:`~zihdesign._warnings.ZihWarning` and ``metadata["backend"] == "casadi-vm"``.
 """
 
@@ -82,8 +97,11 @@ _FINE_TOL = 1e-9  # the fine window lasts until the homogeneous ESO error is bel
 _MAX_FINE_EPS = 400.0  # ... but never longer than 400 eps
 _STIFF_MAX = 1.0  # an interval is redone when h * (stiffness estimate) exceeds this
 _STIFF_TARGET = 0.25  # ... with substeps such that h * estimate is about this
-_MAX_SUBSTEPS = 2**16  # per sampling interval
-_PIECE = 32  # substeps per call of the refinement function
+_MAX_SUBSTEPS = 2**14  # per sampling interval (stiffness refinement stops here)
+_PIECE = 16  # substeps per call of the refinement function
+_SPLIT = 4  # a refined piece is split into this many pieces
+_SWITCH_RES = 1e-6  # saturation switches are located to within this times eps
+_CALL_BUDGET = 100  # x N R (r+1) compiled calls per refined interval, then no more splits
 
 
 # --------------------------------------------------------------------------------------
@@ -332,10 +350,11 @@ def _call(fn: ca.Function, args: list) -> list:
 # --------------------------------------------------------------------------------------
 
 
-def _companion_E(l: np.ndarray) -> np.ndarray:
-    n = l.size
+def _companion_E(gains: np.ndarray) -> np.ndarray:
+    """E of (34) for the ESO gains l_1..l_(r+1)."""
+    n = gains.size
     E = np.zeros((n, n))
-    E[:, 0] = -l
+    E[:, 0] = -gains
     E[: n - 1, 1:] = np.eye(n - 1)
     return E
 
@@ -353,25 +372,40 @@ def _phi_functions(M: np.ndarray) -> tuple[np.ndarray, ...]:
     return X[:n, :n], X[:n, n : 2 * n], X[:n, 2 * n : 3 * n], X[:n, 3 * n :]
 
 
-def _etd_constants(E: np.ndarray, eps: float, h: float) -> dict[str, np.ndarray]:
-    """ETDRK4 (Cox-Matthews) coefficients for eta' = (E/eps) eta + B g."""
+def _etd_constants(E: np.ndarray, eps: float, h: float, g: np.ndarray) -> dict[str, Any]:
+    """ETDRK4 (Cox-Matthews) operators for X' = A X + N(X), X = [xz; eta], with
+
+        A = [[0, B_u g^T], [0, E/eps]]
+
+    (the ESO error and its linear action on the plant through u = ... + g^T eta).
+    Every operator ``Phi`` acts as ``Phi [yp; ye] = [m0 yp + B_u (c^T ye); P ye]``; it is
+    computed from the (r+2)-dimensional proxy system with one plant row.  For operators
+    applied to N = [N_p; B Fdot] only ``c[-1]`` and ``P[:, -1]`` are needed.
+    """
     n = E.shape[0]
-    A = E / eps
-    B = np.zeros(n)
-    B[-1] = 1.0
+    A = np.zeros((n + 1, n + 1))
+    A[0, 1:] = g
+    A[1:, 1:] = E / eps
     E2, P1_2, _, _ = _phi_functions(A * (h / 2))
     Eh, P1, P2, P3 = _phi_functions(A * h)
-    f1 = P1 - 3 * P2 + 4 * P3
-    f2 = P2 - 2 * P3
-    f3 = -P2 + 4 * P3
-    return {
+    ops = {
         "E2": E2,
-        "q1": (h / 2) * (P1_2 @ B),
         "Eh": Eh,
-        "g1": h * (f1 @ B),
-        "g2": 2 * h * (f2 @ B),
-        "g3": h * (f3 @ B),
+        "Q1": (h / 2) * P1_2,
+        "G1": h * (P1 - 3 * P2 + 4 * P3),
+        "G2": 2 * h * (P2 - 2 * P3),
+        "G3": h * (-P2 + 4 * P3),
     }
+    out: dict[str, Any] = {}
+    for name, Phi in ops.items():
+        out[name + "_m0"] = Phi[0, 0]
+        if name in ("E2", "Eh"):
+            out[name + "_c"] = Phi[0, 1:]
+            out[name + "_P"] = Phi[1:, 1:]
+        else:
+            out[name + "_c"] = Phi[0, -1]
+            out[name + "_P"] = Phi[1:, -1]
+    return out
 
 
 class _Layout:
@@ -395,14 +429,31 @@ class _Layout:
         return out
 
 
-def _layout(method: str, r: int) -> _Layout:
+def _layout(method: str, r: int, n_pl: int) -> _Layout:
     n = r + 1
     common = [("k", r - 1), ("M", n), ("sc", n), ("h", 1)]
     if method == "etd":
-        return _Layout(
-            [*common, ("E2", n * n), ("q1", n), ("Eh", n * n), ("g1", n), ("g2", n), ("g3", n)]
-        )
+        blocks = [*common, ("Bu", n_pl), ("g", n)]
+        for name in ("E2", "Eh"):
+            blocks += [(name + "_m0", 1), (name + "_c", n), (name + "_P", n * n)]
+        for name in ("Q1", "G1", "G2", "G3"):
+            blocks += [(name + "_m0", 1), (name + "_c", 1), (name + "_P", n)]
+        return _Layout(blocks)
     return _Layout([*common, ("l", n), ("inv_eps", 1), ("eps_rm1", 1)])
+
+
+def _input_gain(model: NonlinearModel) -> np.ndarray | None:
+    """d[xdot; zdot]/du if it is a constant vector (as in (1): e_r), else None."""
+    x = ca.SX.sym("x", model.n_x)
+    z = ca.SX.sym("z", model.n_z)
+    w = ca.SX.sym("w", model.n_w)
+    u = ca.SX.sym("u")
+    p = ca.SX.sym("p", model.n_p)
+    xdot, zdot = _call(model.f, [x, z, w, u, p])
+    J = ca.jacobian(ca.vertcat(xdot, zdot), u)
+    if ca.depends_on(J, ca.vertcat(x, z, w, u, p)):
+        return None
+    return np.asarray(ca.evalf(J), dtype=float).ravel()
 
 
 # --------------------------------------------------------------------------------------
@@ -421,7 +472,7 @@ class _Builder:
         self.R = n_runs
         self.NR = self.N * n_runs
         self.n_s = model.n_x + model.n_z + self.r + 1
-        self.layout = _layout(method, self.r)
+        self.layout = _layout(method, self.r, model.n_x + model.n_z)
         self._agent_eval = self._build_agent_eval()
 
     # per-agent pieces --------------------------------------------------------------------
@@ -461,13 +512,18 @@ class _Builder:
             h_true = rho[0]
             h_bar = rho_bar[0]
         xdot, zdot = _call(m.f, [x, z, wv, u, p])
-        sat = ca.fabs(rho_hat) > M
+        # saturation status -1, 0, +1 (rho_hat_j below -M_j, inside, above M_j)
+        sat = ca.if_else(rho_hat > M, 1, 0) - ca.if_else(rho_hat < -M, 1, 0)
         if self.method == "etd":
             Fdot = ca.jtimes(Fv, x, xdot) + ca.jtimes(Fv, t, ca.DM.ones(1, 1))
             if n_z:
                 Fdot = Fdot + ca.jtimes(Fv, z, zdot)
             qdot = Fdot  # scalar forcing of eta_(r+1)
+            # the part of u linear in eta (unsaturated) belongs to the exact linear part
+            plant_rhs = ca.vertcat(xdot, zdot) - C["Bu"] * ca.dot(C["g"], q)
         else:
+            plant_rhs = ca.vertcat(xdot, zdot)
+        if self.method == "direct":
             eps_inv = C["inv_eps"]
             lv = C["l"]
             y = x[0]
@@ -479,15 +535,16 @@ class _Builder:
         return ca.Function(
             "zih_agent_eval",
             [X, t, v, idx, p, cst],
-            [ca.vertcat(xdot, zdot), qdot, rho, rho_hat, e, h_true, h_bar, sat],
+            [plant_rhs, qdot, rho, rho_hat, e, h_true, h_bar, sat],
         )
 
     def _substep(self) -> ca.Function:
         """(X, t, satacc, stiffacc, v, i, p, cst) -> (X+, t+h, satacc+, stiffacc+).
 
         ``stiff`` is ``h`` times Hairer's stiffness estimate ``|N(b) - N(a)| / |b - a|``
-        from the two stages at ``t + h/2`` (weighted max-norm over the explicitly
-        integrated rows); RK4-type stages are unstable beyond about 2.8.
+        from the two stages at ``t + h/2`` (max-norm over the explicitly integrated rows,
+        i.e. the plant, and for ETD also e_(r+1)); RK4-type stages are unstable beyond
+        about 2.8.
         """
         n_pl = self.model.n_x + self.model.n_z
         n = self.r + 1
@@ -495,6 +552,8 @@ class _Builder:
         t = ca.SX.sym("t")
         sacc = ca.SX.sym("sacc", n)
         stacc = ca.SX.sym("stacc")
+        prev = ca.SX.sym("prev", n)
+        sw = ca.SX.sym("sw")
         v = ca.SX.sym("v")
         idx = ca.SX.sym("i")
         p = ca.SX.sym("p", self.model.n_p)
@@ -510,26 +569,32 @@ class _Builder:
         xz0 = X[:n_pl]
         q0 = X[n_pl:]
         if self.method == "etd":
-            E2 = ca.reshape(C["E2"], n, n)
-            Eh = ca.reshape(C["Eh"], n, n)
-            q1, g1, g2, g3 = C["q1"], C["g1"], C["g2"], C["g3"]
+            Bu = C["Bu"]
+
+            def op_state(name, yp, ye):  # Phi [yp; ye] for the state operators
+                P_ = ca.reshape(C[name + "_P"], n, n)
+                return (C[name + "_m0"] * yp + Bu * ca.dot(C[name + "_c"], ye), ca.mtimes(P_, ye))
+
+            def op_rhs(name, npl, fd):  # Phi [N_p; B fd]
+                return (C[name + "_m0"] * npl + Bu * (C[name + "_c"] * fd), C[name + "_P"] * fd)
+
+            def add(a, b):
+                return a[0] + b[0], a[1] + b[1]
+
             n0, f0, s0 = N(X, t)
-            E2q0 = ca.mtimes(E2, q0)
-            qa = E2q0 + q1 * f0
-            xa = xz0 + h / 2 * n0
+            e2x0 = op_state("E2", xz0, q0)
+            xa, qa = add(e2x0, op_rhs("Q1", n0, f0))
             na, fa, _ = N(ca.vertcat(xa, qa), t + h / 2)
-            qb = E2q0 + q1 * fa
-            xb = xz0 + h / 2 * na
+            xb, qb = add(e2x0, op_rhs("Q1", na, fa))
             nb, fb, _ = N(ca.vertcat(xb, qb), t + h / 2)
-            qc = ca.mtimes(E2, qa) + q1 * (2 * fb - f0)
-            xc = xz0 + h * nb
+            xc, qc = add(op_state("E2", xa, qa), op_rhs("Q1", 2 * nb - n0, 2 * fb - f0))
             nc, fc, _ = N(ca.vertcat(xc, qc), t + h)
-            x1 = xz0 + h / 6 * (n0 + 2 * na + 2 * nb + nc)
-            q1n = ca.mtimes(Eh, q0) + g1 * f0 + g2 * (fa + fb) + g3 * fc
-            # explicit rows: the plant and the unscaled e_(r+1) = eta_(r+1)
+            acc_ = add(op_state("Eh", xz0, q0), op_rhs("G1", n0, f0))
+            acc_ = add(acc_, op_rhs("G2", na + nb, fa + fb))
+            x1, q1n = add(acc_, op_rhs("G3", nc, fc))
+            # explicitly integrated rows: the plant and e_(r+1) = eta_(r+1)
             d_state = ca.vertcat(xb - xa, qb[n - 1] - qa[n - 1])
             d_rhs = ca.vertcat(nb - na, fb - fa)
-            wgt = 1e-8 + ca.fabs(ca.vertcat(xz0, q0[n - 1]))
         else:
             n0, f0, s0 = N(X, t)
             Xa = X + h / 2 * ca.vertcat(n0, f0)
@@ -540,24 +605,30 @@ class _Builder:
             nc, fc, _ = N(Xc, t + h)
             x1 = xz0 + h / 6 * (n0 + 2 * na + 2 * nb + nc)
             q1n = q0 + h / 6 * (f0 + 2 * fa + 2 * fb + fc)
-            d_state = Xb - Xa
-            d_rhs = ca.vertcat(nb, fb) - ca.vertcat(na, fa)
-            wgt = 1e-8 + ca.fabs(X)
-        num = ca.mmax(ca.fabs(d_rhs) / wgt)
-        den = ca.mmax(ca.fabs(d_state) / wgt) + 1e-12
-        stiff = h * num / den
-        sacc1 = ca.if_else(s0, 1, sacc)
+            # the ESO rows are stiff by design (h <= eps / (4 rho(E)) handles them) and
+            # would dominate the estimate: measure the plant rows with the ESO part frozen
+            nbf, _, _ = N(ca.vertcat(Xb[:n_pl], Xa[n_pl:]), t + h / 2)
+            d_state = Xb[:n_pl] - Xa[:n_pl]
+            d_rhs = nbf - na
+        num = ca.mmax(ca.fabs(d_rhs))
+        den = ca.mmax(ca.fabs(d_state))
+        stiff = h * ca.if_else(den > 0, num / den, 0)
+        sacc1 = ca.if_else(s0 != 0, 1, sacc)
+        # saturation switches between consecutive substep starts (prev < -1: first substep)
+        changed = ca.logic_and(prev >= -1, s0 != prev)
+        sw1 = sw + ca.sum1(changed)
         return ca.Function(
             "zih_substep",
-            [X, t, sacc, stacc, v, idx, p, cst],
-            [ca.vertcat(x1, q1n), t + h, sacc1, ca.fmax(stacc, stiff)],
+            [X, t, sacc, stacc, prev, sw, v, idx, p, cst],
+            [ca.vertcat(x1, q1n), t + h, sacc1, ca.fmax(stacc, stiff), s0, sw1],
         )
 
     def _agent_integrate(self, n_sub: int) -> ca.Function:
-        """(X, t0, v, i, p, cst) -> (X(t0 + n_sub h), sat flags, stiffness) for one agent."""
+        """(X, t0, v, i, p, cst) -> (X(t0 + n_sub h), sat flags, stiffness, last sat
+        status, saturation switches) for one agent."""
         n = self.r + 1
         sub = self._substep()
-        acc = sub.mapaccum(f"zih_sub{n_sub}", n_sub, 4, {"base": 16})
+        acc = sub.mapaccum(f"zih_sub{n_sub}", n_sub, 6, {"base": 16})
         X = ca.MX.sym("X", self.n_s)
         t0 = ca.MX.sym("t0")
         v = ca.MX.sym("v")
@@ -565,13 +636,22 @@ class _Builder:
         p = ca.MX.sym("p", self.model.n_p)
         cst = ca.MX.sym("cst", self.layout.size)
         rep = lambda a: ca.repmat(a, 1, n_sub)  # noqa: E731
-        Xs, _, sats, stiffs = acc(
-            X, t0, ca.MX.zeros(n), ca.MX(0), rep(v), rep(idx), rep(p), rep(cst)
+        Xs, _, sats, stiffs, prevs, sws = acc(
+            X,
+            t0,
+            ca.MX.zeros(n),
+            ca.MX(0),
+            -2 * ca.MX.ones(n),
+            ca.MX(0),
+            rep(v),
+            rep(idx),
+            rep(p),
+            rep(cst),
         )
         return ca.Function(
             f"zih_agent_integrate{n_sub}",
             [X, t0, v, idx, p, cst],
-            [Xs[:, -1], sats[:, -1], stiffs[-1]],
+            [Xs[:, -1], sats[:, -1], stiffs[-1], prevs[:, -1], sws[-1]],
         )
 
     def _records_map(self) -> ca.Function:
@@ -588,7 +668,7 @@ class _Builder:
         _c, gamma1, sqeps, K, thr = (glob[i] for i in range(5))
         outs = self._records_map()(Xn, t1, v, IDX, P, cst)
         rho, rho_hat, e, h_true, h_bar, sat_end = outs[2:8]
-        sat_any = ca.fmax(sat_int, sat_end)
+        sat_any = ca.fmax(sat_int, sat_end != 0)
         beta_a = self._per_agent(beta)
         arg = (h_bar - chi) / beta_a
         qv = ca.sign(arg) * ca.fmin(K, ca.floor(ca.fabs(arg) + 0.5))
@@ -607,7 +687,7 @@ class _Builder:
         chi_out = ca.if_else(da, chi, chi_n)
         beta_out = ca.if_else(dead_n, beta, beta_n)
         rec = ca.vertcat(rho, rho_hat, e, h_true, h_bar, arg, sat_any)
-        return S_out, chi_out, beta_out, dead_n, rec
+        return S_out, chi_out, beta_out, dead_n, rec, sat_end
 
     def _sym_common(self):
         N, R, NR, n_s = self.N, self.R, self.NR, self.n_s
@@ -639,17 +719,16 @@ class _Builder:
         c, T = glob[0], glob[5]
         lchi = ca.reshape(ca.mtimes(Lap, ca.reshape(chi, N, R)), 1, NR)
         v = ca.if_else(self._per_agent(sk), -c * lchi, 0)
-        agent = self._agent_integrate(n_sub).map(
-            f"zih_agents{n_sub}", "serial", NR, [1, 5], []
-        )
-        Xn, sat_int, stiff = agent(S, tk, v, IDX, P, cst)
-        S_out, chi_out, beta_out, dead_n, rec = self._update(
+        agent = self._agent_integrate(n_sub).map(f"zih_agents{n_sub}", "serial", NR, [1, 5], [])
+        Xn, sat_int, stiff, last, sws = agent(S, tk, v, IDX, P, cst)
+        S_out, chi_out, beta_out, dead_n, rec, sat_end = self._update(
             S, Xn, sat_int, chi, beta, dead, tk + T, sk1, v, P, IDX, cst, glob
         )
+        switches = self._run_max(sws + ca.sum1(sat_end != last))
         return ca.Function(
             f"zih_interval{n_sub}",
             [S, chi, beta, dead, tk, sk, sk1, P, IDX, Lap, cst, glob],
-            [S_out, chi_out, beta_out, dead_n, rec, self._run_max(stiff)],
+            [S_out, chi_out, beta_out, dead_n, rec, self._run_max(stiff), switches],
         )
 
     def chunk(self, n_sub: int, n_steps: int, name: str) -> ca.Function:
@@ -671,7 +750,10 @@ class _Builder:
         )
 
     def piece(self, n_sub: int) -> ca.Function:
-        """``n_sub`` substeps of run-time length h for all agents, with v given."""
+        """``n_sub`` substeps of run-time length h for all agents, with v given.
+
+        Outputs the state, saturation flags, the stiffness estimate per run and the
+        number of saturation switches per run (including the last substep)."""
         d = self._sym_common()
         S, P, IDX, cst = d["S"], d["P"], d["IDX"], d["cst"]
         t0 = ca.MX.sym("t0")
@@ -679,9 +761,14 @@ class _Builder:
         agent = self._agent_integrate(n_sub).map(
             f"zih_agents{n_sub}", "serial", self.NR, [1, 5], []
         )
-        Xn, sat_int, stiff = agent(S, t0, v, IDX, P, cst)
+        Xn, sat_int, stiff, last, sws = agent(S, t0, v, IDX, P, cst)
+        t_end = t0 + n_sub * self.layout.split(cst)["h"]
+        sat_end = self._records_map()(Xn, t_end, v, IDX, P, cst)[7]
+        sws = sws + ca.sum1(sat_end != last)
         return ca.Function(
-            "zih_piece", [S, t0, v, P, IDX, cst], [Xn, sat_int, self._run_max(stiff)]
+            "zih_piece",
+            [S, t0, v, P, IDX, cst],
+            [Xn, ca.fmax(sat_int, sat_end != 0), self._run_max(stiff), self._run_max(sws)],
         )
 
     def update(self) -> ca.Function:
@@ -698,7 +785,7 @@ class _Builder:
         return ca.Function(
             "zih_update",
             [S, Xn, sat_int, chi, beta, dead, t1, sk1, v, P, IDX, cst, glob],
-            list(outs),
+            list(outs[:5]),
         )
 
     def initial_records(self) -> ca.Function:
@@ -713,7 +800,7 @@ class _Builder:
         return ca.Function(
             "zih_records0",
             [S, t, IDX, P, cst],
-            [ca.vertcat(rho, rho_hat, e, h_true, h_bar, ca.MX.zeros(1, self.NR), sat)],
+            [ca.vertcat(rho, rho_hat, e, h_true, h_bar, ca.MX.zeros(1, self.NR), sat != 0)],
         )
 
 
@@ -750,7 +837,7 @@ def _compile_functions(
     names = [f.name() for f in funcs]
     if backend == "vm":
         info.update(backend="casadi-vm", reason="backend='vm' requested")
-        info["funcs"] = dict(zip(names, funcs))
+        info["funcs"] = dict(zip(names, funcs, strict=True))
         return info
     t0 = time.perf_counter()
     cg = ca.CodeGenerator("zih_nl.c", {"with_header": False})
@@ -774,7 +861,7 @@ def _compile_functions(
             stacklevel=4,
         )
         info.update(backend="casadi-vm", reason=reason)
-        info["funcs"] = dict(zip(names, funcs))
+        info["funcs"] = dict(zip(names, funcs, strict=True))
         return info
 
     if compiler is None:
@@ -851,14 +938,16 @@ def _vec(x: Any, n: int, name: str) -> np.ndarray:
     return arr
 
 
-def _choose_substeps(substeps: Any, method: str, T: float, eps: float) -> tuple[int, int]:
+def _choose_substeps(
+    substeps: Any, method: str, T: float, eps: float, rho_E: float = 1.0
+) -> tuple[int, int]:
     """(fine, coarse) substep counts per sampling interval."""
     if substeps is None:
         if method == "direct":
-            n = max(1, math.ceil(T / (eps / _DIRECT_DIVISOR) - 1e-9))
+            n = max(1, math.ceil(T * rho_E / (eps / _DIRECT_DIVISOR) - 1e-9))
             return n, n
         coarse = max(2, math.ceil(T / _COARSE_HMAX - 1e-9))
-        fine = max(coarse, math.ceil(T / (eps / _FINE_DIVISOR_ETD) - 1e-9))
+        fine = max(coarse, math.ceil(T * rho_E / (eps / _FINE_DIVISOR_ETD) - 1e-9))
         return fine, coarse
     if isinstance(substeps, Iterable) and not isinstance(substeps, str):
         vals = [int(s) for s in substeps]
@@ -885,7 +974,33 @@ def _homogeneous_decay(
     return cap
 
 
-def simulate_zih_nonlinear(model: NonlinearModel, laplacian: Any, **kwargs) -> Any:
+def simulate_zih_nonlinear(
+    model: NonlinearModel,
+    laplacian: Any,
+    *,
+    T: float,
+    c: float,
+    gamma1: float,
+    beta0: float,
+    K: int,
+    eps: float,
+    k: Sequence[float],
+    l: Sequence[float],  # noqa: E741
+    M: Sequence[float],
+    success: Any,
+    x0: Any,
+    z0: Any = None,
+    substeps: Any = None,
+    method: str = "etd",
+    record: Any = "all",
+    decimate: int = 1,
+    divergence_threshold: float = 1e6,
+    tau0: float | None = None,
+    sigma: float | None = None,
+    backend: str = "auto",
+    cache_dir: Any = None,
+    chunk: int = 250,
+) -> NonlinearSimulationResult:
     """Simulate the zooming-in-and-holding closed loop for nonlinear agents (one run).
 
     Parameters
@@ -917,9 +1032,10 @@ def simulate_zih_nonlinear(model: NonlinearModel, laplacian: Any, **kwargs) -> A
     z0 : array, shape (N, n_z)
         Initial zero-dynamics states.
     substeps : None, int or (fine, coarse)
-        Substeps per sampling interval.  None: ``method="etd"`` uses ``ceil(T / (eps/8))``
-        during the peaking transient and ``max(2, ceil(T / 0.01))`` afterwards;
-        ``method="direct"`` uses ``ceil(T / (eps/4))`` throughout.
+        Substeps per sampling interval (before adaptive refinement).  None:
+        ``method="etd"`` uses ``ceil(T rho(E) / (eps/8))`` during the peaking transient
+        and ``max(2, ceil(T / 0.01))`` afterwards; ``method="direct"`` uses
+        ``ceil(T rho(E) / (eps/4))`` throughout.  An int sets both.
     method : {"etd", "direct"}
         The integration scheme (see the module docstring).
     record : "all" or collection of names
@@ -938,22 +1054,44 @@ def simulate_zih_nonlinear(model: NonlinearModel, laplacian: Any, **kwargs) -> A
         first sampling instant at which the homogeneous ESO error response from the
         actual initial error is below ``eps`` in every component.
     sigma : float, optional
-        Tolerance of ``consensus_reached``; default ``max(10 eps, 1e-3)``... see summary.
+        Tolerance of ``consensus_reached`` (final ``max |y_i - y_j| <= sigma``); default
+        0.1.
     backend : {"auto", "c", "vm"}
         "auto": compile with the C compiler, falling back (with a warning) to the CasADi
         VM; "c": compile or raise; "vm": CasADi virtual machine.
     cache_dir : path, optional
         Directory of compiled libraries (default :func:`default_cache_dir`).
     chunk : int
-        Sampling intervals per compiled call (default 250).
+        Sampling intervals per compiled call (default 250; part of the compile key).
 
     Returns
     -------
     NonlinearSimulationResult
     """
-    x0 = np.asarray(kwargs.pop("x0"), dtype=float)
-    z0 = np.asarray(kwargs.pop("z0", np.zeros((model.n_agents, model.n_z))), dtype=float)
-    success = np.asarray(kwargs.pop("success"))
+    kwargs = dict(
+        T=T,
+        c=c,
+        gamma1=gamma1,
+        beta0=beta0,
+        K=K,
+        eps=eps,
+        k=k,
+        l=l,
+        M=M,
+        substeps=substeps,
+        method=method,
+        record=record,
+        decimate=decimate,
+        divergence_threshold=divergence_threshold,
+        tau0=tau0,
+        sigma=sigma,
+        backend=backend,
+        cache_dir=cache_dir,
+        chunk=chunk,
+    )
+    x0 = np.asarray(x0, dtype=float)
+    z0 = np.zeros((model.n_agents, model.n_z)) if z0 is None else np.asarray(z0, float)
+    success = np.asarray(success)
     if x0.ndim != 2:
         raise SimulationError(
             f"x0 must have shape (N, r); use simulate_zih_nonlinear_batch for (R, N, r), "
@@ -962,25 +1100,72 @@ def simulate_zih_nonlinear(model: NonlinearModel, laplacian: Any, **kwargs) -> A
         )
     if success.ndim != 1:
         raise SimulationError("success must be one-dimensional (steps + 1,)", field="success")
-    res = _simulate(model, laplacian, x0=x0[None], z0=z0.reshape(1, *z0.shape),
-                    success=success[None], **kwargs)
+    res = _simulate(
+        model, laplacian, x0=x0[None], z0=z0.reshape(1, *z0.shape), success=success[None], **kwargs
+    )
     return res[0]
 
 
-def simulate_zih_nonlinear_batch(model: NonlinearModel, laplacian: Any, **kwargs) -> tuple:
+def simulate_zih_nonlinear_batch(
+    model: NonlinearModel,
+    laplacian: Any,
+    *,
+    T: float,
+    c: float,
+    gamma1: float,
+    beta0: float,
+    K: int,
+    eps: float,
+    k: Sequence[float],
+    l: Sequence[float],  # noqa: E741
+    M: Sequence[float],
+    success: Any,
+    x0: Any,
+    z0: Any = None,
+    substeps: Any = None,
+    method: str = "etd",
+    record: Any = "all",
+    decimate: int = 1,
+    divergence_threshold: float = 1e6,
+    tau0: float | None = None,
+    sigma: float | None = None,
+    backend: str = "auto",
+    cache_dir: Any = None,
+    chunk: int = 250,
+) -> tuple[NonlinearSimulationResult, ...]:
     """Like :func:`simulate_zih_nonlinear` for a batch of R runs simulated together.
 
     ``x0`` has shape (R, N, r), ``z0`` (R, N, n_z) and ``success`` (R, steps + 1) or
     (steps + 1,) (shared).  Every run has the same design and model parameters.  Returns
     a tuple of R :class:`NonlinearSimulationResult`; a diverged run stops on its own.
     """
-    x0 = np.asarray(kwargs.pop("x0"), dtype=float)
+    kwargs = dict(
+        T=T,
+        c=c,
+        gamma1=gamma1,
+        beta0=beta0,
+        K=K,
+        eps=eps,
+        k=k,
+        l=l,
+        M=M,
+        substeps=substeps,
+        method=method,
+        record=record,
+        decimate=decimate,
+        divergence_threshold=divergence_threshold,
+        tau0=tau0,
+        sigma=sigma,
+        backend=backend,
+        cache_dir=cache_dir,
+        chunk=chunk,
+    )
+    x0 = np.asarray(x0, dtype=float)
     if x0.ndim != 3:
         raise SimulationError(f"x0 must have shape (R, N, r), got {x0.shape}", field="x0")
     R = x0.shape[0]
-    z0 = kwargs.pop("z0", None)
     z0 = np.zeros((R, model.n_agents, model.n_z)) if z0 is None else np.asarray(z0, float)
-    success = np.asarray(kwargs.pop("success"))
+    success = np.asarray(success)
     if success.ndim == 1:
         success = np.broadcast_to(success, (R, success.size))
     return _simulate(model, laplacian, x0=x0, z0=z0, success=success, **kwargs)
@@ -1094,7 +1279,8 @@ def _simulate(
                 "or use method='direct'",
                 field="model",
             )
-    n_fine, n_coarse = _choose_substeps(substeps, method, T, eps)
+    rho_E = float(np.max(np.abs(np.linalg.eigvals(E)))) * (1 - 1e-3)  # multiple roots are perturbed
+    n_fine, n_coarse = _choose_substeps(substeps, method, T, eps, rho_E)
     chunk = max(1, int(chunk))
 
     # ---- build (or fetch) the compiled functions ------------------------------------
@@ -1123,22 +1309,35 @@ def _simulate(
     # ---- run-time constants --------------------------------------------------------
     cst_cache: dict[int, np.ndarray] = {}
 
-    def constants(n_sub: int) -> np.ndarray:
-        """Constant vector for substeps h = T / n_sub."""
-        if n_sub in cst_cache:
-            return cst_cache[n_sub]
+    def constants(n_sub: int, coupled: bool = False) -> np.ndarray:
+        """Constant vector for substeps h = T / n_sub (``coupled``: the unsaturated
+        linear action g^T eta of the ESO error on u is in the exact linear part)."""
+        keyc = (n_sub, coupled)
+        if keyc in cst_cache:
+            return cst_cache[keyc]
         h = T / n_sub
         vals: dict[str, Any] = {"k": kv, "M": Mv, "h": h}
         if method == "etd":
-            vals["sc"] = eps ** (r - np.arange(n))  # e_j = eps^(r+1-j) eta_j
-            vals.update(_etd_constants(E, eps, h))
+            sc = eps ** (r - np.arange(n))  # e_j = eps^(r+1-j) eta_j
+            g = g_eta if coupled else np.zeros(n)
+            vals.update(sc=sc, Bu=Bu, g=g)
+            vals.update(_etd_constants(E, eps, h, g))
         else:
             vals["sc"] = eps ** (-np.arange(n, dtype=float))  # rho_hat_j = xi_j / eps^(j-1)
             vals.update(l=lv, inv_eps=1.0 / eps, eps_rm1=eps ** (r - 1))
-        cst_cache[n_sub] = layout.pack(vals)
-        return cst_cache[n_sub]
+        cst_cache[keyc] = layout.pack(vals)
+        return cst_cache[keyc]
 
-    cst_c = constants(n_coarse)
+    # the linear action of the ESO error on the plant (through u, when unsaturated)
+    n_pl = n_x + n_z
+    Bu = _input_gain(model) if method == "etd" else None
+    if Bu is None:
+        Bu = np.zeros(n_pl)  # u enters nonlinearly: keep the whole plant explicit
+    sc_eta = eps ** (r - np.arange(n))
+    g_eta = np.zeros(n)
+    g_eta[1:r] = kv * sc_eta[1:r]
+    g_eta[r] = sc_eta[r]
+    cst_c = constants(n_coarse, coupled=True)
     glob = np.array([c, gamma1, math.sqrt(eps), K, thr, T])
     NR = N * R
     P = np.tile(model.params.T, (1, R))  # (n_p, NR), run-major
@@ -1173,13 +1372,21 @@ def _simulate(
     chi = np.zeros((1, NR))
     beta = np.full((1, R), beta0)
     dead = np.zeros((1, R))
-    acc = [_RunAccumulator(N, r, n_x, n_z, K, tau0_v, decimate, rec_names) for _ in range(R)]
+    acc = [
+        _RunAccumulator(N, r, n_x, n_z, K, tau0_v, decimate, rec_names, steps) for _ in range(R)
+    ]
     for ridx in range(R):
         sl = slice(ridx * N, (ridx + 1) * N)
         acc[ridx].add_initial(rec0[:, sl], S[:, sl], o, beta0)
     succ_f = success.astype(float)
-    counters = {"compiled_calls": 0, "refined_intervals": 0, "max_substeps": n_coarse,
-                "stiffness_unresolved_intervals": 0}
+    counters = {
+        "compiled_calls": 0,
+        "refined_intervals": 0,
+        "max_substeps": n_coarse,
+        "split_pieces": 0,
+        "stiffness_unresolved_pieces": 0,
+        "refinement_budget_exhausted": 0,
+    }
 
     def absorb(k_start, n_valid, n_chunk, S_all, chi_all, beta_all, dead_all, rec_all):
         """Hand n_valid accepted intervals to the accumulators; return the final state."""
@@ -1192,9 +1399,16 @@ def _simulate(
             if dead[0, ridx] > 0:
                 continue
             acc[ridx].add_chunk(
-                k_start, n_valid, T, S_all[:, :n_valid, ridx], chi_all[:n_valid, ridx],
-                beta_all[:n_valid, ridx], dead_all[:n_valid, ridx],
-                rec_all[:, :n_valid, ridx], success[ridx], o,
+                k_start,
+                n_valid,
+                T,
+                S_all[:, :n_valid, ridx],
+                chi_all[:n_valid, ridx],
+                beta_all[:n_valid, ridx],
+                dead_all[:n_valid, ridx],
+                rec_all[:, :n_valid, ridx],
+                success[ridx],
+                o,
             )
         last = n_valid - 1
         return (
@@ -1204,38 +1418,64 @@ def _simulate(
             dead_all[last].reshape(1, R),
         )
 
+    h_min_switch = max(_SWITCH_RES * eps, T * 2.0**-40)
+    h_min_stiff = T / _MAX_SUBSTEPS
+
+    def advance(X, t0, n_tot, v, alive, sat, budget):
+        """One piece of _PIECE substeps of h = T / n_tot from t0; split into _SPLIT
+        pieces (recursively) while it is too stiff or a saturation switched inside, as
+        long as the interval's budget of compiled calls lasts."""
+        h = T / n_tot
+        Xn, sat_q, st_q, sw_q = fns["zih_piece"](X, t0, v, P, IDX, constants(n_tot))
+        counters["compiled_calls"] += 1
+        budget[0] -= 1
+        st_q = np.asarray(st_q).ravel()[alive]
+        sw_q = np.asarray(sw_q).ravel()[alive]
+        stiff_bad = bool(np.any(~(st_q <= _STIFF_MAX)))
+        switch_bad = bool(np.any(sw_q > 0))
+        want = (stiff_bad and h > h_min_stiff) or (switch_bad and h > h_min_switch)
+        if want and budget[0] >= _SPLIT:
+            counters["split_pieces"] += 1
+            H = _PIECE * h
+            for j in range(_SPLIT):
+                X, sat = advance(X, t0 + j * (H / _SPLIT), n_tot * _SPLIT, v, alive, sat, budget)
+            return X, sat
+        if want:
+            counters["refinement_budget_exhausted"] += 1
+        if stiff_bad:
+            counters["stiffness_unresolved_pieces"] += 1
+        counters["max_substeps"] = max(counters["max_substeps"], n_tot)
+        return np.asarray(Xn), np.maximum(sat, np.asarray(sat_q))
+
     def refined_interval(kk: int, n_total: int):
-        """Interval kk with at least n_total substeps, escalating while stiff."""
+        """Interval kk in pieces of at least n_total substeps per T, refined adaptively."""
         chiM = chi.reshape(R, N)
         lchi = (chiM @ L.T).reshape(1, NR)
         sk = np.repeat(success[:, kk], N)[None, :]
         v = np.where(sk, -c * lchi, 0.0)
         alive = dead[0] == 0
-        n_total = max(int(n_total), _PIECE)
-        while True:
-            m_p = math.ceil(n_total / _PIECE)
-            n_total = m_p * _PIECE
-            cst = constants(n_total)
-            X = S
-            sat = np.zeros((n, NR))
-            stiff = np.zeros(R)
-            for q in range(m_p):
-                t0 = kk * T + q * _PIECE * (T / n_total)
-                X, sat_q, st_q = fns["zih_piece"](X, t0, v, P, IDX, cst)
-                counters["compiled_calls"] += 1
-                sat = np.maximum(sat, np.asarray(sat_q))
-                stiff = np.maximum(stiff, np.nan_to_num(np.asarray(st_q).ravel(), nan=0.0))
-            worst = float(np.max(stiff[alive])) if alive.any() else 0.0
-            if worst <= _STIFF_MAX or not math.isfinite(worst):
-                break
-            if n_total >= _MAX_SUBSTEPS:
-                counters["stiffness_unresolved_intervals"] += 1
-                break
-            n_total = min(_MAX_SUBSTEPS, max(4 * n_total,
-                                              math.ceil(n_total * worst / _STIFF_TARGET)))
-        counters["max_substeps"] = max(counters["max_substeps"], n_total)
-        out = fns["zih_update"](S, X, sat, chi, beta, dead, (kk + 1) * T,
-                                succ_f[:, kk + 1][None, :], v, P, IDX, cst, glob)
+        m_p = max(1, math.ceil(int(n_total) / _PIECE))
+        n_tot = m_p * _PIECE
+        X = S
+        sat = np.zeros((n, NR))
+        budget = [_CALL_BUDGET * NR * n + 2 * m_p]
+        for q in range(m_p):
+            X, sat = advance(X, kk * T + q * (T / m_p), n_tot, v, alive, sat, budget)
+        out = fns["zih_update"](
+            S,
+            X,
+            sat,
+            chi,
+            beta,
+            dead,
+            (kk + 1) * T,
+            succ_f[:, kk + 1][None, :],
+            v,
+            P,
+            IDX,
+            constants(n_tot),
+            glob,
+        )
         counters["compiled_calls"] += 1
         return [np.asarray(a) for a in out]
 
@@ -1254,23 +1494,40 @@ def _simulate(
         SK1 = np.zeros((R, chunk))
         SK[:, :n_valid] = succ_f[:, kk : kk + n_valid]
         SK1[:, :n_valid] = succ_f[:, kk + 1 : kk + 1 + n_valid]
-        out = fns["zih_chunk"](S, chi, beta, dead, TK, SK.T.reshape(1, -1),
-                               SK1.T.reshape(1, -1), P, IDX, L, cst_c, glob)
+        out = fns["zih_chunk"](
+            S,
+            chi,
+            beta,
+            dead,
+            TK,
+            SK.T.reshape(1, -1),
+            SK1.T.reshape(1, -1),
+            P,
+            IDX,
+            L,
+            cst_c,
+            glob,
+        )
         counters["compiled_calls"] += 1
-        S_all, chi_all, beta_all, dead_all, rec_all, stiff_all = (np.asarray(a) for a in out)
-        # the first interval whose explicit stages were too stiff (for a run alive before it)
+        S_all, chi_all, beta_all, dead_all, rec_all, stiff_all, sw_all = (
+            np.asarray(a) for a in out
+        )
+        # the first interval (of a run alive before it) whose explicit stages were too
+        # stiff (a non-finite estimate means they blew up) or in which a saturation of
+        # rho_bar switched: it is redone with adaptive pieces
         stiff_all = stiff_all.reshape(chunk, R)[:n_valid]
+        sw_all = sw_all.reshape(chunk, R)[:n_valid]
         dead_before = np.vstack([dead, dead_all.reshape(chunk, R)[: n_valid - 1]]) > 0
-        flagged = (stiff_all > _STIFF_MAX) & ~dead_before
+        flagged = (~(stiff_all <= _STIFF_MAX) | (sw_all > 0)) & ~dead_before
         rows = np.flatnonzero(flagged.any(axis=1))
         j = int(rows[0]) if rows.size else n_valid
         if j > 0:
-            S, chi, beta, dead = absorb(kk, j, chunk, S_all, chi_all, beta_all, dead_all,
-                                        rec_all)
+            S, chi, beta, dead = absorb(kk, j, chunk, S_all, chi_all, beta_all, dead_all, rec_all)
             kk += j
         if j < n_valid:
             worst = float(stiff_all[j][flagged[j]].max())
-            outs = refined_interval(kk, math.ceil(n_coarse * worst / _STIFF_TARGET))
+            worst = worst if math.isfinite(worst) else 16 * _STIFF_TARGET
+            outs = refined_interval(kk, max(n_coarse, math.ceil(n_coarse * worst / _STIFF_TARGET)))
             counters["refined_intervals"] += 1
             S, chi, beta, dead = absorb(kk, 1, 1, *outs)
             kk += 1
@@ -1306,14 +1563,27 @@ def _simulate(
         "model_name": model.name,
     }
     params = {
-        "T": T, "c": c, "gamma1": gamma1, "beta0": beta0, "K": K, "eps": eps,
-        "k": kv.tolist(), "l": lv.tolist(), "M": Mv.tolist(), "N": N, "r": r,
-        "n_z": n_z, "steps": steps, "divergence_threshold": thr, "tau0": tau0_v,
-        "sigma": sigma_v, "decimate": decimate, "laplacian": L.tolist(),
+        "T": T,
+        "c": c,
+        "gamma1": gamma1,
+        "beta0": beta0,
+        "K": K,
+        "eps": eps,
+        "k": kv.tolist(),
+        "l": lv.tolist(),
+        "M": Mv.tolist(),
+        "N": N,
+        "r": r,
+        "n_z": n_z,
+        "steps": steps,
+        "divergence_threshold": thr,
+        "tau0": tau0_v,
+        "sigma": sigma_v,
+        "decimate": decimate,
+        "laplacian": L.tolist(),
     }
     return tuple(
-        acc[ridx].finish(success[ridx], params, dict(metadata, run=ridx), T)
-        for ridx in range(R)
+        acc[ridx].finish(success[ridx], params, dict(metadata, run=ridx), T) for ridx in range(R)
     )
 
 
@@ -1334,10 +1604,13 @@ class _RecOffsets:
 class _RunAccumulator:
     """Collects decimated records and full-resolution statistics of one run."""
 
-    def __init__(self, N, r, n_x, n_z, K, tau0, decimate, rec_names):
+    def __init__(self, N, r, n_x, n_z, K, tau0, decimate, rec_names, steps):
         self.N, self.r, self.n_x, self.n_z, self.K = N, r, n_x, n_z, K
         self.tau0, self.decimate, self.rec_names = tau0, decimate, rec_names
-        self.cols: dict[str, list] = {}
+        self.names = ["k", "t", "y", "beta", "dos", *sorted(rec_names)]
+        self.capacity = steps // decimate + 2  # kept instants + the last one
+        self.cols: dict[str, np.ndarray] = {}
+        self.n_kept = 0
         self.last: dict[str, Any] | None = None
         self.last_k = 0
         self.kept_last = True
@@ -1377,15 +1650,29 @@ class _RunAccumulator:
         return d
 
     def _keep(self, d, mask):
-        names = ["k", "t", "y", "beta", "dos", *sorted(self.rec_names)]
-        for nm in names:
-            self.cols.setdefault(nm, []).append(np.array(d[nm][mask]))
+        """Copy the masked instants into the preallocated record arrays."""
+        m = int(np.count_nonzero(mask))
+        a, b = self.n_kept, self.n_kept + m
+        for nm in self.names:
+            src = np.asarray(d[nm])[mask]
+            if nm not in self.cols:
+                self.cols[nm] = np.empty((self.capacity, *src.shape[1:]), dtype=src.dtype)
+            self.cols[nm][a:b] = src
+        self.n_kept = b
 
     def add_initial(self, rec0, S0, o, beta0):
         S = S0[:, None, :]
         rec = rec0[:, None, :]
-        d = self._rows(np.array([0]), 0.0, S, np.zeros((1, self.N)), np.array([beta0]),
-                       rec, np.array([True]), o)
+        d = self._rows(
+            np.array([0]),
+            0.0,
+            S,
+            np.zeros((1, self.N)),
+            np.array([beta0]),
+            rec,
+            np.array([True]),
+            o,
+        )
         d["t"] = np.array([0.0])
         self._keep(d, np.array([True]))
         self.last = {kk: v[-1:] for kk, v in d.items()}
@@ -1432,10 +1719,8 @@ class _RunAccumulator:
 
     def finish(self, success, params, metadata, T):
         if not self.kept_last and self.last is not None:
-            names = ["k", "t", "y", "beta", "dos", *sorted(self.rec_names)]
-            for nm in names:
-                self.cols[nm].append(np.array(self.last[nm]))
-        arrays = {nm: np.concatenate(v, axis=0) for nm, v in self.cols.items()}
+            self._keep(self.last, np.ones(1, bool))
+        arrays = {nm: v[: self.n_kept] for nm, v in self.cols.items()}
         status = "ok" if self.death_k is None else "diverged"
         diverged_at = None if self.death_k is None else float(self.death_k * T)
         stats = {
@@ -1448,8 +1733,11 @@ class _RunAccumulator:
             "eso_error_after_transient_by_state": self.eso_err_max.tolist(),
             "eso_error_max_by_state": self.eso_err_max_all.tolist(),
             "last_valid_step": self.last_k,
-            "final": {kk: np.asarray(v[0]).tolist() for kk, v in self.last.items()
-                      if kk in ("y", "x", "z", "rho", "rho_hat", "chi", "h", "h_bar")},
+            "final": {
+                kk: np.asarray(v[0]).tolist()
+                for kk, v in self.last.items()
+                if kk in ("y", "x", "z", "rho", "rho_hat", "chi", "h", "h_bar")
+            },
         }
         return NonlinearSimulationResult.from_arrays(
             arrays=arrays,

@@ -102,11 +102,11 @@ class NonlinearSimulationResult:
             if name in arrays:
                 arr = np.asarray(arrays[name])
                 if name in _BOOL:
-                    arr = arr.astype(bool)
+                    arr = arr.astype(bool, copy=False)
                 elif name in _INT:
-                    arr = arr.astype(np.int64)
+                    arr = arr.astype(np.int64, copy=False)
                 else:
-                    arr = arr.astype(float)
+                    arr = arr.astype(float, copy=False)
                 arr.setflags(write=False)
                 kw[name] = arr
         success = np.asarray(success, dtype=bool).copy()
@@ -169,7 +169,7 @@ class NonlinearSimulationResult:
             "final_mean_state": x_end.mean(axis=0).tolist(),
             "final_mean_rho": rho_end.mean(axis=0).tolist(),
             "predicted_consensus_state": None,
-            "bits_per_link_per_attempt": int(math.ceil(math.log2(2 * K + 1))),
+            "bits_per_link_per_attempt": math.ceil(math.log2(2 * K + 1)),
             "consensus_reached": bool(self.status == "ok" and cons <= sigma),
             "consensus_tolerance": sigma,
             "eso_transient_tau0": float(self.params["tau0"]),
@@ -226,7 +226,9 @@ class NonlinearSimulationResult:
         failed = ~self.success[: last + 1]
         d = np.diff(np.concatenate(([0], failed.astype(np.int8), [0])))
         starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
-        return [(s * T, min(e, last) * T) for s, e in zip(starts, ends) if min(e, last) > s]
+        return [
+            (s * T, min(e, last) * T) for s, e in zip(starts, ends, strict=True) if min(e, last) > s
+        ]
 
     def plot(self, kind: str = "outputs", *, agent: int = 1, ax: Any = None):
         """Plot y_i(t) with failed-attempt intervals in gray (like Figs. 2 and 4), or

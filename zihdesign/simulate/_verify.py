@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -158,6 +159,8 @@ def simulate(
         design = make_design(spec)
     sim = spec.simulate
     runs = int(runs if runs is not None else sim.runs)
+    if steps is None and sim.steps is None and sim.horizon is not None:
+        steps = math.ceil(float(sim.horizon) / float(spec.network.T))
     steps = int(steps if steps is not None else (sim.steps or DEFAULT_STEPS))
     if runs < 1:
         raise SimulationError(f"must be >= 1, got {runs}", field="--runs")
