@@ -147,6 +147,23 @@ class Design:
             f"successful transmissions to shrink beta by 10^3: {p.transmissions_to_shrink():.6g}",
             self.certificate.table(),
         ]
+        eso = self.extras.get("eso")
+        if eso:
+            lines.append(
+                f"ESO: eps = {eso.get('eps')}, l = {eso.get('l')}, M = "
+                f"{[round(float(m), 4) for m in eso.get('M') or []]} (given: "
+                f"{', '.join(eso.get('given') or []) or 'none'})"
+            )
+            for msg in (eso.get("bounds") or {}).get("messages") or []:
+                lines.append(f"  bound: {msg}")
+            tuning = eso.get("tuning")
+            if tuning:
+                for t in tuning.get("trials", []):
+                    lines.append(
+                        f"  eps = {t.get('eps'):<8g} success rate {t.get('success_rate', 0):.2f}"
+                        + (f"  ({t.get('failures')})" if t.get("failures") else "")
+                    )
+                lines.append(f"  chosen eps: {tuning.get('chosen')}")
         if self.verification:
             v = self.verification
             lines.append(
