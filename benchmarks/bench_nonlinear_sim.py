@@ -13,12 +13,16 @@ docs/simulation_nonlinear.md); a diverging run would stop early and time nothing
 Measured:
   1. the full 3000 s (60,000 attempts), median wall time of a few runs (compiled library
      cached; the one-off compile time is printed separately) and peak memory;
-  2. a short horizon: error of this simulator against a tight Radau solution
-     (rtol = atol = 1e-10), and the time of a straightforward scipy implementation
-     (numpy right-hand side, solve_ivp restarted at every sampling instant) at the
-     loosest tolerance that is at least as accurate; the speed-up is their ratio.
+  2. a short horizon (default 2 s): error of this simulator against a reference (this
+     simulator with 16-80x smaller substeps; its agreement with an independent Radau
+     solution at rtol 1e-10 is what tests/test_simulate_nonlinear.py checks - a tight
+     scipy solution of this eps = 1e-3 loop takes many minutes), and the time of a
+     straightforward scipy implementation (numpy right-hand side, solve_ivp restarted at
+     every sampling instant, default Jacobian) at the loosest tolerance of 1e-6..1e-9
+     that is at least as accurate; the speed-up is their ratio (a scipy run past --cap
+     seconds is stopped and gives a lower bound).
 
-Run:  python benchmarks/bench_nonlinear_sim.py [--reps 3] [--short 5] [--quick]
+Run:  python benchmarks/bench_nonlinear_sim.py [--reps 3] [--short 2] [--quick]
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from scipy.integrate import solve_ivp
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from zihdesign.simulate._nonlinear import NonlinearModel, simulate_zih_nonlinear
+from zihdesign.simulators._nonlinear import NonlinearModel, simulate_zih_nonlinear
 
 N = 5
 T = 0.05
@@ -111,6 +115,10 @@ def initial(model: NonlinearModel):
 # --------------------------------------------------------------------------------------
 
 
+class _Deadline(Exception):
+    pass
+
+
 def scipy_closed_loop(
     params,
     L,
@@ -121,6 +129,7 @@ def scipy_closed_loop(
     method,
     rtol,
     atol,
+    deadline=math.inf,
     T,
     c,
     gamma1,
@@ -138,6 +147,8 @@ def scipy_closed_loop(
     Mv = np.asarray(M)[:, None]
 
     def rhs(t, Y, v):
+        if time.perf_counter() > deadline:
+            raise _Deadline
         Y = Y.reshape(8, N)
         x1, x2, x3, z = Y[0], Y[1], Y[2], Y[3]
         rh = Y[4:]
@@ -161,22 +172,23 @@ def scipy_closed_loop(
     Y = np.concatenate([x0.T, z0.T, np.zeros((4, N))]).ravel()
     chi = np.zeros(N)
     beta = beta0
-    ys = [Y[:N].copy()]
     xs = [Y[: 3 * N].copy()]
     for kk in range(len(success) - 1):
         v = -c * (L @ chi) if success[kk] else np.zeros(N)
-        sol = solve_ivp(
-            rhs, (kk * T, (kk + 1) * T), Y, method=method, rtol=rtol, atol=atol, args=(v,)
-        )
+        try:
+            sol = solve_ivp(
+                rhs, (kk * T, (kk + 1) * T), Y, method=method, rtol=rtol, atol=atol, args=(v,)
+            )
+        except _Deadline:
+            return None
         Y = sol.y[:, -1]
         if success[kk + 1]:
             rb = np.clip(Y.reshape(8, N)[4:], -Mv, Mv)
             nu = (k1 * rb[0] + k2 * rb[1] + rb[2] - chi) / beta
             chi = chi + beta * np.sign(nu) * np.minimum(K, np.floor(np.abs(nu) + 0.5))
             beta = max(gamma1 * beta, math.sqrt(eps))
-        ys.append(Y[:N].copy())
         xs.append(Y[: 3 * N].copy())
-    return np.array(ys), np.array(xs).reshape(-1, 3, N).transpose(0, 2, 1)
+    return np.array(xs).reshape(-1, 3, N).transpose(0, 2, 1)
 
 
 # --------------------------------------------------------------------------------------
@@ -195,7 +207,9 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--horizon", type=float, default=3000.0)
-    ap.add_argument("--short", type=float, default=5.0)
+    ap.add_argument("--short", type=float, default=2.0)
+    ap.add_argument("--methods", default="LSODA,BDF", help="scipy methods to try")
+    ap.add_argument("--cap", type=float, default=300.0, help="wall-time cap per scipy run")
     ap.add_argument("--cache-dir", default=None)
     ap.add_argument("--quick", action="store_true", help="skip the scipy comparison")
     args = ap.parse_args()
@@ -267,59 +281,71 @@ def main() -> None:
     H = args.short
     ks = round(H / T)
     sh = success[: ks + 1]
-    t_ref0 = time.perf_counter()
-    _, x_ref = scipy_closed_loop(
-        model.params, L, sh, x0, z0, method="Radau", rtol=1e-10, atol=1e-10, **DESIGN
-    )
-    t_ref = time.perf_counter() - t_ref0
+    # reference: this simulator with ~16x smaller substeps everywhere (its agreement with
+    # an independent Radau solution at rtol 1e-10 is tested in tests/; a tight scipy
+    # solution of this eps = 1e-3 loop takes many minutes: LSODA rtol 1e-8 already ~100 s
+    # for 5 s, Radau stalls)
+    t0 = time.perf_counter()
+    fine = simulate_zih_nonlinear(model, L, success=sh, substeps=(6400, 80), **kw)
+    t_ref = time.perf_counter() - t0
+    x_ref = fine.x
     t_ours, ours = timed(
         lambda: simulate_zih_nonlinear(model, L, success=sh, **kw), max(5, args.reps)
     )
     err_ours = float(np.max(np.abs(ours.x - x_ref)))
     print()
-    print(f"short horizon {H:g} s ({ks} attempts): tight Radau reference took {t_ref:.1f} s")
-    print(f"this simulator: {t_ours:.3f} s, max |x - x_ref| = {err_ours:.2e}")
-    print(f"{'scipy method':<10}{'rtol':>8}{'max|x - x_ref|':>16}{'time [s]':>10}{'ratio':>9}")
+    print(
+        f"short horizon {H:g} s ({ks} attempts, DoS fraction "
+        f"{1 - sh[1:].mean():.2f}); reference (substeps 6400 / 80) took {t_ref:.1f} s"
+    )
+    print(
+        f"this simulator (default substeps): median {t_ours:.3f} s, "
+        f"max |x - x_ref| = {err_ours:.2e}"
+    )
+    print(f"{'scipy method':<14}{'rtol':>8}{'max|x - x_ref|':>16}{'time [s]':>10}{'ratio':>9}")
     best = None
-    for method in ("Radau", "BDF", "LSODA"):
-        for rtol in (1e-5, 1e-6, 1e-7, 1e-8, 1e-9):
-            t_s, (_, xs) = timed(
-                lambda m_=method, r_=rtol: scipy_closed_loop(
-                    model.params, L, sh, x0, z0, method=m_, rtol=r_, atol=r_ * 1e-2, **DESIGN
-                ),
-                1,
-            )
-            err = float(np.max(np.abs(xs - x_ref)))
-            ok = err <= err_ours
-            print(
-                f"{method:<10}{rtol:>8.0e}{err:>16.2e}{t_s:>10.2f}{t_s / t_ours:>9.1f}"
-                f"{'  <- as accurate' if ok else ''}"
-            )
-            if ok:
-                if best is None or t_s < best[2]:
-                    best = (method, rtol, t_s)
-                break
-    if best is not None:
-        t_s, _ = timed(
-            lambda: scipy_closed_loop(
+    for method in args.methods.split(","):
+        for rtol in (1e-6, 1e-7, 1e-8, 1e-9):
+            t0 = time.perf_counter()
+            xs = scipy_closed_loop(
                 model.params,
                 L,
                 sh,
                 x0,
                 z0,
-                method=best[0],
-                rtol=best[1],
-                atol=best[1] * 1e-2,
+                method=method,
+                rtol=rtol,
+                atol=rtol * 1e-2,
+                deadline=t0 + args.cap,
                 **DESIGN,
-            ),
-            3,
-        )
-        print(
-            f"fastest scipy at equal accuracy: {best[0]} rtol {best[1]:.0e}, median "
-            f"{t_s:.2f} s -> speed-up {t_s / t_ours:.0f}x"
-        )
-    else:
+            )
+            t_s = time.perf_counter() - t0
+            if xs is None:
+                print(
+                    f"{method:<14}{rtol:>8.0e}{'(stopped)':>16}{t_s:>10.1f}"
+                    f"{t_s / t_ours:>8.0f}+  (over --cap {args.cap:g} s)"
+                )
+                best = best or ("lower bound", method, rtol, t_s)
+                break
+            err = float(np.max(np.abs(xs - x_ref)))
+            ok = err <= err_ours
+            print(
+                f"{method:<14}{rtol:>8.0e}{err:>16.2e}{t_s:>10.2f}{t_s / t_ours:>9.0f}"
+                f"{'  <- as accurate' if ok else ''}"
+            )
+            if ok:
+                if best is None or best[0] == "lower bound" or t_s < best[3]:
+                    best = ("equal", method, rtol, t_s)
+                break
+    if best is None:
         print("no scipy setting tried reached this simulator's accuracy")
+    elif best[0] == "lower bound":
+        print(f"speed-up at equal accuracy: more than {best[3] / t_ours:.0f}x")
+    else:
+        print(
+            f"fastest scipy at equal accuracy: {best[1]} rtol {best[2]:.0e}, "
+            f"{best[3]:.1f} s -> speed-up {best[3] / t_ours:.0f}x"
+        )
 
 
 if __name__ == "__main__":

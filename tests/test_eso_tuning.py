@@ -318,7 +318,7 @@ def test_eso_design_uses_given_values(tuned):
 
 def test_simulate_glue_batch_summary(tuned):
     _problem, design, tu = tuned
-    from zihdesign.simulate import simulate
+    from zihdesign.simulators import simulate
 
     spec = dict(
         TUNE_SPEC,
@@ -378,7 +378,7 @@ def test_operating_set_of_an_original_coordinates_box_encloses_rho():
 def test_glue_takes_eso_settings_from_the_design_then_simulate_eps(tuned):
     import dataclasses
 
-    from zihdesign.simulate import simulate
+    from zihdesign.simulators import simulate
 
     _problem, design, tu = tuned
     eso = {"eps": tu.chosen, "l": [3.0, 3.0, 1.0], "M": list(tu.M)}

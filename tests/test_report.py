@@ -123,7 +123,7 @@ def strict_feedback_design(**plant_changes):
 
 def nonlinear_verification(design):
     """A real Verification around a synthetic nonlinear trace (ESO errors included)."""
-    from zihdesign.simulate._nonlinear_result import NonlinearSimulationResult
+    from zihdesign.simulators._nonlinear_result import NonlinearSimulationResult
 
     n, N, r = 121, 5, 3
     t = np.arange(n) * 0.05

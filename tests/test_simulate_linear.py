@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 
 from zihdesign._warnings import ZihWarning
 from zihdesign.errors import SimulationError
-from zihdesign.simulate import (
+from zihdesign.simulators import (
     SUMMARY_KEYS,
     LinearSimulation,
     bits_per_sample,
@@ -31,7 +31,7 @@ from zihdesign.simulate import (
     simulate_zih_canonical,
     simulate_zih_linear,
 )
-from zihdesign.simulate._quantizer import quantize_into
+from zihdesign.simulators._quantizer import quantize_into
 
 # ----------------------------------------------------------------------------- fixtures
 A_AUV = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.216, -1.502, 2.286]])

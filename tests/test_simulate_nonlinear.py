@@ -1,4 +1,4 @@
-"""Tests of the compiled nonlinear closed-loop simulator (zihdesign.simulate._nonlinear).
+"""Tests of the compiled nonlinear closed-loop simulator (zihdesign.simulators._nonlinear).
 
 The closed loop is Section III of the paper: plant (1), ESO (10) with L(eps), saturations
 rho-bar and h-bar (36), encoder (37) / decoder (38) with the quantizer (20), scaling
@@ -23,14 +23,14 @@ from scipy.sparse import csr_array
 
 from zihdesign._warnings import ZihWarning
 from zihdesign.errors import SimulationError
-from zihdesign.simulate import _nonlinear as nl
-from zihdesign.simulate._nonlinear import (
+from zihdesign.simulators import _nonlinear as nl
+from zihdesign.simulators._nonlinear import (
     NonlinearModel,
     quantize,
     simulate_zih_nonlinear,
     simulate_zih_nonlinear_batch,
 )
-from zihdesign.simulate._nonlinear_result import NonlinearSimulationResult
+from zihdesign.simulators._nonlinear_result import NonlinearSimulationResult
 
 # --------------------------------------------------------------------------------------
 # models built by hand with casadi SX (what the equation parser will deliver)
@@ -670,3 +670,24 @@ def test_plots(paper, cache):
     import matplotlib.pyplot as plt
 
     plt.close("all")
+
+
+def test_model_without_zero_dynamics_disturbance_or_parameters():
+    """n_z = n_w = n_p = 0 (a controlled Duffing-like chain), on the CasADi VM."""
+    x = ca.SX.sym("x", 2)
+    e = ca.SX.sym("e", 0)
+    u = ca.SX.sym("u")
+    t = ca.SX.sym("t")
+    i = ca.SX.sym("i")
+    f = ca.Function("f", [x, e, e, u, e], [ca.vertcat(x[1], -(x[0] ** 3) + u), ca.SX(0, 1)])
+    rho = ca.Function("rho", [x, e], [x])
+    F = ca.Function("F", [x, e, e, e], [-(x[0] ** 3)])
+    w = ca.Function("w", [t, i, e], [ca.SX(0, 1)])
+    model = NonlinearModel(f, rho, F, w, np.zeros((3, 0)))
+    x0 = np.array([[1.0, 0.0], [-1.0, 0.0], [0.5, 0.0]])
+    res = simulate_zih_nonlinear(
+        model, PATH3, success=np.ones(41, bool), x0=x0, backend="vm", **dict(R2, eps=0.01)
+    )
+    assert res.metadata["backend"] == "casadi-vm"
+    assert res.status == "ok" and res.z.shape == (41, 3, 0)
+    assert res.summary()["final_consensus_error"] < 1.0

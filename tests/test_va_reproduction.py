@@ -24,7 +24,7 @@ from zihdesign._api import build_problem
 from zihdesign._warnings import ZihWarning
 from zihdesign.dos import make_dos_model
 from zihdesign.parameters import ProtocolParameters
-from zihdesign.simulate._nonlinear_glue import (
+from zihdesign.simulators._nonlinear_glue import (
     initial_states,
     residual_consensus_error,
     simulate_runs,

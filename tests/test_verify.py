@@ -76,7 +76,7 @@ def test_baseline_diverges_and_does_worse_on_the_same_attack(examples_dir):
 
 
 def test_baseline_breakdown_level_near_papers_007(examples_dir):
-    from zihdesign.simulate._sweep import dos_level_sweep
+    from zihdesign.simulators._sweep import dos_level_sweep
 
     sweep = dos_level_sweep(
         ex(examples_dir, "paper_vb_k1600.toml"), [0.0, 0.04, 0.1, 0.2], runs=20, steps=200
@@ -204,7 +204,7 @@ def test_invalid_k_lists_eigenvalues(tmp_path):
 def test_certified_design_never_saturates_under_bounded_losses(omega, seed, K):
     """Theorem 3 on many seeded patterns with at most Omega consecutive losses."""
     from zihdesign.dos import BoundedLosses
-    from zihdesign.simulate import simulate_zih_linear
+    from zihdesign.simulators import simulate_zih_linear
 
     rng = np.random.default_rng(seed)
     spec = {
@@ -243,7 +243,7 @@ def test_certified_design_never_saturates_under_bounded_losses(omega, seed, K):
 
 def test_empirical_margins_k1_beta0_is_tight(examples_dir):
     """K = 1: (134)'s C_h/(K + 1/2) is exact, so any smaller beta0 saturates at once."""
-    from zihdesign.simulate import empirical_margins
+    from zihdesign.simulators import empirical_margins
 
     m = empirical_margins(ex(examples_dir, "auv_k1.toml"), beta0_factors=(1.0, 0.99),
                           rate_factors=(1.0,), runs=2, steps=300)

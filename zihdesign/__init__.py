@@ -12,7 +12,7 @@ from ._version import __version__
 from .errors import InfeasibleError, SolverError, SpecError, ZihError
 from .graph import Graph, Spectrum, family
 from .parameters import ProtocolParameters
-from .simulate._verify import Verification, simulate
+from .simulators._verify import Verification, simulate
 from .spec import Spec, load_spec
 from .synthesis import ParetoTable, pareto_table, synthesize
 from .theorems import Certificate, Condition, certify

@@ -385,7 +385,7 @@ def design(
     out = _make_design(problem, syn.parameters, syn.certificate, syn.synthesized, syn.solver, argv)
     out = _with_eso(problem, out, progress=bool(simulate_options.get("progress", False)))
     if verify:
-        from .simulate._verify import verify_design
+        from .simulators._verify import verify_design
 
         out = verify_design(problem, out, **simulate_options)
     return out

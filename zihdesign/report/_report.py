@@ -1091,7 +1091,7 @@ def build_report(design, *, verification=None, pareto=None, paper: tuple | None 
     ----------
     design : Design
     verification : Verification, optional
-        The result of :func:`zihdesign.simulate`; its trajectories are drawn. Without
+        The result of :func:`zihdesign.simulators`; its trajectories are drawn. Without
         it, ``design.verification`` (a summary) is shown as tables.
     pareto : ParetoTable, optional
         Computed with :func:`zihdesign.pareto_table` when not given (K = 1..16, or

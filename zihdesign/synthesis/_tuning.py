@@ -54,7 +54,7 @@ DIVERGENCE_FACTOR = 1e3
 
 def classify_runs(results, sigma: float, window: float | None = None) -> list[list[str]]:
     """Failure reasons of each run (empty list = success), in :data:`FAILURE_KINDS` order."""
-    from ..simulate._nonlinear_glue import RESIDUAL_WINDOW, residual_consensus_error
+    from ..simulators._nonlinear_glue import RESIDUAL_WINDOW, residual_consensus_error
 
     window = RESIDUAL_WINDOW if window is None else window
     out = []
@@ -230,7 +230,7 @@ class EpsTuning:
 
 
 def _trial(eps, results, sigma, M, l, seconds, note="") -> EpsTrial:  # noqa: E741
-    from ..simulate._nonlinear_glue import residual_consensus_error
+    from ..simulators._nonlinear_glue import residual_consensus_error
 
     why = classify_runs(results, sigma)
     failures = dict.fromkeys(FAILURE_KINDS, 0)
@@ -331,7 +331,7 @@ def tune_eps(
     -------
     EpsTuning
     """
-    from ..simulate._nonlinear_glue import initial_states, simulate_runs
+    from ..simulators._nonlinear_glue import initial_states, simulate_runs
     from ._eso import eso_bounds
 
     spec = problem.spec

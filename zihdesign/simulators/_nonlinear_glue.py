@@ -1,7 +1,7 @@
 """Glue between a strict-feedback :class:`~zihdesign.Problem` / Design and the compiled
 nonlinear simulator (``_nonlinear.py``).
 
-:func:`simulate_nonlinear_problem` is what :mod:`zihdesign.simulate._verify` calls for
+:func:`simulate_nonlinear_problem` is what :mod:`zihdesign.simulators._verify` calls for
 strict-feedback plants; :func:`nonlinear_model`, :func:`initial_states`,
 :func:`eso_settings` and :func:`simulate_runs` are shared with the eps tuning
 (``zihdesign/synthesis/_tuning.py``).

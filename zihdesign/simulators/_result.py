@@ -479,7 +479,7 @@ class LinearSimulation:
 
         Failed attempts are shaded gray. With ``baseline`` (e.g. the Feng-Ishii run on
         the same DoS pattern) both are drawn side by side. Keyword arguments go to
-        :func:`zihdesign.simulate._plot.plot_consensus` (``run``, ``component``,
+        :func:`zihdesign.simulators._plot.plot_consensus` (``run``, ``component``,
         ``axes``, ``titles``). Needs recorded trajectories (``record != "summary"``).
 
         Returns

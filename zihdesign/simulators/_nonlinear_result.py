@@ -188,7 +188,7 @@ class NonlinearSimulationResult:
             if arr is not None:
                 arrays[name] = {"shape": list(arr.shape), "data": arr.ravel().tolist()}
         return {
-            "kind": "zihdesign.simulate.nonlinear",
+            "kind": "zihdesign.simulators.nonlinear",
             "version": 1,
             "status": self.status,
             "diverged_at": self.diverged_at,
@@ -202,7 +202,7 @@ class NonlinearSimulationResult:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> NonlinearSimulationResult:
-        if d.get("kind") != "zihdesign.simulate.nonlinear":
+        if d.get("kind") != "zihdesign.simulators.nonlinear":
             raise ValueError("not a nonlinear simulation result dictionary")
         arrays = {
             name: np.asarray(v["data"], dtype=float).reshape(v["shape"])
