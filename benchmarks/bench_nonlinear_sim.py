@@ -14,9 +14,11 @@ Measured:
   1. the full 3000 s (60,000 attempts), median wall time of a few runs (compiled library
      cached; the one-off compile time is printed separately) and peak memory;
   2. a short horizon (default 2 s): error of this simulator against a reference (this
-     simulator with 16-80x smaller substeps; its agreement with an independent Radau
-     solution at rtol 1e-10 is what tests/test_simulate_nonlinear.py checks - a tight
-     scipy solution of this eps = 1e-3 loop takes many minutes), and the time of a
+     simulator with 16-80x smaller substeps, cross-checked against method="direct", a
+     different discretization, with 3200 substeps per interval; the agreement with an
+     independent Radau solution at rtol 1e-10 is what tests/test_simulate_nonlinear.py
+     checks - a tight scipy solution of this eps = 1e-3 loop takes many minutes: LSODA
+     stalls near an error of 1.5e-6 and Radau does not get through 0.5 s), and the time of a
      straightforward scipy implementation (numpy right-hand side, solve_ivp restarted at
      every sampling instant, default Jacobian) at the loosest tolerance of 1e-6..1e-9
      that is at least as accurate; the speed-up is their ratio (a scipy run past --cap
@@ -209,7 +211,7 @@ def main() -> None:
     ap.add_argument("--horizon", type=float, default=3000.0)
     ap.add_argument("--short", type=float, default=2.0)
     ap.add_argument("--methods", default="LSODA,BDF", help="scipy methods to try")
-    ap.add_argument("--cap", type=float, default=300.0, help="wall-time cap per scipy run")
+    ap.add_argument("--cap", type=float, default=120.0, help="wall-time cap per scipy run")
     ap.add_argument("--cache-dir", default=None)
     ap.add_argument("--quick", action="store_true", help="skip the scipy comparison")
     args = ap.parse_args()
@@ -289,6 +291,13 @@ def main() -> None:
     fine = simulate_zih_nonlinear(model, L, success=sh, substeps=(6400, 80), **kw)
     t_ref = time.perf_counter() - t0
     x_ref = fine.x
+    # cross-check with a different discretization: RK4 on the ESO (10) itself
+    cross = simulate_zih_nonlinear(model, L, success=sh, method="direct", substeps=3200, **kw)
+    print()
+    print(
+        f"reference check: method='etd' substeps 6400/80 vs method='direct' substeps "
+        f"3200: max |x difference| = {np.max(np.abs(cross.x - x_ref)):.1e}"
+    )
     t_ours, ours = timed(
         lambda: simulate_zih_nonlinear(model, L, success=sh, **kw), max(5, args.reps)
     )

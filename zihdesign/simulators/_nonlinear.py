@@ -1628,13 +1628,7 @@ class _RunAccumulator:
     def _rows(self, ks, T, S, chi, beta, rec, success, o):
         """Dict of arrays, first axis = instants, from chunk slices (agents last)."""
         n_x, n_z = self.n_x, self.n_z
-        d = {
-            "k": ks,
-            "t": ks * T,
-            "y": S[0].T if S.ndim == 3 else S[0][None],
-            "beta": beta,
-            "dos": ~success[ks],
-        }
+        d = {"k": ks, "t": ks * T, "y": S[0], "beta": beta, "dos": ~success[ks]}
         # S: (n_s, n, N); rec: (n_rec, n, N)
         d["x"] = np.moveaxis(S[:n_x], 0, -1)
         d["z"] = np.moveaxis(S[n_x : n_x + n_z], 0, -1)
@@ -1646,7 +1640,6 @@ class _RunAccumulator:
         d["chi"] = chi
         d["q_arg"] = rec[o.arg]
         d["eso_saturated"] = np.moveaxis(rec[o.sat], 0, -1) > 0.5
-        d["y"] = S[0]
         return d
 
     def _keep(self, d, mask):
