@@ -298,7 +298,9 @@ class NonlinearModel:
                     uu,
                     pi,
                 )
-                worst = max(worst, float(np.max(np.asarray(val))))
+                val = np.asarray(val, dtype=float)
+                if np.all(np.isfinite(val)):  # skip points outside the model's domain
+                    worst = max(worst, float(np.max(val)))
         return worst
 
     def x_from_rho(self, rho0: Any, *, tol: float = 1e-13, max_iter: int = 60) -> np.ndarray:
@@ -1264,7 +1266,7 @@ def _simulate(
     if record == "all":
         rec_names = set(RECORDABLE)
     else:
-        rec_names = set(record)
+        rec_names = {record} if isinstance(record, str) else set(record)
         unknown = rec_names - set(RECORDABLE)
         if unknown:
             raise SimulationError(
@@ -1372,9 +1374,7 @@ def _simulate(
     chi = np.zeros((1, NR))
     beta = np.full((1, R), beta0)
     dead = np.zeros((1, R))
-    acc = [
-        _RunAccumulator(N, r, n_x, n_z, K, tau0_v, decimate, rec_names, steps) for _ in range(R)
-    ]
+    acc = [_RunAccumulator(N, r, n_x, n_z, K, tau0_v, decimate, rec_names, steps) for _ in range(R)]
     for ridx in range(R):
         sl = slice(ridx * N, (ridx + 1) * N)
         acc[ridx].add_initial(rec0[:, sl], S[:, sl], o, beta0)
