@@ -183,8 +183,13 @@ def test_bits_and_levels_map_to_K():
 
 
 def test_gamma1_target_gives_smallest_K():
+    from zihdesign.synthesis import Theorem1Frontier
+
     d = z.design(BASE.replace("K = 1\n", "") + "gamma1 = 0.96\n")
-    assert d.parameters.K == 6 and "K" in d.synthesized and d.certified
+    # independent check: the smallest K whose closed-form frontier lies beyond 1 - gamma1 = 0.04
+    fr = Theorem1Frontier(5, 1.0, 5.0, 4.0, 0.05)
+    expected = next(K for K in range(1, 100) if fr.closed_form_delta(K) > 0.04)
+    assert d.parameters.K == expected and "K" in d.synthesized and d.certified
 
 
 def test_spec_error_is_value_error():

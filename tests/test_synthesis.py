@@ -91,7 +91,9 @@ def test_min_K_for_gamma1():
 def test_infeasible_gamma1_states_best_value():
     with pytest.raises(InfeasibleError, match="smallest certified gamma1 for K = 1") as info:
         synthesize(PAPER, theorem="1", T=0.05, C_h=45, K=1, one_minus_gamma1=0.02)
-    assert info.value.best["one_minus_gamma1"] == pytest.approx(0.0082528881, rel=1e-6)
+    # the best value is the K = 1 frontier, checked against its independent closed form
+    closed = Theorem1Frontier(5, 1.0, 5.0, 4.0, 0.05).closed_form_delta(1)
+    assert info.value.best["one_minus_gamma1"] == pytest.approx(closed, rel=1e-6)
     with pytest.raises(InfeasibleError, match="not above rho_h for any c"):
         synthesize(PAPER, theorem="1", T=0.05, C_h=45, one_minus_gamma1=0.5)
     with pytest.raises(InfeasibleError, match="need gamma1 >"):
