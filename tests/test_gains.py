@@ -26,8 +26,9 @@ from zihdesign.gains import (
     validate_hurwitz_k,
 )
 
-settings.register_profile("zih_gains", max_examples=40, deadline=None, derandomize=True)
-settings.load_profile("zih_gains")
+# Per-test @settings only: a module-level load_profile would override the suite's profile
+# (tests/conftest.py) for every test collected after this module.
+_SETTINGS = settings(deadline=None, derandomize=True)
 
 # Section V-B initial states (the AUV model (131) is already canonical).
 AUV_X0 = np.array(
@@ -180,6 +181,7 @@ def test_eso_validation():
 # ============================================================================ place
 
 
+@_SETTINGS
 @given(
     poles=st.lists(
         st.floats(-0.95, 0.95, allow_nan=False), min_size=1, max_size=6, unique=True
@@ -223,6 +225,7 @@ def test_ch_of_box_exact_not_naive():
     assert ch_of_box((-0.25, 0.0), [-200] * 3, [200] * 3) == 250.0
 
 
+@_SETTINGS
 @given(
     k=st.lists(st.floats(-3, 3, allow_nan=False), min_size=1, max_size=4),
     data=st.data(),

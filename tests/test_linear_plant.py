@@ -40,8 +40,9 @@ AUV_X0 = np.array(
 #: well-conditioned transformations generated below (cond(S) <= 16).
 TRANSFORM_TOL = 1e-10
 
-settings.register_profile("zih", max_examples=40, deadline=None, derandomize=True)
-settings.load_profile("zih")
+# Per-test @settings only: a module-level load_profile would override the suite's profile
+# (tests/conftest.py) for every test collected after this module.
+_SETTINGS = settings(deadline=None, derandomize=True)
 
 
 def _well_conditioned(rng: np.random.Generator, r: int) -> np.ndarray:
@@ -131,6 +132,7 @@ def test_canonical_input_gives_exact_identity():
     np.testing.assert_array_equal(canon.B_c, AUV_B)
 
 
+@_SETTINGS
 @given(
     a=st.lists(st.floats(-3, 3, allow_nan=False), min_size=2, max_size=6),
     seed=st.integers(0, 2**32 - 1),
