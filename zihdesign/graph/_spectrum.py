@@ -171,7 +171,9 @@ def _sparse(graph) -> Spectrum:
         hi2 = lam2 * (1 + 1e-8)
     # ARPACK stalls on the continuum at the top of ring/grid spectra, so a fixed
     # Lanczos run gives a Ritz value (a lower bound) and Gershgorin the upper bound.
-    lamn = _lanczos_max(lap, rng.standard_normal(n), steps=min(n - 1, 80))
+    # With n steps the Krylov space is all of R^n and the Ritz value is lambda_N itself;
+    # n - 1 steps left it 0.48 low on the 4-node path.
+    lamn = _lanczos_max(lap, rng.standard_normal(n), steps=min(n, 80))
     hin = 2.0 * graph.max_degree
     return Spectrum(n, lam2, lamn, graph.max_degree, (lo2, hi2), (lamn, max(hin, lamn)), "sparse")
 
