@@ -186,9 +186,12 @@ def test_gamma1_target_gives_smallest_K():
     from zihdesign.synthesis import Theorem1Frontier
 
     d = z.design(BASE.replace("K = 1\n", "") + "gamma1 = 0.96\n")
-    # independent check: the smallest K whose closed-form frontier lies beyond 1 - gamma1 = 0.04
+    # independent check: the smallest K whose frontier, found by the cvxpy bisection with
+    # (25) tightened by the default margin (K + 1/2 -> (1 - 1e-3)(K + 1/2)), lies beyond 0.04
     fr = Theorem1Frontier(5, 1.0, 5.0, 4.0, 0.05)
-    expected = next(K for K in range(1, 100) if fr.closed_form_delta(K) > 0.04)
+    expected = next(
+        K for K in range(1, 100) if fr.min_gamma1((1 - 1e-3) * (K + 0.5) - 0.5)[1] > 0.04
+    )
     assert d.parameters.K == expected and "K" in d.synthesized and d.certified
 
 

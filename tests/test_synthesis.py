@@ -9,10 +9,29 @@ from hypothesis import strategies as st
 
 from zihdesign.errors import InfeasibleError, SolverError
 from zihdesign.graph import Spectrum, family
-from zihdesign.synthesis import Recipe23, Theorem1Frontier, pareto_table, synthesize
+from zihdesign.synthesis import (
+    ClosedForm1,
+    Recipe23,
+    Theorem1Frontier,
+    pareto_table,
+    synthesize,
+)
 from zihdesign.theorems import certify
 
 PAPER = Spectrum.exact(5, 1.0, 5.0, 4.0)
+
+
+def uncapped_closed_form(n, l2, ln, ds, K, margin=0.0):
+    """1 - gamma1 on the Theorem 1 frontier when c T stays below 2/(lambda2 + lambda_N).
+
+    Written out from (27) here, independently of zihdesign: with A = 2 d* l2/(sqrt(N) ln^2),
+    q = l2/ln and M = (2K+1)(1 - margin), minimizing K_1 over c gives
+    tau (1 + sqrt(1 + A))^2 = M - 1 - M (1 - gamma1), 1 - gamma1 = tau q^2/sqrt(N).
+    """
+    A = 2 * ds * l2 / (math.sqrt(n) * ln**2)
+    q2 = (l2 / ln) ** 2
+    M = (2 * K + 1) * (1 - margin)
+    return (M - 1) * q2 / math.sqrt(n) / ((1 + math.sqrt(1 + A)) ** 2 + M * q2 / math.sqrt(n))
 
 
 def brute_force_delta(n, l2, ln, ds, T, K, grid=200_001):
@@ -34,25 +53,51 @@ def brute_force_delta(n, l2, ln, ds, T, K, grid=200_001):
 
 @pytest.mark.parametrize("K, kink", [(1, False), (2, False), (10, False), (100, True)])
 def test_theorem1_frontier_matches_closed_form_and_grid(K, kink):
-    fr = Theorem1Frontier(5, 1.0, 5.0, 4.0, 0.05)
-    x, d = fr.min_gamma1(K, rtol=1e-9)
-    assert fr.admissible(x, d, K)
+    cf = ClosedForm1(5, 1.0, 5.0, 4.0, 0.05)
+    x, d = cf.frontier(K)
     assert d == pytest.approx(brute_force_delta(5, 1.0, 5.0, 4.0, 0.05, K), rel=1e-5)
     if kink:
-        # for large K the optimum sits where |1 - cT lambda2| = |1 - cT lambda_N|; the
-        # closed form ignores the second branch of rho_h and can only overestimate
-        assert x * 1.0 == pytest.approx(2 - x * 5.0, rel=1e-6)
-        assert d < fr.closed_form_delta(K)
+        # for large K the optimum sits where |1 - cT lambda2| = |1 - cT lambda_N|, and the
+        # uncapped formula (which ignores the second branch of rho_h) overestimates
+        assert x * 1.0 == pytest.approx(2 - x * 5.0, rel=1e-12)
+        assert d < uncapped_closed_form(5, 1.0, 5.0, 4.0, K)
     else:
-        assert d == pytest.approx(fr.closed_form_delta(K), rel=1e-7)
+        assert d == pytest.approx(uncapped_closed_form(5, 1.0, 5.0, 4.0, K), rel=1e-14)
+
+
+@pytest.mark.parametrize(
+    "n, l2, ln, ds, T",
+    [
+        (5, 1.0, 5.0, 4.0, 0.05),
+        (100, 0.0394, 4.0, 2.0, 0.1),
+        (1000, 3.9e-5, 4.0, 2.0, 1.0),
+        (50, 0.3, 12.0, 7.0, 0.2),
+    ],
+)
+@pytest.mark.parametrize("K", [1, 10, 100, 1600])
+def test_closed_form_frontier_equals_the_convex_program(n, l2, ln, ds, T, K):
+    # the cvxpy/Clarabel bisection is the independent cross-check of the closed form
+    x, d = Theorem1Frontier(n, l2, ln, ds, T).min_gamma1(K, rtol=1e-14)
+    xc, dc = ClosedForm1(n, l2, ln, ds, T).frontier(K)
+    assert d == pytest.approx(dc, rel=1e-12)
+    assert x == pytest.approx(xc, rel=1e-5)  # K_1 is flat in c at its minimum
+
+
+@pytest.mark.parametrize("K", [1, 3, 10, 100, 1600])
+def test_theorem1_frontier_equals_the_theorem2_supremum(K):
+    # (97)-(98) were derived from (25): the best Theorem 2 recipe reaches the same frontier
+    for n, l2, ln, ds, T in [(5, 1.0, 5.0, 4.0, 0.05), (100, 0.0394, 4.0, 2.0, 0.1)]:
+        rec = Recipe23(n, l2, l2, ln, ds, T)
+        assert rec.sup_delta(K) == pytest.approx(
+            ClosedForm1(n, l2, ln, ds, T).frontier(K)[1], rel=1e-12
+        )
 
 
 def test_recipe_matches_theorem1_when_cap_is_slack():
-    # With the cap c < 2/(T(lambda2+lambda_N)) slack, the best (98) design reaches the
-    # Theorem 1 frontier: both are the same quad-over-lin optimum.
     rec = Recipe23(5, 1.0, 1.0, 5.0, 4.0, 1.0)
-    fr = Theorem1Frontier(5, 1.0, 5.0, 4.0, 1.0)
-    assert rec.best(1).one_minus_gamma1 == pytest.approx(fr.closed_form_delta(1), rel=1e-7)
+    assert rec.best(1).one_minus_gamma1 == pytest.approx(
+        uncapped_closed_form(5, 1.0, 5.0, 4.0, 1), rel=1e-7
+    )
     # eps_u = 1/(1 + sqrt(1 + B/A)), A = sqrt(5)*25, B = 2*4
     assert rec.best(1).eps0 == pytest.approx(
         1 / (1 + math.sqrt(1 + 8 / (25 * math.sqrt(5)))), rel=1e-12
@@ -82,8 +127,9 @@ def test_min_K_for_gamma1():
     K = s.parameters.K
     assert s.certificate.certified
     # K - 1 cannot certify gamma1 = 0.96: its frontier is above 0.96
-    fr = Theorem1Frontier(5, 1.0, 5.0, 4.0, 0.05)
-    assert fr.closed_form_delta(K - 1) < 0.04 <= fr.closed_form_delta(K)
+    # with the default margin 1e-3 on (25): M = (2K + 1)(1 - 1e-3)
+    assert uncapped_closed_form(5, 1.0, 5.0, 4.0, K - 1, 1e-3) < 0.04
+    assert uncapped_closed_form(5, 1.0, 5.0, 4.0, K, 1e-3) >= 0.04
     s3 = synthesize(PAPER, theorem="3", T=1.0, C_h=150, one_minus_gamma1=0.0075)
     assert s3.parameters.K == 1 and s3.certificate.certified
 
@@ -92,8 +138,8 @@ def test_infeasible_gamma1_states_best_value():
     with pytest.raises(InfeasibleError, match="smallest certified gamma1 for K = 1") as info:
         synthesize(PAPER, theorem="1", T=0.05, C_h=45, K=1, one_minus_gamma1=0.02)
     # the best value is the K = 1 frontier, checked against its independent closed form
-    closed = Theorem1Frontier(5, 1.0, 5.0, 4.0, 0.05).closed_form_delta(1)
-    assert info.value.best["one_minus_gamma1"] == pytest.approx(closed, rel=1e-6)
+    closed = uncapped_closed_form(5, 1.0, 5.0, 4.0, 1, margin=1e-3)
+    assert info.value.best["one_minus_gamma1"] == pytest.approx(closed, rel=1e-4)
     with pytest.raises(InfeasibleError, match="not above rho_h for any c"):
         synthesize(PAPER, theorem="1", T=0.05, C_h=45, one_minus_gamma1=0.5)
     with pytest.raises(InfeasibleError, match="need gamma1 >"):
@@ -124,11 +170,11 @@ def test_gamma1_star_never_increases_with_K(fam, n):
 def test_large_ring_keeps_one_minus_gamma1_accurate():
     g = family("ring", 20_000)
     spec = g.spectrum()
-    s = synthesize(spec, theorem="1", T=1.0, C_h=1.0, K=1)
-    fr = Theorem1Frontier(spec.n, spec.lambda2_bounds[0], spec.lambda_max_bounds[1], 2.0, 1.0)
+    s = synthesize(spec, theorem="1", T=1.0, C_h=1.0, K=1, margin=0)
     d = s.parameters.one_minus_gamma1
     assert d < 1e-14  # far below the double spacing near 1
-    assert d == pytest.approx(fr.closed_form_delta(1), rel=1e-6)
+    closed = uncapped_closed_form(spec.n, spec.lambda2_bounds[0], spec.lambda_max_bounds[1], 2.0, 1)
+    assert d == pytest.approx(closed, rel=1e-6)
     assert s.certificate.certified
 
 
@@ -139,9 +185,11 @@ def test_solver_failure_falls_back_and_is_logged(monkeypatch):
         raise cp.SolverError("simulated failure")
 
     monkeypatch.setattr(cp.Problem, "solve", broken)
-    s = synthesize(PAPER, theorem="1", T=0.05, C_h=45, K=3)
-    assert s.certificate.certified
-    assert s.solver["fallbacks"] > 0 and s.solver["statuses"].get("solver_error", 0) > 0
+    fr = Theorem1Frontier(5, 1.0, 5.0, 4.0, 0.05)
+    x, d = fr.min_gamma1(3)
+    assert d == pytest.approx(ClosedForm1(5, 1.0, 5.0, 4.0, 0.05).frontier(3)[1], rel=1e-6)
+    log = fr.log.to_dict()
+    assert log["fallbacks"] > 0 and log["statuses"].get("solver_error", 0) > 0
 
 
 def test_total_solver_failure_is_unknown_not_infeasible(monkeypatch):
@@ -161,14 +209,15 @@ def test_total_solver_failure_is_unknown_not_infeasible(monkeypatch):
 
     monkeypatch.setattr(_theorem1, "minimize_scalar", lambda *a, **k: Bad())
     with pytest.raises(SolverError, match="status unknown"):
-        synthesize(PAPER, theorem="1", T=0.05, C_h=45, K=3)
+        Theorem1Frontier(5, 1.0, 5.0, 4.0, 0.05).min_gamma1(3)
     assert scipy.optimize  # the real module is untouched
 
 
 def test_beta0_margin():
     s = synthesize(PAPER, theorem="1", T=0.05, C_h=45, K=10, beta0_margin=1.5)
-    c28 = [c for c in s.certificate.conditions if c.equation == "(28)"][0]
-    assert s.parameters.beta0 == pytest.approx(1.5 * c28.bound, rel=1e-12)
+    beta_bounds = [c.bound for c in s.certificate.conditions if c.value == s.parameters.beta0]
+    # 1.5 x the largest beta0 bound, rounded up to 6 significant digits
+    assert 1.5 * max(beta_bounds) <= s.parameters.beta0 <= 1.5 * max(beta_bounds) * (1 + 1e-5)
     with pytest.raises(ValueError, match="beta0_margin"):
         synthesize(PAPER, theorem="1", T=0.05, C_h=45, K=10, beta0_margin=1.0)
 

@@ -139,7 +139,7 @@ def test_round_trip():
 def test_first_quantized_sample_condition_for_nonlinear_theorems():
     """(37) at k = 0 quantizes h-bar(T)/beta0 ~ h(0)/beta0: beta0 > C_h/(K + 1/2) is needed.
 
-    (28) alone allows beta0 = 17.4 for K = 1 on the V-A graph (cT lambda_N < 1/2), which
+    (28) alone allows beta0 = 17.255 for K = 1 on the V-A graph (cT lambda_N < gamma1/2), which
     would saturate the 2-bit quantizer at the first transmission; zihdesign adds the
     condition (docs/paper-notes.md). The paper's own V-A choices satisfy it.
     """

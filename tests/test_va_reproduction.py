@@ -198,7 +198,7 @@ def test_toolbox_k1_design_no_quantizer_saturation_early():
 
 
 def test_beta0_from_28_alone_saturates_the_2bit_quantizer_at_the_corner():
-    """(28) alone gives beta0 = 17.4 for the K = 1 design's c and gamma1, but the first
+    """(28) alone gives beta0 = 1.01 x 17.255 for the K = 1 design's c and gamma1, but the first
     quantized argument is h_bar_i(v_1 T) / beta0 with h_bar ~ h after the ESO transient,
     and h_i(0) reaches C_h = 45 > 1.5 beta0 at the corner rho(0) = (5, 5, 5) of the
     initial set. zihdesign's certificate and synthesis add beta0 (K + 1/2) > C_h."""

@@ -20,7 +20,7 @@ from .graph import Graph, Spectrum, family
 from .parameters import ProtocolParameters
 from .plant._initial import InitialSet
 from .spec import Spec, load_spec, spec_hash
-from .synthesis import ParetoTable, pareto_table, synthesize
+from .synthesis import DEFAULT_MARGIN, ParetoTable, pareto_table, synthesize
 from .theorems import certify
 
 __all__ = ["Problem", "build_graph", "build_problem", "check", "design", "normal_form", "pareto"]
@@ -314,12 +314,14 @@ def _reproducibility(spec: Spec, argv: list[str] | None) -> dict:
 
 
 def _make_design(
-    problem: Problem, params: ProtocolParameters, cert, synthesized, solver, argv
+    problem: Problem, params: ProtocolParameters, cert, synthesized, solver, argv, objective=None
 ) -> Design:
     extras: dict[str, Any] = {
         "gains": problem.k_choice,
         "reproducibility": _reproducibility(problem.spec, argv),
     }
+    if objective:
+        extras["objective"] = objective
     if problem.plant is not None and hasattr(problem.plant, "normal_form_dict"):
         extras["normal_form"] = problem.plant.normal_form_dict()
     given = problem.spec.initial.C_h if problem.spec.initial else None
@@ -342,10 +344,21 @@ def _make_design(
     )
 
 
+def _design_margin(section, override: float | None) -> float:
+    if override is not None:
+        m = float(override)
+        if not 0 <= m <= 0.25:
+            raise SpecError(f"must lie in [0, 0.25], got {override!r}", field="design.margin")
+        return m
+    return DEFAULT_MARGIN if section.margin is None else float(section.margin)
+
+
 def design(
     spec: Spec | str | Path | dict,
     *,
     verify: bool = False,
+    objective: str | None = None,
+    margin: float | None = None,
     argv: list[str] | None = None,
     **simulate_options,
 ) -> Design:
@@ -358,6 +371,11 @@ def design(
     verify : bool
         Also simulate the design under the spec's ``[dos]`` attack and put the summary
         in ``Design.verification``.
+    objective : {"rate", "transmissions", "bits"}, optional
+        Overrides ``[design] objective`` (docs/synthesis.md).
+    margin : float, optional
+        Overrides ``[design] margin`` (default 1e-3): the relative slack every strict
+        condition keeps; 0 asks for the supremum.
     argv : list of str, optional
         The command that made the design (recorded for reproducibility).
 
@@ -370,6 +388,7 @@ def design(
     problem = build_problem(spec)
     fx = _fixed(problem)
     d = problem.spec.design
+    objective = objective or d.objective
     syn = synthesize(
         problem.spectrum,
         theorem=problem.theorem,
@@ -377,12 +396,18 @@ def design(
         C_h=problem.C_h,
         k=problem.k,
         beta0_margin=float(d.beta0_margin),
+        margin=_design_margin(d, margin),
+        objective=objective,
+        precision=None if d.precision is None else float(d.precision),
+        gamma1_max=None if d.gamma1_max is None else float(d.gamma1_max),
         rtol=float(d.rtol),
         C_h_true=problem.C_h_true,
         C_h_source=problem.C_h_source,
         **fx,
     )
-    out = _make_design(problem, syn.parameters, syn.certificate, syn.synthesized, syn.solver, argv)
+    out = _make_design(
+        problem, syn.parameters, syn.certificate, syn.synthesized, syn.solver, argv, syn.objective
+    )
     out = _with_eso(problem, out, progress=bool(simulate_options.get("progress", False)))
     if verify:
         from .simulators._verify import verify_design
@@ -448,12 +473,14 @@ def check(spec: Spec | str | Path | dict, *, argv: list[str] | None = None) -> D
     )
     if problem.theorem == "1" and fx["eps0"] is not None:
         raise SpecError("eps0 belongs to Theorems 2 and 3", field="design.eps0")
+    margin = problem.spec.design.margin
     cert = certify(
         params,
         problem.spectrum,
         theorem=problem.theorem,
         C_h_true=problem.C_h_true,
         C_h_source=problem.C_h_source,
+        margin=0.0 if margin is None else float(margin),
     )
     return _with_eso(problem, _make_design(problem, params, cert, (), {}, argv), tune=False)
 
@@ -492,4 +519,5 @@ def pareto(
         K_max=int(K_max or d.K_max),
         shrink=shrink,
         beta0_margin=float(d.beta0_margin),
+        margin=_design_margin(d, None),
     )

@@ -70,6 +70,22 @@ def design(
         int | None,
         typer.Option("--seed", help="With --verify: seed of patterns and initial states."),
     ] = None,
+    objective: Annotated[
+        str | None,
+        typer.Option(
+            "--objective",
+            help="rate (smallest gamma1), transmissions (fewest to design.precision) or "
+            "bits (fewest levels reaching design.gamma1_max); default design.objective.",
+        ),
+    ] = None,
+    margin: Annotated[
+        float | None,
+        typer.Option(
+            "--margin",
+            help="Relative slack on every strict condition (default design.margin = 1e-3; "
+            "0 = the supremum).",
+        ),
+    ] = None,
 ) -> None:
     """Synthesize what the spec leaves free, certify it and write OUT/design.json."""
     import zihdesign as z
@@ -82,7 +98,19 @@ def design(
                 if verify
                 else {}
             )
-            d = z.design(spec, verify=verify, argv=["zihdesign", *sys.argv[1:]], **opts)
+            if objective is not None and objective not in ("rate", "transmissions", "bits"):
+                raise z.SpecError(
+                    f"unknown objective {objective!r}; valid: rate, transmissions, bits",
+                    field="design.objective",
+                )
+            d = z.design(
+                spec,
+                verify=verify,
+                objective=objective,
+                margin=margin,
+                argv=["zihdesign", *sys.argv[1:]],
+                **opts,
+            )
             if out is not None:
                 write_atomic(out / "design.json", d.to_json() + "\n")
                 if report:

@@ -123,6 +123,10 @@ class DesignSection(_Section):
     eso_bandwidth: Number = 1.0
     M: list[Number] | None = None
     beta0_margin: Number = 1.01
+    margin: Number | None = None
+    objective: Literal["rate", "transmissions", "bits"] = "rate"
+    precision: Number | None = None
+    gamma1_max: Number | None = None
     rtol: Number = 1e-7
     K_max: StrictInt = 16
 
@@ -142,6 +146,19 @@ class DesignSection(_Section):
             raise ValueError(f"@M saturation bounds must be > 0, got {self.M}")
         if not self.beta0_margin > 1:
             raise ValueError(f"@beta0_margin must be > 1, got {self.beta0_margin}")
+        if self.margin is not None and not 0 <= self.margin <= 0.25:
+            raise ValueError(
+                f"@margin must lie in [0, 0.25] (relative slack on every strict condition; "
+                f"0 asks for the supremum), got {self.margin}"
+            )
+        if self.precision is not None and not 0 < self.precision < float("inf"):
+            raise ValueError(f"@precision must be > 0 and finite, got {self.precision}")
+        if self.gamma1_max is not None and not 0 < self.gamma1_max < 1:
+            raise ValueError(f"@gamma1_max must lie in (0, 1), got {self.gamma1_max}")
+        if self.objective == "bits" and self.gamma1_max is None:
+            raise ValueError('@gamma1_max is needed with objective = "bits"')
+        if self.objective != "bits" and self.gamma1_max is not None:
+            raise ValueError('@gamma1_max goes with objective = "bits"')
         if not 0 < self.rtol < 1e-2:
             raise ValueError(f"@rtol must lie in (0, 0.01), got {self.rtol}")
         if self.K_max < 1:

@@ -1,12 +1,23 @@
-"""Convex synthesis of certified protocol parameters (cvxpy + Clarabel)."""
+"""Synthesis of certified protocol parameters: closed forms first, cvxpy + Clarabel as cross-check."""
 
 from ._pareto import ParetoRow, ParetoTable, pareto_table
-from ._synthesize import DEFAULT_BETA0_MARGIN, Synthesis, beta0_minimum, synthesize
-from ._theorem1 import Theorem1Frontier
+from ._synthesize import (
+    DEFAULT_BETA0_MARGIN,
+    DEFAULT_MARGIN,
+    OBJECTIVES,
+    Synthesis,
+    beta0_minimum,
+    synthesize,
+    transmissions_to_precision,
+)
+from ._theorem1 import ClosedForm1, Theorem1Frontier
 from ._theorem23 import Recipe23
 
 __all__ = [
     "DEFAULT_BETA0_MARGIN",
+    "DEFAULT_MARGIN",
+    "OBJECTIVES",
+    "ClosedForm1",
     "ParetoRow",
     "ParetoTable",
     "Recipe23",
@@ -15,4 +26,5 @@ __all__ = [
     "beta0_minimum",
     "pareto_table",
     "synthesize",
+    "transmissions_to_precision",
 ]

@@ -8,7 +8,7 @@ import math
 from dataclasses import asdict, dataclass
 
 from ..graph import Spectrum
-from ._synthesize import DEFAULT_BETA0_MARGIN, synthesize
+from ._synthesize import DEFAULT_BETA0_MARGIN, DEFAULT_MARGIN, synthesize
 
 __all__ = ["ParetoRow", "ParetoTable", "pareto_table"]
 
@@ -91,11 +91,21 @@ def pareto_table(
     K_max: int = 16,
     shrink: float = 1e3,
     beta0_margin: float = DEFAULT_BETA0_MARGIN,
+    margin: float = DEFAULT_MARGIN,
 ) -> ParetoTable:
-    """Synthesize the fastest certified design for every K = 1..K_max."""
+    """Synthesize the fastest certified design (with ``margin``) for every K = 1..K_max."""
     rows = []
     for K in range(1, K_max + 1):
-        s = synthesize(spectrum, theorem=theorem, T=T, C_h=C_h, k=k, K=K, beta0_margin=beta0_margin)
+        s = synthesize(
+            spectrum,
+            theorem=theorem,
+            T=T,
+            C_h=C_h,
+            k=k,
+            K=K,
+            beta0_margin=beta0_margin,
+            margin=margin,
+        )
         p = s.parameters
         tx = math.ceil(math.log(shrink) / -math.log1p(-p.one_minus_gamma1))
         rows.append(

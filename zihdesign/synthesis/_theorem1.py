@@ -1,4 +1,16 @@
-"""Theorem 1 frontier: the smallest gamma1 a given K certifies, found with cvxpy + Clarabel.
+"""Theorem 1 frontier: the smallest gamma1 a given K certifies.
+
+:class:`ClosedForm1` is what synthesis uses: the frontier has a closed form (below).
+:class:`Theorem1Frontier` finds the same frontier by bisection over cvxpy + Clarabel
+subproblems; it is kept as the independent cross-check of the closed form (the tests
+require the two to agree to 1e-12 relative) and for later multi-variable problems.
+
+Closed form. With ``A = 2 d* lambda2 / (sqrt(N) lambda_N^2)``, ``q = lambda2/lambda_N``,
+``M = (2K + 1)(1 - m)`` for a design margin m, minimizing K_1 over c at fixed gamma1 on
+the first branch of rho_h gives ``c T = (1 - gamma1)(1 + 1/sqrt(1 + A)) / lambda2`` and
+``1 - gamma1 = (M - 1) q^2 / sqrt(N) / ((1 + sqrt(1 + A))^2 + M q^2 / sqrt(N))``; when that
+c T exceeds the cap ``min{2/(lambda2 + lambda_N), 2(1 - m)/lambda_N}`` the optimum sits on
+the cap and ``1 - gamma1`` is the smaller root of a quadratic (``_cap_delta``).
 
 For fixed gamma1, condition (25) (``K_1(c, gamma1) < K + 1/2`` with (27)) is convex
 in c: K_1 is an affine term plus ``c^2`` over the concave ``gamma1 - rho_h(c)`` (a
@@ -31,7 +43,7 @@ from scipy.optimize import minimize_scalar
 from ..errors import SolverError
 from ..theorems import quantities as qt
 
-__all__ = ["SolverLog", "Theorem1Frontier"]
+__all__ = ["ClosedForm1", "SolverLog", "Theorem1Frontier"]
 
 # Above this the second rho_h branch cannot bind at any useful point, and keeping its
 # 1e20-sized constant in the conic problem would only hurt the solver's scaling.
@@ -157,20 +169,19 @@ class Theorem1Frontier:
             self.log.record(status)
             if status == cp.OPTIMAL and self._sigma.value is not None:
                 sigma = float(self._sigma.value)
-                if tau < sigma < sig_hi:
-                    return self.x_of_sigma(sigma)
+                if tau < sigma <= sig_hi:
+                    return self.x_of_sigma(self._polish(sigma, tau, sig_hi))
             if status in (cp.INFEASIBLE,):
                 return None
         # fallback: the same 1-D convex problem by a bounded scalar search
         self.log.fallbacks += 1
 
-        def phi(s: float) -> float:
-            g = min(s, self.B2 - s / self.qr) - tau
-            return self.A * s + s * s / g if g > 0 else math.inf
-
         lo = tau * (1 + 1e-12)
         res = minimize_scalar(
-            phi, bounds=(lo, sig_hi), method="bounded", options={"xatol": 1e-12 * max(tau, 1e-300)}
+            lambda s: self._phi(s, tau),
+            bounds=(lo, sig_hi),
+            method="bounded",
+            options={"xatol": 1e-12 * max(tau, 1e-300)},
         )
         if not res.success or not math.isfinite(res.fun):
             raise SolverError(
@@ -178,7 +189,29 @@ class Theorem1Frontier:
                 f"at 1 - gamma1 = {delta:.3e}; status unknown (not infeasible). Try another "
                 "K or give design.c explicitly."
             )
-        return self.x_of_sigma(float(res.x))
+        return self.x_of_sigma(self._polish(float(res.x), tau, sig_hi))
+
+    def _phi(self, s: float, tau: float) -> float:
+        g = min(s, self.B2 - s / self.qr) - tau
+        return self.A * s + s * s / g if g > 0 else math.inf
+
+    def _polish(self, sigma: float, tau: float, sig_hi: float) -> float:
+        # Clarabel's optimum is accurate to ~1e-6 on flat objectives; a golden-section
+        # search on the same convex objective in a 1e-3 neighbourhood brings c to full
+        # precision, a boundary optimum (the cap) included.
+        a = max(tau * (1 + 1e-15), sigma * (1 - 1e-3))
+        b = min(sig_hi, sigma * (1 + 1e-3))
+        inv = (math.sqrt(5) - 1) / 2
+        for _ in range(200):
+            if b - a <= 1e-16 * b:
+                break
+            c1, c2 = b - inv * (b - a), a + inv * (b - a)
+            if self._phi(c1, tau) <= self._phi(c2, tau):
+                b = c2
+            else:
+                a = c1
+        cands = (sigma, 0.5 * (a + b), sig_hi if b >= sig_hi else b)
+        return min(cands, key=lambda s: self._phi(s, tau))
 
     # ------------------------------------------------------------ frontier
     def min_gamma1(self, K: int, *, rtol: float = 1e-7) -> tuple[float, float]:
@@ -214,24 +247,6 @@ class Theorem1Frontier:
                 hi = t
         return best
 
-    def min_k1(self, delta: float) -> tuple[float, float] | None:
-        """(c T, K_1) minimizing K_1 at the given 1 - gamma1; None if gamma1 <= min rho_h."""
-        x = self.best_x(delta)
-        if x is None:
-            return None
-        k1 = self.k1(x, delta)
-        return (x, k1) if math.isfinite(k1) else None
-
-    def closed_form_delta(self, K: int) -> float:
-        """Independent closed form of the frontier when the second rho_h branch is slack.
-
-        Minimizing ``A sigma + sigma^2/(sigma - tau)`` gives ``tau (1 + sqrt(1 + A))^2``,
-        so ``tau* = 2K / ((1 + sqrt(1 + A))^2 + (2K + 1) q^2 / S)``. Used by the tests to
-        cross-check the optimizer.
-        """
-        tau = 2 * K / ((1 + math.sqrt(1 + self.A)) ** 2 + (2 * K + 1) * self.qr**2 / self.S)
-        return self.delta_of_tau(tau)
-
 
 def rho_h_floor(lambda2: float, lambda_max: float) -> float:
     """inf over c of rho_h: (lambda_N - lambda2)/(lambda_N + lambda2), at c T = 2/(lambda2 + lambda_N)."""
@@ -241,3 +256,125 @@ def rho_h_floor(lambda2: float, lambda_max: float) -> float:
 def one_minus_rho_h_sup(lambda2: float, lambda_max: float) -> float:
     """sup over c of 1 - rho_h = 2 lambda2 / (lambda2 + lambda_N)."""
     return 2 * lambda2 / (lambda2 + lambda_max)
+
+
+@dataclass(frozen=True)
+class ClosedForm1:
+    """The Theorem 1 trade-off in closed form on one graph (worst spectrum corner).
+
+    Parameters
+    ----------
+    n : int
+    lambda2, lambda_max : float
+        The lower end of lambda2's enclosure and the upper end of lambda_N's (every
+        condition of (23)-(25) is worst there).
+    max_degree : float
+    T : float
+    """
+
+    n: int
+    lambda2: float
+    lambda_max: float
+    max_degree: float
+    T: float
+
+    @property
+    def A(self) -> float:
+        """2 d* lambda2 / (sqrt(N) lambda_N^2)."""
+        return 2.0 * self.max_degree * self.lambda2 / (math.sqrt(self.n) * self.lambda_max**2)
+
+    def x_cap(self, margin: float = 0.0) -> float:
+        """The largest c T to consider: the rho_h branch point, inside (23) with margin."""
+        return min(2.0 / (self.lambda2 + self.lambda_max), 2.0 * (1 - margin) / self.lambda_max)
+
+    def k1(self, x: float, delta: float) -> float:
+        """K_1 of (27)."""
+        return qt.K1(qt.FLOAT, x, delta, self.n, self.lambda2, self.lambda_max, self.max_degree)
+
+    def best_x(self, delta: float, margin: float = 0.0) -> float:
+        """The c T that minimizes K_1 at 1 - gamma1 = delta (convex on the first branch)."""
+        return min(delta * (1 + 1 / math.sqrt(1 + self.A)) / self.lambda2, self.x_cap(margin))
+
+    def admissible(self, x: float, delta: float, K: int, margin: float = 0.0) -> bool:
+        """(23)-(25) with relative margin ``margin`` (float; the certificate re-decides)."""
+        if not (0 < x <= 2 * (1 - margin) / self.lambda_max and 0 < delta < 1):
+            return False
+        w = qt.one_minus_rho_h(qt.FLOAT, x, self.lambda2, self.lambda_max)
+        g = qt.gamma_minus_rho(qt.FLOAT, x, delta, self.lambda2, self.lambda_max)
+        if not (g > 0 and g >= margin * w):
+            return False
+        return self.k1(x, delta) <= (1 - margin) * (K + 0.5) and (
+            margin > 0 or self.k1(x, delta) < K + 0.5
+        )
+
+    def frontier(self, K: int, margin: float = 0.0) -> tuple[float, float]:
+        """The supremum ``(c T, 1 - gamma1)`` of the certified 1 - gamma1 for this K."""
+        M = (2 * K + 1) * (1 - margin)
+        if not M > 1:
+            raise ValueError(f"margin {margin} leaves no room for K = {K}")
+        S, q2 = math.sqrt(self.n), (self.lambda2 / self.lambda_max) ** 2
+        root = 1 + math.sqrt(1 + self.A)
+        delta = (M - 1) * q2 / S / (root**2 + M * q2 / S)
+        x = delta * (1 + 1 / math.sqrt(1 + self.A)) / self.lambda2
+        cap = self.x_cap(margin)
+        if x <= cap:
+            return x, delta
+        return cap, self.delta_for_x(cap, K, margin)
+
+    def delta_for_x(self, x: float, K: int, margin: float = 0.0) -> float:
+        """The supremum of the certified 1 - gamma1 at a fixed c T (0 if none).
+
+        (25) at fixed c T is ``b (w - delta) + C <= M (1 - delta)(w - delta)`` with
+        ``w = 1 - rho_h``, ``b = 1 + 2 cT d*``, ``C = sqrt(N) (cT lambda_N)^2``: a quadratic
+        in delta whose smaller root is the frontier; (24) with margin adds
+        ``delta <= (1 - m) w``.
+        """
+        w = qt.one_minus_rho_h(qt.FLOAT, x, self.lambda2, self.lambda_max)
+        if not (w > 0 and 0 < x <= 2 * (1 - margin) / self.lambda_max):
+            return 0.0
+        M = (2 * K + 1) * (1 - margin)
+        b = 1 + 2 * x * self.max_degree
+        C = math.sqrt(self.n) * (x * self.lambda_max) ** 2
+        B = M + M * w - b
+        c0 = M * w - w * b - C
+        if not c0 > 0:
+            return 0.0
+        disc = max(B * B - 4 * M * c0, 0.0)
+        d1 = 2 * c0 / (B + math.sqrt(disc))  # the smaller root, without cancellation
+        return min(d1, (1 - margin) * w)
+
+    def min_K(self, delta: float, margin: float = 0.0, x: float | None = None) -> tuple[int, float]:
+        """The smallest K (and the c T) that certifies 1 - gamma1 = delta."""
+        x = self.best_x(delta, margin) if x is None else x
+        k1 = self.k1(x, delta)
+        if not math.isfinite(k1):
+            raise ValueError("gamma1 <= rho_h")
+        K = max(1, math.ceil(k1 / (1 - margin) - 0.5))
+        while not self.admissible(x, delta, K, margin):
+            K += 1
+        return K, x
+
+    def x_interval(self, delta: float, K: int, margin: float = 0.0) -> tuple[float, float] | None:
+        """The c T interval where (23)-(25) hold with margin at 1 - gamma1 = delta.
+
+        K_1 is convex in c T on the first rho_h branch and increasing on the second, so
+        the set is an interval around :meth:`best_x`; its ends are found by bisection.
+        """
+        x0 = self.best_x(delta, margin)
+        if not self.admissible(x0, delta, K, margin):
+            return None
+
+        def edge(inside: float, outside: float) -> float:
+            for _ in range(200):
+                mid = 0.5 * (inside + outside)
+                if self.admissible(mid, delta, K, margin):
+                    inside = mid
+                else:
+                    outside = mid
+                if abs(outside - inside) <= 1e-15 * abs(inside):
+                    break
+            return inside
+
+        lo = edge(x0, 0.0)
+        hi = edge(x0, 2 * (1 - margin) / self.lambda_max)
+        return lo, hi

@@ -67,54 +67,64 @@ class Recipe23:
         root = (2 * cc) / (-b - math.sqrt(disc)) if b >= 0 else (-b + math.sqrt(disc)) / (2 * a)
         return root if 0 < root < 1 else math.nan
 
-    def best(self, K: int, *, rtol: float = 1e-9) -> RecipePoint:
-        """The eps0 and c with the largest certified 1 - gamma1 for this K."""
+    def best(self, K: int, *, rtol: float = 1e-9, margin: float = 0.0) -> RecipePoint:
+        """The eps0 and c with the largest certified 1 - gamma1 for this K.
+
+        With a design ``margin`` m, c is kept m below its bounds (relative) and eps0 in
+        [m, 1 - m]; ``f`` is unimodal in eps0, so clamping its maximizer is exact.
+        """
         eps_u = 1.0 / (1.0 + math.sqrt(1.0 + self.B / self.A))
         if self.c_m(K, eps_u) <= self.cbar:
             eps = eps_u
-            c = self.c_m(K, eps)
         else:
             eps = self.eps_for_cap(K)
             if not math.isfinite(eps):  # pragma: no cover - guarded by the branch test
                 eps = eps_u
-            c = min(self.cbar, self.c_m(K, eps))
-        return self.point(eps, c * (1 - rtol))
+        eps = min(max(eps, margin), 1 - margin)
+        c = min(self.cbar, self.c_m(K, eps))
+        return self.point(eps, c * (1 - max(rtol, margin)))
 
-    def best_c_for_eps0(self, K: int, eps0: float, *, rtol: float = 1e-9) -> RecipePoint:
+    def best_c_for_eps0(
+        self, K: int, eps0: float, *, rtol: float = 1e-9, margin: float = 0.0
+    ) -> RecipePoint:
         """The largest certified c (hence smallest gamma1) for a fixed eps0."""
-        return self.point(eps0, min(self.cbar, self.c_m(K, eps0)) * (1 - rtol))
+        c = min(self.cbar, self.c_m(K, eps0)) * (1 - max(rtol, margin))
+        return self.point(eps0, c)
 
     def point(self, eps0: float, c: float) -> RecipePoint:
         """eps0 and c with 1 - gamma1 from (98) (lambda2 at its lower end)."""
         return RecipePoint(eps0, c, (1 - eps0) * c * self.T * self.l2)
 
-    def sup_delta(self, K: int) -> float:
+    def sup_delta(self, K: int, margin: float = 0.0) -> float:
         """sup of 1 - gamma1 over the recipe for this K (not attained)."""
-        p = self.best(K, rtol=0.0)
-        return p.one_minus_gamma1
+        return self.best(K, rtol=0.0, margin=margin).one_minus_gamma1
 
-    def min_eps0_for_c(self, K: int, c: float, *, rtol: float = 1e-9) -> float | None:
-        """The smallest eps0 with c < c_m(eps0) (the fastest gamma1 for a fixed c)."""
-        if c >= self.cbar or c >= self.c_m(K, 1 - 1e-15):
+    def min_eps0_for_c(
+        self, K: int, c: float, *, rtol: float = 1e-9, margin: float = 0.0
+    ) -> float | None:
+        """The smallest eps0 with c < (1 - m) c_m(eps0) (the fastest gamma1 for a fixed c)."""
+        top = 1 - max(margin, 1e-15)
+        scale = 1 - margin
+        if c >= self.cbar * scale or c >= self.c_m(K, top) * scale:
             return None
-        lo, hi = 0.0, 1.0 - 1e-15
+        lo, hi = 0.0, top
         for _ in range(200):
             mid = 0.5 * (lo + hi)
-            if self.c_m(K, mid) > c:
+            if self.c_m(K, mid) * scale > c:
                 hi = mid
             else:
                 lo = mid
             if hi - lo <= 1e-15:
                 break
-        return min(hi * (1 + rtol), 1 - 1e-15)
+        return min(max(hi * (1 + rtol), margin), top)
 
-    def eps0_for_delta(self, K: int, delta: float) -> RecipePoint | None:
+    def eps0_for_delta(self, K: int, delta: float, margin: float = 0.0) -> RecipePoint | None:
         """A certified (eps0, c) giving exactly 1 - gamma1 = delta, with the most slack.
 
         Needs ``delta / (T lambda2) < f(eps0)``; eps0 is taken where f is largest.
         """
-        best = self.best(K, rtol=0.0)
-        f_best = (1 - best.eps0) * min(self.cbar, self.c_m(K, best.eps0))
+        best = self.best(K, rtol=0.0, margin=margin)
+        f_best = (1 - best.eps0) * best.c
         need = delta / (self.T * self.l2)
         if not need < f_best:
             return None

@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 from ..errors import SpecError
 from ..graph import Spectrum
 from ..parameters import ProtocolParameters
 from . import _quantities as q
 
-__all__ = ["THEOREMS", "Certificate", "Condition", "certify"]
+__all__ = ["THEOREMS", "Certificate", "Condition", "EsoHeadroom", "beta0_infimum", "certify"]
 
 THEOREMS = ("1", "2", "3")
 _RECHECK = 1e-9
@@ -49,6 +49,16 @@ class Condition:
         ``"float64"`` or the high-precision backend that re-decided it.
     note : str
         Extra explanation (e.g. the value of K_1, or why a C_h is not a bound).
+    origin : str
+        ``"paper"`` for the paper's conditions; for zihdesign's own, the section of
+        ``docs/proofs.md`` that derives it.
+    rel_margin : float
+        ``margin`` divided by the condition's natural scale (``|bound|``; for the two
+        sides of ``gamma1 in (rho_h, 1)`` the interval length ``1 - rho_h``; 1 for eps0).
+        A design with ``[design] margin = m`` has ``rel_margin >= m`` on every strict
+        condition.
+    strict : bool
+        Whether the condition is a strict inequality (only those take a margin).
     """
 
     name: str
@@ -60,6 +70,15 @@ class Condition:
     holds: bool
     decided_by: str = "float64"
     note: str = ""
+    origin: str = "paper"
+    rel_margin: float = math.nan
+    strict: bool = False
+
+    def meets(self, required: float) -> bool:
+        """Holds, and (strict conditions) with relative margin at least ``required``."""
+        if not self.holds:
+            return False
+        return not (self.strict and required > 0) or self.rel_margin >= required
 
     def to_dict(self) -> dict:
         """JSON-ready dict."""
@@ -67,15 +86,75 @@ class Condition:
 
     @classmethod
     def from_dict(cls, d: dict) -> Condition:
+        """Inverse of :meth:`to_dict` (files written before 0.2 lack the last fields)."""
+        known = {f for f in cls.__dataclass_fields__}
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+
+@dataclass(frozen=True)
+class EsoHeadroom:
+    """What a Theorem 1/2 design leaves for the ESO error (docs/proofs.md, step 5).
+
+    Attributes
+    ----------
+    slack : float
+        The smallest gap between K + 1/2 and the ideal-ESO bound on the quantizer
+        argument (first sample, second sample, all later ones). Positive exactly when
+        the design is certified; it grows linearly with the design margin.
+    gain : float
+        How much one unit of normalized ESO error can add to the quantizer argument.
+    tolerance : float
+        ``slack / gain``: the induction of Proposition 2 goes through while the sampled
+        ``|h_i - h-bar_i|`` and the accumulated ESO integral error of every inter-success
+        period stay below ``tolerance * sqrt(eps)``.
+    """
+
+    slack: float
+    gain: float
+    tolerance: float
+
+    @property
+    def positive(self) -> bool:
+        """Whether some eps-dagger > 0 exists for this design."""
+        return self.tolerance > 0
+
+    def describe(self) -> str:
+        """One line for tables and summaries."""
+        return (
+            f"ESO headroom: quantizer slack {self.slack:.4g} of K + 1/2, gain {self.gain:.4g}, "
+            f"tolerance {self.tolerance:.4g} sqrt(eps) on the ESO error"
+        )
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> EsoHeadroom:
         """Inverse of :meth:`to_dict`."""
-        return cls(**d)
+        return cls(float(d["slack"]), float(d["gain"]), float(d["tolerance"]))
 
 
 @dataclass(frozen=True)
 class Certificate:
     """The outcome of checking a parameter set against one theorem.
 
-    ``certified`` is True only if every condition holds.
+    ``certified`` is True only if every condition holds and every strict condition
+    holds with at least ``required_margin`` relative slack.
+
+    Attributes
+    ----------
+    theorem : {"1", "2", "3"}
+    certified : bool
+    conditions : tuple of Condition
+    parameters : ProtocolParameters
+    spectrum : Spectrum
+    notes : tuple of str
+    required_margin : float
+        The relative margin demanded of every strict condition (0: the conditions
+        themselves).
+    eso_headroom : EsoHeadroom or None
+        Theorems 1 and 2: the room left for ESO error (docs/proofs.md, step 5).
     """
 
     theorem: str
@@ -84,19 +163,30 @@ class Certificate:
     parameters: ProtocolParameters
     spectrum: Spectrum
     notes: tuple[str, ...] = field(default_factory=tuple)
+    required_margin: float = 0.0
+    eso_headroom: EsoHeadroom | None = None
 
     @property
     def failed(self) -> tuple[Condition, ...]:
-        """The conditions that do not hold."""
-        return tuple(c for c in self.conditions if not c.holds)
+        """The conditions that do not hold, or not with the required margin."""
+        return tuple(c for c in self.conditions if not c.meets(self.required_margin))
+
+    @property
+    def min_rel_margin(self) -> float:
+        """The smallest relative margin over the strict conditions."""
+        rel = [c.rel_margin for c in self.conditions if c.strict]
+        return min(rel) if rel else math.inf
 
     def to_dict(self) -> dict:
         """JSON-ready dict (the ``certificate`` block of design.json)."""
         return {
             "theorem": self.theorem,
             "certified": self.certified,
+            "required_margin": self.required_margin,
+            "min_rel_margin": self.min_rel_margin,
             "conditions": [c.to_dict() for c in self.conditions],
             "notes": list(self.notes),
+            "eso_headroom": None if self.eso_headroom is None else self.eso_headroom.to_dict(),
         }
 
     @classmethod
@@ -104,6 +194,7 @@ class Certificate:
         cls, d: dict, *, parameters: ProtocolParameters, spectrum: Spectrum
     ) -> Certificate:
         """Inverse of :meth:`to_dict`, given the parameters and spectrum it was made for."""
+        head = d.get("eso_headroom")
         return cls(
             d["theorem"],
             bool(d["certified"]),
@@ -111,17 +202,29 @@ class Certificate:
             parameters,
             spectrum,
             tuple(d.get("notes", ())),
+            float(d.get("required_margin", 0.0)),
+            None if head is None else EsoHeadroom.from_dict(head),
         )
 
     def table(self) -> str:
         """A plain-text table of every condition."""
-        rows = [f"Theorem {self.theorem}: {'CERTIFIED' if self.certified else 'NOT CERTIFIED'}"]
+        head = f"Theorem {self.theorem}: {'CERTIFIED' if self.certified else 'NOT CERTIFIED'}"
+        if self.required_margin > 0:
+            head += f" (required relative margin {self.required_margin:.3g})"
+        rows = [head]
         for c in self.conditions:
-            mark = "ok  " if c.holds else "FAIL"
+            mark = "ok  " if c.meets(self.required_margin) else ("thin" if c.holds else "FAIL")
+            own = "" if c.origin == "paper" else "  *"
+            rel = f"rel {c.rel_margin:.3g}" if c.strict else ""
             rows.append(
-                f"  {mark} {c.equation:>6}  {c.name:<44} {c.value:>14.8g} {c.relation:>2} "
-                f"{c.bound:<14.8g} margin {c.margin:.3g}" + (f"  [{c.note}]" if c.note else "")
+                f"  {mark} {c.equation:>12}  {c.name:<44} {c.value:>14.8g} {c.relation:>2} "
+                f"{c.bound:<14.8g} margin {c.margin:.3g} {rel}{own}"
+                + (f"  [{c.note}]" if c.note else "")
             )
+        if any(c.origin != "paper" for c in self.conditions):
+            rows.append("  * zihdesign's own condition (docs/proofs.md), not among the paper's")
+        if self.eso_headroom is not None:
+            rows.append(f"  {self.eso_headroom.describe()}")
         rows += [f"  note: {n}" for n in self.notes]
         return "\n".join(rows)
 
@@ -137,50 +240,73 @@ class Certificate:
 # A condition is described by a function of (backend, lam2, lamN) returning
 # (value, bound); the relation tells how to compare them.
 _Eval = Callable[[q.Backend, float, float], tuple]
-
-
-def _holds(rel: str, value, bound) -> bool:
-    if rel == "<":
-        return value < bound
-    if rel == ">":
-        return value > bound
-    if rel == "<=":
-        return value <= bound
-    if rel == ">=":
-        return value >= bound
-    raise ValueError(rel)  # pragma: no cover
+_PROOFS = "zihdesign: docs/proofs.md"
 
 
 def _margin(rel: str, value, bound):
     return bound - value if rel in ("<", "<=") else value - bound
 
 
+def _default_scale(m, value, bound):
+    # |bound|; a bound of 0 (c > 0) is measured on the value, an infinite one on 1.
+    b = abs(bound)
+    if b == 0:
+        return max(abs(value), m.num(1e-300))
+    return b if b < m.num(math.inf) else m.num(1)
+
+
 def _decide(
-    name, eq, rel, fn: _Eval, spectrum: Spectrum, note: str = "", margin_fn: Callable | None = None
+    name,
+    eq,
+    rel,
+    fn: _Eval,
+    spectrum: Spectrum,
+    note: str = "",
+    margin_fn: Callable | None = None,
+    scale_fn: Callable | None = None,
+    origin: str = "paper",
+    strict: bool | None = None,
 ) -> Condition:
     corners = [
         (a, b)
         for a in sorted(set(spectrum.lambda2_bounds))
         for b in sorted(set(spectrum.lambda_max_bounds))
     ]
+    strict = rel in ("<", ">") if strict is None else strict
 
     def worst(m: q.Backend):
-        best = None
+        best, min_rel = None, None
         for l2, ln in corners:
             v, bnd = fn(m, l2, ln)
             mg = margin_fn(m, l2, ln) if margin_fn else _margin(rel, v, bnd)
+            sc = scale_fn(m, l2, ln) if scale_fn else _default_scale(m, v, bnd)
+            relm = mg / sc if sc > 0 else m.num(-math.inf)
             if best is None or mg < best[2]:
                 best = (v, bnd, mg)
-        return best
+            min_rel = relm if min_rel is None or relm < min_rel else min_rel
+        return (*best, min_rel)
 
-    v, bnd, mg = worst(q.FLOAT)
+    v, bnd, mg, relm = worst(q.FLOAT)
     decided = "float64"
     scale = max(abs(float(v)), abs(float(bnd)), 1e-300)
     if math.isfinite(float(mg)) and abs(float(mg)) <= _RECHECK * scale:
-        v, bnd, mg = worst(_MP)
+        v, bnd, mg, relm = worst(_MP)
         decided = _MP.name
-    holds = bool(mg > 0) if rel in ("<", ">") else bool(mg >= 0)
-    return Condition(name, eq, float(v), float(bnd), rel, float(mg), holds, decided, note)
+    holds = bool(mg > 0) if strict else bool(mg >= 0)
+    return Condition(
+        name,
+        eq,
+        float(v),
+        float(bnd),
+        rel,
+        float(mg),
+        holds,
+        decided,
+        note,
+        origin,
+        float(relm),
+        strict,
+    )
 
 
 def _implied_eps0(m, p: ProtocolParameters, l2):
@@ -194,6 +320,7 @@ def certify(
     theorem: str,
     C_h_true: float | None = None,
     C_h_source: str = "",
+    margin: float = 0.0,
 ) -> Certificate:
     """Check a parameter set against Theorem 1, 2 or 3, condition by condition.
 
@@ -205,12 +332,16 @@ def certify(
         lambda2, lambda_N, d* of the graph, with enclosures.
     theorem : {"1", "2", "3"}
         Theorem 1: (23), (24), (25) with K_1 of (27), (28). Theorem 2: (97), (98), (28).
-        Theorem 3: (97), (98), (134).
+        Theorem 3: (97), (98), (134). Theorems 1 and 2 also get zihdesign's first-interval
+        conditions ``(37), k=0``, ``(95), m=1`` and ``(136), m>=2`` (docs/proofs.md).
     C_h_true : float, optional
         The true sup_i |h_i(0)| of the initial states or initial set; when given, the
         certificate also requires ``C_h >= C_h_true`` and says so when it fails.
     C_h_source : str
         Where ``C_h_true`` comes from (for the note).
+    margin : float
+        Relative slack demanded of every strict condition (see ``Condition.rel_margin``);
+        0 asks only that the conditions hold.
 
     Returns
     -------
@@ -219,6 +350,9 @@ def certify(
     theorem = str(theorem)
     if theorem not in THEOREMS:
         raise SpecError(f"unknown theorem {theorem!r}; valid: 1, 2, 3", field="design.theorem")
+    margin = float(margin)
+    if not 0 <= margin < 1:
+        raise SpecError(f"must lie in [0, 1), got {margin!r}", field="design.margin")
     p = params
     x = p.c * p.T
     n, ds = spectrum.n, spectrum.max_degree
@@ -228,6 +362,12 @@ def certify(
     def add(*a, **kw):
         conds.append(_decide(*a, spectrum=spectrum, **kw))
 
+    def interval_scale(m, l2, ln):
+        # the two sides of gamma1 in (rho_h, 1) are measured against the interval's length
+        w = q.one_minus_rho_h(m, x, l2, ln)
+        return w if w > 0 else m.num(1)
+
+    unit = {"scale_fn": lambda m, l2, ln: m.num(1)}
     beta0_28 = (
         "beta0 > max{2cT lamN C_h/(gamma1(K+1/2)), 4 C_h gamma1(gamma1-rho_h)/(cT lamN)}",
         "(28)",
@@ -237,17 +377,38 @@ def certify(
             q.beta0_bound_thm1(m, x, p.one_minus_gamma1, p.K, p.C_h, l2, ln),
         ),
     )
-    first_sample = (
-        "beta0 > C_h/(K+1/2) (first quantized sample, zihdesign)",
-        "(37), k=0",
-        ">",
-        lambda m, l2, ln: (m.num(p.beta0), q.beta0_first_sample(m, p.K, p.C_h)),
-    )
-    first_note = (
-        "not among the paper's conditions: at the first successful attempt the encoder "
-        "quantizes h-bar_i(T)/beta0 and h-bar_i(T) ~ h_i(0) once the ESO has converged, "
-        "so (28) alone can saturate the quantizer (docs/paper-notes.md)"
-    )
+
+    def first_interval() -> None:
+        add(
+            "beta0 > C_h/(K+1/2) (first quantized sample, v_1)",
+            "(37), k=0",
+            ">",
+            lambda m, l2, ln: (m.num(p.beta0), q.beta0_first_sample(m, p.K, p.C_h)),
+            origin=f"{_PROOFS} step 2",
+            note="the first interval carries no consensus action, so h-bar(v_1 T) ~ h(0)",
+        )
+        add(
+            "beta0 > cT min(2d*, sqrt(N) lamN) C_h/(gamma1 S) (second sample, v_2)",
+            "(95), m=1",
+            ">",
+            lambda m, l2, ln: (
+                m.num(p.beta0),
+                q.beta0_second_sample(m, x, p.one_minus_gamma1, p.K, p.C_h, n, l2, ln, ds),
+            ),
+            origin=f"{_PROOFS} step 3",
+            note="S = K + 1/2 - (1 + 2cTd*)/(2 gamma1); alpha(v_1) = delta(0)/(gamma1 beta0)",
+        )
+        add(
+            "beta0 > r sqrt(N) cT lamN C_h/(gamma1 (S - (1-r) P)) (samples v_3, v_4, ...)",
+            "(136), m>=2",
+            ">",
+            lambda m, l2, ln: (
+                m.num(p.beta0),
+                q.beta0_later_samples(m, x, p.one_minus_gamma1, p.K, p.C_h, n, l2, ln, ds),
+            ),
+            origin=f"{_PROOFS} step 4",
+            note="r = rho_h/gamma1, P = sqrt(N) (cT lamN)^2/(2 gamma1 (gamma1 - rho_h))",
+        )
 
     add(
         "gamma1 < 1",
@@ -255,6 +416,7 @@ def certify(
         "<",
         lambda m, l2, ln: (1 - m.num(p.one_minus_gamma1), m.num(1)),
         margin_fn=lambda m, l2, ln: m.num(p.one_minus_gamma1),
+        scale_fn=interval_scale,
     )
     if theorem == "1":
         add("c > 0", "(23)", ">", lambda m, l2, ln: (m.num(p.c), m.num(0)))
@@ -270,6 +432,7 @@ def certify(
             ">",
             lambda m, l2, ln: (1 - m.num(p.one_minus_gamma1), q.rho_h(m, x, l2, ln)),
             margin_fn=lambda m, l2, ln: q.gamma_minus_rho(m, x, p.one_minus_gamma1, l2, ln),
+            scale_fn=interval_scale,
         )
         k1 = q.K1(
             q.FLOAT,
@@ -281,6 +444,7 @@ def certify(
             ds,
         )
         kmin = math.floor(k1 - 0.5) + 1 if math.isfinite(k1) else math.inf
+        # (25) is K >= floor(K1 - 1/2) + 1, i.e. K1 < K + 1/2: strict, measured on K + 1/2.
         add(
             "K >= floor(K1 - 1/2) + 1, K1 of (27)",
             "(25)",
@@ -289,12 +453,12 @@ def certify(
             margin_fn=lambda m, l2, ln: (
                 m.num(p.K) + m.num(0.5) - q.K1(m, x, p.one_minus_gamma1, n, l2, ln, ds)
             ),
+            scale_fn=lambda m, l2, ln: m.num(p.K) + m.num(0.5),
             note=f"K1 = {k1:.10g}, smallest K = {kmin}",
+            strict=True,
         )
-        # (25) is K1 < K + 1/2; the margin function already encodes the strictness.
-        conds[-1] = _strict(conds[-1])
         add(*beta0_28)
-        add(*first_sample, note=first_note)
+        first_interval()
     else:
         add("c > 0", "(97)", ">", lambda m, l2, ln: (m.num(p.c), m.num(0)))
         add(
@@ -309,12 +473,14 @@ def certify(
                 "(98)",
                 ">",
                 lambda m, l2, ln: (_implied_eps0(m, p, l2), m.num(0)),
+                **unit,
             )
             add(
                 "eps0 = 1 - (1-gamma1)/(c T lambda2) < 1",
                 "(98)",
                 "<",
                 lambda m, l2, ln: (_implied_eps0(m, p, l2), m.num(1)),
+                **unit,
             )
             add(
                 "c < c_m(eps0)",
@@ -346,7 +512,7 @@ def certify(
                 )
         if theorem == "2":
             add(*beta0_28)
-            add(*first_sample, note=first_note)
+            first_interval()
         else:
             add(
                 "beta0 > max{C_h/(K+1/2), 2 C_h(gamma1-rho_h)(cT lamN+2 gamma1)/(cT lamN)}",
@@ -383,22 +549,70 @@ def certify(
         )
         if not ok:
             notes.append(note)
-    certified = all(c.holds for c in conds)
-    return Certificate(theorem, certified, tuple(conds), params, spectrum, tuple(notes))
+    head = _headroom(p, spectrum, x) if theorem in ("1", "2") else None
+    certified = all(c.meets(margin) for c in conds)
+    return Certificate(
+        theorem, certified, tuple(conds), params, spectrum, tuple(notes), margin, head
+    )
+
+
+def _headroom(p: ProtocolParameters, spectrum: Spectrum, x: float) -> EsoHeadroom:
+    worst = None
+    for l2 in set(spectrum.lambda2_bounds):
+        for ln in set(spectrum.lambda_max_bounds):
+            slack, gain = q.eso_headroom(
+                q.FLOAT,
+                x,
+                p.one_minus_gamma1,
+                p.K,
+                p.C_h,
+                p.beta0,
+                spectrum.n,
+                l2,
+                ln,
+                spectrum.max_degree,
+            )
+            tol = slack / gain if math.isfinite(gain) else -math.inf
+            if worst is None or tol < worst.tolerance:
+                worst = EsoHeadroom(float(slack), float(gain), float(tol))
+    return worst
 
 
 def _beta0_with_true_C_h(p, spectrum, theorem, x, c_h_true) -> str:
-    fn = q.beta0_bound_thm3 if theorem == "3" else q.beta0_bound_thm1
     if not (x > 0 and 0 < p.one_minus_gamma1 < 1):
         return ""
-    bound = max(
-        fn(q.FLOAT, x, p.one_minus_gamma1, p.K, c_h_true, l2, ln)
-        for l2 in spectrum.lambda2_bounds
-        for ln in spectrum.lambda_max_bounds
-    )
-    eq = "(134)" if theorem == "3" else "(28)"
+    bound = beta0_infimum(replace(p, C_h=c_h_true), spectrum, theorem=theorem)
+    eq = "(134)" if theorem == "3" else "(28) and the first-interval conditions"
     verdict = "holds" if p.beta0 > bound else "fails"
-    return f"; with it, {eq} needs beta0 > {bound:.6g} ({verdict} for beta0 = {p.beta0:g})"
+    return f"; with it, {eq} need beta0 > {bound:.6g} ({verdict} for beta0 = {p.beta0:g})"
+
+
+def beta0_infimum(params: ProtocolParameters, spectrum: Spectrum, *, theorem: str) -> float:
+    """The infimum of beta0 the theorem's beta0 conditions allow (worst spectrum corner).
+
+    Theorem 3: (134). Theorems 1 and 2: (28) and zihdesign's first-interval conditions
+    ``(37), k=0``, ``(95), m=1``, ``(136), m>=2`` (docs/proofs.md). beta0 must exceed it
+    strictly.
+    """
+    p = params
+    x = p.c * p.T
+    n, ds = spectrum.n, spectrum.max_degree
+    F = q.FLOAT
+
+    def at(l2, ln):
+        d = p.one_minus_gamma1
+        if str(theorem) == "3":
+            return q.beta0_bound_thm3(F, x, d, p.K, p.C_h, l2, ln)
+        return max(
+            q.beta0_bound_thm1(F, x, d, p.K, p.C_h, l2, ln),
+            q.beta0_first_sample(F, p.K, p.C_h),
+            q.beta0_second_sample(F, x, d, p.K, p.C_h, n, l2, ln, ds),
+            q.beta0_later_samples(F, x, d, p.K, p.C_h, n, l2, ln, ds),
+        )
+
+    return max(
+        at(l2, ln) for l2 in set(spectrum.lambda2_bounds) for ln in set(spectrum.lambda_max_bounds)
+    )
 
 
 def _kmin(m, x, p, n, l2, ln, ds):
@@ -406,11 +620,3 @@ def _kmin(m, x, p, n, l2, ln, ds):
     if not k1 < m.num(math.inf):
         return m.num(math.inf)
     return m.num(int(m.floor(k1 - m.num(0.5))) + 1)
-
-
-def _strict(c: Condition) -> Condition:
-    # K >= floor(K1 - 1/2) + 1  <=>  K1 < K + 1/2, so the margin must be > 0 strictly.
-    holds = c.margin > 0
-    return Condition(
-        c.name, c.equation, c.value, c.bound, c.relation, c.margin, holds, c.decided_by, c.note
-    )
