@@ -180,7 +180,9 @@ N_C_23 = "c < 2/(T lambda_N)"
 N_RHO = "gamma1 > rho_h (51)"
 N_K25 = "K >= floor(K1 - 1/2) + 1, K1 of (27)"
 N_B28 = "beta0 > max{2cT lamN C_h/(gamma1(K+1/2)), 4 C_h gamma1(gamma1-rho_h)/(cT lamN)}"
-N_B37 = "beta0 > C_h/(K+1/2) (first quantized sample, zihdesign)"
+N_B37 = "beta0 > C_h/(K+1/2) (first quantized sample, v_1)"
+N_B95 = "beta0 > cT min(2d*, sqrt(N) lamN) C_h/(gamma1 S) (second sample, v_2)"
+N_B136 = "beta0 > r sqrt(N) cT lamN C_h/(gamma1 (S - (1-r) P)) (samples v_3, v_4, ...)"
 N_C_97 = "c < 2/(T(lambda2 + lambda_N))"
 N_EPS_POS = "eps0 = 1 - (1-gamma1)/(c T lambda2) > 0"
 N_EPS_LT1 = "eps0 = 1 - (1-gamma1)/(c T lambda2) < 1"
@@ -269,7 +271,7 @@ def conditions(
     lam2_bounds,
     lamN_bounds,
     dstar,
-    extra=None,
+    extra=True,
 ) -> dict[tuple[str, str], bool]:
     """Every condition of ``theorem`` as {(equation, name): holds}, decided exactly.
 
@@ -279,6 +281,8 @@ def conditions(
     (this is also how the certificate decides). The (98) consistency check of a *given*
     eps0 is a 1e-9 tolerance test by design and is not an exact condition; it is left out.
     """
+    if extra is True:
+        extra = first_interval_conditions()
     res: dict[tuple[str, str], bool] = {}
     for l2 in sorted(set(map(frac, lam2_bounds))):
         for ln in sorted(set(map(frac, lamN_bounds))):
@@ -297,8 +301,7 @@ def first_interval_conditions():
       (95), m=1:   beta0 > x min(2 d*, sqrt(N) lamN) C_h/(gamma1 S)        (+inf if S <= 0)
       (136), m>=2: beta0 > r sqrt(N) x lamN C_h/(gamma1 (S - (1 - r) P))
                    (+inf if gamma1 <= rho_h or S - (1 - r) P <= 0)
-    Returned as {key: callable}; the names are filled in by the tests from the lead's
-    certificate once they exist.
+    Returned as {(equation, name): callable}.
     """
 
     def _S(K, x, g1, dstar):
@@ -323,12 +326,13 @@ def first_interval_conditions():
         return QS.of(beta0, n) > r * QS.sqrt(n) * x * lamN * C_h / (g1 * den)
 
     m1.theorems = m2.theorems = ("1", "2")
-    return {"(95), m=1": m1, "(136), m>=2": m2}
+    return {("(95), m=1", N_B95): m1, ("(136), m>=2", N_B136): m2}
 
 
-def beta0_terms(theorem: str, *, T, K: int, c, delta, n: int, lam2, lamN) -> list[Fraction]:
-    """The terms of the beta0 lower bounds of (28)/(37) or (134) for C_h = 1 (they are
-    all linear in C_h and rational), used to build points exactly on a beta0 bound."""
+def beta0_terms(theorem: str, *, T, K: int, c, delta, n: int, lam2, lamN, dstar
+                ) -> list[Fraction]:
+    """The terms of the beta0 lower bounds of (28), (37), (95), (136) or (134) for C_h = 1
+    (all linear in C_h; the rational ones), used to build points exactly on a beta0 bound."""
     T, c, delta, lam2, lamN = map(frac, (T, c, delta, lam2, lamN))
     x, g1 = c * T, 1 - delta
     rho = rho_h(x, lam2, lamN, n)
@@ -337,4 +341,15 @@ def beta0_terms(theorem: str, *, T, K: int, c, delta, n: int, lam2, lamN) -> lis
     Kh = Fraction(2 * K + 1, 2)
     if theorem == "3":
         return [1 / Kh, 2 * (g1 - rho) * (x * lamN + 2 * g1) / (x * lamN)]
-    return [2 * x * lamN / (g1 * Kh), 4 * g1 * (g1 - rho) / (x * lamN), 1 / Kh]
+    terms = [2 * x * lamN / (g1 * Kh), 4 * g1 * (g1 - rho) / (x * lamN), 1 / Kh]
+    r2 = math.isqrt(n)
+    if r2 * r2 == n:  # (95) and (136) are rational when sqrt(N) is
+        S = Kh - (1 + 2 * x * frac(dstar)) / (2 * g1)
+        if S > 0:
+            terms.append(x * min(2 * frac(dstar), r2 * lamN) / (g1 * S))
+            if g1 > rho:
+                P = r2 * x * x * lamN**2 / (2 * g1 * (g1 - rho))
+                r = rho / g1
+                if S - (1 - r) * P > 0:
+                    terms.append(r * r2 * x * lamN / (g1 * (S - (1 - r) * P)))
+    return terms

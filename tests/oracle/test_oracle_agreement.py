@@ -13,10 +13,10 @@ import sympy
 from _exact import (
     INF,
     K1,
+    N_B95,
     QS,
     beta0_terms,
     conditions,
-    first_interval_conditions,
     rho_h,
 )
 from hypothesis import given, settings
@@ -31,7 +31,6 @@ NS = (4, 9, 16, 25, 36, 49, 64, 100, 5, 7, 10, 50)
 # Conditions that are not exact inequalities: the consistency of a *given* eps0 with (98)
 # is a 1e-9 relative tolerance test, and "Sec. III-B" compares with a measured C_h.
 _NOT_EXACT = {("(98)", "gamma1 = 1 - (1 - eps0) c T lambda2 (given eps0)")}
-_EXTRA = first_interval_conditions()
 
 
 def _f(v: Fraction) -> float:
@@ -54,19 +53,26 @@ def run_both(theorem, *, T, K, c, delta, beta0, C_h, n, lam2, lamN, dstar, lam2_
     cert = certify(params, spec, theorem=theorem)
     got = {(cd.equation, cd.name): cd.holds for cd in cert.conditions
            if (cd.equation, cd.name) not in _NOT_EXACT}
-    extra = {}
-    for cd in cert.conditions:  # zihdesign's own first-interval conditions, by equation
-        if cd.equation in _EXTRA:
-            extra[(cd.equation, cd.name)] = _EXTRA[cd.equation]
     want = conditions(theorem, T=T, K=K, c=c, delta=delta, beta0=beta0, C_h=C_h, n=n,
-                      lam2_bounds=lam2_b, lamN_bounds=lamN_b, dstar=dstar, extra=extra)
+                      lam2_bounds=lam2_b, lamN_bounds=lamN_b, dstar=dstar)
     return got, want, cert
 
 
-def assert_agree(theorem, **kw):
+def _tie_by_rounding(cert, key) -> bool:
+    """The one known disagreement (test_tie_with_inexact_intermediates_is_decided_by_rounding):
+    a point exactly on a strict bound whose intermediates (e.g. 1/(2 gamma1)) are not binary
+    fractions; mpmath's 60-digit rounding then leaves a margin of about 1e-60 of either sign."""
+    cd = next(c for c in cert.conditions if (c.equation, c.name) == key)
+    return cd.strict and cd.holds and cd.decided_by.startswith("mpmath") and abs(
+        cd.margin) <= 1e-50 * max(abs(cd.bound), abs(cd.value), 1e-300)
+
+
+def assert_agree(theorem, *, tolerate_tie_rounding=False, **kw):
     got, want, cert = run_both(theorem, **kw)
     assert set(got) == set(want), (sorted(set(got) ^ set(want)), kw)
     bad = {k: (got[k], want[k]) for k in want if got[k] != want[k]}
+    if tolerate_tie_rounding:
+        bad = {k: v for k, v in bad.items() if not _tie_by_rounding(cert, k)}
     assert not bad, f"certificate vs oracle (cert, exact): {bad}\n{cert.table()}\n{kw}"
     return want
 
@@ -213,7 +219,8 @@ def problems(draw, theorem: str, tie: bool = False):
         k1 = K1(x, delta, n, lam2, lamN, dstar)
         if k1 is not INF and float(k1) < 200 and draw(st.integers(0, 3)):
             K = max(1, (k1 - Fraction(1, 2)).floor() + draw(st.integers(0, 2)))  # around (25)
-    terms = beta0_terms(theorem, T=T, K=K, c=c, delta=delta, n=n, lam2=lam2, lamN=lamN)
+    terms = beta0_terms(theorem, T=T, K=K, c=c, delta=delta, n=n, lam2=lam2, lamN=lamN,
+                        dstar=dstar)
     top = max(terms)
     C_h = draw(dyadic(Fraction(1, 16), Fraction(256), 4))
     if tie and top > 0:
@@ -249,8 +256,9 @@ def test_certificate_agrees_with_oracle(theorem, data):
 def test_certificate_agrees_with_oracle_on_beta0_bound(theorem, data):
     kw = data.draw(problems(theorem, tie=True))
     if _exact_floats(kw):
-        want = assert_agree(theorem, **kw)
-        eq = "(134)" if theorem == "3" else ("(28)", "(37), k=0")
+        # ties whose intermediates are not binary are a known, reported bug (xfail below)
+        want = assert_agree(theorem, tolerate_tie_rounding=True, **kw)
+        eq = "(134)" if theorem == "3" else ("(28)", "(37), k=0", "(95), m=1", "(136), m>=2")
         assert not all(v for k, v in want.items() if k[0] in eq)  # on the bound: fails
 
 
@@ -289,3 +297,22 @@ def test_enclosure_corner_decides():
 def test_degenerate_c_or_gamma1_fail_instead_of_crashing(c, delta):
     want = assert_agree("1", T=H, K=3, c=c, delta=delta, beta0=Fraction(10), C_h=Fraction(1), **K4)
     assert not all(want.values())
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "certify() re-decides ties in mpmath at 60 digits, but S = K + 1/2 - (1 + 2cTd*)/(2 gamma1) "
+    "is not a binary fraction for gamma1 = 85/256, so a beta0 exactly on the (95) bound gets "
+    "margin +5e-57 and the strict condition is reported as holding; exact ties need an exact "
+    "(rational) decision or a conservative 'strict fails within 1e-50' rule"))
+def test_tie_with_inexact_intermediates_is_decided_by_rounding():
+    # found by test_certificate_agrees_with_oracle_on_beta0_bound. N = 4 (sqrt N = 2),
+    # x = 147/1024, gamma1 = 85/256, d* = 135/256, lamN = 15/16, K = 2, C_h = 66683:
+    kw = dict(T=Fraction(1), K=2, c=Fraction(147, 1024), delta=Fraction(171, 256),
+              beta0=Fraction(39690), C_h=Fraction(66683), n=4, lam2=Fraction(1, 16),
+              lamN=Fraction(15, 16), dstar=Fraction(135, 256))
+    x, g1, d = kw["c"], 1 - kw["delta"], kw["dstar"]
+    S = Fraction(5, 2) - (1 + 2 * x * d) / (2 * g1)
+    bound = x * min(2 * d, 2 * kw["lamN"]) * kw["C_h"] / (g1 * S)
+    assert bound == 39690  # beta0 sits exactly on the (95) bound
+    want = assert_agree("1", **kw)
+    assert want[("(95), m=1", N_B95)] is False
