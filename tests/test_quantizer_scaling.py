@@ -3,9 +3,15 @@ quantities, checked against hand-computed values (issue 8, mutation testing)."""
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
+import numpy as np
+import pytest
+
+from zihdesign.errors import SimulationError
+from zihdesign.simulators import bits_per_sample, quantize
 from zihdesign.simulators._linear import _schedule
+from zihdesign.simulators._quantizer import quantize_into
 from zihdesign.theorems import quantities as q
 
 
@@ -29,3 +35,35 @@ def test_schedule_zooms_on_success_holds_on_failure_and_stops_at_the_floor():
     ex, nb, na, sup = _schedule(rows[1:3], 6, np.array([3]), np.array([10]))
     assert ex[:, 0].tolist() == [True, False]
     assert na[:, 0].tolist() == [4, 4] and nb[:, 0].tolist() == [3, 4]
+
+
+# ------------------------------------------------------------- the quantizer's inputs
+@pytest.mark.parametrize("K", [True, "3", None, 0, -1, 0.0, 2.5, math.inf, math.nan, 2**52 + 1])
+def test_quantizer_rejects_a_bad_K(K):
+    with pytest.raises(SimulationError):
+        quantize([0.0], K)
+
+
+def test_quantizer_accepts_integral_K_up_to_2_52():
+    assert quantize([7.0, -0.6], 3.0).tolist() == [3.0, -1.0]  # a float holding an integer
+    assert quantize([7.0], np.int64(2)).tolist() == [2.0]
+    assert quantize([2.0**52 + 9], 2**52).tolist() == [2.0**52]  # the largest K allowed
+    # ceil(log2(2K + 1)): 3 levels -> 2 bits, 5 -> 3, 2**53 + 1 -> 54
+    assert [bits_per_sample(k) for k in (1, 2, 3, 4, 2**52)] == [2, 3, 3, 4, 54]
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_quantizer_rejects_non_finite_arguments(bad):
+    with pytest.raises(SimulationError):
+        quantize([1.0, bad], 3)
+
+
+def test_quantize_into_statistics_per_run():
+    # agents x runs, reduced over agents (axis 0): run 0 stays below K + 1/2 = 3.5, run 1
+    # saturates twice; both runs must be clipped to the alphabet {-3..3}
+    nu = np.array([[0.2, 9.0], [0.3, -4.0], [-0.25, 3.5]])
+    out = np.empty_like(nu)
+    max_abs, sat = quantize_into(nu, 3, out, axis=0)
+    assert max_abs.tolist() == [0.3, 9.0]
+    assert out.tolist() == [[0.0, 3.0], [0.0, -3.0], [-0.0, 3.0]]
+    assert sat.tolist() == [0, 2]

@@ -46,13 +46,20 @@ PYTEST_OPTS = ["-x", "-q", "-p", "no:cacheprovider", "-o", "addopts=", "--no-hea
 
 _ORACLE = ["tests/oracle"]
 # fast, value-asserting tests first: with -x a killed mutant usually stops within seconds
-_THEOREMS = ["tests/test_regressions_math.py", "tests/test_theorems.py", *_ORACLE]
+_THEOREMS = ["tests/test_regressions_math.py", "tests/test_theorems.py",
+             "tests/test_quantizer_scaling.py", *_ORACLE, "tests/test_first_interval.py"]
 
 #: name -> (file, functions or None for the whole module, pytest selection)
 TARGETS: dict[str, dict] = {
     "quantities": dict(file="zihdesign/theorems/_quantities.py", functions=None,
                        tests=_THEOREMS),
-    "certify": dict(file="zihdesign/theorems/_certify.py", functions=None, tests=_THEOREMS),
+    # the decisions, not the tables and JSON round trips
+    "certify": dict(file="zihdesign/theorems/_certify.py",
+                    functions=["Condition.meets", "Certificate.failed",
+                               "Certificate.min_rel_margin", "_margin", "_default_scale",
+                               "_decide", "_implied_eps0", "certify", "_headroom",
+                               "beta0_infimum", "_kmin"],
+                    tests=_THEOREMS),
     "quantizer": dict(
         file="zihdesign/simulators/_quantizer.py",
         functions=["_check_levels", "bits_per_sample", "quantize", "quantize_into"],
@@ -327,9 +334,14 @@ def _substituted(parent: ast.AST, node: ast.AST, new: ast.AST):
 
 
 # --------------------------------------------------------------------------- running
-def _make_copy(root: Path, dirs: tuple[str, ...] = ("zihdesign", "tests")) -> Path:
+_DIRS = ("zihdesign", "tests", "examples", "docs")  # tests read examples/ and docs/
+
+
+def _make_copy(root: Path, dirs: tuple[str, ...] = _DIRS) -> Path:
     tmp = Path(tempfile.mkdtemp(prefix="zih-mut-"))
     for d in dirs:
+        if not (root / d).exists():
+            continue
         shutil.copytree(root / d, tmp / d, ignore=shutil.ignore_patterns("__pycache__"))
     for f in ("pyproject.toml",):
         if (root / f).exists():
@@ -473,12 +485,15 @@ def load_equivalent(path: Path = EQUIVALENT_FILE) -> dict[str, str]:
 def run(file: str, functions: list[str] | None, tests: list[str], *, root: Path = ROOT,
         jobs: int = 1, max_mutants: int | None = None, timeout: float | None = None,
         equivalent: dict[str, str] | None = None, verbose: bool = True,
-        only_lines: set[int] | None = None, dirs: tuple[str, ...] = ("zihdesign", "tests"),
-        fork: bool = True) -> dict:
+        only_lines: set[int] | None = None, dirs: tuple[str, ...] = _DIRS,
+        fork: bool = True, sample: int | None = None) -> dict:
     """Generate and run the mutants of one target; returns the tallies and the mutants."""
     mutants = generate(file, functions, root)
     if only_lines:
         mutants = [m for m in mutants if m.lineno in only_lines]
+    if sample and len(mutants) > sample:
+        step = len(mutants) / sample
+        mutants = [mutants[int(i * step)] for i in range(sample)]
     if max_mutants is not None:
         mutants = mutants[:max_mutants]
     equivalent = load_equivalent() if equivalent is None else equivalent
@@ -562,7 +577,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=1, help="parallel mutants (default 1)")
     ap.add_argument("--list", action="store_true", help="list targets and mutant counts")
     ap.add_argument("--show", action="store_true", help="with --list: print every mutant")
-    ap.add_argument("--max-mutants", type=int, default=None)
+    ap.add_argument("--max-mutants", type=int, default=None, help="the first N mutants only")
+    ap.add_argument("--sample", type=int, default=None,
+                    help="about N mutants, every k-th in source order (a quick estimate)")
     ap.add_argument("--timeout", type=float, default=None, help="seconds per mutant")
     ap.add_argument("--lines", default=None, help="only mutants on these lines, e.g. 10,12")
     args = ap.parse_args(argv)
@@ -588,7 +605,8 @@ def main(argv: list[str] | None = None) -> int:
     for n in names:
         t = TARGETS[n]
         res = run(t["file"], t["functions"], t["tests"], jobs=args.jobs,
-                  max_mutants=args.max_mutants, timeout=args.timeout, only_lines=lines)
+                  max_mutants=args.max_mutants, timeout=args.timeout, only_lines=lines,
+                  sample=args.sample)
         worst = min(worst, res["score"])
     return 0 if worst == 1.0 else 1
 
