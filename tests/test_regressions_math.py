@@ -147,8 +147,10 @@ def test_dense_enclosure_keeps_its_floor():
     # documented backward-error floor 8 sqrt(N) eps ||L|| (||L|| = lambda_N = 10).
     s = family("complete", 10).spectrum(method="dense")
     floor = 8 * math.sqrt(10) * np.finfo(float).eps * 10
+    # the residuals are 3.6e-15 and 8.2e-15, the floor 5.6e-14; (hi - lo)/2 carries the
+    # rounding of 10 +- half (an ulp of 10 is 1.8e-15), hence 0.9
     for lo, hi in (s.lambda2_bounds, s.lambda_max_bounds):
-        assert (hi - lo) / 2 >= floor * (1 - 1e-12)
+        assert (hi - lo) / 2 >= 0.9 * floor
         assert lo <= 10.0 <= hi
 
 
