@@ -353,3 +353,29 @@ def beta0_terms(theorem: str, *, T, K: int, c, delta, n: int, lam2, lamN, dstar
                 if S - (1 - r) * P > 0:
                     terms.append(r * r2 * x * lamN / (g1 * (S - (1 - r) * P)))
     return terms
+
+
+def eso_headroom(*, T, K: int, c, delta, beta0, C_h, n: int, lam2, lamN, dstar):
+    """(slack, gain) of docs/proofs.md step 5, exactly; (None, None) when gamma1 <= rho_h.
+
+      gain  = 3 + 2 x d* + sqrt(N) x lamN (1 + x lamN)/(gamma1 - rho_h)
+      slack = min{K + 1/2 - C_h/beta0, S - x min(2d*, sqrt(N) lamN) C_h/(gamma1 beta0),
+                  S - max(P, r x lamN a_1 + (1 - r) P)},  a_1 = sqrt(N) C_h/(gamma1 beta0)
+    """
+    T, c, delta, beta0, C_h, lam2, lamN, dstar = map(
+        frac, (T, c, delta, beta0, C_h, lam2, lamN, dstar))
+    x, g1 = c * T, 1 - delta
+    rho = rho_h(x, lam2, lamN, n)
+    if not QS.of(g1, n) > rho:
+        return None, None
+    s_n = QS.sqrt(n)
+    Kh = Fraction(2 * K + 1, 2)
+    S = Kh - (1 + 2 * x * dstar) / (2 * g1)
+    P = s_n * x * x * lamN**2 / (2 * g1 * (g1 - rho))
+    r = rho / g1
+    a1 = s_n * C_h / (g1 * beta0)
+    first = QS.of(Kh - C_h / beta0, n)
+    second = S - x * _min(QS.of(2 * dstar, n), s_n * lamN) * C_h / (g1 * beta0)
+    later = S - _max(P, r * x * lamN * a1 + (1 - r) * P)
+    gain = 3 + 2 * x * dstar + s_n * x * lamN * (1 + x * lamN) / (g1 - rho)
+    return _min(first, second, later), gain

@@ -17,6 +17,7 @@ from _exact import (
     QS,
     beta0_terms,
     conditions,
+    eso_headroom,
     rho_h,
 )
 from hypothesis import given, settings
@@ -248,6 +249,25 @@ def test_certificate_agrees_with_oracle(theorem, data):
     kw = data.draw(problems(theorem))
     if _exact_floats(kw):
         assert_agree(theorem, **kw)
+
+
+@pytest.mark.parametrize("theorem", ["1", "2"])
+@settings(max_examples=100, deadline=None, derandomize=True)
+@given(data=st.data())
+def test_eso_headroom_agrees_with_oracle(theorem, data):
+    # docs/proofs.md step 5: slack and gain are floats in the certificate, so compare values
+    kw = data.draw(problems(theorem))
+    if not _exact_floats(kw):
+        return
+    _, _, cert = run_both(theorem, **kw)
+    head = cert.eso_headroom
+    slack, gain = eso_headroom(**kw)
+    if slack is None:
+        assert head.slack == -math.inf and head.gain == math.inf
+        return
+    for got, want in ((head.slack, slack), (head.gain, gain)):
+        assert got == pytest.approx(float(want), rel=1e-9, abs=1e-9 * float(gain))
+    assert head.tolerance == pytest.approx(head.slack / head.gain, rel=1e-12)
 
 
 @pytest.mark.parametrize("theorem", ["1", "2", "3"])
