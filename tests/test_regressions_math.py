@@ -172,3 +172,24 @@ def test_h_from_rho_order_of_k():
     assert h_from_rho((2.0, 5.0), [1.0, 10.0, 100.0]) == 152.0
     assert h_from_rho((2.0, 5.0, 1.0), [[1.0, 10.0, 100.0], [0.0, 1.0, 0.0]]).tolist() == [
         152.0, 5.0]
+
+
+def test_spectrum_method_selection():
+    from zihdesign.errors import GraphError
+    from zihdesign.graph._spectrum import laplacian_spectrum
+
+    g = family("path", 10)
+    with pytest.raises(GraphError):
+        laplacian_spectrum(g, method="lanczos")
+    assert laplacian_spectrum(g, dense_max=10).method == "dense"  # N <= dense_max
+    assert laplacian_spectrum(g, dense_max=9).method == "sparse"
+    assert laplacian_spectrum(family("path", 3), method="sparse").method == "dense"  # N < 4
+
+
+def test_dense_spectrum_upper_end_capped_by_gershgorin():
+    # the even ring C12 is bipartite and 2-regular: lambda_N = 4 = 2 d* exactly, so the
+    # enclosure's upper end (4 + half-width) is cut back to Gershgorin's 2 d* = 4
+    s = family("ring", 12).spectrum(method="dense")
+    lo, hi = s.lambda_max_bounds
+    assert hi == 4.0 and lo < 4.0
+    assert s.lambda2 == pytest.approx(2 - 2 * math.cos(2 * math.pi / 12), abs=1e-14)
