@@ -67,3 +67,23 @@ def test_quantize_into_statistics_per_run():
     assert max_abs.tolist() == [0.3, 9.0]
     assert out.tolist() == [[0.0, 3.0], [0.0, -3.0], [-0.0, 3.0]]
     assert sat.tolist() == [0, 2]
+
+
+# ---------------------------------------------------------------- log gamma1
+def test_log_gamma1_keeps_the_rate_when_gamma1_rounds_to_one():
+    from zihdesign.simulators._linear import _log_gamma1
+
+    g, lg, omg = _log_gamma1(0.5, None)
+    assert (g, omg) == (0.5, None) and lg == math.log(0.5)
+    # 1 - 1e-20 is 1.0 in double; log1p(-1e-20) = -1e-20 keeps the zooming rate
+    g, lg, omg = _log_gamma1(1.0, 1e-20)
+    assert (g, lg, omg) == (1.0, -1e-20, 1e-20)
+    g, lg, omg = _log_gamma1(0.75, 0.25)
+    assert lg == math.log1p(-0.25) and omg == 0.25
+    with pytest.raises(SimulationError):
+        _log_gamma1(0.9, 0.2)  # 1 - 0.2 = 0.8 disagrees with 0.9
+    with pytest.raises(SimulationError):
+        _log_gamma1(0.0, None)  # gamma1 in (0, 1]
+    with pytest.raises(SimulationError):
+        _log_gamma1(1.0 + 2**-52, None)
+    assert _log_gamma1(1.0, None)[1] == 0.0  # gamma1 = 1 is allowed (pure holding)
