@@ -87,3 +87,13 @@ def test_log_gamma1_keeps_the_rate_when_gamma1_rounds_to_one():
     with pytest.raises(SimulationError):
         _log_gamma1(1.0 + 2**-52, None)
     assert _log_gamma1(1.0, None)[1] == 0.0  # gamma1 = 1 is allowed (pure holding)
+
+
+def test_log_gamma1_consistency_tolerance_is_4_eps():
+    from zihdesign.simulators._linear import _log_gamma1
+
+    # omg = 0.5 - m 2^-54: 1 - omg = 0.5 + m 2^-54 exactly (m even), so the mismatch with
+    # gamma1 = 0.5 is m 2^-54; 4 eps = 2^-50 = 16 * 2^-54
+    assert _log_gamma1(0.5, 0.5 - 16 * 2.0**-54)[2] == 0.5 - 16 * 2.0**-54  # exactly 4 eps
+    with pytest.raises(SimulationError):
+        _log_gamma1(0.5, 0.5 - 18 * 2.0**-54)  # 4.5 eps
