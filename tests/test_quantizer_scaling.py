@@ -31,6 +31,12 @@ def test_schedule_zooms_on_success_holds_on_failure_and_stops_at_the_floor():
     assert sup[:, 0].tolist() == [False, False, False, False, False, True]
     assert na[:, 0].tolist() == [0, 1, 1, 2, 3, 3]
     assert nb[:, 0].tolist() == [0, 0, 1, 1, 2, 3]
+    # nmax = 0: one update (attempt 1); later successes are suppressed, failures are not
+    rows2 = np.array([[1], [1], [1], [0], [1]], dtype=bool)
+    ex, nb, na, sup = _schedule(rows2, 0, np.zeros(1, dtype=np.int64), np.array([0]))
+    assert ex[:, 0].tolist() == [False, True, False, False, False]
+    assert sup[:, 0].tolist() == [False, False, True, False, True]
+    assert na[:, 0].tolist() == [0, 1, 1, 1, 1]
     # a later block (first > 0) counts attempt `first` normally, carrying 3 earlier updates
     ex, nb, na, sup = _schedule(rows[1:3], 6, np.array([3]), np.array([10]))
     assert ex[:, 0].tolist() == [True, False]
