@@ -193,3 +193,13 @@ def test_dense_spectrum_upper_end_capped_by_gershgorin():
     lo, hi = s.lambda_max_bounds
     assert hi == 4.0 and lo < 4.0
     assert s.lambda2 == pytest.approx(2 - 2 * math.cos(2 * math.pi / 12), abs=1e-14)
+
+
+def test_periodic_attack_end_snaps_to_the_grid():
+    # an attack of 3 + 1e-9 periods (float noise around 3, within GRID_EPS) ends at the
+    # grid: it kills 3 attempts, as Omega = 3 says, not 4. (3 + 1e-9) - 1e-9 == 3.0 exactly,
+    # so this also pins the strict `<` of the phase test.
+    m = Periodic(10.0, 3 + 1e-9, offset=1.0)
+    pat = m.sample(16, T=1.0)
+    assert np.flatnonzero(~pat.success).tolist() == [1, 2, 3, 11, 12, 13]
+    assert m.omega(1.0) == 3
