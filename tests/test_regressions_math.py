@@ -150,8 +150,25 @@ def test_dense_enclosure_keeps_its_floor():
     # the residuals are 3.6e-15 and 8.2e-15, the floor 5.6e-14; (hi - lo)/2 carries the
     # rounding of 10 +- half (an ulp of 10 is 1.8e-15), hence 0.9
     for lo, hi in (s.lambda2_bounds, s.lambda_max_bounds):
-        assert (hi - lo) / 2 >= 0.9 * floor
+        assert 0.9 * floor <= (hi - lo) / 2 <= 1.1 * floor
         assert lo <= 10.0 <= hi
+
+
+def test_dense_spectrum_rejects_a_lambda2_lost_in_rounding():
+    # two K5 joined by an edge of weight 1e-17: lambda2 ~ 4e-18, below the enclosure floor
+    # 8 sqrt(10) eps 10 = 5.6e-14, so the lower end of its enclosure is <= 0 (eigh returns
+    # a positive lambda2 of ~8e-15 here, which alone must not pass)
+    from zihdesign.errors import GraphError
+    from zihdesign.graph import Graph
+
+    a = np.zeros((10, 10))
+    for block in (range(5), range(5, 10)):
+        for i in block:
+            for j in block:
+                a[i, j] = float(i != j)
+    a[4, 5] = a[5, 4] = 1e-17
+    with pytest.raises(GraphError, match="too weakly connected"):
+        Graph.from_adjacency(a).spectrum(method="dense")
 
 
 def test_sparse_enclosure_keeps_its_floor():
@@ -162,6 +179,9 @@ def test_sparse_enclosure_keeps_its_floor():
     # (hi - lo)/2 loses a few ulps of lambda2 ~ 4e-3 to rounding; without the floor the
     # half-width would be the residual alone, orders of magnitude smaller
     assert (hi - lo) / 2 >= floor * (1 - 1e-3)
+    # ... and the residual of the converged Ritz vector is far below it: the floor IS the
+    # half-width (a residual computed wrongly, or a larger floor, would widen it)
+    assert (hi - lo) / 2 <= floor * (1 + 1e-3)
     lam2 = 2 - 2 * math.cos(math.pi / 50)
     assert lo <= lam2 <= hi
 
