@@ -223,3 +223,18 @@ def test_periodic_attack_end_snaps_to_the_grid():
     pat = m.sample(16, T=1.0)
     assert np.flatnonzero(~pat.success).tolist() == [1, 2, 3, 11, 12, 13]
     assert m.omega(1.0) == 3
+
+
+def test_batch_summary_over_many_runs_matches_a_plain_loop():
+    # more runs than one chunk of 256: every run's longest loss streak, failed fraction and
+    # successful transmissions against a plain per-run count
+    from zihdesign.dos import batch_summary
+
+    rng = np.random.default_rng(8)
+    batch = rng.random((600, 40)) < 0.6
+    batch[:, 0] = True
+    got = batch_summary(batch)
+    want = [_max_run_of_losses(row[None, :]) for row in batch]
+    assert got["max_consecutive_losses"].tolist() == want
+    assert got["successful_transmissions"].tolist() == batch.sum(axis=1).tolist()
+    assert np.allclose(got["failed_fraction"], 1 - batch.mean(axis=1), rtol=0, atol=1e-15)

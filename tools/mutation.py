@@ -87,7 +87,7 @@ TARGETS: dict[str, dict] = {
     "dos-pattern": dict(
         file="zihdesign/dos/_pattern.py",
         functions=["_failure_runs", "_run_position", "batch_summary"],
-        tests=["tests/test_dos.py"],
+        tests=["tests/test_regressions_math.py", "tests/test_dos.py"],
     ),
     "spectrum": dict(
         file="zihdesign/graph/_spectrum.py",
