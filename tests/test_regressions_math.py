@@ -35,6 +35,8 @@ def test_rho_h_uses_the_lambda_N_branch():
     # the lambda_N branch must also be the one that binds when x lambda_N < 1:
     # x = 0.1: |1 - 0.1| = 0.9 vs |1 - 0.5| = 0.5
     assert q.rho_h(q.FLOAT, 0.1, 1.0, 5.0) == pytest.approx(0.9, abs=1e-15)
+    # (51) for c < 0: max(|1 + 0.1|, |1 + 0.5|) = 1.5, again from lambda_N
+    assert q.rho_h(q.FLOAT, -0.1, 1.0, 5.0) == pytest.approx(1.5, abs=1e-15)
     cert = certify(P(T=0.05, K=10, c=7.8, one_minus_gamma1=0.1, beta0=1e3, C_h=1.0), PAPER,
                    theorem="1")
     c24 = _cond(cert, "(24)", "rho_h")

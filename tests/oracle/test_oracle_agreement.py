@@ -184,7 +184,8 @@ def dyadic(lo: Fraction, hi: Fraction, bits: int):
 def problems(draw, theorem: str, tie: bool = False):
     n = draw(st.sampled_from(NS))
     lam2 = draw(dyadic(Fraction(1, 16), Fraction(8), 5))
-    lamN = lam2 + draw(dyadic(Fraction(0), Fraction(8), 5))
+    # lamN = lam2 (complete graphs) is a case of its own: rho_h's two branches coincide
+    lamN = lam2 + draw(st.just(Fraction(0)) | dyadic(Fraction(0), Fraction(8), 5))
     dstar = lamN / 2 + draw(dyadic(Fraction(0), Fraction(1), 3)) * lamN / 2
     T = draw(st.sampled_from([Fraction(1, 2**k) for k in range(0, 6)]) | dyadic(
         Fraction(1, 32), Fraction(2), 5))
@@ -207,9 +208,11 @@ def problems(draw, theorem: str, tie: bool = False):
         # x lamN in (0, 2.5]: both sides of (23)'s 2 and of (97)'s 2 lamN/(lam2 + lamN)
         cmax = Fraction(5, 2) / (T * lamN)
         c = draw(dyadic(Fraction(1, 1024), cmax, 10).filter(lambda v: v > 0))
+        if draw(st.integers(0, 15)) == 0:
+            c = -c  # c < 0: (23)/(97) fail, but every other condition is still decided
         x = c * T
         rho = rho_h(x, lam2, lamN).a
-        if rho < 1 and draw(st.integers(0, 3)):
+        if c > 0 and rho < 1 and draw(st.integers(0, 3)):
             # around gamma1 = rho_h, exactly on it when u = 1
             u = draw(st.just(Fraction(1)) | dyadic(Fraction(1, 64), Fraction(9, 8), 6))
             delta = (1 - rho) * u
@@ -288,10 +291,11 @@ def test_certificate_agrees_with_oracle_on_beta0_bound(theorem, data):
 def test_certificate_agrees_with_oracle_with_enclosures(theorem, data):
     # Enclosures of lambda2 and lambda_N: every condition must hold at every corner.
     kw = data.draw(problems(theorem))
-    w2 = data.draw(dyadic(Fraction(0), Fraction(1, 8), 8))
-    wn = data.draw(dyadic(Fraction(0), Fraction(1, 8), 8))
-    kw["lam2_b"] = (kw["lam2"] * (1 - w2), kw["lam2"])
-    kw["lamN_b"] = (kw["lamN"], kw["lamN"] * (1 + wn))
+    # enclosures on both sides of each estimate; for lam2 = lamN they overlap, so some
+    # corners have lambda2 > lambda_N (unrealizable, but the certificate must stay sound)
+    w = [data.draw(dyadic(Fraction(0), Fraction(1, 8), 8)) for _ in range(4)]
+    kw["lam2_b"] = (kw["lam2"] * (1 - w[0]), kw["lam2"] * (1 + w[1]))
+    kw["lamN_b"] = (kw["lamN"] * (1 - w[2]), kw["lamN"] * (1 + w[3]))
     if _exact_floats(kw) and all(
         Fraction(float(v)) == v for v in (*kw["lam2_b"], *kw["lamN_b"])
     ):
