@@ -240,3 +240,24 @@ def test_batch_summary_over_many_runs_matches_a_plain_loop():
     assert got["max_consecutive_losses"].tolist() == want
     assert got["successful_transmissions"].tolist() == batch.sum(axis=1).tolist()
     assert np.allclose(got["failed_fraction"], 1 - batch.mean(axis=1), rtol=0, atol=1e-15)
+
+
+def test_sparse_lambda2_enclosure_widens_for_an_inaccurate_ritz_vector(monkeypatch):
+    # an unconverged eigsh (simulated: the Ritz vector perturbed by 1e-4) must widen the
+    # enclosure by the residual, so that it still contains the true lambda2
+    import zihdesign.graph._spectrum as sp
+
+    real = sp.spla.eigsh
+
+    def sloppy(*a, **kw):
+        theta, vec = real(*a, **kw)
+        noise = np.random.default_rng(1).standard_normal(vec.shape)
+        noise -= noise.mean(axis=0)
+        return theta, vec + 1e-4 * noise / np.linalg.norm(noise)
+
+    monkeypatch.setattr(sp.spla, "eigsh", sloppy)
+    s = family("path", 50).spectrum(method="sparse")
+    lo, hi = s.lambda2_bounds
+    lam2 = 2 - 2 * math.cos(math.pi / 50)
+    assert lo <= lam2 <= hi
+    assert (hi - lo) / 2 > 1e-9  # the residual, not the 5e-14 floor
