@@ -261,3 +261,37 @@ def test_sparse_lambda2_enclosure_widens_for_an_inaccurate_ritz_vector(monkeypat
     lam2 = 2 - 2 * math.cos(math.pi / 50)
     assert lo <= lam2 <= hi
     assert (hi - lo) / 2 > 1e-9  # the residual, not the 5e-14 floor
+
+
+# ------------------------------------------------------------ certificate bookkeeping
+def test_C_h_not_a_bound_is_a_note_of_the_certificate():
+    p = P(T=0.05, K=10, c=1.0, one_minus_gamma1=0.04, beta0=1e3, C_h=45.0)
+    cert = certify(p, PAPER, theorem="1", C_h_true=50.0, C_h_source="the initial set")
+    bad = _cond(cert, "Sec. III-B")
+    assert not bad.holds and cert.notes == (bad.note,)
+    assert "not a bound" in bad.note and "the initial set" in bad.note
+    assert certify(p, PAPER, theorem="1", C_h_true=45.0).notes == ()
+
+
+def test_given_eps0_must_match_98_to_1e9_relative():
+    # c T lambda2 = 1, so (98) gives 1 - gamma1 = 1 - eps0; gamma1 = 1/2 needs eps0 = 1/2.
+    # eps0 = 1/2 - 0.75e-9 leaves a gap of 0.75e-9 = 1.5e-9 relative to 1 - gamma1 = 1/2.
+    def eq98(eps0):
+        p = P(T=1.0, K=5, c=1.0, one_minus_gamma1=0.5, beta0=1e3, C_h=1.0, eps0=eps0)
+        return _cond(certify(p, Spectrum.exact(4, 1.0, 1.5, 1.0), theorem="3"), "(98)",
+                     "given eps0")
+
+    assert eq98(0.5).holds and eq98(0.5).margin == pytest.approx(0.5e-9, rel=1e-12)
+    assert eq98(0.5 - 0.4e-9).holds
+    assert not eq98(0.5 - 0.75e-9).holds
+
+
+def test_K1_note_uses_the_worst_corner():
+    # K1 of (27) grows as lambda2 shrinks and lambda_N grows: the note reports it at
+    # (lambda2 lower end, lambda_N upper end) = (0.9, 5.1). x = 0.05, gamma1 = 0.96:
+    # rho_h = max(1 - 0.045, |1 - 0.255|) = 0.955
+    s = Spectrum(5, 1.0, 5.0, 4.0, (0.9, 1.1), (4.9, 5.1), "given")
+    cert = certify(P(T=0.05, K=10, c=1.0, one_minus_gamma1=0.04, beta0=1e3, C_h=1.0), s,
+                   theorem="1")
+    k1 = 1.4 / 1.92 + math.sqrt(5) * 0.05**2 * 5.1**2 / (2 * 0.96 * (0.96 - 0.955))
+    assert f"K1 = {k1:.10g}" in _cond(cert, "(25)").note

@@ -379,3 +379,88 @@ def eso_headroom(*, T, K: int, c, delta, beta0, C_h, n: int, lam2, lamN, dstar):
     later = S - _max(P, r * x * lamN * a1 + (1 - r) * P)
     gain = 3 + 2 * x * dstar + s_n * x * lamN * (1 + x * lamN) / (g1 - rho)
     return _min(first, second, later), gain
+
+
+def _beta0_bounds(theorem, *, x, g1, K, C_h, n, lamN, dstar, rho):
+    """{equation: exact lower bound on beta0 (QS or INF)} at one eigenvalue pair."""
+    Kh = Fraction(2 * K + 1, 2)
+    if theorem == "3":
+        return {"(134)": _max(QS.of(C_h / Kh, n),
+                              2 * C_h * (g1 - rho) * (x * lamN + 2 * g1) / (x * lamN))}
+    s_n = QS.sqrt(n)
+    S = Kh - (1 + 2 * x * dstar) / (2 * g1)
+    out = {"(28)": _max(QS.of(2 * x * lamN * C_h / (g1 * Kh), n),
+                        4 * C_h * g1 * (g1 - rho) / (x * lamN)),
+           "(37), k=0": QS.of(C_h / Kh, n),
+           "(95), m=1": INF if S <= 0 else x * _min(QS.of(2 * dstar, n), s_n * lamN) * C_h / (g1 * S)}
+    if not QS.of(g1, n) > rho:
+        out["(136), m>=2"] = INF
+    else:
+        P = s_n * x * x * lamN**2 / (2 * g1 * (g1 - rho))
+        r = rho / g1
+        den = S - (1 - r) * P
+        out["(136), m>=2"] = INF if not den > 0 else r * s_n * x * lamN * C_h / (g1 * den)
+    return out
+
+
+def beta0_infimum(theorem, *, T, K, c, delta, C_h, n, lam2, lamN, dstar, **_):
+    """The largest of the theorem's beta0 bounds at one eigenvalue pair (float)."""
+    T, c, delta, C_h, lam2, lamN, dstar = map(frac, (T, c, delta, C_h, lam2, lamN, dstar))
+    x, g1 = c * T, 1 - delta
+    b = _beta0_bounds(str(theorem), x=x, g1=g1, K=K, C_h=C_h, n=n, lamN=lamN, dstar=dstar,
+                      rho=rho_h(x, lam2, lamN, n))
+    return math.inf if any(v is INF for v in b.values()) else max(float(v) for v in b.values())
+
+
+def sides(theorem, *, T, K, c, delta, beta0, C_h, n, lam2, lamN, dstar, **_):
+    """{equation: (value, bound, relative margin)} as floats, at one eigenvalue pair.
+
+    The relative margin is the margin over the condition's natural scale (docs/theorems.md):
+    |bound| (|value| when the bound is 0, 1 when it is infinite), 1 - rho_h for both sides of
+    gamma1 in (rho_h, 1), 1 for eps0, K + 1/2 for (25). Keys are equations, plus the name
+    for the equations that hold several conditions.
+    """
+    T, c, delta, beta0, C_h, lam2, lamN, dstar = map(
+        frac, (T, c, delta, beta0, C_h, lam2, lamN, dstar))
+    x, g1 = c * T, 1 - delta
+    rho = rho_h(x, lam2, lamN, n)
+    w = 1 - rho
+    w = w if w > 0 else QS.of(1, n)
+
+    def dflt(value, bound, larger: bool):
+        if bound is INF:
+            return float(value), math.inf, -math.inf
+        mg = (QS.of(value, n) - bound) if larger else (bound - QS.of(value, n))
+        sc = abs(QS.of(bound, n))
+        if sc == 0:
+            sc = abs(QS.of(value, n))
+        return float(value), float(bound), float(mg / sc) if sc != 0 else 0.0
+
+    out = {}
+    two = "(24)" if theorem == "1" else "(98)"
+    out[(two, N_GAMMA_LT_1)] = (float(g1), 1.0, float(QS.of(delta, n) / w))
+    if theorem == "1":
+        out[("(23)", N_C_POS)] = dflt(c, QS.of(0, n), True)
+        out[("(23)", N_C_23)] = dflt(c, QS.of(2 / (T * lamN), n), False)
+        out[("(24)", N_RHO)] = (float(g1), float(rho), float((g1 - rho) / w))
+        k1 = K1(x, delta, n, lam2, lamN, dstar)
+        Kh = Fraction(2 * K + 1, 2)
+        out[("(25)", N_K25)] = (float(K), math.inf if k1 is INF else
+                                float((k1 - Fraction(1, 2)).floor() + 1),
+                                -math.inf if k1 is INF else float((Kh - k1) / Kh))
+    else:
+        out[("(97)", N_C_POS)] = dflt(c, QS.of(0, n), True)
+        out[("(97)", N_C_97)] = dflt(c, QS.of(2 / (T * (lam2 + lamN)), n), False)
+        if c > 0:
+            eps0 = 1 - delta / (x * lam2)
+            out[("(98)", N_EPS_POS)] = (float(eps0), 0.0, float(eps0))
+            out[("(98)", N_EPS_LT1)] = (float(eps0), 1.0, float(1 - eps0))
+            den = (QS.sqrt(n) * lamN**2 + 2 * eps0 * lam2 * dstar
+                   + (2 * K + 1) * (1 - eps0) * eps0 * lam2**2)
+            out[("(97)", N_CM)] = dflt(c, 2 * K * eps0 * lam2 / (T * den), False)
+    names = {"(28)": N_B28, "(37), k=0": N_B37, "(95), m=1": N_B95, "(136), m>=2": N_B136,
+             "(134)": N_B134}
+    for eq, b in _beta0_bounds(theorem, x=x, g1=g1, K=K, C_h=C_h, n=n, lamN=lamN,
+                               dstar=dstar, rho=rho).items():
+        out[(eq, names[eq])] = dflt(beta0, b, True)
+    return out

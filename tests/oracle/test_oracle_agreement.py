@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from fractions import Fraction
 
+import _exact
 import pytest
 import sympy
 from _exact import (
@@ -19,13 +20,14 @@ from _exact import (
     conditions,
     eso_headroom,
     rho_h,
+    sides,
 )
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from zihdesign.graph import Spectrum
 from zihdesign.parameters import ProtocolParameters
-from zihdesign.theorems import certify
+from zihdesign.theorems import beta0_infimum, certify
 
 # Perfect squares keep sqrt(N) rational; the others exercise the exact Q(sqrt(N)) sign test.
 NS = (4, 9, 16, 25, 36, 49, 64, 100, 5, 7, 10, 50)
@@ -252,6 +254,33 @@ def test_certificate_agrees_with_oracle(theorem, data):
     kw = data.draw(problems(theorem))
     if _exact_floats(kw):
         assert_agree(theorem, **kw)
+
+
+@pytest.mark.parametrize("theorem", ["1", "2", "3"])
+@settings(max_examples=100, deadline=None, derandomize=True)
+@given(data=st.data())
+def test_values_bounds_and_relative_margins_agree_with_oracle(theorem, data):
+    # the reported sides and relative margins (what [design] margin is measured on), and
+    # beta0_infimum, against the oracle's exact values rounded once
+    kw = data.draw(problems(theorem))
+    if not _exact_floats(kw):
+        return
+    _, _, cert = run_both(theorem, **kw)
+    want = sides(theorem, **kw)
+    for cd in cert.conditions:
+        key = (cd.equation, cd.name)
+        if key not in want:
+            continue
+        for got, exp in zip((cd.value, cd.bound, cd.rel_margin), want[key], strict=True):
+            if math.isinf(exp):
+                assert got == exp, (key, got, exp)
+            else:
+                assert got == pytest.approx(exp, rel=1e-9, abs=1e-12), (key, cd, want[key])
+    assert set(want) <= {(cd.equation, cd.name) for cd in cert.conditions}
+    p = cert.parameters
+    got = beta0_infimum(p, cert.spectrum, theorem=theorem)
+    exp = _exact.beta0_infimum(theorem, **kw)
+    assert got == exp if math.isinf(exp) else got == pytest.approx(exp, rel=1e-9)
 
 
 @pytest.mark.parametrize("theorem", ["1", "2"])
