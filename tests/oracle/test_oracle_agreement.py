@@ -189,6 +189,10 @@ def problems(draw, theorem: str, tie: bool = False):
     # lamN = lam2 (complete graphs) is a case of its own: rho_h's two branches coincide
     lamN = lam2 + draw(st.just(Fraction(0)) | dyadic(Fraction(0), Fraction(8), 5))
     dstar = lamN / 2 + draw(dyadic(Fraction(0), Fraction(1), 3)) * lamN / 2
+    if draw(st.integers(0, 7)) == 0:
+        # d* > lambda_N no graph has (lambda_N >= N d*/(N-1)), but it is the only way to
+        # reach the sqrt(N) lambda_N branch of min(2d*, sqrt(N) lambda_N) in (95)
+        dstar = lamN * draw(dyadic(Fraction(1), Fraction(4), 3))
     T = draw(st.sampled_from([Fraction(1, 2**k) for k in range(0, 6)]) | dyadic(
         Fraction(1, 32), Fraction(2), 5))
     K = draw(st.integers(1, 60))
@@ -369,3 +373,17 @@ def test_tie_with_inexact_intermediates_is_decided_by_rounding():
     assert bound == 39690  # beta0 sits exactly on the (95) bound
     want = assert_agree("1", **kw)
     assert want[("(95), m=1", N_B95)] is False
+
+
+def test_eso_headroom_second_sample_binds_on_K4():
+    # K4, T = 1/2, c = 1/2: x lambda = 1, rho_h = 0 (r = 0); gamma1 = 3/4, K = 3, C_h = 1,
+    # beta0 = 1/2. S = 7/2 - (5/2)/(3/2) = 11/6; first = 7/2 - 2 = 3/2;
+    # second = S - (1/4) min(6, 8) / ((3/4)(1/2)) = 11/6 - 4 = -13/6;
+    # P = 2 (1/16) 16 / (2 (3/4)(3/4)) = 16/9, later = S - P = 1/18;
+    # gain = 3 + 2 (1/4) 3 + 2 (1/4) 4 (1 + 1)/(3/4) = 59/6
+    kw = dict(T=H, K=3, c=H, delta=Fraction(1, 4), beta0=H, C_h=Fraction(1), **K4)
+    slack, gain = eso_headroom(**kw)
+    assert (slack, gain) == (Fraction(-13, 6), Fraction(59, 6))
+    _, _, cert = run_both("1", **kw)
+    assert cert.eso_headroom.slack == pytest.approx(-13 / 6, rel=1e-14)
+    assert cert.eso_headroom.gain == pytest.approx(59 / 6, rel=1e-14)
