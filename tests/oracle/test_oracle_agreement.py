@@ -160,6 +160,7 @@ def _cm_tie():
 def test_exactly_on_a_bound(theorem, kw, tie):
     kw = {k: Fraction(v) if not isinstance(v, int) or k != "K" else v for k, v in kw.items()}
     want = assert_agree(theorem, **kw, **K4)
+    assert_sides(theorem, {**kw, **K4})  # e.g. c = 1: rho_h = 1, 1 - rho_h = 0 is no scale
     if tie is not None:
         hits = [k for k in want if k[0] == tie[0] and tie[1] in k[1]]
         assert len(hits) == 1, hits
@@ -267,8 +268,11 @@ def test_values_bounds_and_relative_margins_agree_with_oracle(theorem, data):
     # the reported sides and relative margins (what [design] margin is measured on), and
     # beta0_infimum, against the oracle's exact values rounded once
     kw = data.draw(problems(theorem))
-    if not _exact_floats(kw):
-        return
+    if _exact_floats(kw):
+        assert_sides(theorem, kw)
+
+
+def assert_sides(theorem, kw):
     _, _, cert = run_both(theorem, **kw)
     want = sides(theorem, **kw)
     for cd in cert.conditions:
@@ -387,3 +391,4 @@ def test_eso_headroom_second_sample_binds_on_K4():
     _, _, cert = run_both("1", **kw)
     assert cert.eso_headroom.slack == pytest.approx(-13 / 6, rel=1e-14)
     assert cert.eso_headroom.gain == pytest.approx(59 / 6, rel=1e-14)
+
