@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from ._budget import Budget, check_chain, check_pareto
 from ._design import Design
 from .errors import SpecError
 from .graph import Graph, Spectrum, family
@@ -73,14 +74,48 @@ class Problem:
         return float(self.C_h_true)
 
 
-def build_graph(section) -> Graph:
-    """The graph of a ``[graph]`` section."""
+def _largest_index(edges) -> float:
+    """The largest finite agent index of an edge list (0 if none is a number)."""
+    best = 0.0
+    for e in edges:
+        for v in e[:2]:
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                fv = float(v)
+                if np.isfinite(fv) and fv > best:
+                    best = fv
+    return best
+
+
+def build_graph(section, *, max_memory: Budget | str | int | None = None) -> Graph:
+    """The graph of a ``[graph]`` section (its size checked against the budget first)."""
+    budget = Budget.of(max_memory)
     if section.edges is not None:
         n = section.n if isinstance(section.n, int) else None
+        # an agent index sets N: [[1, 10**15]] would allocate a 10^15-agent Laplacian
+        agents = max(int(_largest_index(section.edges)), n or 0)
+        budget.graph(agents=agents, edges=len(section.edges), field="graph.edges")
         return Graph.from_edges(section.edges, n)
     if section.adjacency is not None:
+        rows = len(section.adjacency)
+        budget.graph(agents=rows, edges=rows * (rows - 1) / 2, field="graph.adjacency")
         return Graph.from_adjacency(section.adjacency)
-    return family(section.family, section.n, seed=section.seed, radius=section.radius)
+    return family(
+        section.family, section.n, seed=section.seed, radius=section.radius, max_memory=budget
+    )
+
+
+def _check_chain_sizes(spec: Spec) -> None:
+    """Chain length r (states, A rows, k entries) within budget before any plant is built."""
+    table = spec.plant or {}
+    ptype = table.get("type")
+    if ptype == "strict-feedback" and isinstance(table.get("states"), list):
+        check_chain(len(table["states"]), "plant.states")
+    if ptype == "linear" and isinstance(table.get("A"), list):
+        check_chain(len(table["A"]), "plant.A")
+    if spec.design.k is not None:
+        check_chain(len(spec.design.k) + 1, "design.k")
+    if spec.design.poles is not None:
+        check_chain(len(spec.design.poles), "design.poles")
 
 
 def _as_spec(spec: Spec | str | Path | dict) -> Spec:
@@ -105,10 +140,17 @@ def _linear_plant(table: dict, T: float):
     return plant
 
 
-def build_problem(spec: Spec | str | Path | dict) -> Problem:
-    """Validate a spec and compute everything that does not need an optimizer."""
+def build_problem(
+    spec: Spec | str | Path | dict, *, max_memory: Budget | str | int | None = None
+) -> Problem:
+    """Validate a spec and compute everything that does not need an optimizer.
+
+    ``max_memory`` (bytes or a size text such as ``"8GiB"``; default 4 GiB) bounds the
+    graph; the chain length is bounded too (see docs/spec.md, "Budgets").
+    """
     spec = _as_spec(spec)
-    graph = build_graph(spec.graph)
+    _check_chain_sizes(spec)
+    graph = build_graph(spec.graph, max_memory=max_memory)
     spectrum = graph.spectrum()
     plant = canonical = None
     ptype = None
@@ -347,6 +389,7 @@ def design(
     *,
     verify: bool = False,
     argv: list[str] | None = None,
+    max_memory: Budget | str | int | None = None,
     **simulate_options,
 ) -> Design:
     """Synthesize what the spec leaves free, certify it, and optionally verify it.
@@ -360,6 +403,9 @@ def design(
         in ``Design.verification``.
     argv : list of str, optional
         The command that made the design (recorded for reproducibility).
+    max_memory : int or str, optional
+        Memory budget of the request (bytes or e.g. ``"8GiB"``; default 4 GiB): graph,
+        eps tuning and verification sizes are checked against it before work starts.
 
     Returns
     -------
@@ -367,7 +413,8 @@ def design(
         Its ``certificate`` is always certified: a request that cannot be certified
         raises :class:`~zihdesign.errors.InfeasibleError` with the best achievable value.
     """
-    problem = build_problem(spec)
+    budget = Budget.of(max_memory)
+    problem = build_problem(spec, max_memory=budget)
     fx = _fixed(problem)
     d = problem.spec.design
     syn = synthesize(
@@ -383,15 +430,43 @@ def design(
         **fx,
     )
     out = _make_design(problem, syn.parameters, syn.certificate, syn.synthesized, syn.solver, argv)
-    out = _with_eso(problem, out, progress=bool(simulate_options.get("progress", False)))
+    out = _with_eso(
+        problem, out, progress=bool(simulate_options.get("progress", False)), budget=budget
+    )
     if verify:
         from .simulators._verify import verify_design
 
-        out = verify_design(problem, out, **simulate_options)
+        out = verify_design(problem, out, max_memory=budget, **simulate_options)
     return out
 
 
-def _with_eso(problem: Problem, d: Design, *, progress: bool = False, tune: bool = True) -> Design:
+def _check_tuning(problem: Problem, budget: Budget) -> None:
+    """The eps line search simulates runs x horizon / T attempts per grid eps: bound it."""
+    import math
+
+    tun = problem.spec.tuning
+    plant = problem.plant
+    T = float(problem.spec.network.T)
+    steps = math.ceil(float(tun.horizon) / T - 1e-9)
+    states = plant.relative_degree + len(plant.zero_states)
+    given_eps = problem.spec.design.eps is not None
+    budget.tuning(
+        runs=int(tun.runs),
+        steps=float(steps),
+        agents=problem.graph.n,
+        states=states,
+        grid=1 if given_eps else len(tun.eps_grid),
+    )
+
+
+def _with_eso(
+    problem: Problem,
+    d: Design,
+    *,
+    progress: bool = False,
+    tune: bool = True,
+    budget: Budget | None = None,
+) -> Design:
     """Strict-feedback designs also carry the ESO: l, the saturation bounds M and eps.
 
     eps and M are not certified by the theorems (Remark 3): M comes from an NLP over
@@ -406,17 +481,25 @@ def _with_eso(problem: Problem, d: Design, *, progress: bool = False, tune: bool
 
     if not tune and problem.spec.design.eps is None:
         return d
+    _check_tuning(problem, budget or Budget())
     eso = eso_design(problem, d.parameters, progress=progress)
     return replace(d, extras={**d.extras, "eso": eso})
 
 
-def check(spec: Spec | str | Path | dict, *, argv: list[str] | None = None) -> Design:
+def check(
+    spec: Spec | str | Path | dict,
+    *,
+    argv: list[str] | None = None,
+    max_memory: Budget | str | int | None = None,
+) -> Design:
     """Certify the parameters a spec gives, synthesizing nothing.
 
     Missing parameters are an error (use :func:`design` to synthesize them); for
     Theorems 2/3 eps0 may be left out when c and gamma1 are given (it follows from (98)).
+    ``max_memory`` bounds the graph (default 4 GiB).
     """
-    problem = build_problem(spec)
+    budget = Budget.of(max_memory)
+    problem = build_problem(spec, max_memory=budget)
     fx = _fixed(problem)
     missing = [name for name in ("K", "c", "beta0") if fx[name] is None]
     if fx["one_minus_gamma1"] is None:
@@ -455,7 +538,9 @@ def check(spec: Spec | str | Path | dict, *, argv: list[str] | None = None) -> D
         C_h_true=problem.C_h_true,
         C_h_source=problem.C_h_source,
     )
-    return _with_eso(problem, _make_design(problem, params, cert, (), {}, argv), tune=False)
+    return _with_eso(
+        problem, _make_design(problem, params, cert, (), {}, argv), tune=False, budget=budget
+    )
 
 
 def normal_form(spec: Spec | str | Path | dict) -> dict:
@@ -472,16 +557,27 @@ def normal_form(spec: Spec | str | Path | dict) -> dict:
         )
     from .plant._strict_feedback import StrictFeedbackPlant
 
+    _check_chain_sizes(spec)
     graph = build_graph(spec.graph)
     plant = StrictFeedbackPlant.from_table(spec.plant, n_agents=graph.n, where="plant")
     return plant.normal_form_dict()
 
 
 def pareto(
-    spec: Spec | str | Path | dict, *, K_max: int | None = None, shrink: float = 1e3
+    spec: Spec | str | Path | dict,
+    *,
+    K_max: int | None = None,
+    shrink: float = 1e3,
+    max_memory: Budget | str | int | None = None,
 ) -> ParetoTable:
-    """The certified Pareto table K = 1..K_max (bits against the fastest gamma1)."""
-    problem = build_problem(spec)
+    """The certified Pareto table K = 1..K_max (bits against the fastest gamma1).
+
+    ``K_max`` is bounded by :data:`zihdesign._budget.MAX_PARETO_K` (one synthesis per K).
+    """
+    spec = _as_spec(spec)
+    if K_max is not None:
+        check_pareto(K_max)
+    problem = build_problem(spec, max_memory=max_memory)
     d = problem.spec.design
     return pareto_table(
         problem.spectrum,

@@ -23,6 +23,20 @@ app = typer.Typer(
 )
 
 SpecArg = Annotated[Path, typer.Argument(help="The spec file (TOML, version 1).")]
+MaxMemory = Annotated[
+    str | None,
+    typer.Option(
+        "--max-memory",
+        help="Memory budget of the request, e.g. 8GiB or 512MB (default 4GiB).",
+    ),
+]
+Record = Annotated[
+    str | None,
+    typer.Option(
+        "--record",
+        help="Trajectories kept for run 0: N (every N-th attempt) or 'final'.",
+    ),
+]
 
 
 def _fail(exc: Exception) -> None:
@@ -70,6 +84,8 @@ def design(
         int | None,
         typer.Option("--seed", help="With --verify: seed of patterns and initial states."),
     ] = None,
+    record: Record = None,
+    max_memory: MaxMemory = None,
 ) -> None:
     """Synthesize what the spec leaves free, certify it and write OUT/design.json."""
     import zihdesign as z
@@ -78,11 +94,23 @@ def design(
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             opts = (
-                {"baseline": baseline, "runs": runs, "seed": seed, "progress": True}
+                {
+                    "baseline": baseline,
+                    "runs": runs,
+                    "seed": seed,
+                    "record": record,
+                    "progress": True,
+                }
                 if verify
                 else {}
             )
-            d = z.design(spec, verify=verify, argv=["zihdesign", *sys.argv[1:]], **opts)
+            d = z.design(
+                spec,
+                verify=verify,
+                argv=["zihdesign", *sys.argv[1:]],
+                max_memory=max_memory,
+                **opts,
+            )
             if out is not None:
                 write_atomic(out / "design.json", d.to_json() + "\n")
                 if report:
@@ -180,6 +208,8 @@ def simulate(
         int | None, typer.Option("--seed", help="Seed of the DoS patterns and initial states.")
     ] = None,
     steps: Annotated[int | None, typer.Option("--steps", help="Transmission attempts.")] = None,
+    record: Record = None,
+    max_memory: MaxMemory = None,
 ) -> None:
     """Verify the spec's design by simulation under its [dos] attack.
 
@@ -194,7 +224,14 @@ def simulate(
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             v = z.simulate(
-                spec, runs=runs, seed=seed, steps=steps, baseline=baseline, progress=True
+                spec,
+                runs=runs,
+                seed=seed,
+                steps=steps,
+                baseline=baseline,
+                progress=True,
+                record=record,
+                max_memory=max_memory,
             )
             paths = v.save(out)
     except ZihError as exc:

@@ -7,10 +7,11 @@ from collections.abc import Sequence
 import numpy as np
 import scipy.sparse as sp
 
+from .._budget import Budget
 from ..errors import GraphError
 from ._graph import Graph
 
-__all__ = ["FAMILIES", "family"]
+__all__ = ["FAMILIES", "family", "family_size"]
 
 FAMILIES = ("ring", "path", "star", "complete", "grid", "petersen", "random-geometric")
 
@@ -28,12 +29,58 @@ def _need_int(n: object, lo: int, fam: str) -> int:
     return int(n)
 
 
+def _default_radius(n: int) -> float:
+    return 1.5 * float(np.sqrt(np.log(max(n, 2)) / (np.pi * n)))
+
+
+def family_size(
+    name: str, n: int | Sequence[int] | None, *, radius: float | None = None
+) -> tuple[int, float] | None:
+    """``(agents, undirected edges)`` a family would have, without building it.
+
+    For ``random-geometric`` the edge count is the expectation ``C(n, 2) min(1, pi r^2)``.
+    None when ``name`` or ``n`` is malformed (:func:`family` then says why).
+    """
+    key = str(name).replace("_", "-").lower()
+
+    def as_int(v) -> int | None:
+        ok = isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+        return int(v) if ok else None
+
+    if key == "petersen":
+        return 10, 15.0
+    if key == "grid":
+        if not isinstance(n, (list, tuple)) or len(n) != 2:
+            return None
+        a, b = as_int(n[0]), as_int(n[1])
+        if a is None or b is None or a < 1 or b < 1:
+            return None
+        return a * b, float(a * (b - 1) + b * (a - 1))
+    m = as_int(n)
+    if m is None or m < 1:
+        return None
+    pairs = m * (m - 1) / 2
+    if key == "ring":
+        return m, float(m)
+    if key in ("path", "star"):
+        return m, float(m - 1)
+    if key == "complete":
+        return m, float(pairs)
+    if key == "random-geometric":
+        rad = _default_radius(m) if radius is None else radius
+        if not (isinstance(rad, (int, float)) and np.isfinite(rad) and rad > 0):
+            return None
+        return m, float(pairs * min(1.0, np.pi * float(rad) ** 2))
+    return None
+
+
 def family(
     name: str,
     n: int | Sequence[int] | None = None,
     *,
     seed: int | None = None,
     radius: float | None = None,
+    max_memory: Budget | str | int | None = None,
 ) -> Graph:
     """A graph from a named family.
 
@@ -48,8 +95,14 @@ def family(
     radius : float, optional
         Connection radius of ``random-geometric``; default ``1.5 * sqrt(log(n) / (pi n))``,
         1.5 times the connectivity threshold.
+    max_memory : Budget, size text or bytes, optional
+        Memory budget (default 4 GiB); the graph's size is checked against it and
+        against the agent and edge budgets before anything is allocated.
     """
     key = name.replace("_", "-").lower()
+    size = family_size(key, n, radius=radius)
+    if size is not None:
+        Budget.of(max_memory).graph(agents=size[0], edges=size[1], field="graph.n")
     if key == "ring":
         n = _need_int(n, 3, key)
         i = np.arange(n)
@@ -91,7 +144,7 @@ def family(
                 "family 'random-geometric' needs a seed for reproducibility", field="graph.seed"
             )
         if radius is None:
-            radius = 1.5 * float(np.sqrt(np.log(max(n, 2)) / (np.pi * n)))
+            radius = _default_radius(n)
         if not (np.isfinite(radius) and radius > 0):
             raise GraphError(f"radius must be > 0, got {radius!r}", field="graph.radius")
         from scipy.spatial import cKDTree

@@ -378,7 +378,9 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
-def simulate_nonlinear_problem(problem, design, success, runs, rng, tol, progress):
+def simulate_nonlinear_problem(
+    problem, design, success, runs, rng, tol, progress, trace_decimate: int | None = None
+):
     """Simulate ``design`` on ``problem``'s strict-feedback agents under the DoS ``success``.
 
     Parameters
@@ -395,6 +397,8 @@ def simulate_nonlinear_problem(problem, design, success, runs, rng, tol, progres
     tol : float or None
         Consensus tolerance (default ``[tuning] sigma``).
     progress : bool
+    trace_decimate : int, optional
+        Record run 0 every this many attempts (default: at most 20,000 instants).
 
     Returns
     -------
@@ -428,7 +432,7 @@ def simulate_nonlinear_problem(problem, design, success, runs, rng, tol, progres
         record=(),
         decimate=_decimation(steps, _BATCH_MAX_INSTANTS),
         trace_record="all",
-        trace_decimate=_decimation(steps, _TRACE_MAX_INSTANTS),
+        trace_decimate=max(trace_decimate or 1, _decimation(steps, _TRACE_MAX_INSTANTS)),
         progress=progress,
     )
     result = NonlinearRuns(results, runs > 1, eso)

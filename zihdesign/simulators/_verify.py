@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from .._budget import Budget
 from ..errors import SimulationError, SpecError
 
 __all__ = ["DEFAULT_STEPS", "Verification", "simulate", "verify_design"]
@@ -127,6 +128,8 @@ def simulate(
     design=None,
     tolerance: float | None = None,
     progress: bool = False,
+    record: int | str | None = None,
+    max_memory: Budget | str | int | None = None,
 ) -> Verification:
     """Simulate a spec's design under its ``[dos]`` attack.
 
@@ -149,14 +152,27 @@ def simulate(
         Consensus tolerance (default ``[simulate] tolerance`` or the simulator's).
     progress : bool
         Show a progress bar for long Monte-Carlo batches.
+    record : int or "final", optional
+        What run 0 keeps for trajectories.npz and the figure: every N-th attempt (and
+        the last), or only the first and final states. Default: every attempt when it
+        fits (linear agents), at most 20,000 instants (strict-feedback agents).
+    max_memory : int or str, optional
+        Memory budget (bytes or e.g. ``"8GiB"``; default 4 GiB). The DoS patterns
+        (drawn up front, one per run and attempt) and the recorded trajectories are
+        estimated and refused over budget before anything is simulated.
+
+    Raises
+    ------
+    SimulationError
+        ``steps x runs x agents x states`` over the memory budget (the message gives
+        the estimate), or ``runs`` / ``steps`` / ``record`` out of range.
     """
     from .._api import build_problem
     from .._api import design as make_design
 
-    problem = build_problem(spec)
+    budget = Budget.of(max_memory)
+    problem = build_problem(spec, max_memory=budget)
     spec = problem.spec
-    if design is None:
-        design = make_design(spec)
     sim = spec.simulate
     runs = int(runs if runs is not None else sim.runs)
     if steps is None and sim.steps is None and sim.horizon is not None:
@@ -166,6 +182,10 @@ def simulate(
         raise SimulationError(f"must be >= 1, got {runs}", field="--runs")
     if steps < 1:
         raise SimulationError(f"must be >= 1, got {steps}", field="--steps")
+    record = _record_option(record)
+    _check_budget(problem, budget, steps=steps, runs=runs, record=record)
+    if design is None:
+        design = make_design(spec, max_memory=budget)
     base_seed = int(seed if seed is not None else sim.seed)
     dos_seed = int(spec.dos.get("seed", base_seed)) if (spec.dos and seed is None) else base_seed
     model, table = _dos_model(spec)
@@ -181,18 +201,71 @@ def simulate(
         "steps": steps,
         "initial_states_seed": base_seed,
     }
+    trace_every = None if record is None else (steps if record == "final" else record)
     if ptype == "linear":
-        out = _simulate_linear(problem, design, success, runs, x_rng, tol, baseline, progress)
+        out = _simulate_linear(
+            problem, design, success, runs, x_rng, tol, baseline, progress, trace_every
+        )
     elif ptype == "strict-feedback":
         if baseline:
             raise SpecError(
                 "the Feng-Ishii baseline is for known linear agents", field="--baseline"
             )
-        out = _simulate_nonlinear(problem, design, success, runs, x_rng, tol, progress)
+        out = _simulate_nonlinear(
+            problem, design, success, runs, x_rng, tol, progress, trace_every
+        )
     else:
         raise SpecError("simulation needs a [plant] (linear or strict-feedback)", field="plant")
     result, bl, trace, bl_trace = out
     return Verification(design, result, bl, trace, bl_trace, dos_info)
+
+
+def _record_option(record) -> int | str | None:
+    """``None``, a decimation N >= 1, or ``"final"`` (first and last state only)."""
+    if record is None or record == "final":
+        return record
+    if isinstance(record, str) and record.strip().isdigit():
+        record = int(record)
+    if isinstance(record, (int, np.integer)) and not isinstance(record, bool) and record >= 1:
+        return int(record)
+    raise SimulationError(
+        f"must be a positive integer N (record every N-th attempt) or 'final', got {record!r}",
+        field="simulate.record",
+    )
+
+
+def _check_budget(problem, budget: Budget, *, steps: int, runs: int, record) -> int:
+    """Estimate the simulation's memory from its sizes and refuse it over budget."""
+    n = problem.graph.n
+    ptype = problem.spec.plant.get("type") if problem.spec.plant else None
+    if ptype == "strict-feedback":
+        plant = problem.plant
+        states = plant.relative_degree + len(plant.zero_states)
+    elif problem.canonical is not None:
+        states = int(problem.canonical.r)
+    else:
+        states = len(problem.k) + 1
+    if record == "final":
+        instants, rec_runs = 2, 1
+    elif record is not None:
+        instants, rec_runs = math.ceil((steps + 1) / record) + 1, 1
+    elif ptype == "strict-feedback":
+        from ._nonlinear_glue import _BATCH_MAX_INSTANTS, _TRACE_MAX_INSTANTS
+
+        instants = min(steps + 1, _TRACE_MAX_INSTANTS) + min(steps + 1, _BATCH_MAX_INSTANTS)
+        rec_runs = runs
+    else:
+        small = runs * (steps + 1) * n * states <= _FULL_RECORD_LIMIT
+        instants, rec_runs = steps + 1, (runs if small else 1)
+    return budget.simulation(
+        steps=steps,
+        runs=runs,
+        agents=n,
+        states=states,
+        recorded_instants=instants,
+        recorded_runs=rec_runs,
+        field="simulate.runs" if runs > steps else "simulate.steps",
+    )
 
 
 def _x0(problem, runs: int, rng) -> np.ndarray:
@@ -274,11 +347,13 @@ def baseline_table(problem, r: int):
     return bcfg
 
 
-def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progress):
+def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progress, every=None):
     p = design.parameters
     x0 = _x0(problem, runs, rng)
     n, r = x0.shape[1], x0.shape[2]
-    small = runs * (success.shape[1]) * n * r <= _FULL_RECORD_LIMIT
+    # with an explicit --record the batch keeps summaries only and run 0 the decimation
+    small = every is None and runs * (success.shape[1]) * n * r <= _FULL_RECORD_LIMIT
+    trace_record = "full" if every is None else every
 
     def ours(sl, record):
         return run_zih_linear(problem, p, x0[sl], success[sl], record=record, tol=tol)
@@ -292,6 +367,13 @@ def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progres
     def theirs(sl, record):
         return run_feng_ishii(problem, bcfg, x0[sl], success[sl], record=record, tol=tol)
 
+    first = slice(0, 1)
+    if every is not None and runs == 1:
+        # one run: its decimated recording is also the result (the summary figures are
+        # accumulated over every attempt whatever is recorded)
+        result = trace = _concat([ours(first, trace_record)], False)
+        bl = bl_trace = _concat([theirs(first, trace_record)], False) if bcfg is not None else None
+        return result, bl, trace, bl_trace
     results, bres = [], []
     spans = [(0, runs)] if small else _chunks(runs, progress)
     for a, b in spans:
@@ -301,11 +383,10 @@ def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progres
             bres.append(theirs(sl, "full" if small else "summary"))
     result = _concat(results, runs > 1)
     bl = _concat(bres, runs > 1) if bres else None
-    first = slice(0, 1)
-    trace = ours(first, "full") if not (small and runs == 1) else result
+    trace = ours(first, trace_record) if not (small and runs == 1) else result
     bl_trace = None
     if bcfg is not None:
-        bl_trace = theirs(first, "full") if not (small and runs == 1) else bl
+        bl_trace = theirs(first, trace_record) if not (small and runs == 1) else bl
     return result, bl, trace, bl_trace
 
 
@@ -326,10 +407,12 @@ def _concat(parts, batched: bool):
     return replace(first, **changes)
 
 
-def _simulate_nonlinear(problem, design, success, runs, rng, tol, progress):
+def _simulate_nonlinear(problem, design, success, runs, rng, tol, progress, every=None):
     from ._nonlinear_glue import simulate_nonlinear_problem
 
-    return simulate_nonlinear_problem(problem, design, success, runs, rng, tol, progress)
+    return simulate_nonlinear_problem(
+        problem, design, success, runs, rng, tol, progress, trace_decimate=every
+    )
 
 
 def verify_design(
@@ -342,6 +425,8 @@ def verify_design(
     baseline=None,
     tolerance=None,
     progress=False,
+    record=None,
+    max_memory=None,
 ):
     """Simulate a design and return it with ``verification`` filled in."""
     v = simulate(
@@ -353,5 +438,7 @@ def verify_design(
         design=design,
         tolerance=tolerance,
         progress=progress,
+        record=record,
+        max_memory=max_memory,
     )
     return replace(design, verification=v.summary(), simulation=v)

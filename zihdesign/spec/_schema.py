@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, model_validator
+
+from .._budget import EPS_FLOOR, MAX_PARETO_K, RTOL_FLOOR
 
 __all__ = [
     "TuningSection",
@@ -18,6 +21,13 @@ __all__ = [
 ]
 
 Number = StrictInt | StrictFloat
+#: Most eps values in a tuning grid (each one is a Monte-Carlo batch).
+_MAX_GRID = 64
+
+
+def _clip(values: list) -> str:
+    text = repr(values)
+    return text if len(text) <= 80 else text[:77] + "..."
 
 
 class _Section(BaseModel):
@@ -62,8 +72,8 @@ class NetworkSection(_Section):
         given = [k for k in ("K", "levels", "bits") if getattr(self, k) is not None]
         if len(given) > 1:
             raise ValueError(f"give at most one of K, levels, bits (got {', '.join(given)})")
-        if not self.T > 0:
-            raise ValueError(f"@T must be > 0, got {self.T}")
+        if not (math.isfinite(self.T) and self.T > 0):
+            raise ValueError(f"@T must be finite and > 0, got {self.T}")
         if self.K is not None and self.K < 1:
             raise ValueError(f"@K must be >= 1, got {self.K}")
         if self.levels is not None and (self.levels < 3 or self.levels % 2 == 0):
@@ -134,18 +144,25 @@ class DesignSection(_Section):
             raise ValueError("give gamma1 or one_minus_gamma1, not both")
         if self.eps0 is not None and not 0 < self.eps0 < 1:
             raise ValueError(f"@eps0 must lie in (0, 1), got {self.eps0}")
-        if self.eps is not None and not 0 < self.eps < 1:
-            raise ValueError(f"@eps must lie in (0, 1) (eps < 1 in (10)), got {self.eps}")
+        if self.eps is not None and not EPS_FLOOR <= self.eps < 1:
+            raise ValueError(
+                f"@eps must lie in [{EPS_FLOOR:g}, 1) (eps < 1 in (10); smaller eps overflow "
+                f"the scaled observer), got {self.eps}"
+            )
         if not self.eso_bandwidth > 0:
             raise ValueError(f"@eso_bandwidth must be > 0, got {self.eso_bandwidth}")
         if self.M is not None and not all(m > 0 for m in self.M):
             raise ValueError(f"@M saturation bounds must be > 0, got {self.M}")
         if not self.beta0_margin > 1:
             raise ValueError(f"@beta0_margin must be > 1, got {self.beta0_margin}")
-        if not 0 < self.rtol < 1e-2:
-            raise ValueError(f"@rtol must lie in (0, 0.01), got {self.rtol}")
-        if self.K_max < 1:
-            raise ValueError(f"@K_max must be >= 1, got {self.K_max}")
+        # a bisection "while hi - lo > rtol * lo" ends only if rtol exceeds the spacing
+        # of doubles near lo (<= 1 machine epsilon): require 4 epsilons
+        if not RTOL_FLOOR <= self.rtol < 1e-2:
+            raise ValueError(
+                f"@rtol must lie in [{RTOL_FLOOR:.3g} (4 machine epsilons), 0.01), got {self.rtol}"
+            )
+        if not 1 <= self.K_max <= MAX_PARETO_K:
+            raise ValueError(f"@K_max must lie in [1, {MAX_PARETO_K}], got {self.K_max}")
         return self
 
     @property
@@ -173,16 +190,24 @@ class TuningSection(_Section):
 
     @model_validator(mode="after")
     def _ranges(self):
-        if not self.eps_grid or not all(0 < e < 1 for e in self.eps_grid):
-            raise ValueError(f"@eps_grid must be a non-empty list in (0, 1), got {self.eps_grid}")
+        if not self.eps_grid or not all(EPS_FLOOR <= e < 1 for e in self.eps_grid):
+            raise ValueError(
+                f"@eps_grid must be a non-empty list in [{EPS_FLOOR:g}, 1), got "
+                f"{_clip(self.eps_grid)}"
+            )
+        if len(self.eps_grid) > _MAX_GRID:
+            raise ValueError(
+                f"@eps_grid has {len(self.eps_grid)} values > budget {_MAX_GRID} (each is a "
+                "Monte-Carlo batch)"
+            )
         if self.runs < 1:
             raise ValueError(f"@runs must be >= 1, got {self.runs}")
         if not self.sigma > 0:
             raise ValueError(f"@sigma must be > 0, got {self.sigma}")
         if not self.transient >= 0:
             raise ValueError(f"@transient must be >= 0, got {self.transient}")
-        if not self.horizon > 0:
-            raise ValueError(f"@horizon must be > 0, got {self.horizon}")
+        if not (math.isfinite(self.horizon) and self.horizon > 0):
+            raise ValueError(f"@horizon must be finite and > 0, got {self.horizon}")
         if not self.M_margin >= 1:
             raise ValueError(f"@M_margin must be >= 1, got {self.M_margin}")
         return self
@@ -195,6 +220,8 @@ class SimulateSection(_Section):
     seed: StrictInt = 0
     runs: StrictInt = 1
     tolerance: Number | None = None
+    horizon: Number | None = None
+    eps: Number | None = None
 
     @model_validator(mode="after")
     def _ranges(self):
@@ -206,10 +233,11 @@ class SimulateSection(_Section):
             raise ValueError(f"@seed must be >= 0, got {self.seed}")
         if self.tolerance is not None and not self.tolerance > 0:
             raise ValueError(f"@tolerance must be > 0, got {self.tolerance}")
+        if self.horizon is not None and not (math.isfinite(self.horizon) and self.horizon > 0):
+            raise ValueError(f"@horizon must be finite and > 0, got {self.horizon}")
+        if self.eps is not None and not EPS_FLOOR <= self.eps < 1:
+            raise ValueError(f"@eps must lie in [{EPS_FLOOR:g}, 1), got {self.eps}")
         return self
-
-    horizon: Number | None = None
-    eps: Number | None = None
 
 
 class BaselineSection(_Section):
