@@ -7,7 +7,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ._budget import MAX_DESIGN_JSON_BYTES
+from ._trust import Trust
 from ._version import __version__
+from .errors import SpecError
 from .graph import Spectrum
 from .parameters import ProtocolParameters
 from .theorems import Certificate
@@ -40,6 +43,11 @@ class Design:
         The simulation summary when the design was verified.
     extras : dict
         Further JSON blocks (``normal_form``, ``gains``, ``pareto``, ``reproducibility``).
+    trust : Trust
+        ``computed`` for a design made in this session; for a loaded design.json
+        ``verified`` or ``forged`` (see :meth:`from_dict` and docs/design-json.md).
+        ``certificate`` of a loaded design is always the re-derived one; the stored
+        claim is ``trust.stored``.
     """
 
     name: str | None
@@ -56,6 +64,12 @@ class Design:
     #: The full :class:`~zihdesign.Verification` when the design was verified in this
     #: session (not serialized; design.json keeps its summary in ``verification``).
     simulation: Any = field(default=None, repr=False, compare=False)
+    #: Whether the content was made here, or loaded and re-checked (not serialized).
+    trust: Trust = field(
+        default_factory=lambda: Trust("computed", "made in this session by zihdesign"),
+        repr=False,
+        compare=False,
+    )
 
     @property
     def certified(self) -> bool:
@@ -93,11 +107,50 @@ class Design:
         return text
 
     @classmethod
-    def from_dict(cls, d: dict) -> Design:
-        """Rebuild a design from design.json content."""
+    def from_dict(cls, d: dict, *, spec=None, graph=None) -> Design:
+        """Rebuild a design from design.json content, re-checking what it claims.
+
+        Every field is validated first (types, ranges, the length of ``k``); then the
+        certificate is derived again from the stored spectrum enclosure, parameters and
+        C_h with :func:`zihdesign.theorems.certify` and compared with the stored one.
+        With ``spec`` or ``graph`` the spectrum is also recomputed from the graph and
+        compared. The outcome is in ``trust``; ``certificate`` is the re-derived one.
+
+        Parameters
+        ----------
+        d : dict
+            design.json content.
+        spec : Spec, path or TOML text, optional
+            The spec the design came from (its graph is rebuilt for the spectrum check).
+        graph : Graph, optional
+            The communication graph (instead of ``spec``).
+
+        Raises
+        ------
+        SpecError
+            A field is missing, of the wrong type, out of range or over budget (the
+            message names it, e.g. ``design.json:graph.N``). A forged certificate is
+            not an error here: it is reported by ``trust`` (``zihdesign report``
+            refuses it).
+        """
+        from ._trust import recheck, validate
+
+        validate(d)
         spectrum = Spectrum.from_dict(d["graph"])
         params = ProtocolParameters.from_dict(d["parameters"])
-        cert = Certificate.from_dict(d["certificate"], parameters=params, spectrum=spectrum)
+        try:
+            stored = Certificate.from_dict(d["certificate"], parameters=params, spectrum=spectrum)
+        except (KeyError, TypeError) as exc:
+            raise SpecError(f"malformed condition ({exc})", field="design.json:certificate") from None
+        fresh_spectrum = None
+        if graph is None and spec is not None:
+            from ._api import build_graph
+            from .spec import load_spec
+
+            graph = build_graph(load_spec(spec).graph)
+        if graph is not None:
+            fresh_spectrum = graph.spectrum()
+        trust, cert = recheck(d, params, spectrum, stored, fresh_spectrum=fresh_spectrum)
         known = {
             "zihdesign_version",
             "name",
@@ -121,15 +174,40 @@ class Design:
             d.get("plant"),
             d.get("verification"),
             {k: v for k, v in d.items() if k not in known},
-            d.get("zihdesign_version", __version__),
+            str(d.get("zihdesign_version", __version__)),
+            trust=trust,
         )
 
     @classmethod
-    def from_json(cls, source: str | Path) -> Design:
-        """Read a design.json file (or JSON text)."""
+    def from_json(cls, source: str | Path, *, spec=None, graph=None) -> Design:
+        """Read a design.json file (or JSON text) and re-check it (see :meth:`from_dict`).
+
+        Files larger than 16 MiB are refused before they are read.
+        """
         p = Path(source) if not str(source).lstrip().startswith("{") else None
-        text = p.read_text(encoding="utf-8") if p is not None else str(source)
-        return cls.from_dict(json.loads(text))
+        if p is not None:
+            size = p.stat().st_size
+            if size > MAX_DESIGN_JSON_BYTES:
+                raise SpecError(
+                    f"{p} is {size} bytes > budget {MAX_DESIGN_JSON_BYTES} (16 MiB); a "
+                    "design.json is a few kB",
+                    field="design.json",
+                )
+            text = p.read_text(encoding="utf-8")
+        else:
+            text = str(source)
+            if len(text) > MAX_DESIGN_JSON_BYTES:
+                raise SpecError(
+                    f"design JSON text is {len(text)} characters > budget "
+                    f"{MAX_DESIGN_JSON_BYTES}",
+                    field="design.json",
+                )
+        try:
+            data = json.loads(text)
+        except (ValueError, RecursionError) as exc:
+            msg = str(exc) if isinstance(exc, ValueError) else "nested too deeply"
+            raise SpecError(f"not valid JSON ({msg})", field="design.json") from None
+        return cls.from_dict(data, spec=spec, graph=graph)
 
     def summary(self) -> str:
         """A readable multi-line summary (what the CLI prints)."""

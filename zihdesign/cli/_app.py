@@ -281,6 +281,7 @@ def report(
     spec: Annotated[Path | None, typer.Option("--spec", help="The spec (draws the graph; needed for --verify).")] = None,
     verify: Annotated[bool, typer.Option("--verify", help="Simulate again (needs --spec) for the trajectory plots.")] = False,
     fmt: Annotated[list[str] | None, typer.Option("--format", help="html, md, pdf (repeatable; default all).")] = None,
+    as_stored: Annotated[bool, typer.Option("--as-stored", help="Render a design.json whose stored certificate does not match its parameters, marked FORGED/UNVERIFIED.")] = False,
 ) -> None:
     """Write report.html, report.md and report.pdf for a design.json."""
     import matplotlib
@@ -294,11 +295,15 @@ def report(
         if not design_json.is_file():
             raise z.SpecError(f"no such design file: {design_json}", field="DESIGN_JSON")
         try:
-            d = z.Design.from_json(design_json)
+            d = z.Design.from_json(design_json, spec=spec)
         except (KeyError, TypeError, ValueError) as exc:
             if isinstance(exc, ZihError):
                 raise
             raise z.SpecError(f"not a zihdesign design.json ({exc})", field="DESIGN_JSON") from None
+        if d.trust.forged and not as_stored:
+            # exit 3 like an uncertified design: the file claims what its parameters do not
+            typer.echo(f"error: {d.trust.line()}", err=True)
+            raise typer.Exit(3)
         v = None
         if verify:
             if spec is None:

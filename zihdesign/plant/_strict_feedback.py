@@ -29,6 +29,7 @@ import casadi
 import numpy as np
 import sympy
 
+from .._budget import check_chain, check_derivative
 from .._warnings import ZihWarning
 from ..errors import EquationError, GainError, PlantError
 from ._equations import expression_to_text, parse_expression, validate_name
@@ -211,6 +212,42 @@ def _tree_size(expr: sympy.Basic) -> int:
     return memo[expr]
 
 
+def _occurrences(expr: sympy.Basic, sym: sympy.Symbol) -> int:
+    """How often ``sym`` occurs in the expression tree (shared subtrees at each use)."""
+    memo: dict[sympy.Basic, int] = {}
+    stack = [expr]
+    while stack:
+        e = stack[-1]
+        if e in memo:
+            stack.pop()
+            continue
+        pending = [a for a in e.args if a not in memo]
+        if pending:
+            stack.extend(pending)
+            continue
+        memo[e] = (1 if e == sym else 0) + sum(memo[a] for a in e.args)
+        stack.pop()
+    return memo[expr]
+
+
+def _lie_estimate(expr: sympy.Expr, xs, drift) -> int:
+    """Upper estimate of the tree size of ``sum_k d(expr)/d(x_k) * drift_k``.
+
+    The product and chain rules turn each occurrence of x_k into one copy of (at most)
+    the whole tree with one factor replaced by its derivative, so the derivative has at
+    most ``occurrences x (size + small)`` nodes; the drift factor adds its own size.
+    Checked before sympy differentiates, so a huge derivative is refused in
+    milliseconds instead of being built for minutes.
+    """
+    size = _tree_size(expr)
+    total = 0
+    for xk, fk in zip(xs, drift, strict=False):
+        occ = _occurrences(expr, xk)
+        if occ:
+            total += occ * (size + 4) + _tree_size(fk) + 2
+    return total
+
+
 def _short(expr: sympy.Expr, limit: int = 120) -> str:
     text = expression_to_text(expr)
     return text if len(text) <= limit else text[: limit - 3] + "..."
@@ -377,6 +414,9 @@ class StrictFeedbackPlant:
             object.__setattr__(self, attr, _name_list(getattr(self, attr), f"{w}.{attr}"))
         if not self.states:
             raise PlantError("states must list at least one state (x_1 = y)", field=f"{w}.states")
+        # each state adds a Lie derivative (and an ESO row): bound r before any sympy work
+        check_chain(len(self.states), f"{w}.states")
+        check_chain(len(self.zero_states), f"{w}.zero_states")
         validate_name(self.input, f"{w}.input")
         for attr in ("equations", "parameters", "signals"):
             object.__setattr__(
@@ -675,12 +715,19 @@ class StrictFeedbackPlant:
                 )
             return expr
 
+        def lie_budget(expr: sympy.Expr, k: int, what: str) -> None:
+            check_derivative(
+                _lie_estimate(expr, x[:k], drift[:k]), what, f"{w}.equations", error=PlantError
+            )
+
         rho = [x[0]]
         for j in range(1, r):
             # rho_{j} depends on x_1..x_{j} only, so its Lie derivative needs those rows.
             prev = rho[-1]
+            lie_budget(prev, j, f"rho_{j + 1}")
             nxt = sum((sympy.diff(prev, x[k]) * drift[k] for k in range(j)), sympy.S.Zero)
             rho.append(bounded(nxt, f"rho_{j + 1}"))
+        lie_budget(rho[-1], r, "F")
         F_x = sum((sympy.diff(rho[-1], x[k]) * drift[k] for k in range(r)), sympy.S.Zero)
         bounded(F_x, "F")
 

@@ -486,12 +486,28 @@ class _Builder:
             ("β₀", fmt(p.beta0, 8)),
             ("successful transmissions for β to shrink by 10³", fmt(tx)),
         ]
+        verdict = f"Theorem {cert.theorem}: {'CERTIFIED' if cert.certified else 'NOT CERTIFIED'}"
+        trust = getattr(d, "trust", None)
+        forged = bool(trust is not None and trust.forged)
+        if forged:
+            # a forged design.json rendered --as-stored: say so on every page (the title
+            # is in every PDF page footer and the HTML/Markdown heading), and show the
+            # re-derived certificate beside the stored claim
+            claim = trust.stored
+            title = f"FORGED/UNVERIFIED — {title}"
+            verdict = (
+                f"FORGED/UNVERIFIED — re-derived Theorem {cert.theorem}: "
+                f"{'CERTIFIED' if cert.certified else 'NOT CERTIFIED'}; the file claims "
+                f"{'CERTIFIED' if claim is not None and claim.certified else 'NOT CERTIFIED'}"
+            )
         return {
             "title": title,
             "theorem": cert.theorem,
-            "certified": bool(cert.certified),
+            "certified": bool(cert.certified) and not forged,
+            "forged": forged,
+            "trust_reason": trust.reason if forged else "",
             "status": "certified" if cert.certified else "not certified",
-            "verdict": f"Theorem {cert.theorem}: {'CERTIFIED' if cert.certified else 'NOT CERTIFIED'}",
+            "verdict": verdict,
             "failed": [f"{c.equation} {c.name}" for c in cert.failed],
             "key": Table.kv(key),
             "version": d.version,
@@ -1130,6 +1146,8 @@ def build_report(design, *, verification=None, pareto=None, paper: tuple | None 
             "reproducibility": b.reproducibility_section(),
         }
         ctx["report_notes"] = list(b.notes)
+        if head.get("forged"):
+            ctx["report_notes"].insert(0, f"FORGED/UNVERIFIED: {head['trust_reason']}")
         ctx["figures"] = tuple(b.figures)
     ctx["fig_dpi"] = FIG_DPI
     env = _env("html")
@@ -1343,6 +1361,12 @@ class _PdfWriter:
         for f in ctx["failed"]:
             self._text(self.MARGIN + 0.15, "fails: " + f, fontsize=8, color=color)
             self.y -= 0.17
+        if ctx.get("forged"):
+            import textwrap
+
+            for ln in textwrap.wrap(ctx["trust_reason"], 110):
+                self._text(self.MARGIN + 0.15, ln, fontsize=7.5, color=color)
+                self.y -= 0.15
         self.y -= 0.1
 
     def heading(self, text: str, size: float = 11):
