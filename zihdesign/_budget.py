@@ -134,7 +134,7 @@ def parse_memory(value: str | int | float, *, field: str = "max_memory") -> int:
 
 
 def _count(n: float) -> str:
-    return f"{n:.3g}" if not float(n).is_integer() or abs(n) >= 1e15 else f"{int(n)}"
+    return f"{n:.3g}" if not float(n).is_integer() or abs(n) >= 1e18 else f"{int(n)}"
 
 
 @dataclass(frozen=True)
@@ -192,11 +192,12 @@ class Budget:
     ) -> int:
         """Check a simulation request; returns the estimated bytes.
 
-        The estimate is the DoS pattern (one byte per run and attempt, drawn up front),
-        the recorded trajectories (8 bytes per state plus ~28 bytes of per-agent
-        bookkeeping per recorded instant) and the per-run state.
+        The estimate is the DoS pattern (one byte per run and attempt, drawn up front,
+        held three times: as drawn, broadcast and transposed for the loop), the recorded
+        trajectories (8 bytes per state plus ~28 bytes of per-agent bookkeeping per
+        recorded instant) and the per-run state.
         """
-        pattern = float(runs) * (float(steps) + 1)
+        pattern = 3.0 * float(runs) * (float(steps) + 1)
         per_agent = 8 * states + 28
         record = float(recorded_instants) * recorded_runs * agents * per_agent
         state = float(runs) * agents * per_agent * 4

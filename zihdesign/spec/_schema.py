@@ -72,8 +72,10 @@ class NetworkSection(_Section):
         given = [k for k in ("K", "levels", "bits") if getattr(self, k) is not None]
         if len(given) > 1:
             raise ValueError(f"give at most one of K, levels, bits (got {', '.join(given)})")
-        if not (math.isfinite(self.T) and self.T > 0):
-            raise ValueError(f"@T must be finite and > 0, got {self.T}")
+        if not self.T > 0:
+            raise ValueError(f"@T must be > 0, got {self.T}")
+        if not math.isfinite(self.T):
+            raise ValueError(f"@T must be finite, got {self.T}")
         if self.K is not None and self.K < 1:
             raise ValueError(f"@K must be >= 1, got {self.K}")
         if self.levels is not None and (self.levels < 3 or self.levels % 2 == 0):
