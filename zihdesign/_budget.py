@@ -234,9 +234,7 @@ class Budget:
         return int(need)
 
     # ---------------------------------------------------------------- tuning
-    def tuning(
-        self, *, runs: int, steps: float, agents: int, states: int, grid: int
-    ) -> int:
+    def tuning(self, *, runs: int, steps: float, agents: int, states: int, grid: int) -> int:
         """Check the eps line search: ``grid`` x ``runs`` runs of ``steps`` attempts."""
         field = "tuning.runs" if runs > 1000 else "tuning.horizon"
         if not math.isfinite(steps):
@@ -244,8 +242,7 @@ class Budget:
         work = float(runs) * steps * agents
         self.count(
             field,
-            f"tuning work (runs x attempts x agents = {_count(runs)} x {_count(steps)} x "
-            f"{agents})",
+            f"tuning work (runs x attempts x agents = {_count(runs)} x {_count(steps)} x {agents})",
             work,
             MAX_TUNING_WORK,
             "lower tuning.runs or tuning.horizon, or give design.eps",

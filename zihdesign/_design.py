@@ -225,6 +225,9 @@ class Design:
             f"successful transmissions to shrink beta by 10^3: {p.transmissions_to_shrink():.6g}",
             self.certificate.table(),
         ]
+        if self.trust.forged:
+            # a loaded design.json whose stored certificate does not match: say it first
+            lines.insert(1, f"FORGED/UNVERIFIED: {self.trust.reason}")
         eso = self.extras.get("eso")
         if eso:
             lines.append(

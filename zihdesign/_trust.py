@@ -24,17 +24,13 @@ __all__ = ["RTOL", "Trust", "check_spectrum", "recheck", "validate"]
 RTOL = 1e-9
 _SPECTRUM_RTOL = 1e-9
 _METHODS = ("dense", "sparse", "given")
-_CONDITION_KEYS = {
-    "name",
-    "equation",
-    "value",
-    "bound",
-    "relation",
-    "margin",
-    "holds",
-    "decided_by",
-    "note",
-}
+
+
+def _condition_keys() -> set[str]:
+    # from the dataclass itself, so fields a later version adds are accepted
+    from .theorems import Condition
+
+    return set(Condition.__dataclass_fields__)
 
 
 @dataclass(frozen=True)
@@ -125,7 +121,10 @@ def _dict(d: dict, key: str, path: str = "") -> dict:
     v = d.get(key)
     where = f"{path}.{key}" if path else key
     if not isinstance(v, dict):
-        raise _err(where, "required object is missing" if v is None else f"must be an object, got {_clip(v)}")
+        raise _err(
+            where,
+            "required object is missing" if v is None else f"must be an object, got {_clip(v)}",
+        )
     return v
 
 
@@ -164,7 +163,9 @@ def validate(d: Any) -> None:
     if not g["lambda2"] <= g["lambda_max"]:
         raise _err("graph.lambda2", f"must be <= lambda_max = {g['lambda_max']!r}")
     if g.get("method") not in _METHODS:
-        raise _err("graph.method", f"must be one of {', '.join(_METHODS)}, got {_clip(g.get('method'))}")
+        raise _err(
+            "graph.method", f"must be one of {', '.join(_METHODS)}, got {_clip(g.get('method'))}"
+        )
 
     p = _dict(d, "parameters")
     _number(p, "T", "parameters", positive=True)
@@ -192,7 +193,9 @@ def validate(d: Any) -> None:
     if str(c.get("theorem")) not in ("1", "2", "3"):
         raise _err("certificate.theorem", f"must be 1, 2 or 3, got {_clip(c.get('theorem'))}")
     if not isinstance(c.get("certified"), bool):
-        raise _err("certificate.certified", f"must be true or false, got {_clip(c.get('certified'))}")
+        raise _err(
+            "certificate.certified", f"must be true or false, got {_clip(c.get('certified'))}"
+        )
     conds = c.get("conditions")
     if not isinstance(conds, list) or len(conds) > 64:
         raise _err("certificate.conditions", "must be a list of at most 64 conditions")
@@ -200,9 +203,12 @@ def validate(d: Any) -> None:
         here = f"certificate.conditions[{i}]"
         if not isinstance(cd, dict):
             raise _err(here, f"must be an object, got {_clip(cd)}")
-        extra = set(cd) - _CONDITION_KEYS
+        keys = _condition_keys()
+        extra = set(cd) - keys
         if extra:
-            raise _err(here, f"unknown key {sorted(extra)[0]!r}; valid keys: {', '.join(sorted(_CONDITION_KEYS))}")
+            raise _err(
+                here, f"unknown key {sorted(extra)[0]!r}; valid keys: {', '.join(sorted(keys))}"
+            )
         for key in ("name", "equation", "relation"):
             if not isinstance(cd.get(key), str):
                 raise _err(f"{here}.{key}", f"must be a string, got {_clip(cd.get(key))}")
@@ -233,9 +239,7 @@ def _fmt_eqs(conds) -> str:
     return ", ".join(dict.fromkeys(c.equation for c in conds)) or "none"
 
 
-def recheck(
-    raw: dict, params, spectrum, stored, *, fresh_spectrum=None
-) -> tuple[Trust, Any]:
+def recheck(raw: dict, params, spectrum, stored, *, fresh_spectrum=None) -> tuple[Trust, Any]:
     """Re-derive the certificate of loaded design.json content and compare.
 
     Parameters
@@ -296,7 +300,9 @@ def recheck(
     for c in stored.conditions:
         mates = pool.get(c.equation)
         if not mates:
-            problems.append(f"stored condition {c.equation} is not a condition of Theorem {fresh.theorem}")
+            problems.append(
+                f"stored condition {c.equation} is not a condition of Theorem {fresh.theorem}"
+            )
             continue
         f = mates.pop(0)
         if c.holds != f.holds:
@@ -326,7 +332,9 @@ def recheck(
                 "the stored certificate does not match its parameters",
                 "the stored certificate or spectrum does not match its graph and parameters",
             )
-        return Trust("forged", reason, tuple(problems), stored, fresh, fresh_spectrum is not None), fresh
+        return Trust(
+            "forged", reason, tuple(problems), stored, fresh, fresh_spectrum is not None
+        ), fresh
     what = "certificate and spectrum" if fresh_spectrum is not None else "certificate"
     reason = f"the stored {what} re-derived by zihdesign: {verdict}"
     return Trust("verified", reason, (), stored, fresh, fresh_spectrum is not None), fresh
@@ -342,7 +350,9 @@ def check_spectrum(stored, fresh) -> list[str]:
     if stored.n != fresh.n:
         return [f"spectrum: stored N = {stored.n}, the graph has {fresh.n}"]
     if not _close(stored.max_degree, fresh.max_degree):
-        out.append(f"spectrum: stored d* = {stored.max_degree!r}, the graph has {fresh.max_degree!r}")
+        out.append(
+            f"spectrum: stored d* = {stored.max_degree!r}, the graph has {fresh.max_degree!r}"
+        )
     for name, sv, sb, fv, fb in (
         ("lambda2", stored.lambda2, stored.lambda2_bounds, fresh.lambda2, fresh.lambda2_bounds),
         (

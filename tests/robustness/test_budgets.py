@@ -100,67 +100,188 @@ def _tuning(extra: str) -> str:
 
 # (id, command, spec text or None for examples/auv_k1.toml, extra args, expected line start)
 CASES = [
-    ("simulate-steps", "simulate", None, ["--steps", "1000000000000"],
-     "error: simulate.steps: 1000000000000 steps x 1 runs x 5 agents x 3 states"),
-    ("spec-simulate-steps", "simulate", BASE + "[simulate]\nsteps = 1000000000000\n", [],
-     "error: simulate.steps: 1000000000000 steps"),
-    ("design-verify-steps", "design", BASE + "[simulate]\nsteps = 1000000000000\n", ["--verify"],
-     "error: simulate.steps: 1000000000000 steps"),
-    ("simulate-runs", "simulate", None, ["--runs", "1000000000"],
-     "error: simulate.runs: 40000 steps x 1000000000 runs"),
-    ("max-memory-lowered", "simulate", None, ["--steps", "100000000", "--max-memory", "100MB"],
-     "error: simulate.steps: 100000000 steps x 1 runs"),
-    ("max-memory-malformed", "simulate", None, ["--max-memory", "lots"],
-     "error: max_memory: must be a memory size"),
-    ("record-zero", "simulate", None, ["--record", "0"],
-     "error: simulate.record: must be a positive integer N"),
-    ("tuning-runs", "design", _tuning("[tuning]\nruns = 10000000\n"), [],
-     "error: tuning.runs: tuning work"),
-    ("tuning-horizon", "design", _tuning("[tuning]\nhorizon = 1e12\n"), [],
-     "error: tuning.horizon: tuning work"),
-    ("tuning-horizon-inf", "design", _tuning("[tuning]\nhorizon = inf\n"), [],
-     "error: tuning.horizon: horizon must be finite and > 0"),
-    ("eps-grid-tiny", "design", _tuning("[tuning]\neps_grid = [1e-300]\n"), [],
-     "error: tuning.eps_grid: eps_grid must be a non-empty list in [1e-12, 1)"),
-    ("design-eps-tiny", "design", _tuning("[design]\neps = 1e-300\n"), [],
-     "error: design.eps: eps must lie in [1e-12, 1)"),
-    ("pareto-k-max", "pareto", None, ["--k-max", "10000000"],
-     "error: design.K_max: K_max (10000000 syntheses at a few ms each) = 10000000 > budget 4096"),
-    ("spec-K_max", "pareto", BASE.replace('k = [-0.25, 0.0]', 'k = [-0.25, 0.0]\nK_max = 100000'),
-     [], "error: design.K_max: K_max must lie in [1, 4096]"),
-    ("complete-100k", "certify",
-     "[graph]\nfamily = \"complete\"\nn = 100000\n[network]\nT = 1.0\nK = 1\n[initial]\nC_h = 1\n"
-     "[design]\nc = 0.1\ngamma1 = 0.9\nbeta0 = 10\ntheorem = \"1\"\n", [],
-     "error: graph.n: undirected edges = 4999950000 > budget 10000000"),
-    ("ring-10M", "certify",
-     "[graph]\nfamily = \"ring\"\nn = 10000000\n[network]\nT = 1.0\nK = 1\n[initial]\nC_h = 1\n",
-     [], "error: graph.n: agents N = 10000000 > budget 1000000"),
-    ("edges-huge-index", "certify",
-     "[graph]\nedges = [[1, 1000000000000000]]\n[network]\nT = 1.0\nK = 1\n[initial]\nC_h = 1\n",
-     [], "error: graph.edges: agents N = 1000000000000000 > budget 1000000"),
-    ("rtol-1e-17", "design", BASE + "rtol = 1e-17\n", [],
-     "error: design.rtol: rtol must lie in [8.88e-16 (4 machine epsilons), 0.01)"),
-    ("tanh-product-normal-form", "normal-form", _tanh_chain(), [],
-     "error: plant.equations: the normal form is too large: F would have up to"),
-    ("tanh-product-certify", "certify", _tanh_chain(), [],
-     "error: plant.equations: the normal form is too large"),
-    ("chain-300", "normal-form", _chain(300), [],
-     "error: plant.states: chain length r = 300 > budget 32"),
-    ("chain-300-design", "design", _chain(300), [],
-     "error: plant.states: chain length r = 300 > budget 32"),
+    (
+        "simulate-steps",
+        "simulate",
+        None,
+        ["--steps", "1000000000000"],
+        "error: simulate.steps: 1000000000000 steps x 1 runs x 5 agents x 3 states",
+    ),
+    (
+        "spec-simulate-steps",
+        "simulate",
+        BASE + "[simulate]\nsteps = 1000000000000\n",
+        [],
+        "error: simulate.steps: 1000000000000 steps",
+    ),
+    (
+        "design-verify-steps",
+        "design",
+        BASE + "[simulate]\nsteps = 1000000000000\n",
+        ["--verify"],
+        "error: simulate.steps: 1000000000000 steps",
+    ),
+    (
+        "simulate-runs",
+        "simulate",
+        None,
+        ["--runs", "1000000000"],
+        "error: simulate.runs: 40000 steps x 1000000000 runs",
+    ),
+    (
+        "max-memory-lowered",
+        "simulate",
+        None,
+        ["--steps", "100000000", "--max-memory", "100MB"],
+        "error: simulate.steps: 100000000 steps x 1 runs",
+    ),
+    (
+        "max-memory-malformed",
+        "simulate",
+        None,
+        ["--max-memory", "lots"],
+        "error: max_memory: must be a memory size",
+    ),
+    (
+        "record-zero",
+        "simulate",
+        None,
+        ["--record", "0"],
+        "error: simulate.record: must be a positive integer N",
+    ),
+    (
+        "tuning-runs",
+        "design",
+        _tuning("[tuning]\nruns = 10000000\n"),
+        [],
+        "error: tuning.runs: tuning work",
+    ),
+    (
+        "tuning-horizon",
+        "design",
+        _tuning("[tuning]\nhorizon = 1e12\n"),
+        [],
+        "error: tuning.horizon: tuning work",
+    ),
+    (
+        "tuning-horizon-inf",
+        "design",
+        _tuning("[tuning]\nhorizon = inf\n"),
+        [],
+        "error: tuning.horizon: horizon must be finite and > 0",
+    ),
+    (
+        "eps-grid-tiny",
+        "design",
+        _tuning("[tuning]\neps_grid = [1e-300]\n"),
+        [],
+        "error: tuning.eps_grid: eps_grid must be a non-empty list in [1e-12, 1)",
+    ),
+    (
+        "design-eps-tiny",
+        "design",
+        _tuning("[design]\neps = 1e-300\n"),
+        [],
+        "error: design.eps: eps must lie in [1e-12, 1)",
+    ),
+    (
+        "pareto-k-max",
+        "pareto",
+        None,
+        ["--k-max", "10000000"],
+        "error: design.K_max: K_max (10000000 syntheses at a few ms each) = 10000000 > budget 4096",
+    ),
+    (
+        "spec-K_max",
+        "pareto",
+        BASE.replace("k = [-0.25, 0.0]", "k = [-0.25, 0.0]\nK_max = 100000"),
+        [],
+        "error: design.K_max: K_max must lie in [1, 4096]",
+    ),
+    (
+        "complete-100k",
+        "certify",
+        '[graph]\nfamily = "complete"\nn = 100000\n[network]\nT = 1.0\nK = 1\n[initial]\nC_h = 1\n'
+        '[design]\nc = 0.1\ngamma1 = 0.9\nbeta0 = 10\ntheorem = "1"\n',
+        [],
+        "error: graph.n: undirected edges = 4999950000 > budget 10000000",
+    ),
+    (
+        "ring-10M",
+        "certify",
+        '[graph]\nfamily = "ring"\nn = 10000000\n[network]\nT = 1.0\nK = 1\n[initial]\nC_h = 1\n',
+        [],
+        "error: graph.n: agents N = 10000000 > budget 1000000",
+    ),
+    (
+        "edges-huge-index",
+        "certify",
+        "[graph]\nedges = [[1, 1000000000000000]]\n[network]\nT = 1.0\nK = 1\n[initial]\nC_h = 1\n",
+        [],
+        "error: graph.edges: agents N = 1000000000000000 > budget 1000000",
+    ),
+    (
+        "rtol-1e-17",
+        "design",
+        BASE + "rtol = 1e-17\n",
+        [],
+        "error: design.rtol: rtol must lie in [8.88e-16 (4 machine epsilons), 0.01)",
+    ),
+    (
+        "tanh-product-normal-form",
+        "normal-form",
+        _tanh_chain(),
+        [],
+        "error: plant.equations: the normal form is too large: F would have up to",
+    ),
+    (
+        "tanh-product-certify",
+        "certify",
+        _tanh_chain(),
+        [],
+        "error: plant.equations: the normal form is too large",
+    ),
+    (
+        "chain-300",
+        "normal-form",
+        _chain(300),
+        [],
+        "error: plant.states: chain length r = 300 > budget 32",
+    ),
+    (
+        "chain-300-design",
+        "design",
+        _chain(300),
+        [],
+        "error: plant.states: chain length r = 300 > budget 32",
+    ),
 ]
 
 
 #: The cases that also run through a real subprocess (one per family: each costs ~3 s
 #: of interpreter start-up on this machine); every case runs in-process below.
 CLI_CASES = {
-    "simulate-steps", "design-verify-steps", "simulate-runs", "max-memory-malformed",
-    "tuning-runs", "eps-grid-tiny", "pareto-k-max", "complete-100k", "edges-huge-index",
-    "rtol-1e-17", "tanh-product-normal-form", "chain-300",
+    "simulate-steps",
+    "design-verify-steps",
+    "simulate-runs",
+    "max-memory-malformed",
+    "tuning-runs",
+    "eps-grid-tiny",
+    "pareto-k-max",
+    "complete-100k",
+    "edges-huge-index",
+    "rtol-1e-17",
+    "tanh-product-normal-form",
+    "chain-300",
 }
 _FLAGS = {"--steps": int, "--runs": int, "--k-max": int, "--max-memory": str, "--record": str}
-_KW = {"--steps": "steps", "--runs": "runs", "--k-max": "K_max", "--max-memory": "max_memory",
-       "--record": "record"}
+_KW = {
+    "--steps": "steps",
+    "--runs": "runs",
+    "--k-max": "K_max",
+    "--max-memory": "max_memory",
+    "--record": "record",
+}
 
 
 def _spec(tmp_path, text):
@@ -245,8 +366,7 @@ def test_record_decimates_run_zero():
 def test_record_final_keeps_two_instants(tmp_path):
     v = z.simulate(AUV, steps=500, record="final")
     assert list(v.trace.record_steps) == [0, 500]
-    r, _ = _cli("simulate", str(AUV), "--steps", "500", "--record", "final", "-o",
-                str(tmp_path))
+    r, _ = _cli("simulate", str(AUV), "--steps", "500", "--record", "final", "-o", str(tmp_path))
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "simulation.json").is_file()
 
@@ -254,14 +374,19 @@ def test_record_final_keeps_two_instants(tmp_path):
 def test_api_max_memory_keyword():
     with pytest.raises(z.ZihError, match=r"needs ~.* > budget 1 KiB"):
         z.simulate(AUV, steps=1000, max_memory=1024)
-    with pytest.raises(z.SpecError, match="graph.n: a graph of 2000 agents"):
+    with pytest.raises(z.SpecError, match=r"graph\.n: a graph of 2000 agents"):
         z.family("ring", 2000, max_memory="1MB")
 
 
 @pytest.mark.parametrize(
     ("text", "expected"),
-    [("4GiB", 4 * 2**30), ("512MB", 512 * 10**6), ("8G", 8 * 10**9), ("1024", 1024),
-     ("1.5KiB", 1536)],
+    [
+        ("4GiB", 4 * 2**30),
+        ("512MB", 512 * 10**6),
+        ("8G", 8 * 10**9),
+        ("1024", 1024),
+        ("1.5KiB", 1536),
+    ],
 )
 def test_parse_memory(text, expected):
     assert b.parse_memory(text) == expected
@@ -275,8 +400,15 @@ def test_parse_memory_rejects(text):
 
 def test_simulation_estimate_is_the_product():
     budget = b.Budget(max_memory=10**18)
-    need = budget.simulation(steps=999, runs=2, agents=5, states=3, recorded_instants=1000,
-                             recorded_runs=2, field="simulate.steps")
+    need = budget.simulation(
+        steps=999,
+        runs=2,
+        agents=5,
+        states=3,
+        recorded_instants=1000,
+        recorded_runs=2,
+        field="simulate.steps",
+    )
     assert need == 3 * 2 * 1000 + 1000 * 2 * 5 * (8 * 3 + 28) + 2 * 5 * (8 * 3 + 28) * 4
 
 

@@ -82,9 +82,7 @@ def test_api_load_marks_forged(genuine, name, edit, needle):
     assert d.trust.status == "forged"
     assert needle in d.trust.reason
     # the certificate a loaded design carries is the re-derived one, never the claim
-    fresh = z.certify(
-        d.parameters, d.spectrum, theorem="3", C_h_true=genuine["C_h"]["true_bound"]
-    )
+    fresh = z.certify(d.parameters, d.spectrum, theorem="3", C_h_true=genuine["C_h"]["true_bound"])
     assert d.certified == fresh.certified
     assert d.trust.stored.certified == _edit(genuine, edit)["certificate"]["certified"]
 
@@ -113,7 +111,9 @@ def test_api_spectrum_recomputed_from_spec(genuine):
 CLI_FORGERIES = [FORGERIES[i] for i in (1, 4, 5)]
 
 
-@pytest.mark.parametrize(("name", "edit", "needle"), CLI_FORGERIES, ids=[f[0] for f in CLI_FORGERIES])
+@pytest.mark.parametrize(
+    ("name", "edit", "needle"), CLI_FORGERIES, ids=[f[0] for f in CLI_FORGERIES]
+)
 def test_cli_report_refuses(tmp_path, genuine, name, edit, needle):
     p = tmp_path / "design.json"
     p.write_text(json.dumps(_edit(genuine, edit)), encoding="utf-8")
@@ -191,7 +191,9 @@ def test_api_malformed(genuine, name, edit, line):
     assert line.split(": ", 1)[1] in str(info.value)
 
 
-@pytest.mark.parametrize(("name", "edit", "line"), MALFORMED[:1] + MALFORMED[6:7], ids=["N=-5", "huge-k"])
+@pytest.mark.parametrize(
+    ("name", "edit", "line"), MALFORMED[:1] + MALFORMED[6:7], ids=["N=-5", "huge-k"]
+)
 def test_cli_malformed(tmp_path, genuine, name, edit, line):
     p = tmp_path / "design.json"
     p.write_text(json.dumps(_edit(genuine, edit)), encoding="utf-8")

@@ -49,10 +49,16 @@ def _graph(draw):
             edges = [[*e, draw(_number)] for e in edges]
         return {"edges": edges}
     if kind == "family":
-        fam = draw(st.sampled_from(["ring", "path", "star", "complete", "grid", "petersen",
-                                    "random-geometric", "zzz"]))
-        n = draw(st.one_of(st.integers(-3, 40), st.lists(st.integers(0, 6), max_size=3),
-                           st.just(100_000)))
+        fam = draw(
+            st.sampled_from(
+                ["ring", "path", "star", "complete", "grid", "petersen", "random-geometric", "zzz"]
+            )
+        )
+        n = draw(
+            st.one_of(
+                st.integers(-3, 40), st.lists(st.integers(0, 6), max_size=3), st.just(100_000)
+            )
+        )
         out = {"family": fam, "n": n}
         if fam == "random-geometric":
             out["seed"] = draw(st.integers(-2, 5))
@@ -61,8 +67,11 @@ def _graph(draw):
         return out
     if kind == "adjacency":
         n = draw(st.integers(1, 5))
-        return {"adjacency": [[draw(st.sampled_from([0, 1, 0.5, -1])) for _ in range(n)]
-                              for _ in range(n)]}
+        return {
+            "adjacency": [
+                [draw(st.sampled_from([0, 1, 0.5, -1])) for _ in range(n)] for _ in range(n)
+            ]
+        }
     return {draw(st.text(min_size=1, max_size=4)): draw(_anything)}
 
 
@@ -70,16 +79,19 @@ def _graph(draw):
 def _valid(draw):
     """A spec that is well-formed (certified or not): the base the mutations damage."""
     spec: dict = {
-        "graph": draw(st.sampled_from([
-            {"edges": [[1, 2], [1, 3], [1, 4], [1, 5]]},
-            {"family": "ring", "n": draw(st.integers(3, 30))},
-            {"family": "complete", "n": draw(st.integers(2, 12))},
-            {"family": "grid", "n": [draw(st.integers(1, 5)), draw(st.integers(2, 5))]},
-            {"family": "petersen"},
-            {"family": "random-geometric", "n": 20, "seed": draw(st.integers(0, 3))},
-        ])),
-        "network": {"T": draw(st.sampled_from([0.05, 0.1, 1.0])),
-                    "K": draw(st.integers(1, 2000))},
+        "graph": draw(
+            st.sampled_from(
+                [
+                    {"edges": [[1, 2], [1, 3], [1, 4], [1, 5]]},
+                    {"family": "ring", "n": draw(st.integers(3, 30))},
+                    {"family": "complete", "n": draw(st.integers(2, 12))},
+                    {"family": "grid", "n": [draw(st.integers(1, 5)), draw(st.integers(2, 5))]},
+                    {"family": "petersen"},
+                    {"family": "random-geometric", "n": 20, "seed": draw(st.integers(0, 3))},
+                ]
+            )
+        ),
+        "network": {"T": draw(st.sampled_from([0.05, 0.1, 1.0])), "K": draw(st.integers(1, 2000))},
         "initial": {"C_h": draw(st.floats(0.1, 200))},
         "design": {"theorem": draw(st.sampled_from(["1", "2"]))},
     }
@@ -95,13 +107,34 @@ def _valid(draw):
 
 #: Where a mutation may hit, and what it may put there.
 _TARGETS = [
-    ("graph", "edges"), ("graph", "n"), ("graph", "family"), ("graph", "seed"),
-    ("graph", "radius"), ("graph", "adjacency"), ("network", "T"), ("network", "K"),
-    ("network", "bits"), ("network", "levels"), ("design", "c"), ("design", "gamma1"),
-    ("design", "beta0"), ("design", "eps0"), ("design", "theorem"), ("design", "rtol"),
-    ("design", "K_max"), ("design", "k"), ("design", "beta0_margin"), ("initial", "C_h"),
-    ("initial", "states"), ("tuning", "horizon"), ("tuning", "runs"), ("tuning", "eps_grid"),
-    ("simulate", "steps"), ("dos", "model"), ("plant", "type"), ("version", None),
+    ("graph", "edges"),
+    ("graph", "n"),
+    ("graph", "family"),
+    ("graph", "seed"),
+    ("graph", "radius"),
+    ("graph", "adjacency"),
+    ("network", "T"),
+    ("network", "K"),
+    ("network", "bits"),
+    ("network", "levels"),
+    ("design", "c"),
+    ("design", "gamma1"),
+    ("design", "beta0"),
+    ("design", "eps0"),
+    ("design", "theorem"),
+    ("design", "rtol"),
+    ("design", "K_max"),
+    ("design", "k"),
+    ("design", "beta0_margin"),
+    ("initial", "C_h"),
+    ("initial", "states"),
+    ("tuning", "horizon"),
+    ("tuning", "runs"),
+    ("tuning", "eps_grid"),
+    ("simulate", "steps"),
+    ("dos", "model"),
+    ("plant", "type"),
+    ("version", None),
 ]
 
 
@@ -144,8 +177,9 @@ def _toml_value(v) -> str:
 
 def to_toml(spec: dict) -> str:
     """A tiny TOML writer for the generated dicts (tables one level deep)."""
-    top = [f"{_toml_value(k)} = {_toml_value(v)}" for k, v in spec.items()
-           if not isinstance(v, dict)]
+    top = [
+        f"{_toml_value(k)} = {_toml_value(v)}" for k, v in spec.items() if not isinstance(v, dict)
+    ]
     tables = []
     for k, v in spec.items():
         if isinstance(v, dict):
@@ -164,22 +198,37 @@ def _run(fn, spec):
     assert time.perf_counter() - t0 < CASE_CAP
 
 
-@settings(max_examples=200, deadline=None, derandomize=True, database=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=200,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(spec_dicts())
 def test_check_dicts_typed_errors_only(spec):
     _run(z.check, spec)
 
 
-@settings(max_examples=100, deadline=None, derandomize=True, database=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=100,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(spec_dicts())
 def test_design_dicts_typed_errors_only(spec):
     _run(z.design, spec)
 
 
-@settings(max_examples=200, deadline=None, derandomize=True, database=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=200,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(spec_dicts(), st.data())
 def test_toml_text_typed_errors_only(spec, data):
     text = to_toml(spec)
@@ -195,14 +244,27 @@ def test_toml_text_typed_errors_only(spec, data):
 
 def _cli(path: Path):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.run([sys.executable, "-m", "zihdesign", "certify", str(path)],
-                          capture_output=True, text=True, timeout=CASE_CAP, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "zihdesign", "certify", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=CASE_CAP,
+        env=env,
+    )
 
 
 @pytest.mark.slow
-@settings(max_examples=20, deadline=None, derandomize=True, database=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
-                                 HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=20,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[
+        HealthCheck.too_slow,
+        HealthCheck.data_too_large,
+        HealthCheck.function_scoped_fixture,
+    ],
+)
 @given(spec_dicts())
 def test_cli_exit_codes_and_one_line(tmp_path, spec):
     p = tmp_path / "spec.toml"
