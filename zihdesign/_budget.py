@@ -66,9 +66,11 @@ EPS_FLOOR = 1e-12
 RTOL_FLOOR = 4 * 2.0**-52
 #: Bisections stop after this many halvings whatever the tolerance (2^-2000 << any rtol).
 MAX_BISECTION_STEPS = 2000
-#: Most (run x attempt x agent) simulations of one eps-tuning request (time budget:
-#: ~10^8 agent-attempts of the nonlinear simulator take minutes).
-MAX_TUNING_WORK = 200_000_000
+#: Most agent-attempts of one eps line search, grid x runs x attempts x agents. The
+#: compiled nonlinear simulator does ~2e5 agent-attempts/s, so this is a few minutes:
+#: the shipped Section V-A design (6 eps x 8 runs x 60,000 attempts x 5 agents =
+#: 1.44e7) must pass; 10^7 runs or a 10^12 s horizon must not.
+MAX_TUNING_WORK = 50_000_000
 #: Estimated size (tree nodes) of a derivative above which the normal form is refused
 #: before sympy differentiates: the estimate is an upper bound of the product rule's
 #: output, so this is generous next to the 50,000-node limit on the simplified result.
@@ -239,13 +241,14 @@ class Budget:
         field = "tuning.runs" if runs > 1000 else "tuning.horizon"
         if not math.isfinite(steps):
             raise SpecError("the horizon must be finite", field="tuning.horizon")
-        work = float(runs) * steps * agents
+        work = float(grid) * runs * steps * agents
         self.count(
             field,
-            f"tuning work (runs x attempts x agents = {_count(runs)} x {_count(steps)} x {agents})",
+            f"tuning work (grid x runs x attempts x agents = {grid} x {_count(runs)} x "
+            f"{_count(steps)} x {agents})",
             work,
             MAX_TUNING_WORK,
-            "lower tuning.runs or tuning.horizon, or give design.eps",
+            "lower tuning.runs, tuning.horizon or the grid, or give design.eps",
         )
         per_agent = 8 * (3 * states + 2) + 28
         need = float(runs) * (steps + 1) + float(runs) * (steps + 1) * agents * per_agent

@@ -438,3 +438,14 @@ def test_chain_at_budget_is_accepted():
 def test_design_json_budget_constants():
     assert b.MAX_DESIGN_JSON_BYTES == 16 * 2**20
     assert b.RTOL_FLOOR == 4 * 2.0**-52
+
+
+def test_shipped_tuning_fits_the_budget():
+    # the Section V-A design's line search (1.44e7 agent-attempts) is within budget
+    from zihdesign._api import _check_tuning
+
+    problem = z.build_problem(ROOT / "examples" / "design_va_nonlinear_k1.toml")
+    _check_tuning(problem, b.Budget())
+    tun = problem.spec.tuning
+    work = len(tun.eps_grid) * tun.runs * round(tun.horizon / problem.spec.network.T) * 5
+    assert work <= b.MAX_TUNING_WORK < 10 * work
