@@ -209,3 +209,71 @@ def test_oversized_file_refused_before_parsing(tmp_path):
         fh.write("{" + " " * (17 * 2**20) + "}")
     with pytest.raises(z.SpecError, match=r"design.json: .* bytes > budget 16777216"):
         z.Design.from_json(p)
+
+
+_PATHS = [
+    ("graph", "N"),
+    ("graph", "lambda2"),
+    ("graph", "lambda_max"),
+    ("graph", "max_degree"),
+    ("graph", "lambda2_bounds"),
+    ("graph", "method"),
+    ("parameters", "T"),
+    ("parameters", "K"),
+    ("parameters", "c"),
+    ("parameters", "gamma1"),
+    ("parameters", "one_minus_gamma1"),
+    ("parameters", "beta0"),
+    ("parameters", "C_h"),
+    ("parameters", "k"),
+    ("parameters", "eps0"),
+    ("certificate", "theorem"),
+    ("certificate", "certified"),
+    ("certificate", "conditions"),
+    ("C_h", "true_bound"),
+    ("C_h", "value"),
+    (None, "graph"),
+    (None, "parameters"),
+    (None, "certificate"),
+    (None, "C_h"),
+]
+
+
+def test_fuzzed_design_json_is_typed(genuine):
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    values = st.one_of(
+        st.none(),
+        st.booleans(),
+        st.integers(-10, 10**7),
+        st.text(max_size=4),
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.lists(st.floats(), max_size=3),
+        st.dictionaries(st.text(max_size=3), st.integers(), max_size=2),
+    )
+
+    @settings(
+        max_examples=150,
+        deadline=None,
+        derandomize=True,
+        database=None,
+        suppress_health_check=[HealthCheck.too_slow],
+    )
+    @given(st.lists(st.tuples(st.sampled_from(_PATHS), values), min_size=1, max_size=3))
+    def run(edits):
+        e = copy.deepcopy(genuine)
+        for (table, key), v in edits:
+            if table is None:
+                e[key] = v
+            elif isinstance(e.get(table), dict):
+                e[table][key] = v
+        try:
+            d = z.Design.from_dict(e)
+        except z.ZihError:
+            return
+        # loaded: either every re-check matched, or it says why not; never a false claim
+        assert d.trust.status in ("verified", "forged")
+        assert d.certified == d.trust.recertified.certified
+
+    run()

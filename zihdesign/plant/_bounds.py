@@ -453,6 +453,13 @@ def bound_over_box(
         raise PlantError(f"a bounding box must be finite with lo <= hi, got {box.tolist()}")
     n = len(variables)
     expr = sympy.sympify(expr)
+    # the mean-value form needs every partial derivative: estimate their size first
+    from .._budget import check_derivative
+    from ._strict_feedback import _occurrences, _tree_size
+
+    size = _tree_size(expr)
+    est = sum(_occurrences(expr, v) * (size + 4) for v in variables)
+    check_derivative(est, "the gradient of a bounded expression", "plant.equations", error=PlantError)
     grads = [sympy.diff(expr, v) for v in variables]
     prog = IntervalProgram([expr, *grads], variables, fixed)
     lo0, hi0 = box[:, 0].copy(), box[:, 1].copy()
