@@ -321,10 +321,16 @@ def test_refused_in_process(tmp_path, name, cmd, text, args, line):
     assert time.perf_counter() - t0 < CAP
 
 
-CLI = [c for c in CASES if c[0] in CLI_CASES]
+#: CLI cases in the default (fast) run; the rest are marked slow (they still run in CI).
+_FAST_CLI = {"simulate-steps", "tanh-product-normal-form"}
+CLI = [
+    pytest.param(*c, id=c[0], marks=() if c[0] in _FAST_CLI else pytest.mark.slow)
+    for c in CASES
+    if c[0] in CLI_CASES
+]
 
 
-@pytest.mark.parametrize(("name", "cmd", "text", "args", "line"), CLI, ids=[c[0] for c in CLI])
+@pytest.mark.parametrize(("name", "cmd", "text", "args", "line"), CLI)
 def test_refused_in_one_line_cli(tmp_path, name, cmd, text, args, line):
     argv = [cmd, str(_spec(tmp_path, text)), *args]
     if cmd in ("simulate", "design"):

@@ -108,12 +108,14 @@ def test_api_spectrum_recomputed_from_spec(genuine):
 
 
 # the CLI runs one subprocess each (a few seconds): a subset, the API covers every case
-CLI_FORGERIES = [FORGERIES[i] for i in (1, 4, 5)]
+# (the first in the default run, the others marked slow: they still run in CI)
+CLI_FORGERIES = [
+    pytest.param(*FORGERIES[i], id=FORGERIES[i][0], marks=() if i == 1 else pytest.mark.slow)
+    for i in (1, 4, 5)
+]
 
 
-@pytest.mark.parametrize(
-    ("name", "edit", "needle"), CLI_FORGERIES, ids=[f[0] for f in CLI_FORGERIES]
-)
+@pytest.mark.parametrize(("name", "edit", "needle"), CLI_FORGERIES)
 def test_cli_report_refuses(tmp_path, genuine, name, edit, needle):
     p = tmp_path / "design.json"
     p.write_text(json.dumps(_edit(genuine, edit)), encoding="utf-8")
@@ -192,7 +194,11 @@ def test_api_malformed(genuine, name, edit, line):
 
 
 @pytest.mark.parametrize(
-    ("name", "edit", "line"), MALFORMED[:1] + MALFORMED[6:7], ids=["N=-5", "huge-k"]
+    ("name", "edit", "line"),
+    [
+        pytest.param(*MALFORMED[0], id="N=-5"),
+        pytest.param(*MALFORMED[6], id="huge-k", marks=pytest.mark.slow),
+    ],
 )
 def test_cli_malformed(tmp_path, genuine, name, edit, line):
     p = tmp_path / "design.json"
