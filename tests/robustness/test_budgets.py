@@ -455,3 +455,10 @@ def test_shipped_tuning_fits_the_budget():
     tun = problem.spec.tuning
     work = len(tun.eps_grid) * tun.runs * round(tun.horizon / problem.spec.network.T) * 5
     assert work <= b.MAX_TUNING_WORK < 10 * work
+
+
+def test_spec_text_bounded_before_parsing():
+    t0 = time.perf_counter()
+    with pytest.raises(z.SpecError, match="spec: spec text is 6000006 characters"):
+        z.check("x = 1\n" + " " * 6_000_000)
+    assert time.perf_counter() - t0 < 5

@@ -118,6 +118,11 @@ def load_spec(source: str | Path | dict) -> Spec:
             text = path.read_text(encoding="utf-8")
         else:
             text = str(source)
+            # TOML text is bounded like a file, before the parser sees it
+            if len(text) > _MAX_BYTES:
+                raise SpecError(
+                    f"spec text is {len(text)} characters, larger than {_MAX_BYTES}", field="spec"
+                )
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
