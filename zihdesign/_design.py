@@ -145,8 +145,21 @@ class Design:
             + (f", eps0 = {p.eps0:.6g}" if p.eps0 is not None else ""),
             f"k = {list(p.k)}; synthesized: {', '.join(self.synthesized) or 'nothing'}",
             f"successful transmissions to shrink beta by 10^3: {p.transmissions_to_shrink():.6g}",
-            self.certificate.table(),
         ]
+        obj = self.extras.get("objective")
+        if obj:
+            line = f"objective: {obj['objective']}, margin {obj['margin']:g}"
+            if obj.get("supremum"):
+                line += " (the supremum: the design sits on a bound; rounded values may not certify)"
+            if "transmissions_to_precision" in obj:
+                line += (
+                    f"; {obj['transmissions_to_precision']:.6g} successful transmissions until "
+                    f"beta <= {obj['precision']:.6g}"
+                )
+            if "gamma1_max" in obj:
+                line += f"; fewest levels with gamma1 <= {obj['gamma1_max']:g}"
+            lines.append(line)
+        lines.append(self.certificate.table())
         eso = self.extras.get("eso")
         if eso:
             lines.append(
