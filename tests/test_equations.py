@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 import sympy
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from zihdesign.errors import EquationError
@@ -451,6 +451,7 @@ def _decimal_floats(e: sympy.Expr) -> sympy.Expr:
     max_examples=150, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow]
 )
 @given(st.recursive(_leaf, _combine, max_leaves=8))
+@example("min(x1, sat(x1))")  # sympy left Max(-1, 1) unevaluated inside Min (found by this test)
 def test_random_expressions_round_trip(text):
     try:
         e = parse(text)

@@ -209,13 +209,15 @@ def test_certificate_table_has_one_row_per_condition(case):
     rows = cert[0]["rows"]
     conds = d.certificate.conditions
     assert len(rows) == len(conds)
+    req = d.certificate.required_margin
     for row, c in zip(rows, conds, strict=True):
-        assert row[1] == c.equation and row[2] == c.name
-        assert row[7] == ("pass" if c.holds else "FAIL")
-        assert row[8] == c.decided_by
-    assert sum(r[7] == "FAIL" for r in rows) == len(d.certificate.failed)
+        own = "" if c.origin == "paper" else " *"
+        assert row[1] == c.equation + own and row[2] == c.name
+        assert row[8] == ("pass" if c.meets(req) else "thin" if c.holds else "FAIL")
+        assert row[9] == c.decided_by
+    assert sum(r[8] in ("FAIL", "thin") for r in rows) == len(d.certificate.failed)
     md = paths["md"].read_text(encoding="utf-8")
-    assert md.count("| **FAIL** |") == len(d.certificate.failed)
+    assert md.count("| **FAIL** |") == sum(not c.holds for c in conds)
 
 
 def test_verdict_and_failed_conditions(certified, uncertified):

@@ -248,12 +248,25 @@ def parse_expression(
     tree = _parse(source, columns, field)
     builder = _Builder(names, field, columns, hints)
     builder.check_size(tree)
-    expr = builder.build(tree)
+    expr = _settle(builder.build(tree))
     if expr.has(sympy.zoo, sympy.nan, sympy.oo, -sympy.oo):
         raise EquationError(
             "the expression is undefined or infinite (a division by zero?)", field=field
         )
     return expr
+
+
+def _settle(expr: sympy.Expr) -> sympy.Expr:
+    """Fold numeric Min/Max left unevaluated inside another Min/Max.
+
+    sympy's Min/Max simplification can leave numeric arguments unevaluated, e.g.
+    ``min(x1, sat(x1))`` builds ``Min(x1, Max(-1, 1))``; the text of that reads back as
+    ``Min(1, x1)``. Folding them makes the expression the canonical form its own text
+    parses to (the same function either way).
+    """
+    return expr.replace(
+        lambda a: isinstance(a, (sympy.Min, sympy.Max)) and a.is_number, lambda a: a.func(*a.args)
+    )
 
 
 def _prepare(text: str, field: str) -> tuple[str, list[int]]:

@@ -804,20 +804,40 @@ class _Builder:
     def certificate_section(self) -> dict:
         cert = self.d.certificate
         rows = []
+        req = cert.required_margin
         for i, c in enumerate(cert.conditions, 1):
+            ok = c.meets(req)
+            verdict = "pass" if ok else ("thin" if c.holds else "FAIL")
+            own = c.origin != "paper"
             rows.append((
-                Cell(str(i), "num"), Cell(c.equation, "ref"), Cell(c.name, "cond"),
+                Cell(str(i), "num"), Cell(c.equation + (" *" if own else ""), "ref"),
+                Cell(c.name, "cond"),
                 Cell(fmt(c.value, 10), "num"), Cell(_REL.get(c.relation, c.relation), "rel"),
                 Cell(fmt(c.bound, 10), "num"), Cell(fmt(c.margin, 3), "num"),
-                Cell("pass" if c.holds else "FAIL", "pass" if c.holds else "fail"),
+                Cell(fmt(c.rel_margin, 3) if c.strict else "—", "num"),
+                Cell(verdict, "pass" if ok else "fail"),
                 Cell(c.decided_by, ""), Cell(c.note or "", "note"),
             ))
-        table = Table.make(("#", "eq.", "condition", "value", "rel.", "bound", "margin", "holds",
-                            "decided by", "note"), rows,
-                           f"Theorem {cert.theorem}: every condition, decided independently of the "
-                           "optimizer. The margin is in the units of the inequality (positive: it holds).",
-                           "cert")
-        return {"table": table, "notes": list(cert.notes), "verdict": self.header()["verdict"],
+        caption = (
+            f"Theorem {cert.theorem}: every condition, decided independently of the optimizer. "
+            "The margin is in the units of the inequality (positive: it holds); the relative "
+            "margin is over the condition's scale"
+            + (f", and every strict condition must keep at least {fmt(req, 3)}" if req > 0 else "")
+            + "."
+        )
+        if any(c.origin != "paper" for c in cert.conditions):
+            caption += (" * zihdesign's own condition: the first interval of the proof, derived "
+                        "in docs/proofs.md (not among the paper's).")
+        table = Table.make(("#", "eq.", "condition", "value", "rel.", "bound", "margin",
+                            "rel. margin", "holds", "decided by", "note"), rows, caption, "cert")
+        notes = list(cert.notes)
+        if cert.eso_headroom is not None:
+            notes.append(cert.eso_headroom.describe() + " (docs/proofs.md, step 5)")
+        obj = (self.d.extras or {}).get("objective") or {}
+        if obj.get("supremum"):
+            notes.append("margin 0: this design is the supremum and sits on a bound; its "
+                         "parameters rounded for printing may not be certified.")
+        return {"table": table, "notes": notes, "verdict": self.header()["verdict"],
                 "n": len(cert.conditions), "n_failed": len(cert.failed)}
 
     # ---------------------------------------------------------------- pareto
@@ -1225,10 +1245,10 @@ def _pdf_pages(rep, ctx, buf, matplotlib, PdfPages) -> bytes:
             w.table(ctx["network"], "Network, quantizer and protocol parameters")
             w.table(ctx["graph"]["table"], "Communication graph")
             w.table(ctx["certificate"]["table"], "Certificate — " + ctx["certificate"]["verdict"],
-                    widths=(3, 9, 36, 14, 5, 14, 9, 6, 11), drop=(9,))
-            cert_notes = [c for c in ctx["certificate"]["table"].rows if c[9].text]
+                    widths=(3, 12, 33, 13, 4, 13, 8, 8, 5, 11), drop=(10,))
+            cert_notes = [c for c in ctx["certificate"]["table"].rows if c[10].text]
             for r in cert_notes:
-                w.paragraph(f"Condition {r[0].text} {r[1].text}: {r[9].text}", size=7)
+                w.paragraph(f"Condition {r[0].text} {r[1].text}: {r[10].text}", size=7)
             for n in ctx["certificate"]["notes"]:
                 w.paragraph(n, size=7)
             pl = ctx["plant"]

@@ -371,6 +371,7 @@ def _choose(
         cf = ClosedForm1(n, l2lo, lnhi, ds, T)
         if objective == "bits":
             target = 1 - gamma1_max
+            _bits_reachable(target, cf.lambda2, cf.lambda_max, gamma1_max)
             if c is None:
                 K = _smallest_k(
                     lambda KK: cf.frontier(KK, m)[1] >= target / back,
@@ -442,6 +443,7 @@ def _choose(
     info["method"] = "closed form (97)-(98)"
     if objective == "bits":
         target = 1 - gamma1_max
+        _bits_reachable(target, l2lo, lnhi, gamma1_max)
         K = _smallest_k(lambda KK: rec.sup_delta(KK, m) >= target, "design.gamma1_max", gamma1_max)
         free.append("K")
     if K is None:
@@ -498,6 +500,18 @@ def _choose(
         delta = (1 - eps0) * c * T * spectrum.lambda2
         free.append("gamma1")
     return _Choice(int(K), c, delta, eps0, tuple(free), info)
+
+
+def _bits_reachable(target: float, l2: float, ln: float, gamma1_max: float) -> None:
+    # every certified gamma1 exceeds rho_h >= (lambda_N - lambda2)/(lambda_N + lambda2)
+    if not target < one_minus_rho_h_sup(l2, ln):
+        floor = rho_h_floor(l2, ln)
+        raise InfeasibleError(
+            f"gamma1_max = {gamma1_max:.12g} is below every certified gamma1 for any K: "
+            f"gamma1 > rho_h >= (lambda_N - lambda2)/(lambda_N + lambda2) = {floor:.12g}",
+            best={"gamma1": floor},
+            field="design.gamma1_max",
+        )
 
 
 def _smallest_k(ok, field_name: str, value) -> int:
