@@ -1245,7 +1245,7 @@ def _pdf_pages(rep, ctx, buf, matplotlib, PdfPages) -> bytes:
             w.table(ctx["network"], "Network, quantizer and protocol parameters")
             w.table(ctx["graph"]["table"], "Communication graph")
             w.table(ctx["certificate"]["table"], "Certificate — " + ctx["certificate"]["verdict"],
-                    widths=(3, 12, 33, 13, 4, 13, 8, 8, 5, 11), drop=(10,))
+                    widths=(3, 12, 32, 12, 4, 13, 8, 8, 6, 11), drop=(10,))
             cert_notes = [c for c in ctx["certificate"]["table"].rows if c[10].text]
             for r in cert_notes:
                 w.paragraph(f"Condition {r[0].text} {r[1].text}: {r[10].text}", size=7)
