@@ -23,6 +23,10 @@ __all__ = ["THEOREMS", "Certificate", "Condition", "EsoHeadroom", "beta0_infimum
 
 THEOREMS = ("1", "2", "3")
 _RECHECK = 1e-9
+# Within this relative distance at 60 digits a strict condition is treated as sitting on
+# its bound and fails: the mpmath value of a bound with non-binary intermediates carries
+# rounding of ~1e-60, so a tie could otherwise be decided either way.
+_TIE = 1e-45
 _MP = q.mp_backend(60)
 
 
@@ -292,6 +296,9 @@ def _decide(
     if math.isfinite(float(mg)) and abs(float(mg)) <= _RECHECK * scale:
         v, bnd, mg, relm = worst(_MP)
         decided = _MP.name
+        if strict and abs(mg) <= _TIE * max(abs(v), abs(bnd), 1e-300):
+            mg = _MP.num(0)
+            decided = f"{_MP.name}, on the bound"
     holds = bool(mg > 0) if strict else bool(mg >= 0)
     return Condition(
         name,
