@@ -37,7 +37,6 @@ import math
 import warnings
 from dataclasses import dataclass, field
 
-import cvxpy as cp
 from scipy.optimize import minimize_scalar
 
 from ..errors import SolverError
@@ -104,6 +103,9 @@ class Theorem1Frontier:
         self.A = 2.0 * max_degree * lambda2 / (self.S * lambda_max**2)
         self.B2 = 2.0 * self.S / self.qr**2
         self.log = log or SolverLog()
+        import cvxpy as cp  # the cross-check only: synthesis itself never loads cvxpy
+
+        self._cp = cp
         self._sigma = cp.Variable(nonneg=True)
         self._ghat = cp.Variable(nonneg=True)
         self._tau = cp.Parameter(nonneg=True)
@@ -148,6 +150,7 @@ class Theorem1Frontier:
         tighter settings, then the same convex problem is solved by a bounded scalar
         search (logged as a fallback). Raises :class:`SolverError` if all fail.
         """
+        cp = self._cp
         tau = self.tau_of_delta(delta)
         sig_hi = 2.0 * self.S / (self.qr * (1 + self.qr))  # where the two rho_h branches meet
         if tau >= sig_hi:
