@@ -118,6 +118,26 @@ def _snap(v: float, direction: str) -> float:
 
 
 @dataclass(frozen=True)
+class _Request:
+    """What the caller asked for (None: synthesize it)."""
+
+    spectrum: Spectrum
+    theorem: str
+    T: float
+    C_h: float
+    K: int | None
+    c: float | None
+    delta: float | None
+    eps0: float | None
+    rtol: float
+    objective: str
+    precision: float | None
+    gamma1_max: float | None
+    beta0_margin: float
+    margin: float
+
+
+@dataclass(frozen=True)
 class _Choice:
     K: int
     c: float | None
@@ -182,26 +202,26 @@ def synthesize(
     _validate(beta0_margin, margin, objective, precision, gamma1_max, K, one_minus_gamma1, C_h)
     if objective == "transmissions" and precision is None:
         precision = 1e-3 * C_h
+    req = _Request(
+        spectrum=spectrum,
+        theorem=theorem,
+        T=T,
+        C_h=C_h,
+        K=K,
+        c=c,
+        delta=one_minus_gamma1,
+        eps0=eps0,
+        rtol=rtol,
+        objective=objective,
+        precision=precision,
+        gamma1_max=gamma1_max,
+        beta0_margin=beta0_margin,
+        margin=margin,
+    )
     m_int = margin + (5e-5 if margin > 0 else 0.0)
     attempts = []
     for _ in range(8):
-        ch = _choose(
-            spectrum,
-            theorem,
-            T,
-            C_h,
-            K,
-            c,
-            one_minus_gamma1,
-            eps0,
-            m_int,
-            rtol,
-            objective,
-            precision,
-            gamma1_max,
-            beta0_margin,
-            margin,
-        )
+        ch = _choose(req, m_int)
         params, free = _complete(
             ch, spectrum, theorem, T, C_h, k, beta0, beta0_margin, margin, snap=margin > 0
         )
@@ -328,23 +348,12 @@ def _complete(ch: _Choice, spectrum, theorem, T, C_h, k, beta0, beta0_margin, ma
     return params, tuple(free)
 
 
-def _choose(
-    spectrum,
-    theorem,
-    T,
-    C_h,
-    K,
-    c,
-    delta,
-    eps0,
-    m,
-    rtol,
-    objective,
-    precision,
-    gamma1_max,
-    beta0_margin,
-    margin,
-) -> _Choice:
+def _choose(req: _Request, m: float) -> _Choice:
+    """The free parameters for one request at internal margin m (before rounding)."""
+    spectrum, theorem, T, C_h = req.spectrum, req.theorem, req.T, req.C_h
+    K, c, delta, eps0 = req.K, req.c, req.delta, req.eps0
+    rtol, objective, precision, gamma1_max = req.rtol, req.objective, req.precision, req.gamma1_max
+    beta0_margin, margin = req.beta0_margin, req.margin
     l2lo, l2hi = spectrum.lambda2_bounds
     lnhi = spectrum.lambda_max_bounds[1]
     n, ds = spectrum.n, spectrum.max_degree
