@@ -84,6 +84,22 @@ def design(
         int | None,
         typer.Option("--seed", help="With --verify: seed of patterns and initial states."),
     ] = None,
+    objective: Annotated[
+        str | None,
+        typer.Option(
+            "--objective",
+            help="rate (smallest gamma1), transmissions (fewest to design.precision) or "
+            "bits (fewest levels reaching design.gamma1_max); default design.objective.",
+        ),
+    ] = None,
+    margin: Annotated[
+        float | None,
+        typer.Option(
+            "--margin",
+            help="Relative slack on every strict condition (default design.margin = 1e-3; "
+            "0 = the supremum).",
+        ),
+    ] = None,
     record: Record = None,
     max_memory: MaxMemory = None,
 ) -> None:
@@ -104,9 +120,16 @@ def design(
                 if verify
                 else {}
             )
+            if objective is not None and objective not in ("rate", "transmissions", "bits"):
+                raise z.SpecError(
+                    f"unknown objective {objective!r}; valid: rate, transmissions, bits",
+                    field="design.objective",
+                )
             d = z.design(
                 spec,
                 verify=verify,
+                objective=objective,
+                margin=margin,
                 argv=["zihdesign", *sys.argv[1:]],
                 max_memory=max_memory,
                 **opts,
