@@ -196,6 +196,13 @@ def validate(d: Any) -> None:
         raise _err(
             "certificate.certified", f"must be true or false, got {_clip(c.get('certified'))}"
         )
+    rm = c.get("required_margin")
+    if rm is not None and (
+        isinstance(rm, bool)
+        or not isinstance(rm, (int, float))
+        or not (math.isfinite(rm) and 0 <= rm < 1)
+    ):
+        raise _err("certificate.required_margin", f"must be a number in [0, 1), got {_clip(rm)}")
     conds = c.get("conditions")
     if not isinstance(conds, list) or len(conds) > 64:
         raise _err("certificate.conditions", "must be a list of at most 64 conditions")
@@ -278,12 +285,14 @@ def recheck(raw: dict, params, spectrum, stored, *, fresh_spectrum=None) -> tupl
     if ch.get("value") is not None and not _close(ch["value"], params.C_h):
         problems.append(f"C_h.value = {ch['value']!r} but parameters.C_h = {params.C_h!r}")
     true_bound = ch.get("true_bound")
+    # the same request as the stored certificate: theorem, true C_h and required margin
     fresh = certify(
         params,
         spectrum,
         theorem=str(stored.theorem),
         C_h_true=None if true_bound is None else float(true_bound),
         C_h_source=str(ch.get("true_bound_over") or ""),
+        margin=float(getattr(stored, "required_margin", 0.0) or 0.0),
     )
     if stored.certified != fresh.certified:
         problems.append(

@@ -236,6 +236,7 @@ _PATHS = [
     ("certificate", "theorem"),
     ("certificate", "certified"),
     ("certificate", "conditions"),
+    ("certificate", "required_margin"),
     ("C_h", "true_bound"),
     ("C_h", "value"),
     (None, "graph"),
