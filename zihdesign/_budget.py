@@ -238,7 +238,8 @@ class Budget:
     # ---------------------------------------------------------------- tuning
     def tuning(self, *, runs: int, steps: float, agents: int, states: int, grid: int) -> int:
         """Check the eps line search: ``grid`` x ``runs`` runs of ``steps`` attempts."""
-        field = "tuning.runs" if runs > 1000 else "tuning.horizon"
+        # name the factor that dominates (runs against attempts per run)
+        field = "tuning.runs" if runs > steps else "tuning.horizon"
         if not math.isfinite(steps):
             raise SpecError("the horizon must be finite", field="tuning.horizon")
         work = float(grid) * runs * steps * agents
