@@ -103,8 +103,8 @@ def test_the_papers_conditions_alone_saturate_the_quantizer():
     beta0 > 0.28093 (the first term of (28), 2 cT lambda_N C_h/(gamma1 (K + 1/2)) =
     1.812/6.45). With beta0 = 0.281 the ideal-ESO-limit loop started at the box vertex
     h(0) = (-1, -1, -1, -1, -1, 1) drives the quantizer argument to 21.6 > K + 1/2 = 21.5.
-    The derived condition (95), m=1 asks beta0 > 0.3771, and there the argument stays
-    at 16.3. (For gamma1 >= 1/2 the derived conditions follow from (28): docs/proofs.md.)
+    The derived conditions ask beta0 > 0.2907 ((95), m=1) and beta0 > 0.3771
+    ((136), m>=2); at the latter the argument stays at 16.3 over all 64 vertices. (For gamma1 >= 1/2 the derived conditions follow from (28): docs/proofs.md.)
     """
     g = z.graph.family("complete", 6)
     spec = Spectrum.exact(6, 6.0, 6.0, 5.0)
@@ -164,3 +164,32 @@ def test_design_va_k10_satisfies_the_derived_conditions_and_shows_them():
         assert d.parameters.beta0 > eqs[eq].bound
     assert d.parameters.beta0 > beta0_infimum(d.parameters, d.spectrum, theorem="1")
     assert "(95), m=1" in d.certificate.table()
+
+
+def test_28_can_imply_the_first_sample_through_its_second_term():
+    """(28) covers (37), k=0 iff 2 cT lamN >= gamma1 or 4 gamma1 (gamma1 - rho_h)(K + 1/2) >= cT lamN.
+
+    lambda = (1, 5), d* = 4, T = 1, c = 0.04, gamma1 = 0.99, K = 2: cT lamN = 0.2 < gamma1/2,
+    yet (28)'s second term 4 C_h gamma1 (gamma1 - rho_h)/(cT lamN) = 4 * 0.99 * 0.03 / 0.2
+    = 0.594 exceeds C_h/(K + 1/2) = 0.4 (C_h = 1).
+    """
+    spec = Spectrum.exact(5, 1.0, 5.0, 4.0)
+    p = ProtocolParameters(T=1.0, K=2, c=0.04, one_minus_gamma1=0.01, beta0=1.0, C_h=1.0)
+    eqs = {c.equation: c for c in certify(p, spec, theorem="1").conditions}
+    assert eqs["(28)"].bound == pytest.approx(4 * 0.99 * (0.99 - 0.96) / 0.2, rel=1e-12)
+    assert eqs["(37), k=0"].bound == pytest.approx(0.4, rel=1e-15)
+    assert eqs["(28)"].bound > eqs["(37), k=0"].bound
+
+
+def test_eso_headroom_does_not_depend_on_28():
+    """The corrected induction does not use (28): V-A K = 10 with beta0 = 10 fails (28)
+    but keeps a positive slack, and the ideal-limit loop stays unsaturated."""
+    spec = Spectrum.exact(5, 1.0, 5.0, 4.0)
+    p = ProtocolParameters(T=0.05, K=10, c=2.97049, one_minus_gamma1=0.0767445, beta0=10.0, C_h=45)
+    cert = certify(p, spec, theorem="1")
+    failed = {c.equation for c in cert.failed}
+    assert failed == {"(28)"}
+    assert cert.eso_headroom.slack == pytest.approx(0.0110, abs=5e-4)
+    L = z.graph.family("star", 5).laplacian.toarray()
+    pts = box_points(5, 45.0, 3000, seed=7)
+    assert ideal_limit_max_argument(L, p.c * p.T, p.gamma1, 10, 10.0, pts).max() < 10.5

@@ -104,7 +104,8 @@ class EsoHeadroom:
     slack : float
         The smallest gap between K + 1/2 and the ideal-ESO bound on the quantizer
         argument (first sample, second sample, all later ones). Positive exactly when
-        the design is certified; it grows linearly with the design margin.
+        (23)-(25) and the three first-interval conditions hold strictly (it does not
+        depend on (28)); it grows linearly with the design margin.
     gain : float
         How much one unit of normalized ESO error can add to the quantizer argument.
     tolerance : float

@@ -126,9 +126,9 @@ def beta0_first_sample(m: Backend, K, c_h):
 
     At the first successful attempt the encoder quantizes (h-bar_i(T) - chi_i(0)) / beta0
     with chi_i(0) = 0, and once the ESO has converged h-bar_i(T) ~ h_i(0), so
-    |h_i(0)| / beta0 <= K + 1/2 is needed. (28) does not imply it when
-    cT lambda_N < gamma1/2 (docs/proofs.md, step 2); (134)'s first term is the same bound
-    for linear agents.
+    |h_i(0)| / beta0 <= K + 1/2 is needed. (28) implies it only when 2 cT lambda_N >= gamma1
+    or 4 gamma1 (gamma1 - rho_h)(K + 1/2) >= cT lambda_N (docs/proofs.md, step 2); (134)'s
+    first term is the same bound for linear agents.
     """
     return m.num(c_h) / (m.num(K) + m.num(0.5))
 
@@ -150,7 +150,7 @@ def beta0_second_sample(m: Backend, x, delta, K, c_h, n, lam2, lamn, dstar):
     action, so in the ideal-ESO limit alpha(v_1) = delta(0)/(gamma1 beta0) and
     ``Psi(v_1) = (I + cTL) zeta(v_1) - cT L H(0)/(gamma1 beta0)``. With
     ``||zeta(v_1)||_inf <= 1/(2 gamma1)`` and ``||L H(0)||_inf <= min(2 d*, sqrt(N) lambda_N) C_h``
-    this is at most K + 1/2 iff
+    this bound is at most K + 1/2 iff
     ``beta0 > cT min(2d*, sqrt(N) lambda_N) C_h / (gamma1 S)``, S of :func:`quantizer_room`.
     Returns +inf when S <= 0 (no beta0 helps; (25) fails then too). docs/proofs.md, step 3.
     """
@@ -168,7 +168,7 @@ def beta0_later_samples(m: Backend, x, delta, K, c_h, n, lam2, lamn, dstar):
     From v_1 on the paper's recursion holds: ``a_j <= r a_{j-1} + (1 - r) A2`` with
     ``r = rho_h/gamma1``, ``A2 = cT sqrt(N) lambda_N / (2 gamma1 (gamma1 - rho_h))`` and
     ``a_1 <= sqrt(N) C_h / (gamma1 beta0)`` (``||(I - J_N) H(0)|| <= ||H(0)||``). The
-    samples need ``cT lambda_N a_j < S`` for j >= 2; the worst is j = 2, which holds iff
+    samples need ``cT lambda_N a_j < S`` for j >= 2; the worst is j = 2, whose bound holds iff
     ``beta0 > r sqrt(N) cT lambda_N C_h / (gamma1 (S - (1 - r) P))`` with
     ``P = cT lambda_N A2``. Returns +inf when gamma1 <= rho_h or S <= (1 - r) P.
     docs/proofs.md, step 4.
@@ -218,8 +218,9 @@ def eso_headroom(m: Backend, x, delta, K, c_h, beta0, n, lam2, lamn, dstar):
     to the quantizer argument:
     ``gain = 3 + 2 cT d* + sqrt(N) cT lambda_N (1 + cT lambda_N) / (gamma1 - rho_h)``.
     The induction of Proposition 2 goes through whenever those errors stay below
-    ``slack / gain * sqrt(eps)``; Proposition 1 makes them o(sqrt(eps)), so eps-dagger
-    is positive exactly when ``slack > 0``, and it grows with the slack.
+    ``slack / gain * sqrt(eps)``; Proposition 1 makes them o(sqrt(eps)), so ``slack > 0``
+    (equivalent to (23)-(25) and the three first-interval conditions holding strictly)
+    is sufficient for some eps-dagger > 0, and eps-dagger grows with the slack.
     """
     g = gamma_minus_rho(m, x, delta, lam2, lamn)
     if not g > 0:
