@@ -33,10 +33,9 @@ __all__ = [
 #: and a small underestimate of C_h does not saturate the quantizer at once.
 DEFAULT_BETA0_MARGIN = 1.01
 #: Relative slack demanded of every strict condition. Rounding a parameter to 6
-#: significant digits moves it by at most 5e-6 relative, and no condition amplifies
-#: that by more than ~20 at the designs synthesis returns (docs/synthesis.md), so 1e-3
-#: keeps the printed parameters certified with a factor ~10 to spare while costing
-#: 0.1 % of the rate.
+#: significant digits moves it by at most 5e-6 relative, and at a rate-optimal design no
+#: condition amplifies that by more than ~4.2 (docs/synthesis.md), so 1e-3 keeps the
+#: printed parameters certified with a factor ~50 to spare while costing 0.1 % of the rate.
 DEFAULT_MARGIN = 1e-3
 OBJECTIVES = ("rate", "transmissions", "bits")
 _K_MAX = 10**9

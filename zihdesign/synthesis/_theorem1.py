@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 
 from scipy.optimize import minimize_scalar
 
+from .._budget import MAX_BISECTION_STEPS
 from ..errors import SolverError
 from ..theorems import quantities as qt
 
@@ -240,7 +241,9 @@ class Theorem1Frontier:
             t /= 4
         if best is None:
             raise SolverError(f"no certified gamma1 found for K = {K} (status unknown)")
-        while hi - lo > rtol * lo:
+        for _ in range(MAX_BISECTION_STEPS):
+            if not hi - lo > rtol * lo:
+                break
             t = 0.5 * (lo + hi)
             d = self.delta_of_tau(t)
             x = self.best_x(d)
@@ -353,9 +356,12 @@ class ClosedForm1:
         if not math.isfinite(k1):
             raise ValueError("gamma1 <= rho_h")
         K = max(1, math.ceil(k1 / (1 - margin) - 0.5))
-        while not self.admissible(x, delta, K, margin):
+        # the ceiling is exact up to rounding: a few steps settle it
+        for _ in range(64):
+            if self.admissible(x, delta, K, margin):
+                return K, x
             K += 1
-        return K, x
+        raise ValueError(f"no K certifies 1 - gamma1 = {delta:g} at c T = {x:g}")
 
     def x_interval(self, delta: float, K: int, margin: float = 0.0) -> tuple[float, float] | None:
         """The c T interval where (23)-(25) hold with margin at 1 - gamma1 = delta.
