@@ -89,7 +89,9 @@ class Design:
         """JSON text of :meth:`to_dict`; also written to ``path`` if given."""
         text = json.dumps(self.to_dict(), indent=indent, allow_nan=True)
         if path is not None:
-            Path(path).write_text(text + "\n", encoding="utf-8")
+            from ._io import write_atomic
+
+            write_atomic(path, text + "\n")
         return text
 
     @classmethod
@@ -109,6 +111,7 @@ class Design:
             "solver",
             "plant",
             "verification",
+            "outputs",  # the set's file digests: checked by from_json, rewritten on save
         }
         return cls(
             d.get("name"),
@@ -126,10 +129,25 @@ class Design:
 
     @classmethod
     def from_json(cls, source: str | Path) -> Design:
-        """Read a design.json file (or JSON text)."""
+        """Read a design.json file (or JSON text).
+
+        When the file has an ``outputs`` block (it was published with a report set),
+        the sha256 of every listed companion is checked first.
+
+        Raises
+        ------
+        OutputError
+            The file is missing, not UTF-8, not JSON, nested too deeply, or a companion
+            listed in ``outputs`` does not belong to it.
+        """
+        from ._io import check_outputs, parse_json, read_json
+
         p = Path(source) if not str(source).lstrip().startswith("{") else None
-        text = p.read_text(encoding="utf-8") if p is not None else str(source)
-        return cls.from_dict(json.loads(text))
+        if p is None:
+            return cls.from_dict(parse_json(str(source), "design JSON", what="design.json"))
+        d = read_json(p, what=p.name)
+        check_outputs(p.parent, d, p.name)
+        return cls.from_dict(d)
 
     def summary(self) -> str:
         """A readable multi-line summary (what the CLI prints)."""

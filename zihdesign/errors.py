@@ -16,6 +16,7 @@ __all__ = [
     "GainError",
     "GraphError",
     "InfeasibleError",
+    "OutputError",
     "PlantError",
     "SimulationError",
     "SolverError",
@@ -58,6 +59,12 @@ class DosError(ZihError, ValueError):
 
 class SimulationError(ZihError, ValueError):
     """A simulation request is malformed (shapes, horizon, initial states)."""
+
+
+class OutputError(ZihError, ValueError):
+    """An output folder or file cannot be written, is locked by another run, or a set of
+    output files does not belong together (a companion's sha256 differs from its index).
+    """
 
 
 class InfeasibleError(ZihError, ValueError):

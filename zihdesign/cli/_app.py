@@ -1,18 +1,34 @@
-"""The ``zihdesign`` command: a thin layer over the public Python API."""
+"""The ``zihdesign`` command: a thin layer over the public Python API.
+
+Every outcome is one line on standard error and a typed exit status:
+
+* 0 success, 3 not certified;
+* 2 bad input (a spec, a flag, a design.json, an output folder) — the line names the
+  file or field and what would be valid; also the CLI framework's usage errors;
+* 1 an internal error ("this is a bug in zihdesign, rerun with --debug");
+* 130 / 143 interrupted by SIGINT / SIGTERM (nothing half-written is left).
+
+``--debug`` (before the command) shows tracebacks and every warning instead.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import json
-import os
+import signal
 import sys
-import tempfile
 import warnings
+from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated
 
+import click
 import typer
 
-from ..errors import ZihError
+from .._io import LOCK_NAME, lock
+from .._warnings import ZihWarning
+from ..errors import OutputError, ZihError
 
 app = typer.Typer(
     name="zihdesign",
@@ -20,32 +36,127 @@ app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,
 )
 
 SpecArg = Annotated[Path, typer.Argument(help="The spec file (TOML, version 1).")]
+WaitOpt = Annotated[
+    bool,
+    typer.Option("--wait", help="If another run writes into OUT, wait for it instead of failing."),
+]
+
+EXIT_BAD_INPUT = 2
+EXIT_NOT_CERTIFIED = 3
+EXIT_INTERNAL = 1
+EXIT_SIGINT = 130
+EXIT_SIGTERM = 143
+_MAX_DESIGN_BYTES = 50_000_000  # a design.json with a 1e6-agent spectrum is ~1 KB; edges ~MBs
 
 
-def _fail(exc: Exception) -> None:
-    typer.echo(f"error: {exc}", err=True)
-    raise typer.Exit(2)
+class _Terminated(BaseException):
+    """Raised by the SIGTERM handler so that cleanup (``finally``) blocks run."""
 
 
-def write_atomic(path: Path, text: str | bytes) -> None:
-    """Write a file so that a crash never leaves it half-written."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(text.encode() if isinstance(text, str) else text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+@app.callback()
+def _root(
+    debug: Annotated[
+        bool, typer.Option("--debug", help="Show tracebacks and every warning (for bug reports).")
+    ] = False,
+) -> None:
+    """Certified zooming-in-and-holding quantized consensus under DoS attacks."""
+
+
+def _debug() -> bool:
+    ctx = click.get_current_context(silent=True)
+    return bool(ctx is not None and ctx.find_root().params.get("debug"))
+
+
+def _say(line: str) -> None:
+    typer.echo(line.replace("\n", " "), err=True)
 
 
 def _show_warnings(caught) -> None:
-    for w in caught:
-        typer.echo(f"warning: {w.message}", err=True)
+    """The toolbox's own warnings one line each; third-party ones as one summary line."""
+    ours = [w for w in caught if issubclass(w.category, ZihWarning)]
+    theirs = [w for w in caught if not issubclass(w.category, ZihWarning)]
+    seen = set()
+    for w in ours:
+        msg = str(w.message)
+        if msg not in seen:
+            seen.add(msg)
+            _say(f"warning: {msg}")
+    if theirs and _debug():
+        for w in theirs:
+            _say(f"warning: {w.category.__name__}: {w.message} ({w.filename}:{w.lineno})")
+    elif theirs:
+        origin = Counter(_origin(w.filename) for w in theirs)
+        _say(
+            f"warning: {len(theirs)} warning{'s' if len(theirs) != 1 else ''} from "
+            f"{'/'.join(sorted(origin))} suppressed (rerun with --debug)"
+        )
+
+
+def _origin(filename: str) -> str:
+    parts = Path(filename).parts
+    if "site-packages" in parts:
+        i = parts.index("site-packages")
+        if i + 1 < len(parts):
+            return parts[i + 1].removesuffix(".py").split("-")[0]
+    return Path(filename).stem
+
+
+@contextlib.contextmanager
+def _guard(source: Path | None = None) -> Iterator[list]:
+    """Run a command body: every exception becomes one line and a typed exit status.
+
+    ``source`` is the input file the command read (a spec or design.json); errors about
+    its content are prefixed with its path.
+    """
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            yield caught
+        except click.exceptions.Exit:
+            _show_warnings(caught)
+            raise
+        except OutputError as exc:
+            _say(f"error: {exc}")
+            raise typer.Exit(EXIT_BAD_INPUT) from None
+        except ZihError as exc:
+            prefix = f"{source}: " if source is not None and str(source) not in str(exc) else ""
+            _say(f"error: {prefix}{exc}")
+            raise typer.Exit(EXIT_BAD_INPUT) from None
+        except Exception as exc:
+            if _debug():
+                raise
+            _say(
+                f"error: internal error ({type(exc).__name__}: {exc}); this is a bug in "
+                "zihdesign, rerun with --debug for the traceback"
+            )
+            raise typer.Exit(EXIT_INTERNAL) from None
+    _show_warnings(caught)
+
+
+@contextlib.contextmanager
+def _out_lock(out: Path, wait: bool) -> Iterator[None]:
+    """Hold OUT's lock for the whole command; a folder this run created is removed again
+    if the run writes nothing into it (so a failed run leaves no trace)."""
+    created = not out.exists() and not out.is_symlink()
+    try:
+        with lock(out, command="zihdesign " + " ".join(sys.argv[1:]), wait=wait,
+                  on_wait=lambda h: _say(f"waiting for {out}: in use by {h}")):
+            yield
+    finally:
+        if created and out.is_dir():
+            with contextlib.suppress(OSError):
+                if [p.name for p in out.iterdir()] == [LOCK_NAME]:
+                    (out / LOCK_NAME).unlink()
+                    out.rmdir()
+
+
+def _check_seed(seed: int | None) -> None:
+    if seed is not None and seed < 0:
+        raise ZihError(f"must be an integer >= 0, got {seed}", field="--seed")
 
 
 @app.command()
@@ -58,7 +169,7 @@ def design(
         bool, typer.Option("--verify", help="Simulate the design under the spec's [dos].")
     ] = False,
     report: Annotated[
-        bool, typer.Option("--report", help="Also write report.html / report.md.")
+        bool, typer.Option("--report", help="Also write report.html / report.md / report.pdf.")
     ] = False,
     baseline: Annotated[
         str | None, typer.Option("--baseline", help="With --verify: also run 'feng-ishii'.")
@@ -70,13 +181,17 @@ def design(
         int | None,
         typer.Option("--seed", help="With --verify: seed of patterns and initial states."),
     ] = None,
+    wait: WaitOpt = False,
 ) -> None:
-    """Synthesize what the spec leaves free, certify it and write OUT/design.json."""
+    """Synthesize what the spec leaves free, certify it and write OUT/design.json.
+
+    With --report, design.json and the report files are published as one set.
+    """
     import zihdesign as z
 
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+    with _guard(spec):
+        _check_seed(seed)
+        with _out_lock(out, wait) if out is not None else contextlib.nullcontext():
             opts = (
                 {"baseline": baseline, "runs": runs, "seed": seed, "progress": True}
                 if verify
@@ -84,20 +199,21 @@ def design(
             )
             d = z.design(spec, verify=verify, argv=["zihdesign", *sys.argv[1:]], **opts)
             if out is not None:
-                write_atomic(out / "design.json", d.to_json() + "\n")
                 if report:
                     import matplotlib
 
                     matplotlib.use("Agg")
                     d.report(out, spec=spec)
-    except ZihError as exc:
-        _fail(exc)
-    _show_warnings(caught)
-    typer.echo(d.summary())
-    if out is not None:
-        typer.echo(f"wrote {out / 'design.json'}")
-    if not d.certified:
-        raise typer.Exit(3)
+                else:
+                    from .._io import stage
+
+                    with stage(out, "design.json") as st:
+                        st.publish(d.to_dict())
+        typer.echo(d.summary())
+        if out is not None:
+            typer.echo(f"wrote {out / 'design.json'}")
+        if not d.certified:
+            raise typer.Exit(EXIT_NOT_CERTIFIED)
 
 
 @app.command()
@@ -108,18 +224,13 @@ def certify(
     """Check the parameters the spec gives; exit 0 if certified, 3 if a condition fails."""
     import zihdesign as z
 
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            d = z.check(spec, argv=["zihdesign", *sys.argv[1:]])
-    except ZihError as exc:
-        _fail(exc)
-    _show_warnings(caught)
-    if as_json:
-        typer.echo(json.dumps(d.to_dict()["certificate"], indent=2))
-    else:
-        typer.echo(d.certificate.table())
-    raise typer.Exit(0 if d.certified else 3)
+    with _guard(spec):
+        d = z.check(spec, argv=["zihdesign", *sys.argv[1:]])
+        if as_json:
+            typer.echo(json.dumps(d.to_dict()["certificate"], indent=2))
+        else:
+            typer.echo(d.certificate.table())
+        raise typer.Exit(0 if d.certified else EXIT_NOT_CERTIFIED)
 
 
 @app.command()
@@ -134,15 +245,14 @@ def pareto(
     """The certified Pareto table: K, levels, bits, gamma1*, c*, beta0, transmissions."""
     import zihdesign as z
 
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            if k_max is not None and k_max < 1:
-                raise z.SpecError(f"must be >= 1, got {k_max}", field="--k-max")
-            table = z.pareto(spec, K_max=k_max)
-    except ZihError as exc:
-        _fail(exc)
-    _show_warnings(caught)
+    with _guard(spec):
+        if k_max is not None and k_max < 1:
+            raise ZihError(f"must be >= 1, got {k_max}", field="--k-max")
+        table = z.pareto(spec, K_max=k_max)
+        _print_pareto(table, as_json, as_csv)
+
+
+def _print_pareto(table, as_json: bool, as_csv: bool) -> None:
     if as_json:
         typer.echo(json.dumps(table.to_dict(), indent=2))
     elif as_csv:
@@ -180,26 +290,29 @@ def simulate(
         int | None, typer.Option("--seed", help="Seed of the DoS patterns and initial states.")
     ] = None,
     steps: Annotated[int | None, typer.Option("--steps", help="Transmission attempts.")] = None,
+    wait: WaitOpt = False,
 ) -> None:
     """Verify the spec's design by simulation under its [dos] attack.
 
-    Writes OUT/simulation.json, OUT/trajectories.npz and OUT/consensus.png.
+    Writes OUT/simulation.json, OUT/trajectories.npz and OUT/consensus.png as one set
+    (simulation.json last, with the sha256 of the other two).
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import zihdesign as z
 
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+    with _guard(spec):
+        _check_seed(seed)
+        with _out_lock(out, wait):
             v = z.simulate(
                 spec, runs=runs, seed=seed, steps=steps, baseline=baseline, progress=True
             )
             paths = v.save(out)
-    except ZihError as exc:
-        _fail(exc)
-    _show_warnings(caught)
+        _print_simulation(v, paths)
+
+
+def _print_simulation(v, paths) -> None:
     s = v.summary()
     agg = s.get("aggregate")
     typer.echo(f"design: {v.design!r}")
@@ -244,6 +357,7 @@ def report(
     spec: Annotated[Path | None, typer.Option("--spec", help="The spec (draws the graph; needed for --verify).")] = None,
     verify: Annotated[bool, typer.Option("--verify", help="Simulate again (needs --spec) for the trajectory plots.")] = False,
     fmt: Annotated[list[str] | None, typer.Option("--format", help="html, md, pdf (repeatable; default all).")] = None,
+    wait: WaitOpt = False,
 ) -> None:
     """Write report.html, report.md and report.pdf for a design.json."""
     import matplotlib
@@ -251,32 +365,33 @@ def report(
     matplotlib.use("Agg")
     import zihdesign as z
 
+    from .._io import check_outputs, read_json
     from ..report import write_report
 
-    try:
-        if not design_json.is_file():
-            raise z.SpecError(f"no such design file: {design_json}", field="DESIGN_JSON")
+    with _guard(design_json):
+        raw = read_json(design_json, what=str(design_json), max_bytes=_MAX_DESIGN_BYTES)
+        check_outputs(design_json.parent, raw, design_json.name)
         try:
-            d = z.Design.from_json(design_json)
-        except (KeyError, TypeError, ValueError) as exc:
+            d = z.Design.from_dict(raw)
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
             if isinstance(exc, ZihError):
                 raise
-            raise z.SpecError(f"not a zihdesign design.json ({exc})", field="DESIGN_JSON") from None
-        v = None
-        if verify:
-            if spec is None:
-                raise z.SpecError("--verify needs --spec", field="--verify")
-            v = z.simulate(spec, design=d)
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            paths = write_report(d, out or design_json.parent, verification=v, spec=spec,
+            what = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
+            raise OutputError(
+                f"not a zihdesign design.json ({what})", field=str(design_json)
+            ) from None
+        target = out or design_json.parent
+        with _out_lock(target, wait):
+            v = None
+            if verify:
+                if spec is None:
+                    raise ZihError("--verify needs --spec", field="--verify")
+                v = z.simulate(spec, design=d)
+            paths = write_report(d, target, verification=v, spec=spec, index=raw,
                                  formats=tuple(fmt) if fmt else ("html", "md", "pdf"))
-    except ZihError as exc:
-        _fail(exc)
-    _show_warnings(caught)
-    for key, p in paths.items():
-        if not key.startswith("figure:"):
-            typer.echo(f"wrote {p}")
+        for key, p in paths.items():
+            if not key.startswith("figure:") and key != "design":
+                typer.echo(f"wrote {p}")
 
 
 @app.command("normal-form")
@@ -287,13 +402,12 @@ def normal_form(
     """The normal form (32) of a strict-feedback plant: rho_j, F, F0 and the inverse map."""
     import zihdesign as z
 
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            nf = z.normal_form(spec)
-    except ZihError as exc:
-        _fail(exc)
-    _show_warnings(caught)
+    with _guard(spec):
+        nf = z.normal_form(spec)
+        _print_normal_form(nf, as_json)
+
+
+def _print_normal_form(nf: dict, as_json: bool) -> None:
     if as_json:
         typer.echo(json.dumps(nf, indent=2))
         return
@@ -306,10 +420,42 @@ def normal_form(
         typer.echo(f"{name} = {e}")
 
 
-def main() -> None:
-    """Console-script entry point."""
+def _on_sigterm(signum, frame) -> None:
+    raise _Terminated
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point: run the command and exit with its typed status.
+
+    Usage errors of the CLI framework (unknown flag, missing argument, bad number)
+    become one line and status 2; SIGINT and SIGTERM become status 130 and 143 after
+    the command's cleanup has run.
+    """
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args
+    with contextlib.suppress(ValueError):  # not in the main thread: keep the default
+        signal.signal(signal.SIGTERM, _on_sigterm)
+    command = typer.main.get_command(app)
     try:
-        app()
-    except ZihError as exc:  # pragma: no cover - commands catch their own
-        typer.echo(f"error: {exc}", err=True)
-        sys.exit(2)
+        code = command.main(args=args, prog_name="zihdesign", standalone_mode=False)
+    except click.exceptions.UsageError as exc:
+        hint = f" (see zihdesign {exc.ctx.info_name if exc.ctx else ''} --help)".replace(
+            "zihdesign zihdesign", "zihdesign")
+        _say(f"error: {exc.format_message()}{hint}")
+        code = EXIT_BAD_INPUT
+    except click.exceptions.ClickException as exc:
+        _say(f"error: {exc.format_message()}")
+        code = EXIT_BAD_INPUT
+    except (KeyboardInterrupt, click.exceptions.Abort):
+        _say("error: interrupted (SIGINT); no partial output was left")
+        code = EXIT_SIGINT
+    except _Terminated:
+        _say("error: terminated (SIGTERM); no partial output was left")
+        code = EXIT_SIGTERM
+    except Exception as exc:  # a command's own guard missed it
+        if debug:
+            raise
+        _say(f"error: internal error ({type(exc).__name__}: {exc}); this is a bug in "
+             "zihdesign, rerun with --debug for the traceback")
+        code = EXIT_INTERNAL
+    sys.exit(code if isinstance(code, int) else 0)

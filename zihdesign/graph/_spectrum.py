@@ -15,6 +15,7 @@ design is checked against the worst case the numerics allow, not only the estima
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -79,9 +80,23 @@ class Spectrum:
 
     @classmethod
     def from_dict(cls, d: dict) -> Spectrum:
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict`.
+
+        Raises
+        ------
+        GraphError
+            N is not an integer >= 2 or an eigenvalue figure is not a finite number
+            >= 0 (a hand-edited or corrupted file).
+        """
+        n = d["N"]
+        if isinstance(n, bool) or not isinstance(n, int) or n < 2:
+            raise GraphError(f"N must be an integer >= 2 (agents), got {n!r}", field="graph.N")
+        for key in ("lambda2", "lambda_max", "max_degree"):
+            v = d[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < math.inf:
+                raise GraphError(f"must be a finite number >= 0, got {v!r}", field=f"graph.{key}")
         return cls(
-            int(d["N"]),
+            int(n),
             float(d["lambda2"]),
             float(d["lambda_max"]),
             float(d["max_degree"]),

@@ -16,7 +16,8 @@ Design choices:
   are rendered from their numbers.
 * **Formulas** are drawn with matplotlib's mathtext (no TeX installation); matrices are
   tables.
-* **Atomic files.** Every file is written to a temporary name and renamed.
+* **One output set.** The report files are staged and published with design.json,
+  which is renamed in last and records their sha256 (:mod:`zihdesign._io`).
 """
 
 from __future__ import annotations
@@ -24,10 +25,8 @@ from __future__ import annotations
 import base64
 import io
 import math
-import os
 import re
 import shlex
-import tempfile
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -40,6 +39,8 @@ from ..errors import SpecError, ZihError
 
 __all__ = ["FORMATS", "Report", "ReportFigure", "build_report", "render_html", "write_report"]
 
+#: The index of a report set (the rendered design, written last).
+DESIGN_JSON = "design.json"
 #: The formats :func:`write_report` can write.
 FORMATS = ("html", "md", "pdf")
 #: Above this many agents the graph is summarized by its degree histogram.
@@ -210,36 +211,56 @@ class Report:
         """The PDF version (tables as text pages, figures as vector pages)."""
         return _pdf(self)
 
-    def save(self, out_dir: str | Path, formats: Sequence[str] = FORMATS) -> dict[str, Path]:
-        """Write ``report.html``, ``report.md`` (+ figure PNGs) and ``report.pdf``.
+    def save(self, out_dir: str | Path, formats: Sequence[str] = FORMATS, *,
+             index: dict | None = None) -> dict[str, Path]:
+        """Write ``report.html``, ``report.md`` (+ figure PNGs) and ``report.pdf`` as one set.
+
+        The files are staged and published together with ``design.json`` (the index,
+        renamed in last, whose ``outputs`` block records the sha256 of every report
+        file); see :mod:`zihdesign._io`. If anything fails, ``out_dir`` keeps its old
+        design.json and report set.
+
+        Parameters
+        ----------
+        out_dir : path
+        formats : sequence of {"html", "md", "pdf"}
+        index : dict, optional
+            The design.json content to publish (default: the rendered design's
+            ``to_dict()``).
 
         Returns
         -------
         dict
-            ``{"html": path, "md": path, "pdf": path}`` for the formats written, plus
-            ``"figure:<name>"`` for each PNG written next to report.md.
+            ``{"html": path, "md": path, "pdf": path, "design": path}`` for the files
+            written, plus ``"figure:<name>"`` for each PNG written next to report.md.
         """
+        from .._io import lock, stage
+
         formats = _check_formats(formats)
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        paths: dict[str, Path] = {}
-        if "md" in formats:
-            for f in self.figures:  # figures first: the links resolve once report.md exists
-                p = out / f.filename
-                _write_atomic(p, f.png)
-                paths[f"figure:{f.name}"] = p
-            p = out / "report.md"
-            _write_atomic(p, self.markdown.encode("utf-8"))
-            paths["md"] = p
-        if "html" in formats:
-            p = out / "report.html"
-            _write_atomic(p, self.html.encode("utf-8"))
-            paths["html"] = p
-        if "pdf" in formats:
-            p = out / "report.pdf"
-            _write_atomic(p, self.pdf_bytes())
-            paths["pdf"] = p
-        return paths
+        if index is None:
+            design = self.context.get("design_object")
+            if design is None:
+                raise SpecError("a report set needs the design.json it renders",
+                                field="report.index")
+            index = design.to_dict()
+        keys: dict[str, str] = {}
+        with lock(out_dir), stage(out_dir, DESIGN_JSON) as st:
+            if "md" in formats:
+                for f in self.figures:
+                    st.write(f.filename, f.png)
+                    keys[f"figure:{f.name}"] = f.filename
+                st.write("report.md", self.markdown.encode("utf-8"))
+                keys["md"] = "report.md"
+            if "html" in formats:
+                st.write("report.html", self.html.encode("utf-8"))
+                keys["html"] = "report.html"
+            if "pdf" in formats:
+                st.write("report.pdf", self.pdf_bytes())
+                keys["pdf"] = "report.pdf"
+            published = st.publish({k: v for k, v in index.items() if k != "outputs"})
+        out = {k: published[name] for k, name in keys.items()}
+        out["design"] = published[DESIGN_JSON]
+        return out
 
     def __repr__(self) -> str:
         return f"Report({self.title!r}, figures={[f.name for f in self.figures]})"
@@ -260,26 +281,6 @@ def _check_formats(formats: Sequence[str] | str) -> tuple[str, ...]:
     if not out:
         raise SpecError(f"no format given; valid: {', '.join(FORMATS)}", field="report.formats")
     return tuple(out)
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    """Write a file so that a crash never leaves it half-written."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 # ============================================================================ formatting
@@ -1137,17 +1138,20 @@ def build_report(design, *, verification=None, pareto=None, paper: tuple | None 
     body = env.get_template("fragment.html.j2").render(inline_css=False, **ctx)
     html = env.get_template("report.html.j2").render(body=body, **ctx)
     md = _env("md").get_template("report.md.j2").render(**ctx)
+    ctx["design_object"] = design  # for Report.save, which publishes design.json with the set
     return Report(head["title"], html, md, tuple(b.figures), fragment, ctx)
 
 
 def write_report(design, out_dir: str | Path, *, verification=None, pareto=None,
                  paper: tuple | None = None, formats: Sequence[str] = FORMATS,
-                 graph=None, spec=None) -> dict[str, Path]:
-    """Write the design report into ``out_dir``.
+                 graph=None, spec=None, index: dict | None = None) -> dict[str, Path]:
+    """Write the design report into ``out_dir``, with design.json, as one output set.
 
     Files: ``report.html`` (self-contained: inline CSS, embedded PNGs, no scripts or
-    URLs), ``report.md`` with its figures as ``report-<name>.png`` beside it, and
-    ``report.pdf``. Each file is written to a temporary name and renamed.
+    URLs), ``report.md`` with its figures as ``report-<name>.png`` beside it,
+    ``report.pdf``, and ``design.json``, the index of the set, published last with the
+    sha256 of each report file in its ``outputs`` block. Files of an older set that the
+    new one does not have are removed; if anything fails, the old set is kept whole.
 
     Parameters
     ----------
@@ -1156,17 +1160,21 @@ def write_report(design, out_dir: str | Path, *, verification=None, pareto=None,
     verification, pareto, paper, graph, spec
         See :func:`build_report`.
     formats : sequence of {"html", "md", "pdf"}
+    index : dict, optional
+        The design.json content to publish (default ``design.to_dict()``); the CLI
+        passes the file it read so that its content is kept as it was.
 
     Returns
     -------
     dict
-        ``{"html": Path, "md": Path, "pdf": Path, "figure:<name>": Path, ...}``.
+        ``{"html": Path, "md": Path, "pdf": Path, "design": Path,
+        "figure:<name>": Path, ...}``.
     """
     formats = _check_formats(formats)
     rep = build_report(design, verification=verification, pareto=pareto, paper=paper,
                        graph=graph, spec=spec)
     try:
-        return rep.save(out_dir, formats)
+        return rep.save(out_dir, formats, index=index)
     finally:
         _release(rep)
 

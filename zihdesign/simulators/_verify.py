@@ -9,9 +9,8 @@ patterns and initial states, and packages the result for simulation.json.
 from __future__ import annotations
 
 import itertools
-import json
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -19,11 +18,32 @@ import numpy as np
 
 from ..errors import SimulationError, SpecError
 
-__all__ = ["DEFAULT_STEPS", "Verification", "simulate", "verify_design"]
+__all__ = ["DEFAULT_STEPS", "SavedSimulation", "Verification", "simulate", "verify_design"]
 
 #: Attempts simulated when neither the spec nor the caller says.
 DEFAULT_STEPS = 400
 _FULL_RECORD_LIMIT = 20_000_000  # floats of x kept for the trajectories file
+SIMULATION_JSON = "simulation.json"
+TRAJECTORIES_NPZ = "trajectories.npz"
+CONSENSUS_PNG = "consensus.png"
+
+
+@dataclass(frozen=True, eq=False)
+class SavedSimulation:
+    """A simulation set read back by :meth:`Verification.load` (hashes checked).
+
+    Attributes
+    ----------
+    folder : Path
+    summary : dict
+        simulation.json (with its ``outputs`` block).
+    arrays : dict of numpy.ndarray
+        trajectories.npz (the baseline's arrays are prefixed ``baseline_``).
+    """
+
+    folder: Path
+    summary: dict
+    arrays: dict = field(repr=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,38 +85,81 @@ class Verification:
         return out
 
     def save(self, out: str | Path) -> dict[str, Path]:
-        """Write simulation.json, trajectories.npz and consensus.png into ``out``."""
-        from ..cli._app import write_atomic
+        """Write simulation.json, trajectories.npz and consensus.png into ``out`` as one set.
+
+        The three files are staged in ``out/.staging-<pid>-<random>/`` and published
+        together (see :mod:`zihdesign._io`): simulation.json is renamed in last and its
+        ``outputs`` block records the sha256 of the other two, which
+        :meth:`load` checks. An error or interrupt before the publish leaves ``out``
+        with its old set and no temporary file.
+
+        Returns
+        -------
+        dict
+            ``{"json": path, "npz": path, "png": path}``.
+        """
+        from .._io import lock, stage
+
+        summary = self.summary()
+        with lock(out), stage(out, SIMULATION_JSON) as st:
+            self._write_npz(st.path(TRAJECTORIES_NPZ), st.folder)
+            fig = self.plot()
+            try:
+                fig.savefig(st.path(CONSENSUS_PNG), dpi=120, format="png")
+            finally:
+                import matplotlib.pyplot as plt
+
+                plt.close(fig)
+            paths = st.publish(summary)
+        return {"json": paths[SIMULATION_JSON], "npz": paths[TRAJECTORIES_NPZ],
+                "png": paths[CONSENSUS_PNG]}
+
+    def _write_npz(self, target: Path, scratch: Path) -> None:
+        if self.baseline_trace is None:
+            self.trace.save_npz(target)
+            return
+        # both traces go into one file; the baseline's arrays get a "baseline_" prefix
+        ours, theirs = scratch / "ours-part.npz", scratch / "baseline-part.npz"
+        self.trace.save_npz(ours)
+        self.baseline_trace.save_npz(theirs)
+        with np.load(ours, allow_pickle=False) as z:
+            data = dict(z)
+        with np.load(theirs, allow_pickle=False) as z:
+            data.update({f"baseline_{k}": v for k, v in z.items()})
+        ours.unlink()
+        theirs.unlink()
+        np.savez(target, **data)
+
+    @staticmethod
+    def load(out: str | Path) -> SavedSimulation:
+        """Read a set written by :meth:`save`, checking that its files belong together.
+
+        Parameters
+        ----------
+        out : path
+            The folder holding simulation.json (or the simulation.json itself).
+
+        Returns
+        -------
+        SavedSimulation
+            The summary and the trajectory arrays (not a re-runnable Verification:
+            simulation.json keeps the summary, not the design objects).
+
+        Raises
+        ------
+        OutputError
+            simulation.json is missing or unreadable, or trajectories.npz /
+            consensus.png do not match the sha256 it records (files of two runs).
+        """
+        from .._io import check_outputs, read_json
 
         out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        paths = {
-            "json": out / "simulation.json",
-            "npz": out / "trajectories.npz",
-            "png": out / "consensus.png",
-        }
-        text = json.dumps(self.summary(), indent=2, allow_nan=True)
-        tmp_npz = out / ".trajectories.tmp.npz"
-        self.trace.save_npz(tmp_npz)
-        if self.baseline_trace is not None:
-            with np.load(tmp_npz, allow_pickle=False) as z:
-                data = dict(z)
-            bl = out / ".baseline.tmp.npz"
-            self.baseline_trace.save_npz(bl)
-            with np.load(bl, allow_pickle=False) as z:
-                data.update({f"baseline_{k}": v for k, v in z.items()})
-            bl.unlink()
-            np.savez(tmp_npz, **data)
-        tmp_npz.replace(paths["npz"])
-        fig = self.plot()
-        tmp_png = out / ".consensus.tmp.png"
-        fig.savefig(tmp_png, dpi=120, format="png")
-        import matplotlib.pyplot as plt
-
-        plt.close(fig)
-        tmp_png.replace(paths["png"])
-        write_atomic(paths["json"], text + "\n")
-        return paths
+        folder = out.parent if out.name == SIMULATION_JSON else out
+        summary = read_json(folder / SIMULATION_JSON)
+        check_outputs(folder, summary, SIMULATION_JSON)
+        with np.load(folder / TRAJECTORIES_NPZ, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        return SavedSimulation(folder, summary, arrays)
 
     def plot(self, **kw):
         """delta_i1(k) (linear) or y_i(t) (nonlinear) with failed attempts shaded."""
@@ -163,9 +226,11 @@ def simulate(
         steps = math.ceil(float(sim.horizon) / float(spec.network.T))
     steps = int(steps if steps is not None else (sim.steps or DEFAULT_STEPS))
     if runs < 1:
-        raise SimulationError(f"must be >= 1, got {runs}", field="--runs")
+        raise SimulationError(f"must be >= 1, got {runs}", field="runs")
     if steps < 1:
-        raise SimulationError(f"must be >= 1, got {steps}", field="--steps")
+        raise SimulationError(f"must be >= 1, got {steps}", field="steps")
+    if seed is not None and (isinstance(seed, bool) or int(seed) != seed or seed < 0):
+        raise SimulationError(f"must be an integer >= 0, got {seed!r}", field="seed")
     base_seed = int(seed if seed is not None else sim.seed)
     dos_seed = int(spec.dos.get("seed", base_seed)) if (spec.dos and seed is None) else base_seed
     model, table = _dos_model(spec)
@@ -186,7 +251,7 @@ def simulate(
     elif ptype == "strict-feedback":
         if baseline:
             raise SpecError(
-                "the Feng-Ishii baseline is for known linear agents", field="--baseline"
+                "the Feng-Ishii baseline is for known linear agents", field="baseline"
             )
         out = _simulate_nonlinear(problem, design, success, runs, x_rng, tol, progress)
     else:
@@ -286,7 +351,7 @@ def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progres
     bcfg = None
     if baseline:
         if baseline != "feng-ishii":
-            raise SpecError(f"unknown baseline {baseline!r}; valid: feng-ishii", field="--baseline")
+            raise SpecError(f"unknown baseline {baseline!r}; valid: feng-ishii", field="baseline")
         bcfg = baseline_table(problem, r)
 
     def theirs(sl, record):
