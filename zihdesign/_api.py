@@ -108,6 +108,12 @@ def _linear_plant(table: dict, T: float):
 def build_problem(spec: Spec | str | Path | dict) -> Problem:
     """Validate a spec and compute everything that does not need an optimizer."""
     spec = _as_spec(spec)
+    if spec.dos is not None:
+        # certify and design do not sample the attack, but a [dos] they ignore is a
+        # mistake the user should hear about before trusting the certificate
+        from .dos import make_dos_model
+
+        make_dos_model(spec.dos)
     graph = build_graph(spec.graph)
     spectrum = graph.spectrum()
     plant = canonical = None

@@ -144,8 +144,8 @@ class Design:
 
         p = Path(source) if not str(source).lstrip().startswith("{") else None
         if p is None:
-            return cls.from_dict(parse_json(str(source), "design JSON", what="design.json"))
-        d = read_json(p, what=p.name)
+            return cls.from_dict(parse_json(str(source), what="design JSON"))
+        d = read_json(p)
         check_outputs(p.parent, d, p.name)
         return cls.from_dict(d)
 

@@ -212,44 +212,44 @@ def check_outputs(folder: str | Path, index: Mapping[str, Any], index_name: str)
             )
 
 
-def read_text(path: str | Path, *, what: str, max_bytes: int | None = None) -> str:
+def read_text(path: str | Path, *, what: str | None = None,
+              max_bytes: int | None = None) -> str:
     """Read a UTF-8 text file, or fail in one line naming the file and the problem.
 
     Parameters
     ----------
     path : path
-    what : str
-        The field for the message (e.g. ``"spec"``).
+    what : str, optional
+        The field of the error (default: the path).
     max_bytes : int, optional
         Refuse larger files before reading them.
     """
     path = Path(path)
+    what = what or str(path)
     if path.is_dir():
-        raise OutputError(f"{path} is a folder, not a file", field=what)
+        raise OutputError("is a folder, not a file", field=what)
     try:
         if max_bytes is not None and path.stat().st_size > max_bytes:
-            raise OutputError(f"{path} is larger than {max_bytes} bytes", field=what)
+            raise OutputError(f"larger than {max_bytes} bytes", field=what)
         raw = path.read_bytes()
     except FileNotFoundError:
-        raise OutputError(f"no such file: {path}", field=what) from None
+        raise OutputError("no such file", field=what) from None
     except OSError as exc:
-        raise OutputError(f"cannot read {path} ({_reason(exc)})", field=what) from None
-    return decode_utf8(raw, path, what=what)
+        raise OutputError(f"cannot read it ({_reason(exc)})", field=what) from None
+    return decode_utf8(raw, what=what)
 
 
-def decode_utf8(raw: bytes, path: str | Path, *, what: str) -> str:
+def decode_utf8(raw: bytes, *, what: str) -> str:
     """``raw`` as UTF-8 text (a BOM is dropped); other encodings fail in one line."""
     if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
-        raise OutputError(
-            f"{path} is UTF-16 encoded; save it as UTF-8", field=what
-        )
+        raise OutputError("UTF-16 encoded; save it as UTF-8", field=what)
     try:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         line = raw[: exc.start].count(b"\n") + 1
         raise OutputError(
-            f"{path} is not UTF-8 (byte 0x{raw[exc.start]:02x} at line {line}; Latin-1 or "
-            "another encoding?); save it as UTF-8",
+            f"not UTF-8 (byte 0x{raw[exc.start]:02x} on line {line}; Latin-1 or another "
+            "encoding?); save it as UTF-8",
             field=what,
         ) from None
 
@@ -257,25 +257,22 @@ def decode_utf8(raw: bytes, path: str | Path, *, what: str) -> str:
 def read_json(path: str | Path, *, what: str | None = None,
               max_bytes: int | None = None) -> dict:
     """Read a JSON object from a file, or fail in one line (missing, encoding, syntax,
-    nesting too deep, not an object)."""
+    nesting too deep, not an object); the error's field is ``what`` or the path."""
     path = Path(path)
-    what = what or path.name
-    text = read_text(path, what=what, max_bytes=max_bytes)
-    return parse_json(text, path, what=what)
+    what = what or str(path)
+    return parse_json(read_text(path, what=what, max_bytes=max_bytes), what=what)
 
 
-def parse_json(text: str, path: str | Path, *, what: str) -> dict:
-    """JSON text as a dict, with one-line errors naming ``path``."""
+def parse_json(text: str, *, what: str) -> dict:
+    """JSON text as a dict, with one-line errors whose field is ``what``."""
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise OutputError(f"{path} is not valid JSON ({exc})", field=what) from None
+        raise OutputError(f"not valid JSON ({exc})", field=what) from None
     except RecursionError:
-        raise OutputError(f"{path} is nested too deeply to be a zihdesign file",
-                          field=what) from None
+        raise OutputError("JSON nested too deeply to be a zihdesign file", field=what) from None
     if not isinstance(data, dict):
-        raise OutputError(f"{path} must hold a JSON object, got {type(data).__name__}",
-                          field=what)
+        raise OutputError(f"must hold a JSON object, got {type(data).__name__}", field=what)
     return data
 
 

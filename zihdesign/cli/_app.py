@@ -23,8 +23,14 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated
 
-import click
 import typer
+
+try:  # typer >= 0.20 vendors click as typer._click; older typer uses click itself
+    from typer._click import exceptions as _click_errors
+    from typer._click.globals import get_current_context
+except ImportError:  # pragma: no cover - depends on the installed typer
+    from click import exceptions as _click_errors
+    from click import get_current_context
 
 from .._io import LOCK_NAME, lock
 from .._warnings import ZihWarning
@@ -67,7 +73,7 @@ def _root(
 
 
 def _debug() -> bool:
-    ctx = click.get_current_context(silent=True)
+    ctx = get_current_context(silent=True)
     return bool(ctx is not None and ctx.find_root().params.get("debug"))
 
 
@@ -116,14 +122,16 @@ def _guard(source: Path | None = None) -> Iterator[list]:
         warnings.simplefilter("always")
         try:
             yield caught
-        except click.exceptions.Exit:
+        except (typer.Exit, _click_errors.ClickException):
             _show_warnings(caught)
             raise
         except OutputError as exc:
             _say(f"error: {exc}")
             raise typer.Exit(EXIT_BAD_INPUT) from None
         except ZihError as exc:
-            prefix = f"{source}: " if source is not None and str(source) not in str(exc) else ""
+            # errors about the input file's content name the file; flag errors do not
+            named = source is None or str(source) in str(exc) or str(exc.field).startswith("-")
+            prefix = "" if named else f"{source}: "
             _say(f"error: {prefix}{exc}")
             raise typer.Exit(EXIT_BAD_INPUT) from None
         except Exception as exc:
@@ -321,8 +329,17 @@ def _print_simulation(v, paths) -> None:
             f"runs: {s['runs']}, consensus rate {agg['consensus_rate']:.3f}, worst final "
             f"consensus error {agg['worst_final_consensus_error']:.3g}, runs with "
             f"quantizer saturation {agg['runs_with_saturation']}"
+            + (f", DIVERGED runs {agg['diverged_runs']}" if agg.get("diverged_runs") else "")
         )
     else:
+        k = s.get("diverged_at_attempt")
+        if k is not None or s.get("status") == "diverged":
+            T = float(v.design.parameters.T)
+            k = k if k is not None else round(float(s.get("diverged_at") or 0.0) / T)
+            typer.echo(
+                f"DIVERGED at attempt {k} (t = {k * T:g} s) of {v.dos.get('steps')}: the "
+                "states left the representable range; the figures below are at divergence"
+            )
         typer.echo(
             f"attempts {s['attempts']}, successful {s['successful_transmissions']}, DoS "
             f"fraction {s['dos_fraction']:.3f}, longest loss run {s['max_consecutive_losses']}"
@@ -369,7 +386,7 @@ def report(
     from ..report import write_report
 
     with _guard(design_json):
-        raw = read_json(design_json, what=str(design_json), max_bytes=_MAX_DESIGN_BYTES)
+        raw = read_json(design_json, max_bytes=_MAX_DESIGN_BYTES)
         check_outputs(design_json.parent, raw, design_json.name)
         try:
             d = z.Design.from_dict(raw)
@@ -438,15 +455,15 @@ def main(argv: list[str] | None = None) -> None:
     command = typer.main.get_command(app)
     try:
         code = command.main(args=args, prog_name="zihdesign", standalone_mode=False)
-    except click.exceptions.UsageError as exc:
+    except _click_errors.UsageError as exc:
         hint = f" (see zihdesign {exc.ctx.info_name if exc.ctx else ''} --help)".replace(
             "zihdesign zihdesign", "zihdesign")
         _say(f"error: {exc.format_message()}{hint}")
         code = EXIT_BAD_INPUT
-    except click.exceptions.ClickException as exc:
+    except _click_errors.ClickException as exc:
         _say(f"error: {exc.format_message()}")
         code = EXIT_BAD_INPUT
-    except (KeyboardInterrupt, click.exceptions.Abort):
+    except (KeyboardInterrupt, typer.Abort):
         _say("error: interrupted (SIGINT); no partial output was left")
         code = EXIT_SIGINT
     except _Terminated:
@@ -458,4 +475,6 @@ def main(argv: list[str] | None = None) -> None:
         _say(f"error: internal error ({type(exc).__name__}: {exc}); this is a bug in "
              "zihdesign, rerun with --debug for the traceback")
         code = EXIT_INTERNAL
+    if code == EXIT_SIGINT:  # typer turns KeyboardInterrupt into exit status 130 itself
+        _say("error: interrupted (SIGINT); no partial output was left")
     sys.exit(code if isinstance(code, int) else 0)

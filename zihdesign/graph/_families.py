@@ -90,6 +90,8 @@ def family(
             raise GraphError(
                 "family 'random-geometric' needs a seed for reproducibility", field="graph.seed"
             )
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise GraphError(f"seed must be an integer >= 0, got {seed!r}", field="graph.seed")
         if radius is None:
             radius = 1.5 * float(np.sqrt(np.log(max(n, 2)) / (np.pi * n)))
         if not (np.isfinite(radius) and radius > 0):

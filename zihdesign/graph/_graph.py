@@ -13,7 +13,12 @@ from scipy.sparse.csgraph import connected_components
 
 from ..errors import GraphError
 
-__all__ = ["Graph"]
+__all__ = ["MAX_WEIGHT", "Graph"]
+
+#: Largest edge weight accepted: for any N that fits in memory every degree (a sum of
+#: weights) and Laplacian eigenvalue (<= 2 d*) stays a finite double, with room for the
+#: squares and products of them that the certificate and the synthesis form.
+MAX_WEIGHT = 1e100
 
 
 def _validate_adjacency(adj: sp.csr_array, where: str) -> None:
@@ -25,6 +30,12 @@ def _validate_adjacency(adj: sp.csr_array, where: str) -> None:
     data = adj.data
     if not np.all(np.isfinite(data)):
         raise GraphError("adjacency matrix has non-finite entries (nan or inf)", field=where)
+    if data.size and np.max(np.abs(data)) > MAX_WEIGHT:
+        raise GraphError(
+            f"weights must be <= {MAX_WEIGHT:g} (so that degrees stay finite), got "
+            f"{float(np.max(np.abs(data))):g}; rescale the weights",
+            field=where,
+        )
     if np.any(data < 0):
         i, j = (int(v) + 1 for v in _first_nonzero(adj.multiply(adj < 0)))
         raise GraphError(
@@ -111,21 +122,57 @@ class Graph:
         """
         rows, cols, vals = [], [], []
         seen: dict[tuple[int, int], int] = {}
+        edges = list(edges)
+        # a connected graph on N agents has at least N - 1 edges, so no agent number can
+        # exceed len(edges) + 1: checking this first keeps a typo such as 10**15 from
+        # allocating an N x N matrix
+        top = len(edges) + 1
+        if n is not None:
+            if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+                raise GraphError(f"n must be an integer >= 2, got {n!r}", field="graph.n")
+            if n > top:
+                raise GraphError(
+                    f"n = {n} agents need at least {n - 1} edges to be connected, got "
+                    f"{len(edges)} (Assumption A1)",
+                    field="graph.n",
+                )
+            top = int(n)
         for pos, e in enumerate(edges):
             here = f"{where}[{pos}]"
+            if isinstance(e, (str, bytes)) or not hasattr(e, "__len__"):
+                raise GraphError(f"an edge is [i, j] or [i, j, weight], got {e!r}", field=here)
             e = list(e)
             if len(e) not in (2, 3):
                 raise GraphError(f"an edge is [i, j] or [i, j, weight], got {e!r}", field=here)
             i, j = e[0], e[1]
             for v in (i, j):
-                if isinstance(v, bool) or not float(v).is_integer() or v < 1:
+                if (
+                    isinstance(v, bool)
+                    or not isinstance(v, (int, float, np.integer, np.floating))
+                    or not np.isfinite(v)
+                    or not float(v).is_integer()
+                    or v < 1
+                ):
                     raise GraphError(
                         f"agents are numbered 1..N with integers, got {v!r}", field=here
                     )
+                if v > top:
+                    raise GraphError(
+                        f"agent {v!r} is out of range: with {len(edges)} edges a connected "
+                        f"graph has at most {top} agents, numbered 1..{top}"
+                        + (" (graph.n)" if n is not None else ""),
+                        field=here,
+                    )
             i, j = int(i), int(j)
-            w = float(e[2]) if len(e) == 3 else 1.0
-            if not np.isfinite(w) or w <= 0:
-                raise GraphError(f"edge weight must be finite and > 0, got {w!r}", field=here)
+            w = e[2] if len(e) == 3 else 1.0
+            if isinstance(w, bool) or not isinstance(w, (int, float, np.integer, np.floating)):
+                raise GraphError(f"edge weight must be a number, got {w!r}", field=here)
+            w = float(w)
+            if not np.isfinite(w) or w <= 0 or w > MAX_WEIGHT:
+                raise GraphError(
+                    f"edge weight must be finite, > 0 and <= {MAX_WEIGHT:g}, got {w!r}",
+                    field=here,
+                )
             if i == j:
                 raise GraphError(f"self-loop at agent {i}", field=here)
             key = (min(i, j), max(i, j))

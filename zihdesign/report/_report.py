@@ -1075,9 +1075,14 @@ def _fence(text: str) -> str:
 
 
 def _md_cell(s: Any) -> str:
-    s = str(s).replace("\\", "\\\\").replace("|", "\\|").replace("\n", " ")
-    s = s.replace("*", "\\*").replace("_", "\\_").replace("<", "&lt;").replace(">", "&gt;")
-    return s
+    """Text for a Markdown table cell or paragraph, shown literally.
+
+    Markdown is not HTML: ``&lt;`` would be shown as typed by viewers that do not decode
+    entities in text, so markup characters get CommonMark backslash escapes instead
+    (``\\<`` can start no tag, so user text still cannot inject HTML).
+    """
+    s = str(s).replace("\\", "\\\\").replace("\n", " ")
+    return re.sub(r"([|*_<>`\[\]&])", r"\\\1", s)
 
 
 def _css() -> str:

@@ -156,6 +156,10 @@ class NonlinearSimulationResult:
         return {
             "status": self.status,
             "diverged_at": self.diverged_at,
+            # the attempt index too: "0 attempts" alone hid that the run blew up at once
+            "diverged_at_attempt": None
+            if self.diverged_at is None
+            else round(self.diverged_at / float(self.params["T"])),
             "horizon": float(self.params["steps"] * self.params["T"]),
             "final_time": float(last * self.params["T"]),
             "attempts": attempts,

@@ -32,6 +32,7 @@ SUMMARY_KEYS = (
     "bits_per_link_per_attempt",
     "consensus_reached",
     "consensus_tolerance",
+    "diverged_at_attempt",
 )
 
 # dtype of every array field, for from_dict / load_npz.
@@ -358,6 +359,7 @@ class LinearSimulation:
             "bits_per_link_per_attempt": self.bits_per_link_per_attempt,
             "consensus_reached": bool(self.consensus_reached[i]),
             "consensus_tolerance": float(self.consensus_tolerance),
+            "diverged_at_attempt": int(self.diverged_at[i]) if self.diverged_at[i] >= 0 else None,
         }
 
     def summary(self) -> dict[str, Any]:

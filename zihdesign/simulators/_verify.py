@@ -155,7 +155,7 @@ class Verification:
 
         out = Path(out)
         folder = out.parent if out.name == SIMULATION_JSON else out
-        summary = read_json(folder / SIMULATION_JSON)
+        summary = read_json(folder / SIMULATION_JSON)  # errors name the file
         check_outputs(folder, summary, SIMULATION_JSON)
         with np.load(folder / TRAJECTORIES_NPZ, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import re
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +16,61 @@ from ._schema import Spec
 __all__ = ["load_spec", "spec_hash"]
 
 _MAX_BYTES = 5_000_000
+_MAX_DEPTH = 64  # spec arrays nest at most 3 deep (matrices in inline tables)
+_TOKENS = re.compile(r"[\"'#\n\[\]{}\\]")
+
+
+def _decode(raw: bytes, path: Path) -> str:
+    """The file as UTF-8 text (TOML requires UTF-8); other encodings fail in one line."""
+    if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise SpecError(f"{path} is UTF-16 encoded; TOML files must be UTF-8", field="spec")
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise SpecError(
+            f"{path} is not UTF-8 (byte 0x{raw[exc.start]:02x} on line {line}; Latin-1?); "
+            "TOML files must be UTF-8",
+            field="spec",
+        ) from None
+
+
+def _check_nesting(text: str) -> None:
+    """Refuse arrays / inline tables nested deeper than any spec needs.
+
+    tomllib recurses once per level and would raise RecursionError (a traceback) on a
+    few thousand; counting brackets outside strings is a cheap upper bound of the depth.
+    """
+    if text.count("[") + text.count("{") <= _MAX_DEPTH:
+        return
+    depth = 0
+    quote = None
+    skip_to = -1
+    for m in _TOKENS.finditer(text):
+        i, ch = m.start(), m.group()
+        if i < skip_to:
+            continue
+        if quote is not None:
+            if ch == "\\" and quote == '"':
+                skip_to = i + 2
+            elif ch == quote or ch == "\n":
+                quote = None
+        elif ch in "\"'":
+            quote = ch
+        elif ch == "#":
+            j = text.find("\n", i)
+            skip_to = len(text) if j < 0 else j
+        elif ch in "[{":
+            depth += 1
+            if depth > _MAX_DEPTH:
+                line = text.count("\n", 0, i) + 1
+                raise SpecError(
+                    f"arrays or tables nested deeper than {_MAX_DEPTH} levels (line {line}); "
+                    "a spec needs at most 3",
+                    field="spec",
+                )
+        elif ch in "]}":
+            depth = max(depth - 1, 0)
 
 
 def _loc(loc: tuple) -> str:
@@ -115,13 +171,23 @@ def load_spec(source: str | Path | dict) -> Spec:
                 raise SpecError(f"no such spec file: {path}", field="spec")
             if path.stat().st_size > _MAX_BYTES:
                 raise SpecError(f"spec file is larger than {_MAX_BYTES} bytes", field="spec")
-            text = path.read_text(encoding="utf-8")
+            try:
+                raw = path.read_bytes()
+            except OSError as exc:
+                raise SpecError(f"cannot read {path} ({exc.strerror})", field="spec") from None
+            text = _decode(raw, path)
         else:
             text = str(source)
+            if len(text) > _MAX_BYTES:
+                raise SpecError(f"spec text is longer than {_MAX_BYTES} characters", field="spec")
+        _check_nesting(text)
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise SpecError(f"invalid TOML: {exc}", field="spec") from None
+        except RecursionError:  # pragma: no cover - _check_nesting refuses such text first
+            raise SpecError(f"invalid TOML: nested deeper than {_MAX_DEPTH} levels",
+                            field="spec") from None
     try:
         return Spec.model_validate(data)
     except ValidationError as exc:

@@ -19,6 +19,11 @@ __all__ = [
 
 Number = StrictInt | StrictFloat
 
+#: Quantizer bounds: 32 bits per link and attempt (K = 2**31 - 1) is far beyond any
+#: practical channel and keeps K, 2K + 1 and their logarithms exact in a double.
+MAX_BITS = 32
+MAX_K = 2**31 - 1
+
 
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
@@ -46,6 +51,8 @@ class GraphSection(_Section):
             raise ValueError('seed and radius belong to family = "random-geometric"')
         if self.family is None and self.n is not None and self.adjacency is not None:
             raise ValueError("n is implied by the adjacency matrix; remove it")
+        if self.seed is not None and self.seed < 0:
+            raise ValueError(f"@seed must be an integer >= 0, got {self.seed}")
         return self
 
 
@@ -64,13 +71,18 @@ class NetworkSection(_Section):
             raise ValueError(f"give at most one of K, levels, bits (got {', '.join(given)})")
         if not self.T > 0:
             raise ValueError(f"@T must be > 0, got {self.T}")
-        if self.K is not None and self.K < 1:
-            raise ValueError(f"@K must be >= 1, got {self.K}")
-        if self.levels is not None and (self.levels < 3 or self.levels % 2 == 0):
-            raise ValueError(f"@levels = 2K + 1 must be odd and >= 3, got {self.levels}")
-        if self.bits is not None and self.bits < 2:
+        if self.K is not None and not 1 <= self.K <= MAX_K:
+            raise ValueError(f"@K must lie in 1..{MAX_K} (2**31 - 1), got {self.K}")
+        if self.levels is not None and (
+            self.levels < 3 or self.levels % 2 == 0 or self.levels > 2 * MAX_K + 1
+        ):
             raise ValueError(
-                f"@bits must be >= 2 (the smallest quantizer, 3 levels, needs 2), got {self.bits}"
+                f"@levels = 2K + 1 must be odd and lie in 3..{2 * MAX_K + 1}, got {self.levels}"
+            )
+        if self.bits is not None and not 2 <= self.bits <= MAX_BITS:
+            raise ValueError(
+                f"@bits must lie in 2..{MAX_BITS} (the smallest quantizer, 3 levels, needs 2), "
+                f"got {self.bits}"
             )
         return self
 
@@ -177,6 +189,8 @@ class TuningSection(_Section):
             raise ValueError(f"@eps_grid must be a non-empty list in (0, 1), got {self.eps_grid}")
         if self.runs < 1:
             raise ValueError(f"@runs must be >= 1, got {self.runs}")
+        if self.seed < 0:
+            raise ValueError(f"@seed must be an integer >= 0, got {self.seed}")
         if not self.sigma > 0:
             raise ValueError(f"@sigma must be > 0, got {self.sigma}")
         if not self.transient >= 0:
