@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import dataclasses
+import json
 import re
 from html.parser import HTMLParser
 from pathlib import Path
@@ -189,8 +190,9 @@ def test_report_files_exist(case):
     for key in ("html", "md", "pdf"):
         assert paths[key] == out / f"report.{'md' if key == 'md' else key}"
         assert paths[key].stat().st_size > 1000
-    # atomic writes leave no temporary files behind
-    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
+    # atomic writes leave no temporary files behind (the advisory lock file stays)
+    assert not [p.name for p in out.iterdir()
+                if p.name.startswith(".") and p.name != ".zihdesign.lock"]
 
 
 def test_html_is_self_contained(case):
@@ -379,8 +381,11 @@ def test_formats(tmp_path, uncertified):
     d, _, _ = uncertified
     pareto = z.pareto(EXAMPLES / "paper_vb_k1.toml", K_max=2)
     paths = write_report(d, tmp_path / "a", formats=("html",), pareto=pareto)
-    assert set(paths) == {"html"}
-    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["report.html"]
+    assert set(paths) == {"html", "design"}  # design.json indexes the report set
+    names = sorted(p.name for p in (tmp_path / "a").iterdir() if p.name != ".zihdesign.lock")
+    assert names == ["design.json", "report.html"]
+    index = json.loads((tmp_path / "a" / "design.json").read_text(encoding="utf-8"))
+    assert set(index["outputs"]) == {"report.html"}
     with pytest.raises(SpecError, match="unknown report format 'docx'"):
         write_report(d, tmp_path / "b", formats=("html", "docx"), pareto=pareto)
     assert not (tmp_path / "b").exists()

@@ -330,6 +330,8 @@ class Staging:
             ``{name: final path}`` for the index and every companion.
         """
         names = [n for n in self._names if (self.folder / n).is_file()]
+        for n in (*names, self.index_name):
+            _refuse_folder(self.out, n)
         content = dict(index)
         content["outputs"] = {n: file_digest(self.folder / n) for n in names}
         text = json.dumps(content, indent=2, allow_nan=True) + "\n"
@@ -343,6 +345,16 @@ class Staging:
             _swap(self.out, self.folder, order, stale)
         self.published = True
         return {n: self.out / n for n in order}
+
+
+def _refuse_folder(out: Path, name: str) -> None:
+    p = out / name
+    if p.is_dir() and not p.is_symlink():
+        raise OutputError(
+            f"{p} is a folder, so the file {name} cannot be written there; remove it or "
+            "choose another -o folder",
+            field="-o/--out",
+        )
 
 
 def _listed_outputs(index: Path) -> list[str]:
@@ -419,6 +431,7 @@ def stage(out: str | Path, index_name: str) -> Iterator[Staging]:
     its old set.
     """
     out = prepare_out(out)
+    _refuse_folder(out, index_name)
     _remove_stale(out)
     try:
         folder = Path(os.path.realpath(out)) / (

@@ -123,10 +123,10 @@ class Graph:
         rows, cols, vals = [], [], []
         seen: dict[tuple[int, int], int] = {}
         edges = list(edges)
-        # a connected graph on N agents has at least N - 1 edges, so no agent number can
-        # exceed len(edges) + 1: checking this first keeps a typo such as 10**15 from
-        # allocating an N x N matrix
-        top = len(edges) + 1
+        # E edges touch at most 2E agents (and a connected graph needs N - 1 <= E), so
+        # no agent number can exceed 2E: checking this first keeps a typo such as 10**15
+        # from allocating an N x N matrix; smaller gaps get the disconnected-graph message
+        top = max(2 * len(edges), 2)
         if n is not None:
             if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
                 raise GraphError(f"n must be an integer >= 2, got {n!r}", field="graph.n")
@@ -158,9 +158,13 @@ class Graph:
                     )
                 if v > top:
                     raise GraphError(
-                        f"agent {v!r} is out of range: with {len(edges)} edges a connected "
-                        f"graph has at most {top} agents, numbered 1..{top}"
-                        + (" (graph.n)" if n is not None else ""),
+                        f"agent {v!r} is out of range: "
+                        + (
+                            f"graph.n = {top} agents are numbered 1..{top}"
+                            if n is not None
+                            else f"{len(edges)} edges can connect at most {top} agents, "
+                            f"numbered 1..{top}"
+                        ),
                         field=here,
                     )
             i, j = int(i), int(j)
