@@ -6,16 +6,68 @@ subpackages :mod:`zihdesign.graph`, :mod:`zihdesign.theorems`,
 :mod:`zihdesign.synthesis`, :mod:`zihdesign.spec`.
 """
 
-from ._api import Problem, build_problem, check, design, normal_form, pareto
-from ._design import Design
+from typing import TYPE_CHECKING
+
 from ._version import __version__
 from .errors import InfeasibleError, SolverError, SpecError, ZihError
-from .graph import Graph, Spectrum, family
-from .parameters import ProtocolParameters
-from .simulators._verify import Verification, simulate
-from .spec import Spec, load_spec
-from .synthesis import ParetoTable, pareto_table, synthesize
-from .theorems import Certificate, Condition, certify
+
+# The public names are imported on first use (PEP 562): `import zihdesign` and the CLI's
+# start-up stay cheap (cvxpy alone takes over a second), and the CLI has installed its
+# SIGINT/SIGTERM handling before the heavy imports run, so even a Ctrl-C at start-up
+# ends in one line instead of a traceback.
+_LAZY = {
+    "Problem": "._api",
+    "build_problem": "._api",
+    "check": "._api",
+    "design": "._api",
+    "normal_form": "._api",
+    "pareto": "._api",
+    "Design": "._design",
+    "Graph": ".graph",
+    "Spectrum": ".graph",
+    "family": ".graph",
+    "ProtocolParameters": ".parameters",
+    "Verification": ".simulators._verify",
+    "simulate": ".simulators._verify",
+    "Spec": ".spec",
+    "load_spec": ".spec",
+    "ParetoTable": ".synthesis",
+    "pareto_table": ".synthesis",
+    "synthesize": ".synthesis",
+    "Certificate": ".theorems",
+    "Condition": ".theorems",
+    "certify": ".theorems",
+}
+
+if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from ._api import Problem, build_problem, check, design, normal_form, pareto
+    from ._design import Design
+    from .graph import Graph, Spectrum, family
+    from .parameters import ProtocolParameters
+    from .simulators._verify import Verification, simulate
+    from .spec import Spec, load_spec
+    from .synthesis import ParetoTable, pareto_table, synthesize
+    from .theorems import Certificate, Condition, certify
+
+
+def __getattr__(name: str):
+    import importlib
+
+    where = _LAZY.get(name)
+    if where is None:
+        try:  # subpackages, e.g. zihdesign.graph after a bare `import zihdesign`
+            return importlib.import_module(f".{name}", __name__)
+        except ModuleNotFoundError as exc:
+            if exc.name != f"{__name__}.{name}":
+                raise
+            raise AttributeError(f"module 'zihdesign' has no attribute {name!r}") from None
+    # sys.modules caches the import, so a repeated access costs one dictionary lookup
+    return getattr(importlib.import_module(where, __name__), name)
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_LAZY})
+
 
 __all__ = [
     "Certificate",

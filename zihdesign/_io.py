@@ -433,20 +433,19 @@ def stage(out: str | Path, index_name: str) -> Iterator[Staging]:
     out = prepare_out(out)
     _refuse_folder(out, index_name)
     _remove_stale(out)
+    folder = Path(os.path.realpath(out)) / f"{STAGING_PREFIX}{os.getpid()}-{secrets.token_hex(4)}"
+    # mkdir is inside the try: an interrupt right after it must still remove the folder
     try:
-        folder = Path(os.path.realpath(out)) / (
-            f"{STAGING_PREFIX}{os.getpid()}-{secrets.token_hex(4)}"
-        )
-        folder.mkdir()
-    except OSError as exc:
-        raise OutputError(f"cannot write into {out} ({_reason(exc)})", field="-o/--out") from None
-    st = Staging(out, folder, index_name)
-    try:
-        yield st
-    except OSError as exc:
-        if isinstance(exc, OutputError):
-            raise
-        raise OutputError(f"cannot write into {out} ({_reason(exc)})", field=str(out)) from exc
+        try:
+            folder.mkdir()
+        except OSError as exc:
+            raise OutputError(f"cannot write into {out} ({_reason(exc)})",
+                              field="-o/--out") from None
+        try:
+            yield Staging(out, folder, index_name)
+        except OSError as exc:
+            raise OutputError(f"cannot write into {out} ({_reason(exc)})",
+                              field=str(out)) from exc
     finally:
         shutil.rmtree(folder, ignore_errors=True)
 

@@ -51,8 +51,11 @@ def env() -> dict[str, str]:
     return e
 
 
-def run_subprocess(args: list[str], *, timeout: float = TIME_CAP, cwd=None) -> Outcome:
-    """``python -m zihdesign ARGS`` as a real process (a hang fails the test)."""
+def run_subprocess(args: list[str], *, timeout: float = TIME_CAP, cwd=ROOT) -> Outcome:
+    """``python -m zihdesign ARGS`` as a real process (a hang fails the test).
+
+    The working directory is this checkout: ``python -m`` puts it first on sys.path.
+    """
     t0 = time.perf_counter()
     res = subprocess.run(
         [sys.executable, "-m", "zihdesign", *map(str, args)],

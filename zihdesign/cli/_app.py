@@ -477,4 +477,23 @@ def main(argv: list[str] | None = None) -> None:
         code = EXIT_INTERNAL
     if code == EXIT_SIGINT:  # typer turns KeyboardInterrupt into exit status 130 itself
         _say("error: interrupted (SIGINT); no partial output was left")
+    if code in (EXIT_SIGINT, EXIT_SIGTERM):
+        _forget_interrupt()
     sys.exit(code if isinstance(code, int) else 0)
+
+
+def _forget_interrupt() -> None:
+    """Keep CPython from turning our exit status 130 into a death by SIGINT.
+
+    A KeyboardInterrupt that passed through code run by ``PyRun_*`` (some extension
+    modules' import) sets CPython's "unhandled KeyboardInterrupt" flag even though the
+    CLI handled it, and the interpreter then kills itself with SIGINT at exit (status
+    -2, no cleanup message for the caller). Running any code through ``PyRun_*``
+    resets the flag.
+    """
+    try:
+        import ctypes
+
+        ctypes.pythonapi.PyRun_SimpleString(b"pass")
+    except (ImportError, AttributeError, OSError):  # pragma: no cover - not CPython
+        pass
