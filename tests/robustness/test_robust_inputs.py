@@ -329,3 +329,28 @@ def test_console_script(tmp_path, name):
         assert res.stderr.strip() == ""
     else:
         assert_one_line(res, codes)
+
+
+@pytest.mark.parametrize("fails", [True, False], ids=["then fails", "then succeeds"])
+def test_c_level_prints_do_not_leak(capfd, monkeypatch, fails):
+    """Output written straight to file descriptor 2 (as CasADi and IPOPT do) is held
+    back: before an error only the error line shows; after success one warning line."""
+    import zihdesign
+    from zihdesign.errors import SpecError
+
+    real = zihdesign.check
+
+    def chatty(*a, **k):
+        os.write(2, b"CasADi - 2026-01-01 WARNING(\"solver noise\") [.../casadi.cpp:1]\n" * 3)
+        if fails:
+            raise SpecError("must be a number", field="design.c")
+        return real(*a, **k)
+
+    monkeypatch.setattr(zihdesign, "check", chatty)
+    res = run_inprocess(["certify", EXAMPLES / "paper_va_k10.toml"], capfd)
+    lines = res.stderr.strip().splitlines()
+    assert "CasADi" not in res.stderr and len(lines) == 1
+    if fails:
+        assert_one_line(res, {2}, contains="design.c: must be a number")
+    else:
+        assert res.code == 0 and lines[0].startswith("warning: 3 lines of output from compiled")

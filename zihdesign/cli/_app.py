@@ -162,6 +162,43 @@ def _out_lock(out: Path, wait: bool) -> Iterator[None]:
                     out.rmdir()
 
 
+@contextlib.contextmanager
+def _quiet() -> Iterator[None]:
+    """Keep C-level prints (CasADi, IPOPT, compilers) off the terminal during a library
+    call: file descriptor 2 goes to an anonymous temporary file. If the call fails, the
+    error line is all the user sees; if it succeeds, one warning line says how much was
+    held back. With --debug nothing is redirected."""
+    if _debug():
+        yield
+        return
+    import os
+    import tempfile
+
+    sys.stderr.flush()
+    try:
+        saved = os.dup(2)
+    except OSError:  # no usable stderr descriptor (e.g. some embedded runners)
+        yield
+        return
+    with tempfile.TemporaryFile() as sink:  # unnamed: nothing is left on disk
+        os.dup2(sink.fileno(), 2)
+        failed = True
+        try:
+            yield
+            failed = False
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            if not failed:
+                sink.seek(0)
+                held = sink.read().decode("utf-8", "replace").strip()
+                if held:
+                    n = held.count("\n") + 1
+                    _say(f"warning: {n} line{'s' if n != 1 else ''} of output from compiled "
+                         "libraries held back (rerun with --debug)")
+
+
 def _check_seed(seed: int | None) -> None:
     if seed is not None and seed < 0:
         raise ZihError(f"must be an integer >= 0, got {seed}", field="--seed")
@@ -205,7 +242,8 @@ def design(
                 if verify
                 else {}
             )
-            d = z.design(spec, verify=verify, argv=["zihdesign", *sys.argv[1:]], **opts)
+            with _quiet():
+                d = z.design(spec, verify=verify, argv=["zihdesign", *sys.argv[1:]], **opts)
             if out is not None:
                 if report:
                     import matplotlib
@@ -233,7 +271,8 @@ def certify(
     import zihdesign as z
 
     with _guard(spec):
-        d = z.check(spec, argv=["zihdesign", *sys.argv[1:]])
+        with _quiet():
+            d = z.check(spec, argv=["zihdesign", *sys.argv[1:]])
         if as_json:
             typer.echo(json.dumps(d.to_dict()["certificate"], indent=2))
         else:
@@ -256,7 +295,8 @@ def pareto(
     with _guard(spec):
         if k_max is not None and k_max < 1:
             raise ZihError(f"must be >= 1, got {k_max}", field="--k-max")
-        table = z.pareto(spec, K_max=k_max)
+        with _quiet():
+            table = z.pareto(spec, K_max=k_max)
         _print_pareto(table, as_json, as_csv)
 
 
@@ -313,9 +353,10 @@ def simulate(
     with _guard(spec):
         _check_seed(seed)
         with _out_lock(out, wait):
-            v = z.simulate(
-                spec, runs=runs, seed=seed, steps=steps, baseline=baseline, progress=True
-            )
+            with _quiet():
+                v = z.simulate(
+                    spec, runs=runs, seed=seed, steps=steps, baseline=baseline, progress=True
+                )
             paths = v.save(out)
         _print_simulation(v, paths)
 
@@ -403,7 +444,8 @@ def report(
             if verify:
                 if spec is None:
                     raise ZihError("--verify needs --spec", field="--verify")
-                v = z.simulate(spec, design=d)
+                with _quiet():
+                    v = z.simulate(spec, design=d)
             paths = write_report(d, target, verification=v, spec=spec, index=raw,
                                  formats=tuple(fmt) if fmt else ("html", "md", "pdf"))
         for key, p in paths.items():
@@ -420,7 +462,8 @@ def normal_form(
     import zihdesign as z
 
     with _guard(spec):
-        nf = z.normal_form(spec)
+        with _quiet():
+            nf = z.normal_form(spec)
         _print_normal_form(nf, as_json)
 
 
