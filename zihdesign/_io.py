@@ -68,7 +68,7 @@ _SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 # ============================================================================ files
-def prepare_out(out: str | Path, *, what: str = "-o/--out") -> Path:
+def prepare_out(out: str | Path, *, what: str | None = None) -> Path:
     """Create the output folder ``out`` (and parents) or explain in one line why not.
 
     Raises
@@ -352,8 +352,7 @@ def _refuse_folder(out: Path, name: str) -> None:
     if p.is_dir() and not p.is_symlink():
         raise OutputError(
             f"{p} is a folder, so the file {name} cannot be written there; remove it or "
-            "choose another -o folder",
-            field="-o/--out",
+            "choose another output folder"
         )
 
 
@@ -439,8 +438,7 @@ def stage(out: str | Path, index_name: str) -> Iterator[Staging]:
         try:
             folder.mkdir()
         except OSError as exc:
-            raise OutputError(f"cannot write into {out} ({_reason(exc)})",
-                              field="-o/--out") from None
+            raise OutputError(f"cannot write into {out} ({_reason(exc)})") from None
         try:
             yield Staging(out, folder, index_name)
         except OSError as exc:
@@ -492,7 +490,8 @@ def _holder(fd: int) -> str:
 
 @contextlib.contextmanager
 def lock(out: str | Path, *, command: str | None = None, wait: bool = False,
-         poll: float = 0.1, on_wait: Callable[[str], None] | None = None) -> Iterator[Path]:
+         poll: float = 0.1, on_wait: Callable[[str], None] | None = None,
+         hint: str = "wait for it, write elsewhere, or lock with wait=True") -> Iterator[Path]:
     """Hold the advisory lock ``OUT/.zihdesign.lock`` for the block.
 
     Parameters
@@ -507,6 +506,8 @@ def lock(out: str | Path, *, command: str | None = None, wait: bool = False,
         Seconds between attempts while waiting.
     on_wait : callable, optional
         Called once with the holder's description when the lock is busy and ``wait``.
+    hint : str
+        What the error message suggests (the CLI names its own options).
 
     Raises
     ------
@@ -524,8 +525,7 @@ def lock(out: str | Path, *, command: str | None = None, wait: bool = False,
     try:
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
     except OSError as exc:
-        raise OutputError(f"cannot create the lock {path} ({_reason(exc)})",
-                          field="-o/--out") from None
+        raise OutputError(f"cannot create the lock {path} ({_reason(exc)})") from None
     try:
         told = False
         while True:
@@ -542,8 +542,7 @@ def lock(out: str | Path, *, command: str | None = None, wait: bool = False,
             if not wait:
                 raise OutputError(
                     f"{out} is in use by another zihdesign run ({holder or 'unknown holder'}); "
-                    "wait for it, use another -o folder, or pass --wait",
-                    field="-o/--out",
+                    + hint
                 )
             if not told and on_wait is not None:
                 on_wait(holder)

@@ -152,7 +152,8 @@ def _out_lock(out: Path, wait: bool) -> Iterator[None]:
     created = not out.exists() and not out.is_symlink()
     try:
         with lock(out, command="zihdesign " + " ".join(sys.argv[1:]), wait=wait,
-                  on_wait=lambda h: _say(f"waiting for {out}: in use by {h}")):
+                  on_wait=lambda h: _say(f"waiting for {out}: in use by {h}"),
+                  hint="wait for it, use another -o folder, or pass --wait"):
             yield
     finally:
         if created and out.is_dir():

@@ -329,7 +329,7 @@ def baseline_table(problem, r: int):
     bcfg = problem.spec.baseline
     if bcfg is None:
         raise SpecError(
-            "--baseline feng-ishii needs a [baseline] table with Kc, gamma1, "
+            "the feng-ishii baseline needs a [baseline] table with Kc, gamma1, "
             "gamma2, beta0, K (the paper's AUV values: Kc = [0.0720, -0.4426, "
             "0.4029], gamma1 = 0.9, gamma2 = 4.8, beta0 = 100, K = 1600)",
             field="baseline",
