@@ -80,6 +80,13 @@ def wait_for(pred, timeout: float, poll: float = 0.002) -> bool:
     return False
 
 
+def holds_lock(out: Path, proc: subprocess.Popen) -> bool:
+    try:
+        return (out / LOCK_NAME).read_text().startswith(f"{proc.pid} ")
+    except FileNotFoundError:
+        return False
+
+
 def staging_exists(out: Path) -> bool:
     try:
         return any(p.name.startswith(STAGING_PREFIX) for p in out.iterdir())
@@ -89,11 +96,11 @@ def staging_exists(out: Path) -> bool:
 
 # moment: (what to wait for, extra delay in seconds after it)
 MOMENTS = {
-    "computing": ("start", 2.5),
+    "lock taken": ("lock", 0.0),
+    "computing": ("lock", 0.8),
     "staging begins": ("staging", 0.0),
     "staging + 30 ms": ("staging", 0.03),
-    "staging + 150 ms": ("staging", 0.15),
-    "staging + 400 ms": ("staging", 0.4),
+    "staging + 200 ms": ("staging", 0.2),
 }
 SIGNALS = {"SIGINT": (signal.SIGINT, 130), "SIGTERM": (signal.SIGTERM, 143)}
 
@@ -114,6 +121,8 @@ def _kill_once(out: Path, sig: str, moment: str) -> Kill:
     try:
         if what == "staging":
             assert wait_for(lambda: staging_exists(out) or proc.poll() is not None, 90)
+        else:
+            assert wait_for(lambda: holds_lock(out, proc) or proc.poll() is not None, 90)
         time.sleep(delay)
         proc.send_signal(signum)
         _stdout, stderr = proc.communicate(timeout=90)
@@ -197,13 +206,7 @@ def assert_consistent_or_staging(out: Path) -> int:
 
 
 def wait_for_holder(out: Path, proc: subprocess.Popen) -> None:
-    def held() -> bool:
-        try:
-            text = (out / LOCK_NAME).read_text()
-        except FileNotFoundError:
-            return False
-        return text.startswith(f"{proc.pid} ")
-    assert wait_for(held, 60, poll=0.01), "the first run never took the lock"
+    assert wait_for(lambda: holds_lock(out, proc), 60, poll=0.01), "no lock taken"
 
 
 def test_second_run_fails_at_once_naming_the_holder(old_set, tmp_path):

@@ -135,6 +135,9 @@ def _guard(source: Path | None = None) -> Iterator[list]:
             _say(f"error: {prefix}{exc}")
             raise typer.Exit(EXIT_BAD_INPUT) from None
         except Exception as exc:
+            signalled = _signal_inside(exc)
+            if signalled is not None:  # e.g. a Ctrl-C that an import wrapped in RuntimeError
+                raise signalled from None
             if _debug():
                 raise
             _say(
@@ -143,6 +146,23 @@ def _guard(source: Path | None = None) -> Iterator[list]:
             )
             raise typer.Exit(EXIT_INTERNAL) from None
     _show_warnings(caught)
+
+
+def _signal_inside(exc: BaseException) -> BaseException | None:
+    """The KeyboardInterrupt or SIGTERM that ``exc`` wraps, if any.
+
+    Python turns an exception raised in ``__set_name__`` (pydantic and others run them
+    at import time) into a RuntimeError whose cause is the original: a Ctrl-C during
+    such an import must still end as an interruption, not as an internal error.
+    """
+    seen = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, (KeyboardInterrupt, _Terminated)):
+            return type(e)()
+        e = e.__cause__ or e.__context__
+    return None
 
 
 @contextlib.contextmanager
@@ -494,10 +514,10 @@ def main(argv: list[str] | None = None) -> None:
     """
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
-    with contextlib.suppress(ValueError):  # not in the main thread: keep the default
-        signal.signal(signal.SIGTERM, _on_sigterm)
-    command = typer.main.get_command(app)
     try:
+        with contextlib.suppress(ValueError):  # not in the main thread: keep the default
+            signal.signal(signal.SIGTERM, _on_sigterm)
+        command = typer.main.get_command(app)
         code = command.main(args=args, prog_name="zihdesign", standalone_mode=False)
     except _click_errors.UsageError as exc:
         hint = f" (see zihdesign {exc.ctx.info_name if exc.ctx else ''} --help)".replace(
@@ -514,11 +534,18 @@ def main(argv: list[str] | None = None) -> None:
         _say("error: terminated (SIGTERM); no partial output was left")
         code = EXIT_SIGTERM
     except Exception as exc:  # a command's own guard missed it
-        if debug:
+        signalled = _signal_inside(exc)
+        if isinstance(signalled, KeyboardInterrupt):
+            code = EXIT_SIGINT
+        elif signalled is not None:
+            _say("error: terminated (SIGTERM); no partial output was left")
+            code = EXIT_SIGTERM
+        elif debug:
             raise
-        _say(f"error: internal error ({type(exc).__name__}: {exc}); this is a bug in "
-             "zihdesign, rerun with --debug for the traceback")
-        code = EXIT_INTERNAL
+        else:
+            _say(f"error: internal error ({type(exc).__name__}: {exc}); this is a bug in "
+                 "zihdesign, rerun with --debug for the traceback")
+            code = EXIT_INTERNAL
     if code == EXIT_SIGINT:  # typer turns KeyboardInterrupt into exit status 130 itself
         _say("error: interrupted (SIGINT); no partial output was left")
     if code in (EXIT_SIGINT, EXIT_SIGTERM):
