@@ -11,9 +11,12 @@ from __future__ import annotations
 
 import json
 import os
+import re
 
 import pytest
 from _cli import EXAMPLES, assert_one_line, run_inprocess, run_subprocess
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 BASE = (EXAMPLES / "paper_vb_k1600.toml").read_text(encoding="utf-8")
 EDGES = "edges = [[1, 2], [1, 3], [1, 4], [1, 5]]"
@@ -92,6 +95,22 @@ QUANTIZER = {
 def test_quantizer_sizes(tmp_path, capfd, name):
     line, field = QUANTIZER[name]
     res = run_inprocess(["certify", spec(tmp_path, network(line))], capfd)
+    assert_one_line(res, {2}, contains=field)
+
+
+# ---------------------------------------------------------------- family: design values
+PARAMS = {  # found by the fuzzer below: c = 0 divided by zero in the (134) bound
+    "c = 0": ("c = 0.2", "c = 0", "design.c"),
+    "c = inf": ("c = 0.2", "c = inf", "design.c"),
+    "beta0 = -1": ("beta0 = 100.0", "beta0 = -1", "design.beta0"),
+}
+
+
+@pytest.mark.parametrize("name", PARAMS)
+def test_design_values(tmp_path, capfd, name):
+    old, new, field = PARAMS[name]
+    assert old in BASE
+    res = run_inprocess(["certify", spec(tmp_path, BASE.replace(old, new, 1))], capfd)
     assert_one_line(res, {2}, contains=field)
 
 
@@ -354,3 +373,33 @@ def test_c_level_prints_do_not_leak(capfd, monkeypatch, fails):
         assert_one_line(res, {2}, contains="design.c: must be a number")
     else:
         assert res.code == 0 and lines[0].startswith("warning: 3 lines of output from compiled")
+
+
+# ---------------------------------------------------------------- family: fuzzed values
+_LINES = BASE.splitlines()
+_KEYED = [i for i, line in enumerate(_LINES) if re.match(r"^[A-Za-z_0-9]+ = ", line)]
+_SCALARS = st.one_of(
+    st.integers(min_value=-(2**63), max_value=2**63 - 1).map(str),
+    st.sampled_from(["inf", "-inf", "nan", "1e308", "-1e308", "1e-320", "0", "-0.0",
+                     "true", '"zzz"', '""', "[]", "{}", "2000000000000000"]),
+    st.floats(allow_nan=False, allow_infinity=False).map(repr),
+)
+_VALUES = st.recursive(_SCALARS, lambda inner: st.lists(inner, max_size=4).map(
+    lambda xs: "[" + ", ".join(xs) + "]"), max_leaves=8)
+
+
+@settings(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.tuples(st.sampled_from(_KEYED), _VALUES), min_size=1, max_size=3))
+def test_fuzzed_spec_values_give_one_line(tmp_path, capfd, changes):
+    """Random values for random keys of a real spec: exit 0, 2 or 3; a failure is one
+    line without a traceback; nothing hangs."""
+    lines = list(_LINES)
+    for i, value in changes:
+        key = lines[i].split(" = ", 1)[0]
+        lines[i] = f"{key} = {value}"
+    p = spec(tmp_path, "\n".join(lines) + "\n", name="fuzz.toml")
+    res = run_inprocess(["certify", p], capfd)
+    assert res.code in (0, 2, 3), (res.code, res.stderr[-2000:], changes)
+    assert "Traceback" not in res.stderr + res.stdout and res.seconds < 60
+    if res.code == 2:
+        assert_one_line(res, {2})

@@ -144,6 +144,10 @@ class DesignSection(_Section):
             raise ValueError("give k, or poles / k_method to choose it, not both")
         if self.gamma1 is not None and self.one_minus_gamma1 is not None:
             raise ValueError("give gamma1 or one_minus_gamma1, not both")
+        for key in ("c", "beta0"):  # both divide in the certificate's bounds
+            v = getattr(self, key)
+            if v is not None and not 0 < v < float("inf"):
+                raise ValueError(f"@{key} must be a finite number > 0, got {v}")
         if self.eps0 is not None and not 0 < self.eps0 < 1:
             raise ValueError(f"@eps0 must lie in (0, 1), got {self.eps0}")
         if self.eps is not None and not 0 < self.eps < 1:
