@@ -514,6 +514,8 @@ def main(argv: list[str] | None = None) -> None:
     """
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
+    if debug:  # accepted anywhere on the line, as users type it after the command
+        args = ["--debug", *(a for a in args if a != "--debug")]
     try:
         with contextlib.suppress(ValueError):  # not in the main thread: keep the default
             signal.signal(signal.SIGTERM, _on_sigterm)
