@@ -139,12 +139,18 @@ def kills(old_set, tmp_path_factory) -> dict[tuple[str, str], Kill]:
     waits for its own process's staging folder, so the moments stay what they say."""
     root = tmp_path_factory.mktemp("kills")
     cases = [(sig, moment) for sig in SIGNALS for moment in MOMENTS]
-    with ThreadPoolExecutor(max_workers=len(cases)) as pool:
-        futures = {
-            case: pool.submit(_kill_once, fresh_copy(old_set, root / f"{i}"), *case)
-            for i, case in enumerate(cases)
-        }
-        return {case: f.result() for case, f in futures.items()}
+    # a test runner started in the background ignores SIGINT, and its children would
+    # inherit that: give them Python's usual Ctrl-C handling for these runs
+    old_handler = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with ThreadPoolExecutor(max_workers=len(cases)) as pool:
+            futures = {
+                case: pool.submit(_kill_once, fresh_copy(old_set, root / f"{i}"), *case)
+                for i, case in enumerate(cases)
+            }
+            return {case: f.result() for case, f in futures.items()}
+    finally:
+        signal.signal(signal.SIGINT, old_handler)
 
 
 @pytest.mark.slow
@@ -177,8 +183,8 @@ def test_kills_hit_both_sides_of_the_publish(kills):
     some runs had already published (or finished) the new one."""
     steps = [assert_consistent(k.out) for k in kills.values()]
     assert OLD_STEPS in steps
-    interrupted = [k for k in kills.values() if k.returncode in (130, 143)]
-    assert len(interrupted) >= len(kills) // 2
+    for sig, (_signum, code) in SIGNALS.items():  # each signal really interrupts runs
+        assert sum(k.returncode == code for (s, _m), k in kills.items() if s == sig) >= 2
 
 
 def test_sigkill_leftovers_are_cleaned_by_the_next_run(old_set, tmp_path):
