@@ -216,23 +216,39 @@ def wait_for_holder(out: Path, proc: subprocess.Popen) -> None:
 
 
 def test_second_run_fails_at_once_naming_the_holder(old_set, tmp_path):
+    """While one simulate writes into OUT, a second simulate and a design into the same
+    OUT (started together) fail at once with one line naming the holder."""
     out = fresh_copy(old_set, tmp_path / "out")
-    first = start(out, NEW_STEPS)
+    long_steps = 2 * NEW_STEPS  # outlasts the two others' start-up on a loaded machine
+    first = start(out, long_steps)
+    others: list[subprocess.Popen] = []
     try:
         wait_for_holder(out, first)
-        res = run_subprocess(["simulate", SPEC, "-o", out, "--steps", 700])
-        assert first.poll() is None, "the first run must still be going"
-        assert res.code == 2, res.stderr
-        lines = res.stderr.strip().splitlines()
-        assert len(lines) == 1 and "in use by another zihdesign run" in lines[0]
-        assert str(first.pid) in lines[0] and f"--steps {NEW_STEPS}" in lines[0]
-        first.communicate(timeout=90)
+        t0 = time.monotonic()
+        others = [
+            subprocess.Popen([sys.executable, "-m", "zihdesign", *map(str, args)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env=env(), cwd=ROOT)
+            for args in (["simulate", SPEC, "-o", out, "--steps", 700],
+                         ["design", SPEC, "-o", out])
+        ]
+        results = [(p.wait(timeout=60), p.communicate()[1]) for p in others]
+        still_running = first.poll() is None
+        first.communicate(timeout=120)
     finally:
-        if first.poll() is None:
-            first.kill()
-            first.wait()
+        for p in (first, *others):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert still_running, "the first run must outlast the other two"
+    assert time.monotonic() - t0 < 60
+    for code, stderr in results:
+        lines = stderr.strip().splitlines()
+        assert code == 2 and len(lines) == 1, stderr
+        assert "in use by another zihdesign run" in lines[0]
+        assert str(first.pid) in lines[0] and f"--steps {long_steps}" in lines[0]
     assert first.returncode == 0
-    assert assert_consistent(out) == NEW_STEPS
+    assert assert_consistent(out) == long_steps
 
 
 def test_wait_runs_one_after_the_other(old_set, tmp_path):
@@ -250,19 +266,3 @@ def test_wait_runs_one_after_the_other(old_set, tmp_path):
     assert first.returncode == 0 and second.code == 0, second.stderr
     assert "waiting for" in second.stderr
     assert assert_consistent(out) == 700  # the second run published last
-
-
-def test_report_and_design_lock_too(old_set, tmp_path):
-    """design -o takes the same lock: it refuses while a simulate writes into OUT."""
-    out = fresh_copy(old_set, tmp_path / "out")
-    first = start(out, NEW_STEPS)
-    try:
-        wait_for_holder(out, first)
-        res = run_subprocess(["design", SPEC, "-o", out])
-        assert res.code == 2 and "in use by" in res.stderr, res.stderr
-        first.communicate(timeout=90)
-    finally:
-        if first.poll() is None:
-            first.kill()
-            first.wait()
-    assert assert_consistent(out) == NEW_STEPS
