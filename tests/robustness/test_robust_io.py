@@ -209,6 +209,9 @@ def test_design_report_set_and_from_json(tmp_path, monkeypatch):
     index = json.loads((out / "design.json").read_text())
     assert "report.md" in index["outputs"] and len(index["outputs"]) >= 2  # + figures
     assert z.Design.from_json(out / "design.json").parameters == d.parameters
+    md = (out / "report.md").read_text(encoding="utf-8")
+    assert "&lt;" not in md and "&gt;" not in md and "&amp;" not in md  # not HTML
+    assert "\\<" in md or "\\>" in md  # the conditions' relations, escaped for Markdown
     before = {n: (out / n).read_bytes() for n in entries(out)}
 
     # a failing report (here: the PDF) leaves design.json and the old report set alone
