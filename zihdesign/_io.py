@@ -277,7 +277,7 @@ def parse_json(text: str, *, what: str) -> dict:
 
 
 # ============================================================================ staging
-@dataclass
+@dataclass(frozen=True)
 class Staging:
     """A staging folder inside OUT; see :func:`stage`.
 
@@ -294,8 +294,8 @@ class Staging:
     out: Path
     folder: Path
     index_name: str
-    published: bool = False
-    _names: list[str] = field(default_factory=list)
+    #: Companions registered by :meth:`path`, in order (the list, not the field, grows).
+    _names: list[str] = field(default_factory=list, repr=False)
 
     def path(self, name: str) -> Path:
         """Where to write the companion ``name`` (a plain file name) in the staging folder."""
@@ -343,7 +343,6 @@ class Staging:
         stale = list(dict.fromkeys(n for n in old if n not in order))
         with _signals_held():
             _swap(self.out, self.folder, order, stale)
-        self.published = True
         return {n: self.out / n for n in order}
 
 
