@@ -125,6 +125,8 @@ def _guard(source: Path | None = None) -> Iterator[list]:
         except (typer.Exit, _click_errors.ClickException):
             _show_warnings(caught)
             raise
+        except BrokenPipeError:  # `zihdesign certify x | head`: the framework exits quietly
+            raise
         except OutputError as exc:
             _say(f"error: {exc}")
             raise typer.Exit(EXIT_BAD_INPUT) from None
