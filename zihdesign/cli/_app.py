@@ -582,6 +582,13 @@ def main(argv: list[str] | None = None) -> None:
         _say("error: interrupted (SIGINT); no partial output was left")
     if code in (EXIT_SIGINT, EXIT_SIGTERM):
         _forget_interrupt()
+    if argv is None:  # the console script, not a caller in its own process (tests)
+        # the command is over, its set published or rolled back: a late signal has
+        # nothing left to stop and would only turn the status into a death by signal
+        # during the interpreter's teardown
+        with contextlib.suppress(ValueError):
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
     sys.exit(code if isinstance(code, int) else 0)
 
 
