@@ -54,6 +54,7 @@ __all__ = [
     "prepare_out",
     "read_json",
     "read_text",
+    "read_verified",
     "stage",
     "write_atomic",
 ]
@@ -273,6 +274,37 @@ def parse_json(text: str, *, what: str) -> dict:
         raise OutputError("JSON nested too deeply to be a zihdesign file", field=what) from None
     if not isinstance(data, dict):
         raise OutputError(f"must hold a JSON object, got {type(data).__name__}", field=what)
+    return data
+
+
+def read_verified(folder: str | Path, index: Mapping[str, Any], index_name: str,
+                  name: str) -> bytes:
+    """The bytes of the companion ``name``, checked against the index in the same read.
+
+    Hashing the very bytes that are then used closes the gap between a check and a
+    later read, in which another run could publish a new file.
+
+    Raises
+    ------
+    OutputError
+        ``name`` is not listed, missing, or its sha256 differs.
+    """
+    want = (index.get("outputs") or {}).get(name)
+    p = Path(folder) / name
+    if not isinstance(want, Mapping) or "sha256" not in want:
+        raise OutputError(f"{name} is not listed in the outputs of {index_name}", field=str(p))
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise OutputError(f"{name} is missing or unreadable ({_reason(exc)})",
+                          field=str(p)) from None
+    if hashlib.sha256(data).hexdigest() != want["sha256"]:
+        raise OutputError(
+            f"{name} does not belong to {index_name} (recorded sha256 "
+            f"{str(want['sha256'])[:12]}…); the folder mixes files of two runs, rerun the "
+            "command",
+            field=str(p),
+        )
     return data
 
 

@@ -302,10 +302,11 @@ def test_internal_error_is_one_line_and_says_bug(tmp_path, capfd, monkeypatch):
     res = run_inprocess(["certify", EXAMPLES / "paper_vb_k1600.toml"], capfd)
     assert_one_line(res, {1}, contains="internal error (KeyError: 'boom')")
     assert "this is a bug in zihdesign, rerun with --debug" in res.stderr
-    with pytest.raises(KeyError):  # --debug lets the traceback through
-        from zihdesign.cli import main
+    from zihdesign.cli import main
 
-        main(["--debug", "certify", str(EXAMPLES / "paper_vb_k1600.toml")])
+    for argv in (["--debug", "certify", "{spec}"], ["certify", "{spec}", "--debug"]):
+        with pytest.raises(KeyError):  # --debug, before or after the command, shows it
+            main([a.format(spec=EXAMPLES / "paper_vb_k1600.toml") for a in argv])
 
 
 def test_third_party_warnings_summarised_in_one_line(tmp_path, capfd, monkeypatch):

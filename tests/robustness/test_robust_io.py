@@ -75,9 +75,12 @@ def test_check_outputs_names_the_file_that_does_not_belong(tmp_path):
     out = tmp_path / "out"
     make_set(out)
     index = json.loads((out / "index.json").read_text())
+    assert _io.read_verified(out, index, "index.json", "data.bin") == b"new data"
     (out / "data.bin").write_bytes(b"new dat!")  # same size, other content
     with pytest.raises(OutputError, match=r"data\.bin does not belong to index\.json"):
         _io.check_outputs(out, index, "index.json")
+    with pytest.raises(OutputError, match=r"data\.bin does not belong to index\.json"):
+        _io.read_verified(out, index, "index.json", "data.bin")
     (out / "data.bin").unlink()
     with pytest.raises(OutputError, match=r"data\.bin is missing"):
         _io.check_outputs(out, index, "index.json")

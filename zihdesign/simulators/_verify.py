@@ -151,13 +151,17 @@ class Verification:
             simulation.json is missing or unreadable, or trajectories.npz /
             consensus.png do not match the sha256 it records (files of two runs).
         """
-        from .._io import check_outputs, read_json
+        import io
+
+        from .._io import check_outputs, read_json, read_verified
 
         out = Path(out)
         folder = out.parent if out.name == SIMULATION_JSON else out
         summary = read_json(folder / SIMULATION_JSON)  # errors name the file
         check_outputs(folder, summary, SIMULATION_JSON)
-        with np.load(folder / TRAJECTORIES_NPZ, allow_pickle=False) as z:
+        # the arrays come from the very bytes whose sha256 was checked
+        raw = read_verified(folder, summary, SIMULATION_JSON, TRAJECTORIES_NPZ)
+        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
         return SavedSimulation(folder, summary, arrays)
 
