@@ -7,7 +7,6 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, model_validator
 
 __all__ = [
-    "TuningSection",
     "BaselineSection",
     "DesignSection",
     "GraphSection",
@@ -15,6 +14,7 @@ __all__ = [
     "NetworkSection",
     "SimulateSection",
     "Spec",
+    "TuningSection",
 ]
 
 Number = StrictInt | StrictFloat
@@ -131,7 +131,7 @@ class DesignSection(_Section):
     beta0: Number | None = None
     eps0: Number | None = None
     eps: Number | None = None
-    l: list[Number] | None = None
+    l: list[Number] | None = None  # noqa: E741 - the paper's name for the ESO gains
     eso_bandwidth: Number = 1.0
     M: list[Number] | None = None
     beta0_margin: Number = 1.01
