@@ -74,16 +74,16 @@ class Problem:
         return float(self.C_h_true)
 
 
-def _largest_index(edges) -> float:
-    """The largest finite agent index of an edge list (0 if none is a number)."""
-    best = 0.0
-    for e in edges:
+def _largest_index(edges) -> tuple[float, int]:
+    """The largest finite agent index of an edge list and the edge that holds it."""
+    best, where = 0.0, 0
+    for i, e in enumerate(edges):
         for v in e[:2]:
             if isinstance(v, (int, float)) and not isinstance(v, bool):
                 fv = float(v)
                 if np.isfinite(fv) and fv > best:
-                    best = fv
-    return best
+                    best, where = fv, i
+    return best, where
 
 
 def build_graph(section, *, max_memory: Budget | str | int | None = None) -> Graph:
@@ -92,8 +92,11 @@ def build_graph(section, *, max_memory: Budget | str | int | None = None) -> Gra
     if section.edges is not None:
         n = section.n if isinstance(section.n, int) else None
         # an agent index sets N: [[1, 10**15]] would allocate a 10^15-agent Laplacian
-        agents = max(int(_largest_index(section.edges)), n or 0)
-        budget.graph(agents=agents, edges=len(section.edges), field="graph.edges")
+        largest, where = _largest_index(section.edges)
+        agents = max(int(largest), n or 0)
+        # blame what sets N: the n given, or the edge with the largest agent index
+        field = "graph.n" if n is not None and n >= largest else f"graph.edges[{where}]"
+        budget.graph(agents=agents, edges=len(section.edges), field=field)
         return Graph.from_edges(section.edges, n)
     if section.adjacency is not None:
         rows = len(section.adjacency)
@@ -150,6 +153,12 @@ def build_problem(
     """
     spec = _as_spec(spec)
     _check_chain_sizes(spec)
+    if spec.dos is not None:
+        # certify and design do not sample the attack, but a [dos] they ignore is a
+        # mistake the user should hear about before trusting the certificate
+        from .dos import make_dos_model
+
+        make_dos_model(spec.dos)
     graph = build_graph(spec.graph, max_memory=max_memory)
     spectrum = graph.spectrum()
     plant = canonical = None

@@ -103,7 +103,9 @@ class Design:
         """JSON text of :meth:`to_dict`; also written to ``path`` if given."""
         text = json.dumps(self.to_dict(), indent=indent, allow_nan=True)
         if path is not None:
-            Path(path).write_text(text + "\n", encoding="utf-8")
+            from ._io import write_atomic
+
+            write_atomic(path, text + "\n")
         return text
 
     @classmethod
@@ -162,6 +164,7 @@ class Design:
             "solver",
             "plant",
             "verification",
+            "outputs",  # the set's file digests: checked by from_json, rewritten on save
         }
         return cls(
             d.get("name"),
@@ -182,19 +185,22 @@ class Design:
     def from_json(cls, source: str | Path, *, spec=None, graph=None) -> Design:
         """Read a design.json file (or JSON text) and re-check it (see :meth:`from_dict`).
 
-        Files larger than 16 MiB are refused before they are read.
+        Files larger than 16 MiB are refused before they are read. When the file has an
+        ``outputs`` block (it was published with a report set), the sha256 of every
+        listed companion is checked first.
+
+        Raises
+        ------
+        SpecError
+            The file is too large or a field is invalid.
+        OutputError
+            The file is missing, not UTF-8, not JSON, nested too deeply, or a companion
+            listed in ``outputs`` does not belong to it.
         """
+        from ._io import check_outputs, parse_json, read_json
+
         p = Path(source) if not str(source).lstrip().startswith("{") else None
-        if p is not None:
-            size = p.stat().st_size
-            if size > MAX_DESIGN_JSON_BYTES:
-                raise SpecError(
-                    f"{p} is {size} bytes > budget {MAX_DESIGN_JSON_BYTES} (16 MiB); a "
-                    "design.json is a few kB",
-                    field="design.json",
-                )
-            text = p.read_text(encoding="utf-8")
-        else:
+        if p is None:
             text = str(source)
             if len(text) > MAX_DESIGN_JSON_BYTES:
                 raise SpecError(
@@ -202,12 +208,16 @@ class Design:
                     f"{MAX_DESIGN_JSON_BYTES}",
                     field="design.json",
                 )
-        try:
-            data = json.loads(text)
-        except (ValueError, RecursionError) as exc:
-            msg = str(exc) if isinstance(exc, ValueError) else "nested too deeply"
-            raise SpecError(f"not valid JSON ({msg})", field="design.json") from None
-        return cls.from_dict(data, spec=spec, graph=graph)
+            return cls.from_dict(parse_json(text, what="design JSON"), spec=spec, graph=graph)
+        if p.is_file() and p.stat().st_size > MAX_DESIGN_JSON_BYTES:
+            raise SpecError(
+                f"{p} is {p.stat().st_size} bytes > budget {MAX_DESIGN_JSON_BYTES} (16 MiB); a "
+                "design.json is a few kB",
+                field="design.json",
+            )
+        d = read_json(p)
+        check_outputs(p.parent, d, p.name)
+        return cls.from_dict(d, spec=spec, graph=graph)
 
     def summary(self) -> str:
         """A readable multi-line summary (what the CLI prints)."""

@@ -339,7 +339,9 @@ def test_refused_in_one_line_cli(tmp_path, name, cmd, text, args, line):
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2, (r.returncode, r.stderr[-2000:])
     assert len(lines) == 1, r.stderr
-    assert lines[0].startswith(line), lines[0]
+    # the CLI names the spec file before a field of its content: "error: PATH: field: ..."
+    body = lines[0].removeprefix("error: ").removeprefix(f"{argv[1]}: ")
+    assert ("error: " + body).startswith(line), lines[0]
     assert seconds < CAP
     if cmd == "simulate" and "memory" not in name:
         assert "needs ~" in lines[0] and "> budget 4 GiB" in lines[0]

@@ -10,7 +10,6 @@ from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, model
 from .._budget import EPS_FLOOR, MAX_PARETO_K, RTOL_FLOOR
 
 __all__ = [
-    "TuningSection",
     "BaselineSection",
     "DesignSection",
     "GraphSection",
@@ -18,6 +17,7 @@ __all__ = [
     "NetworkSection",
     "SimulateSection",
     "Spec",
+    "TuningSection",
 ]
 
 Number = StrictInt | StrictFloat
@@ -28,6 +28,11 @@ _MAX_GRID = 64
 def _clip(values: list) -> str:
     text = repr(values)
     return text if len(text) <= 80 else text[:77] + "..."
+
+#: Quantizer bounds: 32 bits per link and attempt (K = 2**31 - 1) is far beyond any
+#: practical channel and keeps K, 2K + 1 and their logarithms exact in a double.
+MAX_BITS = 32
+MAX_K = 2**31 - 1
 
 
 class _Section(BaseModel):
@@ -56,6 +61,8 @@ class GraphSection(_Section):
             raise ValueError('seed and radius belong to family = "random-geometric"')
         if self.family is None and self.n is not None and self.adjacency is not None:
             raise ValueError("n is implied by the adjacency matrix; remove it")
+        if self.seed is not None and self.seed < 0:
+            raise ValueError(f"@seed must be an integer >= 0, got {self.seed}")
         return self
 
 
@@ -76,13 +83,18 @@ class NetworkSection(_Section):
             raise ValueError(f"@T must be > 0, got {self.T}")
         if not math.isfinite(self.T):
             raise ValueError(f"@T must be finite, got {self.T}")
-        if self.K is not None and self.K < 1:
-            raise ValueError(f"@K must be >= 1, got {self.K}")
-        if self.levels is not None and (self.levels < 3 or self.levels % 2 == 0):
-            raise ValueError(f"@levels = 2K + 1 must be odd and >= 3, got {self.levels}")
-        if self.bits is not None and self.bits < 2:
+        if self.K is not None and not 1 <= self.K <= MAX_K:
+            raise ValueError(f"@K must lie in 1..{MAX_K} (2**31 - 1), got {self.K}")
+        if self.levels is not None and (
+            self.levels < 3 or self.levels % 2 == 0 or self.levels > 2 * MAX_K + 1
+        ):
             raise ValueError(
-                f"@bits must be >= 2 (the smallest quantizer, 3 levels, needs 2), got {self.bits}"
+                f"@levels = 2K + 1 must be odd and lie in 3..{2 * MAX_K + 1}, got {self.levels}"
+            )
+        if self.bits is not None and not 2 <= self.bits <= MAX_BITS:
+            raise ValueError(
+                f"@bits must lie in 2..{MAX_BITS} (the smallest quantizer, 3 levels, needs 2), "
+                f"got {self.bits}"
             )
         return self
 
@@ -131,7 +143,7 @@ class DesignSection(_Section):
     beta0: Number | None = None
     eps0: Number | None = None
     eps: Number | None = None
-    l: list[Number] | None = None
+    l: list[Number] | None = None  # noqa: E741 - the paper's name for the ESO gains
     eso_bandwidth: Number = 1.0
     M: list[Number] | None = None
     beta0_margin: Number = 1.01
@@ -148,6 +160,10 @@ class DesignSection(_Section):
             raise ValueError("give k, or poles / k_method to choose it, not both")
         if self.gamma1 is not None and self.one_minus_gamma1 is not None:
             raise ValueError("give gamma1 or one_minus_gamma1, not both")
+        for key in ("c", "beta0"):  # both divide in the certificate's bounds
+            v = getattr(self, key)
+            if v is not None and not 0 < v < float("inf"):
+                raise ValueError(f"@{key} must be a finite number > 0, got {v}")
         if self.eps0 is not None and not 0 < self.eps0 < 1:
             raise ValueError(f"@eps0 must lie in (0, 1), got {self.eps0}")
         if self.eps is not None and not EPS_FLOOR <= self.eps < 1:
@@ -221,6 +237,8 @@ class TuningSection(_Section):
             )
         if self.runs < 1:
             raise ValueError(f"@runs must be >= 1, got {self.runs}")
+        if self.seed < 0:
+            raise ValueError(f"@seed must be an integer >= 0, got {self.seed}")
         if not self.sigma > 0:
             raise ValueError(f"@sigma must be > 0, got {self.sigma}")
         if not self.transient >= 0:
