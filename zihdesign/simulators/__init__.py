@@ -20,16 +20,16 @@ from ._linear import (
     simulate_zih_canonical,
     simulate_zih_linear,
 )
-from ._quantizer import bits_per_sample, quantize
 from ._margins import MarginStudy, empirical_margins
+from ._quantizer import bits_per_sample, quantize
 from ._result import SUMMARY_KEYS, LinearSimulation
 from ._sweep import DosSweep, dos_level_sweep, feng_ishii_level_bound
 from ._verify import Verification, simulate
 
 __all__ = [
     "DIVERGENCE_THRESHOLD",
-    "DosSweep",
     "SUMMARY_KEYS",
+    "DosSweep",
     "LinearSimulation",
     "MarginStudy",
     "Verification",

@@ -37,13 +37,18 @@ import math
 import warnings
 from dataclasses import dataclass, field
 
-from scipy.optimize import minimize_scalar
-
 from .._budget import MAX_BISECTION_STEPS
 from ..errors import SolverError
 from ..theorems import quantities as qt
 
 __all__ = ["ClosedForm1", "SolverLog", "Theorem1Frontier"]
+
+
+def minimize_scalar(*args, **kwargs):
+    """scipy.optimize.minimize_scalar, imported on first use (the cross-check only)."""
+    from scipy.optimize import minimize_scalar as scalar
+
+    return scalar(*args, **kwargs)
 
 # Above this the second rho_h branch cannot bind at any useful point, and keeping its
 # 1e20-sized constant in the conic problem would only hurt the solver's scaling.
