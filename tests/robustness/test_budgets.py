@@ -218,7 +218,7 @@ CASES = [
         "certify",
         "[graph]\nedges = [[1, 1000000000000000]]\n[network]\nT = 1.0\nK = 1\n[initial]\nC_h = 1\n",
         [],
-        "error: graph.edges: agents N = 1000000000000000 > budget 1000000",
+        "error: graph.edges[0]: agents N = 1000000000000000 > budget 1000000",
     ),
     (
         "rtol-1e-17",
