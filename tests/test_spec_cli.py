@@ -1,8 +1,8 @@
 """Spec validation and the CLI: every bad input is one line, exit 2, no traceback."""
 
 import json
-import re
 import os
+import re
 import subprocess
 import sys
 

@@ -1,5 +1,6 @@
 """Synthesis: frontier against independent closed forms, paper regressions, invariants."""
 
+import itertools
 import math
 
 import numpy as np
@@ -164,7 +165,7 @@ def test_gamma1_star_never_increases_with_K(fam, n):
     g = family(fam, [2, n] if fam == "grid" else n)
     table = pareto_table(g.spectrum(), theorem="1", T=1.0, C_h=1.0, K_max=8)
     d = [r.one_minus_gamma1 for r in table.rows]
-    assert all(b >= a * (1 - 1e-6) for a, b in zip(d, d[1:]))
+    assert all(b >= a * (1 - 1e-6) for a, b in itertools.pairwise(d))
 
 
 def test_large_ring_keeps_one_minus_gamma1_accurate():
@@ -186,7 +187,7 @@ def test_solver_failure_falls_back_and_is_logged(monkeypatch):
 
     monkeypatch.setattr(cp.Problem, "solve", broken)
     fr = Theorem1Frontier(5, 1.0, 5.0, 4.0, 0.05)
-    x, d = fr.min_gamma1(3)
+    _, d = fr.min_gamma1(3)
     assert d == pytest.approx(ClosedForm1(5, 1.0, 5.0, 4.0, 0.05).frontier(3)[1], rel=1e-6)
     log = fr.log.to_dict()
     assert log["fallbacks"] > 0 and log["statuses"].get("solver_error", 0) > 0
