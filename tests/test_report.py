@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import dataclasses
+import json
 import re
 from html.parser import HTMLParser
 from pathlib import Path
@@ -189,8 +190,9 @@ def test_report_files_exist(case):
     for key in ("html", "md", "pdf"):
         assert paths[key] == out / f"report.{'md' if key == 'md' else key}"
         assert paths[key].stat().st_size > 1000
-    # atomic writes leave no temporary files behind
-    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
+    # atomic writes leave no temporary files behind (the advisory lock file stays)
+    assert not [p.name for p in out.iterdir()
+                if p.name.startswith(".") and p.name != ".zihdesign.lock"]
 
 
 def test_html_is_self_contained(case):
@@ -209,13 +211,15 @@ def test_certificate_table_has_one_row_per_condition(case):
     rows = cert[0]["rows"]
     conds = d.certificate.conditions
     assert len(rows) == len(conds)
+    req = d.certificate.required_margin
     for row, c in zip(rows, conds, strict=True):
-        assert row[1] == c.equation and row[2] == c.name
-        assert row[7] == ("pass" if c.holds else "FAIL")
-        assert row[8] == c.decided_by
-    assert sum(r[7] == "FAIL" for r in rows) == len(d.certificate.failed)
+        own = "" if c.origin == "paper" else " *"
+        assert row[1] == c.equation + own and row[2] == c.name
+        assert row[8] == ("pass" if c.meets(req) else "thin" if c.holds else "FAIL")
+        assert row[9] == c.decided_by
+    assert sum(r[8] in ("FAIL", "thin") for r in rows) == len(d.certificate.failed)
     md = paths["md"].read_text(encoding="utf-8")
-    assert md.count("| **FAIL** |") == len(d.certificate.failed)
+    assert md.count("| **FAIL** |") == sum(not c.holds for c in conds)
 
 
 def test_verdict_and_failed_conditions(certified, uncertified):
@@ -379,8 +383,11 @@ def test_formats(tmp_path, uncertified):
     d, _, _ = uncertified
     pareto = z.pareto(EXAMPLES / "paper_vb_k1.toml", K_max=2)
     paths = write_report(d, tmp_path / "a", formats=("html",), pareto=pareto)
-    assert set(paths) == {"html"}
-    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["report.html"]
+    assert set(paths) == {"html", "design"}  # design.json indexes the report set
+    names = sorted(p.name for p in (tmp_path / "a").iterdir() if p.name != ".zihdesign.lock")
+    assert names == ["design.json", "report.html"]
+    index = json.loads((tmp_path / "a" / "design.json").read_text(encoding="utf-8"))
+    assert set(index["outputs"]) == {"report.html"}
     with pytest.raises(SpecError, match="unknown report format 'docx'"):
         write_report(d, tmp_path / "b", formats=("html", "docx"), pareto=pareto)
     assert not (tmp_path / "b").exists()

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, model_validator
 
+from .._budget import EPS_FLOOR, MAX_PARETO_K, RTOL_FLOOR
+
 __all__ = [
-    "TuningSection",
     "BaselineSection",
     "DesignSection",
     "GraphSection",
@@ -15,9 +17,22 @@ __all__ = [
     "NetworkSection",
     "SimulateSection",
     "Spec",
+    "TuningSection",
 ]
 
 Number = StrictInt | StrictFloat
+#: Most eps values in a tuning grid (each one is a Monte-Carlo batch).
+_MAX_GRID = 64
+
+
+def _clip(values: list) -> str:
+    text = repr(values)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+#: Quantizer bounds: 32 bits per link and attempt (K = 2**31 - 1) is far beyond any
+#: practical channel and keeps K, 2K + 1 and their logarithms exact in a double.
+MAX_BITS = 32
+MAX_K = 2**31 - 1
 
 
 class _Section(BaseModel):
@@ -46,6 +61,8 @@ class GraphSection(_Section):
             raise ValueError('seed and radius belong to family = "random-geometric"')
         if self.family is None and self.n is not None and self.adjacency is not None:
             raise ValueError("n is implied by the adjacency matrix; remove it")
+        if self.seed is not None and self.seed < 0:
+            raise ValueError(f"@seed must be an integer >= 0, got {self.seed}")
         return self
 
 
@@ -64,13 +81,20 @@ class NetworkSection(_Section):
             raise ValueError(f"give at most one of K, levels, bits (got {', '.join(given)})")
         if not self.T > 0:
             raise ValueError(f"@T must be > 0, got {self.T}")
-        if self.K is not None and self.K < 1:
-            raise ValueError(f"@K must be >= 1, got {self.K}")
-        if self.levels is not None and (self.levels < 3 or self.levels % 2 == 0):
-            raise ValueError(f"@levels = 2K + 1 must be odd and >= 3, got {self.levels}")
-        if self.bits is not None and self.bits < 2:
+        if not math.isfinite(self.T):
+            raise ValueError(f"@T must be finite, got {self.T}")
+        if self.K is not None and not 1 <= self.K <= MAX_K:
+            raise ValueError(f"@K must lie in 1..{MAX_K} (2**31 - 1), got {self.K}")
+        if self.levels is not None and (
+            self.levels < 3 or self.levels % 2 == 0 or self.levels > 2 * MAX_K + 1
+        ):
             raise ValueError(
-                f"@bits must be >= 2 (the smallest quantizer, 3 levels, needs 2), got {self.bits}"
+                f"@levels = 2K + 1 must be odd and lie in 3..{2 * MAX_K + 1}, got {self.levels}"
+            )
+        if self.bits is not None and not 2 <= self.bits <= MAX_BITS:
+            raise ValueError(
+                f"@bits must lie in 2..{MAX_BITS} (the smallest quantizer, 3 levels, needs 2), "
+                f"got {self.bits}"
             )
         return self
 
@@ -119,7 +143,7 @@ class DesignSection(_Section):
     beta0: Number | None = None
     eps0: Number | None = None
     eps: Number | None = None
-    l: list[Number] | None = None
+    l: list[Number] | None = None  # noqa: E741 - the paper's name for the ESO gains
     eso_bandwidth: Number = 1.0
     M: list[Number] | None = None
     beta0_margin: Number = 1.01
@@ -136,10 +160,17 @@ class DesignSection(_Section):
             raise ValueError("give k, or poles / k_method to choose it, not both")
         if self.gamma1 is not None and self.one_minus_gamma1 is not None:
             raise ValueError("give gamma1 or one_minus_gamma1, not both")
+        for key in ("c", "beta0"):  # both divide in the certificate's bounds
+            v = getattr(self, key)
+            if v is not None and not 0 < v < float("inf"):
+                raise ValueError(f"@{key} must be a finite number > 0, got {v}")
         if self.eps0 is not None and not 0 < self.eps0 < 1:
             raise ValueError(f"@eps0 must lie in (0, 1), got {self.eps0}")
-        if self.eps is not None and not 0 < self.eps < 1:
-            raise ValueError(f"@eps must lie in (0, 1) (eps < 1 in (10)), got {self.eps}")
+        if self.eps is not None and not EPS_FLOOR <= self.eps < 1:
+            raise ValueError(
+                f"@eps must lie in [{EPS_FLOOR:g}, 1) (eps < 1 in (10); smaller eps overflow "
+                f"the scaled observer), got {self.eps}"
+            )
         if not self.eso_bandwidth > 0:
             raise ValueError(f"@eso_bandwidth must be > 0, got {self.eso_bandwidth}")
         if self.M is not None and not all(m > 0 for m in self.M):
@@ -159,10 +190,14 @@ class DesignSection(_Section):
             raise ValueError('@gamma1_max is needed with objective = "bits"')
         if self.objective != "bits" and self.gamma1_max is not None:
             raise ValueError('@gamma1_max goes with objective = "bits"')
-        if not 0 < self.rtol < 1e-2:
-            raise ValueError(f"@rtol must lie in (0, 0.01), got {self.rtol}")
-        if self.K_max < 1:
-            raise ValueError(f"@K_max must be >= 1, got {self.K_max}")
+        # a bisection "while hi - lo > rtol * lo" ends only if rtol exceeds the spacing
+        # of doubles near lo (<= 1 machine epsilon): require 4 epsilons
+        if not RTOL_FLOOR <= self.rtol < 1e-2:
+            raise ValueError(
+                f"@rtol must lie in [{RTOL_FLOOR:.3g} (4 machine epsilons), 0.01), got {self.rtol}"
+            )
+        if not 1 <= self.K_max <= MAX_PARETO_K:
+            raise ValueError(f"@K_max must lie in [1, {MAX_PARETO_K}], got {self.K_max}")
         return self
 
     @property
@@ -190,16 +225,26 @@ class TuningSection(_Section):
 
     @model_validator(mode="after")
     def _ranges(self):
-        if not self.eps_grid or not all(0 < e < 1 for e in self.eps_grid):
-            raise ValueError(f"@eps_grid must be a non-empty list in (0, 1), got {self.eps_grid}")
+        if not self.eps_grid or not all(EPS_FLOOR <= e < 1 for e in self.eps_grid):
+            raise ValueError(
+                f"@eps_grid must be a non-empty list in [{EPS_FLOOR:g}, 1), got "
+                f"{_clip(self.eps_grid)}"
+            )
+        if len(self.eps_grid) > _MAX_GRID:
+            raise ValueError(
+                f"@eps_grid has {len(self.eps_grid)} values > budget {_MAX_GRID} (each is a "
+                "Monte-Carlo batch)"
+            )
         if self.runs < 1:
             raise ValueError(f"@runs must be >= 1, got {self.runs}")
+        if self.seed < 0:
+            raise ValueError(f"@seed must be an integer >= 0, got {self.seed}")
         if not self.sigma > 0:
             raise ValueError(f"@sigma must be > 0, got {self.sigma}")
         if not self.transient >= 0:
             raise ValueError(f"@transient must be >= 0, got {self.transient}")
-        if not self.horizon > 0:
-            raise ValueError(f"@horizon must be > 0, got {self.horizon}")
+        if not (math.isfinite(self.horizon) and self.horizon > 0):
+            raise ValueError(f"@horizon must be finite and > 0, got {self.horizon}")
         if not self.M_margin >= 1:
             raise ValueError(f"@M_margin must be >= 1, got {self.M_margin}")
         return self
@@ -212,6 +257,8 @@ class SimulateSection(_Section):
     seed: StrictInt = 0
     runs: StrictInt = 1
     tolerance: Number | None = None
+    horizon: Number | None = None
+    eps: Number | None = None
 
     @model_validator(mode="after")
     def _ranges(self):
@@ -223,10 +270,11 @@ class SimulateSection(_Section):
             raise ValueError(f"@seed must be >= 0, got {self.seed}")
         if self.tolerance is not None and not self.tolerance > 0:
             raise ValueError(f"@tolerance must be > 0, got {self.tolerance}")
+        if self.horizon is not None and not (math.isfinite(self.horizon) and self.horizon > 0):
+            raise ValueError(f"@horizon must be finite and > 0, got {self.horizon}")
+        if self.eps is not None and not EPS_FLOOR <= self.eps < 1:
+            raise ValueError(f"@eps must lie in [{EPS_FLOOR:g}, 1), got {self.eps}")
         return self
-
-    horizon: Number | None = None
-    eps: Number | None = None
 
 
 class BaselineSection(_Section):

@@ -33,10 +33,9 @@ __all__ = [
 #: and a small underestimate of C_h does not saturate the quantizer at once.
 DEFAULT_BETA0_MARGIN = 1.01
 #: Relative slack demanded of every strict condition. Rounding a parameter to 6
-#: significant digits moves it by at most 5e-6 relative, and no condition amplifies
-#: that by more than ~20 at the designs synthesis returns (docs/synthesis.md), so 1e-3
-#: keeps the printed parameters certified with a factor ~10 to spare while costing
-#: 0.1 % of the rate.
+#: significant digits moves it by at most 5e-6 relative, and at a rate-optimal design no
+#: condition amplifies that by more than ~4.2 (docs/synthesis.md), so 1e-3 keeps the
+#: printed parameters certified with a factor ~50 to spare while costing 0.1 % of the rate.
 DEFAULT_MARGIN = 1e-3
 OBJECTIVES = ("rate", "transmissions", "bits")
 _K_MAX = 10**9
@@ -118,6 +117,26 @@ def _snap(v: float, direction: str) -> float:
 
 
 @dataclass(frozen=True)
+class _Request:
+    """What the caller asked for (None: synthesize it)."""
+
+    spectrum: Spectrum
+    theorem: str
+    T: float
+    C_h: float
+    K: int | None
+    c: float | None
+    delta: float | None
+    eps0: float | None
+    rtol: float
+    objective: str
+    precision: float | None
+    gamma1_max: float | None
+    beta0_margin: float
+    margin: float
+
+
+@dataclass(frozen=True)
 class _Choice:
     K: int
     c: float | None
@@ -182,26 +201,26 @@ def synthesize(
     _validate(beta0_margin, margin, objective, precision, gamma1_max, K, one_minus_gamma1, C_h)
     if objective == "transmissions" and precision is None:
         precision = 1e-3 * C_h
+    req = _Request(
+        spectrum=spectrum,
+        theorem=theorem,
+        T=T,
+        C_h=C_h,
+        K=K,
+        c=c,
+        delta=one_minus_gamma1,
+        eps0=eps0,
+        rtol=rtol,
+        objective=objective,
+        precision=precision,
+        gamma1_max=gamma1_max,
+        beta0_margin=beta0_margin,
+        margin=margin,
+    )
     m_int = margin + (5e-5 if margin > 0 else 0.0)
     attempts = []
     for _ in range(8):
-        ch = _choose(
-            spectrum,
-            theorem,
-            T,
-            C_h,
-            K,
-            c,
-            one_minus_gamma1,
-            eps0,
-            m_int,
-            rtol,
-            objective,
-            precision,
-            gamma1_max,
-            beta0_margin,
-            margin,
-        )
+        ch = _choose(req, m_int)
         params, free = _complete(
             ch, spectrum, theorem, T, C_h, k, beta0, beta0_margin, margin, snap=margin > 0
         )
@@ -328,23 +347,12 @@ def _complete(ch: _Choice, spectrum, theorem, T, C_h, k, beta0, beta0_margin, ma
     return params, tuple(free)
 
 
-def _choose(
-    spectrum,
-    theorem,
-    T,
-    C_h,
-    K,
-    c,
-    delta,
-    eps0,
-    m,
-    rtol,
-    objective,
-    precision,
-    gamma1_max,
-    beta0_margin,
-    margin,
-) -> _Choice:
+def _choose(req: _Request, m: float) -> _Choice:
+    """The free parameters for one request at internal margin m (before rounding)."""
+    spectrum, theorem, T, C_h = req.spectrum, req.theorem, req.T, req.C_h
+    K, c, delta, eps0 = req.K, req.c, req.delta, req.eps0
+    rtol, objective, precision, gamma1_max = req.rtol, req.objective, req.precision, req.gamma1_max
+    beta0_margin, margin = req.beta0_margin, req.margin
     l2lo, l2hi = spectrum.lambda2_bounds
     lnhi = spectrum.lambda_max_bounds[1]
     n, ds = spectrum.n, spectrum.max_degree
@@ -371,6 +379,7 @@ def _choose(
         cf = ClosedForm1(n, l2lo, lnhi, ds, T)
         if objective == "bits":
             target = 1 - gamma1_max
+            _bits_reachable(target, cf.lambda2, cf.lambda_max, gamma1_max)
             if c is None:
                 K = _smallest_k(
                     lambda KK: cf.frontier(KK, m)[1] >= target / back,
@@ -442,6 +451,7 @@ def _choose(
     info["method"] = "closed form (97)-(98)"
     if objective == "bits":
         target = 1 - gamma1_max
+        _bits_reachable(target, l2lo, lnhi, gamma1_max)
         K = _smallest_k(lambda KK: rec.sup_delta(KK, m) >= target, "design.gamma1_max", gamma1_max)
         free.append("K")
     if K is None:
@@ -498,6 +508,18 @@ def _choose(
         delta = (1 - eps0) * c * T * spectrum.lambda2
         free.append("gamma1")
     return _Choice(int(K), c, delta, eps0, tuple(free), info)
+
+
+def _bits_reachable(target: float, l2: float, ln: float, gamma1_max: float) -> None:
+    # every certified gamma1 exceeds rho_h >= (lambda_N - lambda2)/(lambda_N + lambda2)
+    if not target < one_minus_rho_h_sup(l2, ln):
+        floor = rho_h_floor(l2, ln)
+        raise InfeasibleError(
+            f"gamma1_max = {gamma1_max:.12g} is below every certified gamma1 for any K: "
+            f"gamma1 > rho_h >= (lambda_N - lambda2)/(lambda_N + lambda2) = {floor:.12g}",
+            best={"gamma1": floor},
+            field="design.gamma1_max",
+        )
 
 
 def _smallest_k(ok, field_name: str, value) -> int:

@@ -37,13 +37,18 @@ import math
 import warnings
 from dataclasses import dataclass, field
 
-import cvxpy as cp
-from scipy.optimize import minimize_scalar
-
+from .._budget import MAX_BISECTION_STEPS
 from ..errors import SolverError
 from ..theorems import quantities as qt
 
 __all__ = ["ClosedForm1", "SolverLog", "Theorem1Frontier"]
+
+
+def minimize_scalar(*args, **kwargs):
+    """scipy.optimize.minimize_scalar, imported on first use (the cross-check only)."""
+    from scipy.optimize import minimize_scalar as scalar
+
+    return scalar(*args, **kwargs)
 
 # Above this the second rho_h branch cannot bind at any useful point, and keeping its
 # 1e20-sized constant in the conic problem would only hurt the solver's scaling.
@@ -104,6 +109,9 @@ class Theorem1Frontier:
         self.A = 2.0 * max_degree * lambda2 / (self.S * lambda_max**2)
         self.B2 = 2.0 * self.S / self.qr**2
         self.log = log or SolverLog()
+        import cvxpy as cp  # the cross-check only: synthesis itself never loads cvxpy
+
+        self._cp = cp
         self._sigma = cp.Variable(nonneg=True)
         self._ghat = cp.Variable(nonneg=True)
         self._tau = cp.Parameter(nonneg=True)
@@ -148,6 +156,7 @@ class Theorem1Frontier:
         tighter settings, then the same convex problem is solved by a bounded scalar
         search (logged as a fallback). Raises :class:`SolverError` if all fail.
         """
+        cp = self._cp
         tau = self.tau_of_delta(delta)
         sig_hi = 2.0 * self.S / (self.qr * (1 + self.qr))  # where the two rho_h branches meet
         if tau >= sig_hi:
@@ -237,7 +246,9 @@ class Theorem1Frontier:
             t /= 4
         if best is None:
             raise SolverError(f"no certified gamma1 found for K = {K} (status unknown)")
-        while hi - lo > rtol * lo:
+        for _ in range(MAX_BISECTION_STEPS):
+            if not hi - lo > rtol * lo:
+                break
             t = 0.5 * (lo + hi)
             d = self.delta_of_tau(t)
             x = self.best_x(d)
@@ -350,9 +361,12 @@ class ClosedForm1:
         if not math.isfinite(k1):
             raise ValueError("gamma1 <= rho_h")
         K = max(1, math.ceil(k1 / (1 - margin) - 0.5))
-        while not self.admissible(x, delta, K, margin):
+        # the ceiling is exact up to rounding: a few steps settle it
+        for _ in range(64):
+            if self.admissible(x, delta, K, margin):
+                return K, x
             K += 1
-        return K, x
+        raise ValueError(f"no K certifies 1 - gamma1 = {delta:g} at c T = {x:g}")
 
     def x_interval(self, delta: float, K: int, margin: float = 0.0) -> tuple[float, float] | None:
         """The c T interval where (23)-(25) hold with margin at 1 - gamma1 = delta.
