@@ -61,21 +61,10 @@ def run_both(theorem, *, T, K, c, delta, beta0, C_h, n, lam2, lamN, dstar, lam2_
     return got, want, cert
 
 
-def _tie_by_rounding(cert, key) -> bool:
-    """The one known disagreement (test_tie_with_inexact_intermediates_is_decided_by_rounding):
-    a point exactly on a strict bound whose intermediates (e.g. 1/(2 gamma1)) are not binary
-    fractions; mpmath's 60-digit rounding then leaves a margin of about 1e-60 of either sign."""
-    cd = next(c for c in cert.conditions if (c.equation, c.name) == key)
-    return cd.strict and cd.holds and cd.decided_by.startswith("mpmath") and abs(
-        cd.margin) <= 1e-50 * max(abs(cd.bound), abs(cd.value), 1e-300)
-
-
-def assert_agree(theorem, *, tolerate_tie_rounding=False, **kw):
+def assert_agree(theorem, **kw):
     got, want, cert = run_both(theorem, **kw)
     assert set(got) == set(want), (sorted(set(got) ^ set(want)), kw)
     bad = {k: (got[k], want[k]) for k in want if got[k] != want[k]}
-    if tolerate_tie_rounding:
-        bad = {k: v for k, v in bad.items() if not _tie_by_rounding(cert, k)}
     assert not bad, f"certificate vs oracle (cert, exact): {bad}\n{cert.table()}\n{kw}"
     return want
 
@@ -316,8 +305,7 @@ def test_eso_headroom_agrees_with_oracle(theorem, data):
 def test_certificate_agrees_with_oracle_on_beta0_bound(theorem, data):
     kw = data.draw(problems(theorem, tie=True))
     if _exact_floats(kw):
-        # ties whose intermediates are not binary are a known, reported bug (xfail below)
-        want = assert_agree(theorem, tolerate_tie_rounding=True, **kw)
+        want = assert_agree(theorem, **kw)
         eq = "(134)" if theorem == "3" else ("(28)", "(37), k=0", "(95), m=1", "(136), m>=2")
         assert not all(v for k, v in want.items() if k[0] in eq)  # on the bound: fails
 
@@ -360,12 +348,9 @@ def test_degenerate_c_or_gamma1_fail_instead_of_crashing(c, delta):
     assert not all(want.values())
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "certify() re-decides ties in mpmath at 60 digits, but S = K + 1/2 - (1 + 2cTd*)/(2 gamma1) "
-    "is not a binary fraction for gamma1 = 85/256, so a beta0 exactly on the (95) bound gets "
-    "margin +5e-57 and the strict condition is reported as holding; exact ties need an exact "
-    "(rational) decision or a conservative 'strict fails within 1e-50' rule"))
-def test_tie_with_inexact_intermediates_is_decided_by_rounding():
+# Found by the beta0-tie property before certify() treated strict ties within 1e-45 (at 60
+# digits) as on the bound: mpmath's rounding of non-binary intermediates had decided it.
+def test_tie_with_inexact_intermediates_fails_strictly():
     # found by test_certificate_agrees_with_oracle_on_beta0_bound. N = 4 (sqrt N = 2),
     # x = 147/1024, gamma1 = 85/256, d* = 135/256, lamN = 15/16, K = 2, C_h = 66683:
     kw = dict(T=Fraction(1), K=2, c=Fraction(147, 1024), delta=Fraction(171, 256),
