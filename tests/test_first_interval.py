@@ -193,3 +193,19 @@ def test_eso_headroom_does_not_depend_on_28():
     L = z.graph.family("star", 5).laplacian.toarray()
     pts = box_points(5, 45.0, 3000, seed=7)
     assert ideal_limit_max_argument(L, p.c * p.T, p.gamma1, 10, 10.0, pts).max() < 10.5
+
+
+def test_beta0_infimum_where_the_second_sample_binds():
+    """Complete graph K8 (lambda = 8, d* = 7), T = 1, K = 39, c = 0.12, gamma1 = 0.235:
+    (95), m=1 is the largest beta0 bound, so beta0_infimum must be it, written out here:
+    x min(2 d*, sqrt(N) lamN) C_h / (gamma1 S) with min(14, 8 sqrt(8)) = 14."""
+    spec = Spectrum.exact(8, 8.0, 8.0, 7.0)
+    p = ProtocolParameters(T=1.0, K=39, c=0.12, one_minus_gamma1=0.765, beta0=1.0, C_h=1.0)
+    g1 = 1 - 0.765
+    S = 39.5 - (1 + 2 * 0.12 * 7) / (2 * g1)
+    b95 = 0.12 * 14 * 1.0 / (g1 * S)
+    eqs = {c.equation: c for c in certify(p, spec, theorem="1").conditions}
+    assert all(eqs[e].holds for e in ("(23)", "(24)", "(25)"))
+    assert b95 > max(eqs[e].bound for e in ("(28)", "(37), k=0", "(136), m>=2"))
+    assert beta0_infimum(p, spec, theorem="1") == pytest.approx(b95, rel=1e-13)
+    assert b95 == pytest.approx(0.211520, abs=1e-6)

@@ -238,13 +238,19 @@ def _corner(theorem, T, K, c, delta, beta0, C_h, n, lam2, lamN, dstar, extra):
             den = S * lamN**2 + 2 * eps0 * lam2 * dstar + (2 * K + 1) * (1 - eps0) * eps0 * lam2**2
             cm = 2 * K * eps0 * lam2 / (T * den)
             out[("(97)", N_CM)] = QS.of(c, n) < cm
+    # a bound that divides by c T = 0 or gamma1 = 0 is undefined: no beta0 satisfies it
     if theorem in ("1", "2"):
-        b28 = _max(
-            QS.of(2 * x * lamN * C_h / (g1 * Kh), n),
-            4 * C_h * g1 * (g1 - rho) / (x * lamN),
-        )
-        out[("(28)", N_B28)] = QS.of(beta0, n) > b28
+        if x == 0 or g1 == 0:
+            out[("(28)", N_B28)] = False
+        else:
+            b28 = _max(
+                QS.of(2 * x * lamN * C_h / (g1 * Kh), n),
+                4 * C_h * g1 * (g1 - rho) / (x * lamN),
+            )
+            out[("(28)", N_B28)] = QS.of(beta0, n) > b28
         out[("(37), k=0", N_B37)] = beta0 > C_h / Kh
+    elif x == 0:
+        out[("(134)", N_B134)] = False
     else:
         b134 = _max(
             QS.of(C_h / Kh, n),
@@ -308,6 +314,8 @@ def first_interval_conditions():
         return Fraction(2 * K + 1, 2) - (1 + 2 * x * dstar) / (2 * g1)
 
     def m1(*, K, x, g1, beta0, C_h, n, lamN, dstar, **_):
+        if g1 == 0:  # S divides by gamma1: undefined, no beta0 satisfies it
+            return False
         s = _S(K, x, g1, dstar)
         if s <= 0:
             return False
@@ -384,13 +392,20 @@ def eso_headroom(*, T, K: int, c, delta, beta0, C_h, n: int, lam2, lamN, dstar):
 def _beta0_bounds(theorem, *, x, g1, K, C_h, n, lamN, dstar, rho):
     """{equation: exact lower bound on beta0 (QS or INF)} at one eigenvalue pair."""
     Kh = Fraction(2 * K + 1, 2)
+    # a bound the paper's formula leaves undefined (a division by c T = 0 or gamma1 = 0)
+    # admits no beta0: INF
     if theorem == "3":
+        if x == 0:
+            return {"(134)": INF}
         return {"(134)": _max(QS.of(C_h / Kh, n),
                               2 * C_h * (g1 - rho) * (x * lamN + 2 * g1) / (x * lamN))}
+    if g1 == 0:
+        return {"(28)": INF, "(37), k=0": QS.of(C_h / Kh, n), "(95), m=1": INF,
+                "(136), m>=2": INF}
     s_n = QS.sqrt(n)
     S = Kh - (1 + 2 * x * dstar) / (2 * g1)
-    out = {"(28)": _max(QS.of(2 * x * lamN * C_h / (g1 * Kh), n),
-                        4 * C_h * g1 * (g1 - rho) / (x * lamN)),
+    out = {"(28)": INF if x == 0 else _max(QS.of(2 * x * lamN * C_h / (g1 * Kh), n),
+                                           4 * C_h * g1 * (g1 - rho) / (x * lamN)),
            "(37), k=0": QS.of(C_h / Kh, n),
            "(95), m=1": INF if S <= 0 else x * _min(QS.of(2 * dstar, n), s_n * lamN) * C_h / (g1 * S)}
     if not QS.of(g1, n) > rho:

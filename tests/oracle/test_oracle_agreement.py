@@ -339,9 +339,8 @@ def test_enclosure_corner_decides():
     assert assert_agree("1", **kw)[("(23)", "c < 2/(T lambda_N)")] is True
 
 
-@pytest.mark.xfail(strict=True, raises=ZeroDivisionError,
-                   reason="certify() divides by cT in (28)/(134) and by gamma1 in (28): "
-                          "c = 0 or gamma1 = 0 raise instead of failing (23)/(24)")
+# certify() used to divide by cT in (28)/(134) and by gamma1 in (28): c = 0 or gamma1 = 0
+# raised ZeroDivisionError instead of failing (23)/(24); now the beta0 bounds are +inf there.
 @pytest.mark.parametrize("c,delta", [(Fraction(0), Fraction(1, 4)), (Fraction(1, 4), Fraction(1))])
 def test_degenerate_c_or_gamma1_fail_instead_of_crashing(c, delta):
     want = assert_agree("1", T=H, K=3, c=c, delta=delta, beta0=Fraction(10), C_h=Fraction(1), **K4)

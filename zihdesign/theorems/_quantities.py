@@ -100,6 +100,8 @@ def beta0_bound_thm1(m: Backend, x, delta, K, c_h, lam2, lamn):
     x = m.num(x)
     lamn_ = m.num(lamn)
     c_h = m.num(c_h)
+    if x == 0 or gamma1 == 0:  # (23)/(24) fail; the formula would divide by zero
+        return m.num(math.inf)
     g = gamma_minus_rho(m, x, delta, lam2, lamn)
     first = 2 * x * lamn_ * c_h / (gamma1 * (m.num(K) + m.num(0.5)))
     second = 4 * c_h * gamma1 * g / (x * lamn_)
@@ -115,6 +117,8 @@ def beta0_bound_thm3(m: Backend, x, delta, K, c_h, lam2, lamn):
     x = m.num(x)
     lamn_ = m.num(lamn)
     c_h = m.num(c_h)
+    if x == 0:  # (97) fails; the formula would divide by zero
+        return m.num(math.inf)
     g = gamma_minus_rho(m, x, delta, lam2, lamn)
     first = c_h / (m.num(K) + m.num(0.5))
     second = 2 * c_h * g * (x * lamn_ + 2 * gamma1) / (x * lamn_)
@@ -140,6 +144,8 @@ def quantizer_room(m: Backend, x, delta, K, dstar):
     S is what K + 1/2 leaves after the first (quantization-error) term (docs/proofs.md).
     """
     gamma1 = 1 - m.num(delta)
+    if gamma1 == 0:  # gamma1 <= rho_h fails; the formula would divide by zero
+        return m.num(-math.inf)
     return m.num(K) + m.num(0.5) - (1 + 2 * m.num(x) * m.num(dstar)) / (2 * gamma1)
 
 
