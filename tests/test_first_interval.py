@@ -209,3 +209,20 @@ def test_beta0_infimum_where_the_second_sample_binds():
     assert b95 > max(eqs[e].bound for e in ("(28)", "(37), k=0", "(136), m>=2"))
     assert beta0_infimum(p, spec, theorem="1") == pytest.approx(b95, rel=1e-13)
     assert b95 == pytest.approx(0.211520, abs=1e-6)
+
+
+def test_beta0_infimum_takes_the_worst_corner_of_the_enclosures():
+    """With lambda2 in [0.99, 1.01] and lambda_N in [4.99, 5.01], the beta0 infimum is the
+    largest bound over the four corners; here (28)'s second term, written out per corner:
+    4 C_h gamma1 (gamma1 - rho_h)/(x lamN) with rho_h = max(|1 - x l2|, |1 - x lamN|)."""
+    spec = Spectrum(5, 1.0, 5.0, 4.0, (0.99, 1.01), (4.99, 5.01), "given")
+    p = ProtocolParameters(T=0.05, K=10, c=2.97049, one_minus_gamma1=0.0767445, beta0=1.0, C_h=45)
+    x, g1 = p.c * p.T, p.gamma1
+
+    def second_term(l2, ln):
+        rho = max(abs(1 - x * l2), abs(1 - x * ln))
+        return 4 * 45 * g1 * (g1 - rho) / (x * ln)
+
+    corners = [second_term(a, b) for a in (0.99, 1.01) for b in (4.99, 5.01)]
+    assert max(corners) > min(corners) * 1.01  # the corners really differ
+    assert beta0_infimum(p, spec, theorem="1") == pytest.approx(max(corners), rel=1e-12)
