@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .errors import OutputError
+from .errors import OutputError, ZihError
 
 __all__ = [
     "LOCK_NAME",
@@ -240,15 +240,20 @@ def read_text(path: str | Path, *, what: str | None = None,
     return decode_utf8(raw, what=what)
 
 
-def decode_utf8(raw: bytes, *, what: str) -> str:
-    """``raw`` as UTF-8 text (a BOM is dropped); other encodings fail in one line."""
+def decode_utf8(raw: bytes, *, what: str, error: type[ZihError] | None = None) -> str:
+    """``raw`` as UTF-8 text (a BOM is dropped); other encodings fail in one line.
+
+    ``error`` is the exception class raised (default :class:`OutputError`; the spec
+    loader passes ``SpecError``), with ``what`` as its field.
+    """
+    error = error or OutputError
     if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
-        raise OutputError("UTF-16 encoded; save it as UTF-8", field=what)
+        raise error("UTF-16 encoded; save it as UTF-8", field=what)
     try:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         line = raw[: exc.start].count(b"\n") + 1
-        raise OutputError(
+        raise error(
             f"not UTF-8 (byte 0x{raw[exc.start]:02x} on line {line}; Latin-1 or another "
             "encoding?); save it as UTF-8",
             field=what,

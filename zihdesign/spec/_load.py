@@ -22,17 +22,9 @@ _TOKENS = re.compile(r"[\"'#\n\[\]{}\\]")
 
 def _decode(raw: bytes, path: Path) -> str:
     """The file as UTF-8 text (TOML requires UTF-8); other encodings fail in one line."""
-    if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
-        raise SpecError(f"{path} is UTF-16 encoded; TOML files must be UTF-8", field="spec")
-    try:
-        return raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        line = raw[: exc.start].count(b"\n") + 1
-        raise SpecError(
-            f"{path} is not UTF-8 (byte 0x{raw[exc.start]:02x} on line {line}; Latin-1?); "
-            "TOML files must be UTF-8",
-            field="spec",
-        ) from None
+    from .._io import decode_utf8
+
+    return decode_utf8(raw, what=str(path), error=SpecError)
 
 
 def _check_nesting(text: str) -> None:
