@@ -189,7 +189,20 @@ def test_eso_headroom_does_not_depend_on_28():
     cert = certify(p, spec, theorem="1")
     failed = {c.equation for c in cert.failed}
     assert failed == {"(28)"}
-    assert cert.eso_headroom.slack == pytest.approx(0.0110, abs=5e-4)
+    # slack of docs/proofs.md step 5, written out: min(first, second, later sample)
+    x, g1, K, C_h, b0 = p.c * p.T, p.gamma1, 10, 45.0, 10.0
+    rho = max(abs(1 - x), abs(1 - 5 * x))
+    S = K + 0.5 - (1 + 2 * x * 4) / (2 * g1)
+    P = math.sqrt(5) * (5 * x) ** 2 / (2 * g1 * (g1 - rho))
+    a1 = math.sqrt(5) * C_h / (g1 * b0)
+    r = rho / g1
+    slack = min(
+        K + 0.5 - C_h / b0,
+        S - x * min(8, math.sqrt(5) * 5) * C_h / (g1 * b0),
+        S - max(P, r * 5 * x * a1 + (1 - r) * P),
+    )
+    assert slack > 0
+    assert cert.eso_headroom.slack == pytest.approx(slack, rel=1e-12)
     L = z.graph.family("star", 5).laplacian.toarray()
     pts = box_points(5, 45.0, 3000, seed=7)
     assert ideal_limit_max_argument(L, p.c * p.T, p.gamma1, 10, 10.0, pts).max() < 10.5

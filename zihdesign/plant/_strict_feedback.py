@@ -194,26 +194,12 @@ def _same(a: sympy.Expr, b: sympy.Expr) -> bool | None:
     return None
 
 
-def _tree_size(expr: sympy.Basic) -> int:
-    """Number of nodes of the expression tree, computed over the shared DAG (cheap)."""
-    memo: dict[sympy.Basic, int] = {}
-    stack = [expr]
-    while stack:  # post-order without recursion
-        e = stack[-1]
-        if e in memo:
-            stack.pop()
-            continue
-        pending = [a for a in e.args if a not in memo]
-        if pending:
-            stack.extend(pending)
-            continue
-        memo[e] = 1 + sum(memo[a] for a in e.args)
-        stack.pop()
-    return memo[expr]
+def _fold(expr: sympy.Basic, leaf) -> int:
+    """``leaf(e) + sum over e.args`` of the expression DAG, post-order without recursion.
 
-
-def _occurrences(expr: sympy.Basic, sym: sympy.Symbol) -> int:
-    """How often ``sym`` occurs in the expression tree (shared subtrees at each use)."""
+    Each distinct subtree is visited once (memoized), but counted at every use, so the
+    result is the size of the tree the DAG stands for.
+    """
     memo: dict[sympy.Basic, int] = {}
     stack = [expr]
     while stack:
@@ -225,9 +211,19 @@ def _occurrences(expr: sympy.Basic, sym: sympy.Symbol) -> int:
         if pending:
             stack.extend(pending)
             continue
-        memo[e] = (1 if e == sym else 0) + sum(memo[a] for a in e.args)
+        memo[e] = leaf(e) + sum(memo[a] for a in e.args)
         stack.pop()
     return memo[expr]
+
+
+def _tree_size(expr: sympy.Basic) -> int:
+    """Number of nodes of the expression tree, computed over the shared DAG (cheap)."""
+    return _fold(expr, lambda e: 1)
+
+
+def _occurrences(expr: sympy.Basic, sym: sympy.Symbol) -> int:
+    """How often ``sym`` occurs in the expression tree (shared subtrees at each use)."""
+    return _fold(expr, lambda e: 1 if e == sym else 0)
 
 
 def _lie_estimate(expr: sympy.Expr, xs, drift) -> int:
