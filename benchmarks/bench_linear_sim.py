@@ -34,7 +34,7 @@ import scipy.sparse as sp
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from zihdesign.simulators import simulate_zih_canonical
+from zihdesign.sim import simulate_zih_canonical
 
 A_AUV = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.216, -1.502, 2.286]])
 A_COEF = -A_AUV[2]  # a = (a_1, a_2, a_3): last row of A is [-a_1, -a_2, -a_3]

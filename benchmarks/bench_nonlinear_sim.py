@@ -16,7 +16,7 @@ Measured:
   2. a short horizon (default 2 s): error of this simulator against a reference (this
      simulator with 16-80x smaller substeps, cross-checked against method="direct", a
      different discretization, with 3200 substeps per interval; the agreement with an
-     independent Radau solution at rtol 1e-10 is what tests/test_simulate_nonlinear.py
+     independent Radau solution at rtol 1e-10 is what tests/unit/sim/test_simulate_nonlinear.py
      checks - a tight scipy solution of this eps = 1e-3 loop takes many minutes: LSODA
      stalls near an error of 1.5e-6 and Radau does not get through 0.5 s), and the time of a
      straightforward scipy implementation (numpy right-hand side, solve_ivp restarted at
@@ -44,7 +44,7 @@ from scipy.integrate import solve_ivp
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from zihdesign.simulators._nonlinear import NonlinearModel, simulate_zih_nonlinear
+from zihdesign.sim._nonlinear import NonlinearModel, simulate_zih_nonlinear
 
 N = 5
 T = 0.05

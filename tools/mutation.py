@@ -46,8 +46,8 @@ PYTEST_OPTS = ["-x", "-q", "-p", "no:cacheprovider", "-o", "addopts=", "--no-hea
 
 _ORACLE = ["tests/oracle"]
 # fast, value-asserting tests first: with -x a killed mutant usually stops within seconds
-_THEOREMS = ["tests/test_regressions_math.py", "tests/test_theorems.py",
-             "tests/test_quantizer_scaling.py", *_ORACLE, "tests/test_first_interval.py"]
+_THEOREMS = ["tests/unit/test_regressions_math.py", "tests/unit/theorems/test_theorems.py",
+             "tests/unit/protocol/test_quantizer_scaling.py", *_ORACLE, "tests/unit/theorems/test_first_interval.py"]
 
 #: name -> (file, functions or None for the whole module, pytest selection)
 TARGETS: dict[str, dict] = {
@@ -61,39 +61,39 @@ TARGETS: dict[str, dict] = {
                                "beta0_infimum", "_kmin"],
                     tests=_THEOREMS),
     "quantizer": dict(
-        file="zihdesign/simulators/_quantizer.py",
+        file="zihdesign/protocol/_quantizer.py",
         functions=["_check_levels", "bits_per_sample", "quantize", "quantize_into"],
-        tests=["tests/test_regressions_math.py", "tests/test_quantizer_scaling.py",
-               "tests/test_simulate_linear.py", "-k", "quantiz or saturat or bits"],
+        tests=["tests/unit/test_regressions_math.py", "tests/unit/protocol/test_quantizer_scaling.py",
+               "tests/unit/sim/test_simulate_linear.py", "-k", "quantiz or saturat or bits"],
     ),
     "scaling-linear": dict(
-        file="zihdesign/simulators/_linear.py",
+        file="zihdesign/sim/_linear.py",
         functions=["_schedule", "_log_gamma1", "_zih_loop:beta"],
-        tests=["tests/test_quantizer_scaling.py", "tests/test_simulate_linear.py"],
+        tests=["tests/unit/protocol/test_quantizer_scaling.py", "tests/unit/sim/test_simulate_linear.py"],
     ),
     "scaling-nonlinear": dict(
-        file="zihdesign/simulators/_nonlinear.py",
+        file="zihdesign/sim/_nonlinear.py",
         functions=["_Builder._update:beta|qv|arg"],
-        tests=["tests/test_quantizer_scaling.py", "tests/test_simulate_nonlinear.py"],
+        tests=["tests/unit/protocol/test_quantizer_scaling.py", "tests/unit/sim/test_simulate_nonlinear.py"],
     ),
     "dos": dict(
         file="zihdesign/dos/_models.py",
         functions=["_fill_intervals", "SustainedAttack._batch", "SustainedAttack.omega",
                    "Periodic._batch", "Periodic.omega", "BoundedLosses.omega",
                    "FailedInstants.omega"],
-        tests=["tests/test_regressions_math.py", "tests/test_dos.py", "-k",
+        tests=["tests/unit/test_regressions_math.py", "tests/unit/dos/test_dos.py", "-k",
                "omega or sustained or periodic or bounded or failed or fill or attack"],
     ),
     "dos-pattern": dict(
         file="zihdesign/dos/_pattern.py",
         functions=["_failure_runs", "_run_position", "batch_summary"],
-        tests=["tests/test_regressions_math.py", "tests/test_dos.py"],
+        tests=["tests/unit/test_regressions_math.py", "tests/unit/dos/test_dos.py"],
     ),
     "spectrum": dict(
         file="zihdesign/graph/_spectrum.py",
         functions=["_dense", "_sparse", "_lanczos_max", "laplacian_spectrum"],
-        tests=["tests/test_regressions_math.py", "-k", "spectrum or enclosure or sparse",
-               "tests/test_graph.py"],
+        tests=["tests/unit/test_regressions_math.py", "-k", "spectrum or enclosure or sparse",
+               "tests/unit/graph/test_graph.py"],
     ),
 }
 

@@ -8,27 +8,31 @@ subpackages :mod:`zihdesign.graph`, :mod:`zihdesign.theorems`,
 
 from typing import TYPE_CHECKING
 
-from ._version import __version__
-from .errors import InfeasibleError, SolverError, SpecError, ZihError
+from zihdesign._version import __version__
+from zihdesign.errors import InfeasibleError, SolverError, SpecError, ZihError
 
 # The public names are imported on first use (PEP 562): `import zihdesign` and the CLI's
 # start-up stay cheap (cvxpy alone takes over a second), and the CLI has installed its
 # SIGINT/SIGTERM handling before the heavy imports run, so even a Ctrl-C at start-up
 # ends in one line instead of a traceback.
 _LAZY = {
-    "Problem": "._api",
-    "build_problem": "._api",
-    "check": "._api",
-    "design": "._api",
-    "normal_form": "._api",
-    "pareto": "._api",
-    "Design": "._design",
+    "Problem": ".workflow._api",
+    "build_problem": ".workflow._api",
+    "check": ".workflow._api",
+    "design": ".workflow._api",
+    "normal_form": ".workflow._api",
+    "pareto": ".workflow._api",
+    "Design": ".workflow._design",
     "Graph": ".graph",
     "Spectrum": ".graph",
     "family": ".graph",
     "ProtocolParameters": ".parameters",
-    "Verification": ".simulators._verify",
-    "simulate": ".simulators._verify",
+    "Verification": ".workflow._verify",
+    "DosSweep": ".workflow._sweep",
+    "dos_level_sweep": ".workflow._sweep",
+    "MarginStudy": ".workflow._margins",
+    "empirical_margins": ".workflow._margins",
+    "simulate": ".workflow._verify",
     "Spec": ".spec",
     "load_spec": ".spec",
     "ParetoTable": ".synthesis",
@@ -40,14 +44,16 @@ _LAZY = {
 }
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
-    from ._api import Problem, build_problem, check, design, normal_form, pareto
-    from ._design import Design
-    from .graph import Graph, Spectrum, family
-    from .parameters import ProtocolParameters
-    from .simulators._verify import Verification, simulate
-    from .spec import Spec, load_spec
-    from .synthesis import ParetoTable, pareto_table, synthesize
-    from .theorems import Certificate, Condition, certify
+    from zihdesign.graph import Graph, Spectrum, family
+    from zihdesign.parameters import ProtocolParameters
+    from zihdesign.spec import Spec, load_spec
+    from zihdesign.synthesis import ParetoTable, pareto_table, synthesize
+    from zihdesign.theorems import Certificate, Condition, certify
+    from zihdesign.workflow._api import Problem, build_problem, check, design, normal_form, pareto
+    from zihdesign.workflow._design import Design
+    from zihdesign.workflow._margins import MarginStudy, empirical_margins
+    from zihdesign.workflow._sweep import DosSweep, dos_level_sweep
+    from zihdesign.workflow._verify import Verification, simulate
 
 
 def __getattr__(name: str):
@@ -73,8 +79,10 @@ __all__ = [
     "Certificate",
     "Condition",
     "Design",
+    "DosSweep",
     "Graph",
     "InfeasibleError",
+    "MarginStudy",
     "ParetoTable",
     "Problem",
     "ProtocolParameters",
@@ -89,6 +97,8 @@ __all__ = [
     "certify",
     "check",
     "design",
+    "dos_level_sweep",
+    "empirical_margins",
     "family",
     "load_spec",
     "normal_form",

@@ -21,7 +21,7 @@ def _interrupted(exc: BaseException) -> bool:
 
 
 try:
-    from .cli import main
+    from zihdesign.cli import main
 except BaseException as exc:  # Ctrl-C while the CLI itself is still being imported
     if isinstance(exc, SystemExit) or not _interrupted(exc):
         raise

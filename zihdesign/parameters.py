@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from .errors import SpecError
+from zihdesign.errors import SpecError
 
 __all__ = ["ProtocolParameters", "bits_for_levels"]
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 import zihdesign as z
-from zihdesign import _budget as b
+from zihdesign._core import budget as b
 
 ROOT = Path(__file__).resolve().parents[2]
 AUV = ROOT / "examples" / "auv_k1.toml"
@@ -450,7 +450,7 @@ def test_design_json_budget_constants():
 
 def test_shipped_tuning_fits_the_budget():
     # the Section V-A design's line search (1.44e7 agent-attempts) is within budget
-    from zihdesign._api import _check_tuning
+    from zihdesign.workflow._api import _check_tuning
 
     problem = z.build_problem(ROOT / "examples" / "design_va_nonlinear_k1.toml")
     _check_tuning(problem, b.Budget())

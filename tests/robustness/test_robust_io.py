@@ -1,4 +1,4 @@
-"""The single writer (zihdesign._io) and the loaders that check output sets (issue 9).
+"""The single writer (zihdesign._core.io) and the loaders that check output sets (issue 9).
 
 In-process and fast: staged publishing and its rollback, sha256 checks by every
 loader, the OUT lock, file modes under the umask, stale staging folders, the failed
@@ -18,7 +18,7 @@ import pytest
 from _cli import EXAMPLES, ROOT, run_inprocess
 
 import zihdesign as z
-from zihdesign import _io
+from zihdesign._core import io as _io
 from zihdesign.errors import OutputError
 
 PKG = ROOT / "zihdesign"
@@ -37,25 +37,25 @@ def entries(out: Path) -> set[str]:
 
 # ---------------------------------------------------------------- the one writer
 def test_one_atomic_writer_and_no_cli_import_in_the_library():
-    """Only zihdesign/_io.py creates temp files or renames outputs; the library never
+    """Only zihdesign/_core/io.py creates temp files or renames outputs; the library never
     imports the CLI; _io imports nothing of zihdesign but errors."""
     writers, cli_users = [], []
     for p in PKG.rglob("*.py"):
         text = p.read_text(encoding="utf-8")
         rel = p.relative_to(PKG).as_posix()
-        if rel == "_io.py" or rel == "simulators/_nonlinear.py":  # (compiler cache, below)
+        if rel == "_core/io.py" or rel == "sim/_nonlinear.py":  # (compiler cache, below)
             continue
         if re.search(r"mkstemp|NamedTemporaryFile|os\.replace|\.rename\(|write_text\(", text):
             writers.append(rel)
-        if not rel.startswith("cli/") and re.search(r"from \.+cli\b|zihdesign\.cli", text) \
+        if not rel.startswith("cli/") and re.search(r"from \.+cli\b|zihdesign\.cli\b", text) \
                 and rel != "__main__.py":
             cli_users.append(rel)
     assert writers == [] and cli_users == []
-    io_imports = re.findall(r"^from \.(\w*) import", (PKG / "_io.py").read_text(), re.M)
+    io_imports = re.findall(r"^from zihdesign\.([\w.]*) import", (PKG / "_core" / "io.py").read_text(), re.M)
     assert io_imports == ["errors"]
     # the nonlinear simulator's compiled-code cache renames a compiler's output, not a
     # user output set: allowed, but nothing else there
-    nl = (PKG / "simulators" / "_nonlinear.py").read_text(encoding="utf-8")
+    nl = (PKG / "sim" / "_nonlinear.py").read_text(encoding="utf-8")
     assert nl.count("os.replace(") == 1 and "mkstemp" not in nl
 
 

@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 from _cli import EXAMPLES, ROOT, env, run_subprocess
 
-from zihdesign._io import LOCK_NAME, STAGING_PREFIX, check_outputs
+from zihdesign._core.io import LOCK_NAME, STAGING_PREFIX, check_outputs
 
 SPEC = EXAMPLES / "auv_k1.toml"  # linear and fast; 40000 attempts by default
 OLD_STEPS = 500

@@ -1,5 +1,5 @@
 """The ``zihdesign`` command-line interface."""
 
-from ._app import app, main
+from zihdesign.cli._app import app, main
 
 __all__ = ["app", "main"]

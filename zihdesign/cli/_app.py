@@ -32,9 +32,9 @@ except ImportError:  # pragma: no cover - depends on the installed typer
     from click import exceptions as _click_errors
     from click import get_current_context
 
-from .._io import LOCK_NAME, lock
-from .._warnings import ZihWarning
-from ..errors import OutputError, ZihError
+from zihdesign._core.io import LOCK_NAME, lock
+from zihdesign._core.warnings import ZihWarning
+from zihdesign.errors import OutputError, ZihError
 
 app = typer.Typer(
     name="zihdesign",
@@ -331,7 +331,7 @@ def design(
                     matplotlib.use("Agg")
                     d.report(out, spec=spec)
                 else:
-                    from .._io import stage
+                    from zihdesign._core.io import stage
 
                     with stage(out, "design.json") as st:
                         st.publish(d.to_dict())
@@ -512,9 +512,8 @@ def report(
 
     matplotlib.use("Agg")
     import zihdesign as z
-
-    from .._io import check_outputs, read_json
-    from ..report import write_report
+    from zihdesign._core.io import check_outputs, read_json
+    from zihdesign.report import write_report
 
     with _guard(design_json):
         raw = read_json(design_json, max_bytes=_MAX_DESIGN_BYTES)

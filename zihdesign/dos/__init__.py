@@ -6,7 +6,7 @@ all links at once. Models draw patterns one at a time (``sample``) or as a Monte
 batch (``sample_batch``); :func:`make_dos_model` builds a model from a ``[dos]`` table.
 """
 
-from ._models import (
+from zihdesign.dos._models import (
     PAPER_VB_FAILED,
     Bernoulli,
     BoundedLosses,
@@ -17,9 +17,21 @@ from ._models import (
     Periodic,
     SustainedAttack,
 )
-from ._pattern import DosPattern, batch_summary, shade_attacks
-from ._persis_tesi import PersisTesi, PersisTesiFigures, persis_tesi_figures, persis_tesi_omega
-from ._spec import MODEL_KEYS, MODELS, PAPER_SCENARIOS, make_dos_model
+from zihdesign.dos._pattern import (
+    DosPattern,
+    batch_summary,
+    failure_runs,
+    failure_spans,
+    longest_failure_run,
+    shade_attacks,
+)
+from zihdesign.dos._persis_tesi import (
+    PersisTesi,
+    PersisTesiFigures,
+    persis_tesi_figures,
+    persis_tesi_omega,
+)
+from zihdesign.dos._spec import MODEL_KEYS, MODELS, PAPER_SCENARIOS, make_dos_model
 
 __all__ = [
     "MODELS",
@@ -38,6 +50,9 @@ __all__ = [
     "PersisTesiFigures",
     "SustainedAttack",
     "batch_summary",
+    "failure_runs",
+    "failure_spans",
+    "longest_failure_run",
     "make_dos_model",
     "persis_tesi_figures",
     "persis_tesi_omega",

@@ -15,9 +15,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..errors import DosError
-from ._pattern import DosPattern, _failure_runs, _run_position
-from ._validate import (
+from zihdesign._core.io import to_jsonable
+from zihdesign.dos._pattern import DosPattern, _run_position, failure_runs
+from zihdesign.dos._validate import (
     GRID_EPS,
     as_rng,
     ceil_grid,
@@ -29,6 +29,7 @@ from ._validate import (
     probability,
     real,
 )
+from zihdesign.errors import DosError
 
 __all__ = [
     "PAPER_VB_FAILED",
@@ -46,10 +47,6 @@ __all__ = [
 PAPER_VB_FAILED: tuple[int, ...] = (10, 30, 45, 70, 85, 105, 125, 145, 165, 185)
 
 
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, tuple):
-        return [_jsonable(v) for v in value]
-    return value
 
 
 def _fill_intervals(
@@ -141,7 +138,7 @@ class DosModel:
     def params(self) -> dict[str, Any]:
         """The model's parameters, JSON-ready (no ``model`` key)."""
         return {
-            f.name: _jsonable(getattr(self, f.name))
+            f.name: to_jsonable(getattr(self, f.name), nan="keep")
             for f in fields(self)  # type: ignore[arg-type]
             if not f.name.startswith("_")
         }
@@ -153,7 +150,7 @@ class DosModel:
     @classmethod
     def from_dict(cls, d: dict[str, Any], *, where: str = "dos") -> DosModel:
         """Inverse of :meth:`to_dict` (any model name; see :func:`make_dos_model`)."""
-        from ._spec import make_dos_model
+        from zihdesign.dos._spec import make_dos_model
 
         return make_dos_model(d, where=where)
 
@@ -233,7 +230,7 @@ class FailedInstants(DosModel):
             return 0
         row = np.ones(self.fail[-1] + 2, dtype=bool)
         row[list(self.fail)] = False
-        return int(_failure_runs(row)[1].max())
+        return int(failure_runs(row)[1].max())
 
 
 # --------------------------------------------------------------------------- sustained

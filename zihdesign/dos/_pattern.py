@@ -15,10 +15,17 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DosError
-from ._validate import check_T, integer
+from zihdesign.dos._validate import check_T, integer
+from zihdesign.errors import DosError
 
-__all__ = ["DosPattern", "batch_summary", "shade_attacks"]
+__all__ = [
+    "DosPattern",
+    "batch_summary",
+    "failure_runs",
+    "failure_spans",
+    "longest_failure_run",
+    "shade_attacks",
+]
 
 
 def _as_success(success: Any, field_name: str) -> np.ndarray:
@@ -46,13 +53,65 @@ def _as_success(success: Any, field_name: str) -> np.ndarray:
     return out
 
 
-def _failure_runs(success: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Start indices and lengths of the maximal runs of failed attempts."""
-    failed = np.concatenate(([False], ~success, [False])).astype(np.int8)
+def failure_runs(success: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Start attempts and lengths of the maximal runs of failed attempts of one run.
+
+    This is the one place that finds runs of failures: the DoS statistics, the
+    simulators' ``max_consecutive_losses``, every figure's DoS shading and the report use
+    it (or :func:`longest_failure_run` for a batch), so they cannot disagree.
+
+    Parameters
+    ----------
+    success : array_like of bool, shape (n_attempts,)
+        ``success[k]`` is True when attempt k got through.
+
+    Returns
+    -------
+    starts, lengths : ndarray of int
+        Run j covers attempts ``starts[j] .. starts[j] + lengths[j] - 1``.
+    """
+    s = np.asarray(success, dtype=bool).reshape(-1)
+    failed = np.concatenate(([False], ~s, [False])).astype(np.int8)
     edges = np.diff(failed)
     starts = np.flatnonzero(edges == 1)
     ends = np.flatnonzero(edges == -1)
     return starts, ends - starts
+
+
+
+def failure_spans(
+    success: Any, T: float = 1.0, *, last: int | None = None
+) -> list[tuple[float, float]]:
+    """``(start, width)`` of each run of failed attempts, in units of ``T``.
+
+    A failed attempt k covers ``[kT, (k+1)T)``: the step over which its missing consensus
+    term holds ``h`` (so a run ``k_s..k_e-1`` spans ``[k_s T, k_e T)``). With ``last``,
+    spans are cut at attempt ``last`` (a simulation that stopped there).
+    """
+    starts, lengths = failure_runs(success)
+    ends = starts + lengths
+    if last is not None:
+        ends = np.minimum(ends, last)
+    keep = ends > starts
+    return [
+        (float(a) * T, float(b - a) * T) for a, b in zip(starts[keep], ends[keep], strict=True)
+    ]
+
+
+def longest_failure_run(success: Any, *, chunk: int = 256) -> np.ndarray:
+    """Longest run of failed attempts per row of a ``(runs, n_attempts)`` bool array."""
+    arr = np.atleast_2d(np.asarray(success, dtype=bool))
+    runs, length = arr.shape
+    out = np.zeros(runs, dtype=np.int64)
+    if length == 0:
+        return out
+    idx = np.arange(length, dtype=np.int64)
+    # Chunks over runs keep the int64 temporaries small for big Monte-Carlo batches.
+    for lo in range(0, runs, chunk):
+        s = arr[lo : lo + chunk]
+        last_ok = np.maximum.accumulate(np.where(s, idx, -1), axis=1)
+        out[lo : lo + chunk] = (idx - last_ok).max(axis=1)
+    return out
 
 
 def _run_position(success: np.ndarray) -> np.ndarray:
@@ -91,10 +150,7 @@ def batch_summary(success: np.ndarray) -> dict[str, np.ndarray]:
     if not arr[:, 0].all():
         raise DosError("attempt 0 must succeed in every run (v0 = 0)", field="dos.batch")
     ok = arr.sum(axis=1)
-    longest = np.empty(arr.shape[0], dtype=np.int64)
-    # Chunks of runs keep the integer temporaries small for big Monte-Carlo batches.
-    for lo in range(0, arr.shape[0], 256):
-        longest[lo : lo + 256] = _run_position(arr[lo : lo + 256]).max(axis=1)
+    longest = longest_failure_run(arr)
     return {
         "failed_fraction": 1.0 - ok / arr.shape[1],
         "max_consecutive_losses": longest,
@@ -198,7 +254,7 @@ class DosPattern:
     @property
     def max_consecutive_losses(self) -> int:
         """Longest run of failed attempts (the bound of Assumption A4, in attempts)."""
-        _, lengths = _failure_runs(self.success)
+        _, lengths = failure_runs(self.success)
         return int(lengths.max()) if lengths.size else 0
 
     @property
@@ -209,7 +265,7 @@ class DosPattern:
     @property
     def n_attacks(self) -> int:
         """Number of maximal runs of failed attempts."""
-        return int(_failure_runs(self.success)[0].size)
+        return int(failure_runs(self.success)[0].size)
 
     def failed_attempts(self) -> np.ndarray:
         """Indices k of the failed attempts, ascending."""
@@ -225,7 +281,7 @@ class DosPattern:
 
     def failure_runs(self) -> list[tuple[int, int]]:
         """Maximal runs of failed attempts as ``(first k, number of attempts)``."""
-        starts, lengths = _failure_runs(self.success)
+        starts, lengths = failure_runs(self.success)
         return [(int(s), int(n)) for s, n in zip(starts, lengths, strict=True)]
 
     def attack_intervals(self) -> list[tuple[float, float]]:
@@ -234,7 +290,7 @@ class DosPattern:
         A run of attempts ``k_s .. k_e - 1`` gives ``[k_s T, k_e T)``, since each attempt
         covers ``[kT, (k+1)T)``.
         """
-        starts, lengths = _failure_runs(self.success)
+        starts, lengths = failure_runs(self.success)
         return [
             (float(s * self.T), float((s + n) * self.T))
             for s, n in zip(starts, lengths, strict=True)
@@ -357,7 +413,7 @@ def shade_attacks(
     if time not in ("seconds", "attempts"):
         raise DosError(f"time must be 'seconds' or 'attempts', got {time!r}", field="time")
     scale = pattern.T if time == "seconds" else 1.0
-    starts, lengths = _failure_runs(pattern.success)
+    starts, lengths = failure_runs(pattern.success)
     x0 = starts * scale
     x1 = (starts + lengths) * scale
     verts = np.stack(

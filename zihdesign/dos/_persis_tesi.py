@@ -25,11 +25,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .._warnings import ZihWarning
-from ..errors import DosError
-from ._models import DosModel, _fill_intervals
-from ._pattern import DosPattern, _failure_runs
-from ._validate import GRID_EPS, check_T, choice, real
+from zihdesign._core.warnings import ZihWarning
+from zihdesign.dos._models import DosModel, _fill_intervals
+from zihdesign.dos._pattern import DosPattern, failure_runs
+from zihdesign.dos._validate import GRID_EPS, check_T, choice, real
+from zihdesign.errors import DosError
 
 __all__ = ["PersisTesi", "PersisTesiFigures", "persis_tesi_figures", "persis_tesi_omega"]
 
@@ -332,7 +332,7 @@ def persis_tesi_figures(
                        field="dos.pattern")
     choice(convention, "convention", ("cells", "instants"))
     T = pattern.T
-    starts, lengths = _failure_runs(pattern.success)
+    starts, lengths = failure_runs(pattern.success)
     s = starts * T
     e = (starts + lengths - (1 if convention == "instants" else 0)) * T
     horizon = pattern.horizon

@@ -7,8 +7,7 @@ from collections.abc import Mapping
 from types import MappingProxyType
 from typing import Any
 
-from ..errors import DosError
-from ._models import (
+from zihdesign.dos._models import (
     Bernoulli,
     BoundedLosses,
     DosModel,
@@ -18,8 +17,9 @@ from ._models import (
     Periodic,
     SustainedAttack,
 )
-from ._persis_tesi import PersisTesi
-from ._validate import integer
+from zihdesign.dos._persis_tesi import PersisTesi
+from zihdesign.dos._validate import integer
+from zihdesign.errors import DosError
 
 __all__ = ["MODELS", "MODEL_KEYS", "PAPER_SCENARIOS", "make_dos_model"]
 

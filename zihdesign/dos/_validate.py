@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DosError
+from zihdesign.errors import DosError
 
 __all__: list[str] = []
 

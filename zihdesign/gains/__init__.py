@@ -10,7 +10,7 @@
 See ``docs/gains.md``.
 """
 
-from ._continuous import (
+from zihdesign.gains._continuous import (
     DEFAULT_HURWITZ_POLE,
     HURWITZ_MARGIN,
     choose_eso_gains,
@@ -19,7 +19,7 @@ from ._continuous import (
     validate_eso_gains,
     validate_hurwitz_k,
 )
-from ._discrete import (
+from zihdesign.gains._discrete import (
     DEFAULT_P_MAX,
     DEFAULT_S_MIN,
     SEPARATION_TOL,
@@ -30,7 +30,7 @@ from ._discrete import (
     default_discrete_poles,
     validate_discrete_k,
 )
-from ._result import GainChoice
+from zihdesign.gains._result import GainChoice
 
 __all__ = [
     "DEFAULT_HURWITZ_POLE",

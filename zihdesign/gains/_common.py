@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import GainError
+from zihdesign.errors import GainError
 
 __all__ = ["as_k", "as_poles", "coefficients_from_poles", "companion", "fmt", "shift_pair"]
 

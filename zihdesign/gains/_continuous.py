@@ -7,10 +7,17 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import GainError, SolverError
-from ._common import as_k, as_poles, coefficients_from_poles, companion, fmt, shift_pair
-from ._discrete import _check_r
-from ._result import GainChoice
+from zihdesign.errors import GainError, SolverError
+from zihdesign.gains._common import (
+    as_k,
+    as_poles,
+    coefficients_from_poles,
+    companion,
+    fmt,
+    shift_pair,
+)
+from zihdesign.gains._discrete import _check_r
+from zihdesign.gains._result import GainChoice
 
 __all__ = [
     "DEFAULT_HURWITZ_POLE",

@@ -11,9 +11,16 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import GainError, SolverError
-from ._common import as_k, as_poles, coefficients_from_poles, companion, fmt, shift_pair
-from ._result import GainChoice
+from zihdesign.errors import GainError, SolverError
+from zihdesign.gains._common import (
+    as_k,
+    as_poles,
+    coefficients_from_poles,
+    companion,
+    fmt,
+    shift_pair,
+)
+from zihdesign.gains._result import GainChoice
 
 __all__ = [
     "DEFAULT_P_MAX",
@@ -307,7 +314,7 @@ def choose_discrete_k(
                 field="design.k",
             )
         extra = None if poles is None else as_poles(poles, n, "design.poles", real=True)
-        from ._optimize import optimize_poles
+        from zihdesign.gains._optimize import optimize_poles
 
         p = optimize_poles(
             n,

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from ._common import fmt
+from zihdesign.gains._common import fmt
 
 __all__ = ["GainChoice"]
 

@@ -7,9 +7,9 @@ from collections.abc import Sequence
 import numpy as np
 import scipy.sparse as sp
 
-from .._budget import Budget
-from ..errors import GraphError
-from ._graph import Graph
+from zihdesign._core.budget import Budget
+from zihdesign.errors import GraphError
+from zihdesign.graph._graph import Graph
 
 __all__ = ["FAMILIES", "family", "family_size"]
 

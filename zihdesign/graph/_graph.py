@@ -11,7 +11,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from ..errors import GraphError
+from zihdesign.errors import GraphError
 
 __all__ = ["MAX_WEIGHT", "Graph"]
 
@@ -293,7 +293,7 @@ class Graph:
 
     def spectrum(self, *, method: str = "auto", dense_max: int = 2000):
         """Laplacian spectrum figures (lambda2, lambda_N, d*); see :func:`laplacian_spectrum`."""
-        from ._spectrum import laplacian_spectrum
+        from zihdesign.graph._spectrum import laplacian_spectrum
 
         return laplacian_spectrum(self, method=method, dense_max=dense_max)
 

@@ -22,7 +22,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse.linalg as spla
 
-from ..errors import GraphError
+from zihdesign.errors import GraphError
 
 __all__ = ["Spectrum", "laplacian_spectrum"]
 

@@ -25,9 +25,14 @@ _LAZY = {
 }
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
-    from ._equations import FUNCTIONS, expression_to_text, parse_expression, validate_name
-    from ._initial import InitialSet, sup_abs_linear_over_box
-    from ._linear import (
+    from zihdesign.plant._equations import (
+        FUNCTIONS,
+        expression_to_text,
+        parse_expression,
+        validate_name,
+    )
+    from zihdesign.plant._initial import InitialSet, sup_abs_linear_over_box
+    from zihdesign.plant._linear import (
         CanonicalForm,
         LinearPlant,
         controllability_matrix,
@@ -36,7 +41,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         predicted_consensus_state_user,
         warn_if_trivial,
     )
-    from ._strict_feedback import StrictFeedbackPlant, h_from_rho
+    from zihdesign.plant._strict_feedback import StrictFeedbackPlant, h_from_rho
 
 
 def __getattr__(name: str):

@@ -4,7 +4,7 @@ Used for C_h = sup_i |h_i(0)| when the initial box is given in the *original* st
 of a plant whose normal-form coordinates rho(x) are nonlinear (h = k . rho(x) is then
 not linear in the box's coordinates), and for the saturation bounds M of the ESO (the
 supremum of the extended state F over the operating set, see
-``zihdesign/synthesis/_eso.py``).
+``zihdesign/eso/_eso.py``).
 
 How the bound is made rigorous
 ------------------------------
@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 import sympy
 
-from ..errors import PlantError
+from zihdesign.errors import PlantError
 
 __all__ = [
     "BoxBound",
@@ -454,8 +454,8 @@ def bound_over_box(
     n = len(variables)
     expr = sympy.sympify(expr)
     # the mean-value form needs every partial derivative: estimate their size first
-    from .._budget import check_derivative
-    from ._strict_feedback import _occurrences, _tree_size
+    from zihdesign._core.budget import check_derivative
+    from zihdesign.plant._strict_feedback import _occurrences, _tree_size
 
     size = _tree_size(expr)
     est = sum(_occurrences(expr, v) * (size + 4) for v in variables)

@@ -21,7 +21,7 @@ from collections.abc import Callable, Mapping
 import sympy
 from sympy.printing.str import StrPrinter
 
-from ..errors import EquationError
+from zihdesign.errors import EquationError
 
 __all__ = [
     "FUNCTIONS",

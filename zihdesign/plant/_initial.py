@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import SpecError
+from zihdesign.errors import SpecError
 
 __all__ = ["InitialSet", "sup_abs_linear_over_box"]
 

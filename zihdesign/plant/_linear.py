@@ -19,12 +19,12 @@ from typing import Any
 
 import numpy as np
 
-from .._warnings import ZihWarning
-from ..errors import GainError, PlantError
-from ..gains._common import as_k as _as_k
-from ..gains._common import companion as _companion
-from ..gains._common import fmt as _fmt
-from ..gains._discrete import validate_discrete_k
+from zihdesign._core.warnings import ZihWarning
+from zihdesign.errors import GainError, PlantError
+from zihdesign.gains._common import as_k as _as_k
+from zihdesign.gains._common import companion as _companion
+from zihdesign.gains._common import fmt as _fmt
+from zihdesign.gains._discrete import validate_discrete_k
 
 __all__ = [
     "CANONICAL_RTOL",
@@ -427,7 +427,7 @@ def _fmt_matrix(M: np.ndarray) -> str:
 
 
 def warn_if_trivial(plant: LinearPlant, *, stacklevel: int = 2) -> bool:
-    """Warn (:class:`~zihdesign._warnings.ZihWarning`) when A is Schur stable.
+    """Warn (:class:`~zihdesign._core.warnings.ZihWarning`) when A is Schur stable.
 
     Section IV of the paper considers only A with an eigenvalue on or outside the unit
     circle: otherwise ``u = 0`` already gives state consensus, whatever the network and

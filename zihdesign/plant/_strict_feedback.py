@@ -29,10 +29,10 @@ import casadi
 import numpy as np
 import sympy
 
-from .._budget import check_chain, check_derivative
-from .._warnings import ZihWarning
-from ..errors import EquationError, GainError, PlantError
-from ._equations import expression_to_text, parse_expression, validate_name
+from zihdesign._core.budget import check_chain, check_derivative
+from zihdesign._core.warnings import ZihWarning
+from zihdesign.errors import EquationError, GainError, PlantError
+from zihdesign.plant._equations import expression_to_text, parse_expression, validate_name
 
 __all__ = ["MAX_NORMAL_FORM_NODES", "StrictFeedbackPlant", "h_from_rho"]
 

@@ -7,7 +7,7 @@ itself in notebooks); :func:`render_html` is the short HTML summary (parameters 
 certificate) behind ``Design._repr_html_``. See ``docs/reports.md``.
 """
 
-from ._plots import (
+from zihdesign.report._plots import (
     plot_beta,
     plot_design,
     plot_eso,
@@ -16,7 +16,14 @@ from ._plots import (
     plot_pareto,
     plot_quantizer,
 )
-from ._report import FORMATS, Report, ReportFigure, build_report, render_html, write_report
+from zihdesign.report._report import (
+    FORMATS,
+    Report,
+    ReportFigure,
+    build_report,
+    render_html,
+    write_report,
+)
 
 __all__ = [
     "FORMATS",

@@ -14,6 +14,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from zihdesign.dos import failure_spans
+
 __all__ = [
     "plot_beta",
     "plot_design",
@@ -191,19 +193,10 @@ def _is_linear(trace) -> bool:
     return getattr(trace, "record_steps", None) is not None
 
 
-def _spans(success: np.ndarray) -> list[tuple[float, float]]:
-    """``(start, width)`` of each run of failed attempts, centred on k (as Figs. 5-6)."""
-    failed = np.r_[0, (~np.asarray(success, dtype=bool)).astype(np.int8), 0]
-    edges = np.diff(failed)
-    starts = np.flatnonzero(edges == 1)
-    ends = np.flatnonzero(edges == -1)
-    return [(s - 0.5, float(e - s)) for s, e in zip(starts, ends, strict=True)]
-
-
 def _shade(ax, trace, run: int = 0) -> None:
     """Gray bands where attempts failed (DoS), in the trace's own time axis."""
     if _is_linear(trace):
-        spans = _spans(trace.success[run])
+        spans = failure_spans(trace.success[run])
     else:
         spans = [(a, b - a) for a, b in trace.failed_intervals()]
     if spans:

@@ -17,7 +17,7 @@ Design choices:
 * **Formulas** are drawn with matplotlib's mathtext (no TeX installation); matrices are
   tables.
 * **One output set.** The report files are staged and published with design.json,
-  which is renamed in last and records their sha256 (:mod:`zihdesign._io`).
+  which is renamed in last and records their sha256 (:mod:`zihdesign._core.io`).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import SpecError, ZihError
+from zihdesign.errors import SpecError, ZihError
 
 __all__ = ["FORMATS", "Report", "ReportFigure", "build_report", "render_html", "write_report"]
 
@@ -217,7 +217,7 @@ class Report:
 
         The files are staged and published together with ``design.json`` (the index,
         renamed in last, whose ``outputs`` block records the sha256 of every report
-        file); see :mod:`zihdesign._io`. If anything fails, ``out_dir`` keeps its old
+        file); see :mod:`zihdesign._core.io`. If anything fails, ``out_dir`` keeps its old
         design.json and report set.
 
         Parameters
@@ -234,7 +234,7 @@ class Report:
             ``{"html": path, "md": path, "pdf": path, "design": path}`` for the files
             written, plus ``"figure:<name>"`` for each PNG written next to report.md.
         """
-        from .._io import lock, stage
+        from zihdesign._core.io import lock, stage
 
         formats = _check_formats(formats)
         if index is None:
@@ -463,7 +463,7 @@ class _Builder:
         except Exception as exc:
             msg = f"figure '{name}' could not be drawn: {type(exc).__name__}: {exc}"
             self.notes.append(msg)
-            from .._warnings import ZihWarning
+            from zihdesign._core.warnings import ZihWarning
 
             warnings.warn(msg, ZihWarning, stacklevel=4)
             return None
@@ -518,7 +518,7 @@ class _Builder:
     def _graph(self):
         g = self.graph_in
         if g is not None:
-            from ..graph import Graph
+            from zihdesign.graph import Graph
 
             if isinstance(g, Graph):
                 return g, "given"
@@ -535,8 +535,8 @@ class _Builder:
                 candidates.append(("command", arg, want))
         for how, spec, want_hash in candidates:
             try:
-                from .._api import build_graph
-                from ..spec import load_spec, spec_hash
+                from zihdesign.spec import load_spec, spec_hash
+                from zihdesign.workflow._api import build_graph
 
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
@@ -653,7 +653,7 @@ class _Builder:
         sf = None
         if plant.get("equations"):
             try:
-                from ..plant._strict_feedback import StrictFeedbackPlant
+                from zihdesign.plant._strict_feedback import StrictFeedbackPlant
 
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
@@ -863,7 +863,7 @@ class _Builder:
         table = self.pareto
         note = ""
         if table is None:
-            from ..synthesis import pareto_table
+            from zihdesign.synthesis import pareto_table
 
             ch = d.C_h or {}
             C_h = ch.get("true_bound")
@@ -967,7 +967,7 @@ class _Builder:
 
     # ---------------------------------------------------------------- reproducibility
     def reproducibility_section(self) -> Table:
-        from .._version import __version__
+        from zihdesign._version import __version__
 
         rep = self.d.extras.get("reproducibility") or {}
         rows: list[tuple[str, Any]] = [("zihdesign (design)", self.d.version),
@@ -1085,7 +1085,7 @@ def _outcome_table(summary: dict) -> Table:
 
 
 def _plots():
-    from . import _plots as p
+    from zihdesign.report import _plots as p
 
     return p
 

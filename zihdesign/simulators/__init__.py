@@ -1,30 +1,34 @@
-"""Vectorized verification simulators for known linear agents (Section IV).
+"""Deprecated alias kept for one release: use :mod:`zihdesign.sim` (engines) and
+:mod:`zihdesign` / :mod:`zihdesign.workflow` (Spec-level simulation and studies)."""
 
-- :func:`simulate_zih_canonical` -- the zooming-in-and-holding protocol (101) with the
-  encoder/decoder of Section IV and the scaling function (100)/(82), in canonical
-  coordinates; vectorized over agents and a batch of Monte-Carlo runs.
-- :func:`simulate_zih_linear` -- the same for agents in the user's coordinates
-  (``x_c = P x``).
-- :func:`simulate_feng_ishii` -- the zooming-in/zooming-out baseline (124), (125), (130).
-- :class:`LinearSimulation` -- the result (summary figures, trajectories, ``plot()``).
-- :func:`quantize`, :func:`bits_per_sample` -- the quantizer (20) and its bit count.
-- :func:`consensus_limit` -- the final consensus state (127).
+import warnings
 
-See ``docs/simulation.md``.
-"""
-
-from ._baseline import simulate_feng_ishii
-from ._linear import (
+from zihdesign.protocol import bits_per_sample, quantize
+from zihdesign.sim import (
     DIVERGENCE_THRESHOLD,
+    SUMMARY_KEYS,
+    LinearSimulation,
     consensus_limit,
+    simulate_feng_ishii,
     simulate_zih_canonical,
     simulate_zih_linear,
 )
-from ._margins import MarginStudy, empirical_margins
-from ._quantizer import bits_per_sample, quantize
-from ._result import SUMMARY_KEYS, LinearSimulation
-from ._sweep import DosSweep, dos_level_sweep, feng_ishii_level_bound
-from ._verify import Verification, simulate
+from zihdesign.workflow import (
+    DosSweep,
+    MarginStudy,
+    Verification,
+    dos_level_sweep,
+    empirical_margins,
+    feng_ishii_level_bound,
+    simulate,
+)
+
+warnings.warn(
+    "zihdesign.simulators is deprecated and will be removed in 0.3: import the engines from "
+    "zihdesign.sim and simulate/Verification/dos_level_sweep/empirical_margins from zihdesign",
+    DeprecationWarning,
+    stacklevel=2,
+)
 
 __all__ = [
     "DIVERGENCE_THRESHOLD",

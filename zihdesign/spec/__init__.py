@@ -1,7 +1,7 @@
 """Spec files (TOML, version 1)."""
 
-from ._load import load_spec, spec_hash
-from ._schema import (
+from zihdesign.spec._load import load_spec, spec_hash
+from zihdesign.spec._schema import (
     DesignSection,
     GraphSection,
     InitialSection,

@@ -10,8 +10,8 @@ from typing import Any
 import tomllib
 from pydantic import ValidationError
 
-from ..errors import SpecError
-from ._schema import Spec
+from zihdesign.errors import SpecError
+from zihdesign.spec._schema import Spec
 
 __all__ = ["load_spec", "spec_hash"]
 
@@ -22,7 +22,7 @@ _TOKENS = re.compile(r"[\"'#\n\[\]{}\\]")
 
 def _decode(raw: bytes, path: Path) -> str:
     """The file as UTF-8 text (TOML requires UTF-8); other encodings fail in one line."""
-    from .._io import decode_utf8
+    from zihdesign._core.io import decode_utf8
 
     return decode_utf8(raw, what=str(path), error=SpecError)
 

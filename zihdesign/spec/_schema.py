@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, model_validator
 
-from .._budget import EPS_FLOOR, MAX_PARETO_K, RTOL_FLOOR
+from zihdesign._core.budget import EPS_FLOOR, MAX_PARETO_K, RTOL_FLOOR
 
 __all__ = [
     "BaselineSection",

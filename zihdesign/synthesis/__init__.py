@@ -1,7 +1,7 @@
 """Synthesis of certified protocol parameters: closed forms first, cvxpy + Clarabel as cross-check."""
 
-from ._pareto import ParetoRow, ParetoTable, pareto_table
-from ._synthesize import (
+from zihdesign.synthesis._pareto import ParetoRow, ParetoTable, pareto_table
+from zihdesign.synthesis._synthesize import (
     DEFAULT_BETA0_MARGIN,
     DEFAULT_MARGIN,
     OBJECTIVES,
@@ -10,8 +10,8 @@ from ._synthesize import (
     synthesize,
     transmissions_to_precision,
 )
-from ._theorem1 import ClosedForm1, Theorem1Frontier
-from ._theorem23 import Recipe23
+from zihdesign.synthesis._theorem1 import ClosedForm1, Theorem1Frontier
+from zihdesign.synthesis._theorem23 import Recipe23
 
 __all__ = [
     "DEFAULT_BETA0_MARGIN",

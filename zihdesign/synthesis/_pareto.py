@@ -7,8 +7,8 @@ import io
 import math
 from dataclasses import asdict, dataclass
 
-from ..graph import Spectrum
-from ._synthesize import DEFAULT_BETA0_MARGIN, DEFAULT_MARGIN, synthesize
+from zihdesign.graph import Spectrum
+from zihdesign.synthesis._synthesize import DEFAULT_BETA0_MARGIN, DEFAULT_MARGIN, synthesize
 
 __all__ = ["ParetoRow", "ParetoTable", "pareto_table"]
 
@@ -73,7 +73,7 @@ class ParetoTable:
 
     def plot(self, ax=None, *, mark_K: int | None = None, paper: tuple | None = None):
         """Bits against 1 - gamma1* and against transmissions (see :mod:`zihdesign.report`)."""
-        from ..report._plots import plot_pareto
+        from zihdesign.report._plots import plot_pareto
 
         return plot_pareto(self, ax=ax, mark_K=mark_K, paper=paper)
 

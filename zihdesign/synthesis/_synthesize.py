@@ -12,12 +12,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from ..errors import InfeasibleError, SolverError, SpecError
-from ..graph import Spectrum
-from ..parameters import ProtocolParameters
-from ..theorems import Certificate, beta0_infimum, certify
-from ._theorem1 import ClosedForm1, one_minus_rho_h_sup, rho_h_floor
-from ._theorem23 import Recipe23
+from zihdesign.errors import InfeasibleError, SolverError, SpecError
+from zihdesign.graph import Spectrum
+from zihdesign.parameters import ProtocolParameters
+from zihdesign.synthesis._theorem1 import ClosedForm1, one_minus_rho_h_sup, rho_h_floor
+from zihdesign.synthesis._theorem23 import Recipe23
+from zihdesign.theorems import Certificate, beta0_infimum, certify
 
 __all__ = [
     "DEFAULT_BETA0_MARGIN",

@@ -37,9 +37,9 @@ import math
 import warnings
 from dataclasses import dataclass, field
 
-from .._budget import MAX_BISECTION_STEPS
-from ..errors import SolverError
-from ..theorems import quantities as qt
+from zihdesign._core.budget import MAX_BISECTION_STEPS
+from zihdesign.errors import SolverError
+from zihdesign.theorems import quantities as qt
 
 __all__ = ["ClosedForm1", "SolverLog", "Theorem1Frontier"]
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..theorems import quantities as qt
+from zihdesign.theorems import quantities as qt
 
 __all__ = ["Recipe23", "RecipePoint"]
 

@@ -14,10 +14,10 @@ import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 
-from ..errors import SpecError
-from ..graph import Spectrum
-from ..parameters import ProtocolParameters
-from . import _quantities as q
+from zihdesign.errors import SpecError
+from zihdesign.graph import Spectrum
+from zihdesign.parameters import ProtocolParameters
+from zihdesign.theorems import _quantities as q
 
 __all__ = ["THEOREMS", "Certificate", "Condition", "EsoHeadroom", "beta0_infimum", "certify"]
 

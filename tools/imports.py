@@ -1,0 +1,176 @@
+"""The package's import graph, counting function-level imports and lazy (PEP 562) maps.
+
+``python tools/imports.py`` prints every import cycle (strongly connected component of
+more than one module) and exits 1 if there is one; ``--edges MODULE`` prints what a
+module imports. ``tests/unit/test_architecture.py`` runs :func:`cycles` on the package.
+
+An edge ``a -> b`` is recorded for every ``import``/``from ... import`` statement
+anywhere in ``a`` (module level, inside functions, under ``TYPE_CHECKING``) that resolves
+to module ``b`` of the package, and for every string value of a module-level ``_LAZY``
+dict (the PEP 562 maps that import a submodule on first attribute access).
+``from P import name`` resolves to ``P.name`` when that is a module, else to the module
+``P``'s lazy map names for ``name``, else to ``P`` itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = "zihdesign"
+
+
+def modules(root: Path = ROOT, package: str = PACKAGE) -> dict[str, Path]:
+    """Map each module's dotted name to its file."""
+    out: dict[str, Path] = {}
+    for path in sorted((root / package).rglob("*.py")):
+        rel = path.relative_to(root).with_suffix("")
+        parts = list(rel.parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = path
+    return out
+
+
+def _is_package(name: str, mods: dict[str, Path]) -> bool:
+    return mods[name].name == "__init__.py"
+
+
+def _lazy_map(tree: ast.Module, here: str, is_pkg: bool) -> dict[str, str]:
+    """A module-level ``_LAZY = {"name": ".module", ...}`` resolved to absolute names."""
+    base = here if is_pkg else here.rpartition(".")[0]
+    out: dict[str, str] = {}
+    for node in tree.body:
+        if (
+            isinstance(node, ast.Assign)
+            and any(isinstance(t, ast.Name) and t.id == "_LAZY" for t in node.targets)
+            and isinstance(node.value, ast.Dict)
+        ):
+            for k, v in zip(node.value.keys, node.value.values, strict=True):
+                if isinstance(k, ast.Constant) and isinstance(v, ast.Constant):
+                    target = str(v.value)
+                    if target.startswith("."):
+                        stripped = target.lstrip(".")
+                        up = len(target) - len(stripped) - 1
+                        parts = base.split(".")
+                        anchor = ".".join(parts[: len(parts) - up]) if up else base
+                        target = f"{anchor}.{stripped}" if stripped else anchor
+                    out[str(k.value)] = target
+    return out
+
+
+def graph(root: Path = ROOT, package: str = PACKAGE) -> dict[str, set[str]]:
+    """Map each module to the set of package modules it imports."""
+    mods = modules(root, package)
+    trees = {name: ast.parse(path.read_text(encoding="utf-8")) for name, path in mods.items()}
+    lazy = {name: _lazy_map(trees[name], name, _is_package(name, mods)) for name in mods}
+    edges: dict[str, set[str]] = {name: set() for name in mods}
+
+    def resolve_from(base: str, names: list[str]) -> set[str]:
+        found: set[str] = set()
+        for n in names:
+            sub = f"{base}.{n}"
+            if sub in mods:
+                found.add(sub)
+            elif base in mods and n in lazy.get(base, {}):
+                found.add(lazy[base][n])
+            elif base in mods:
+                found.add(base)
+        return found
+
+    for name, tree in trees.items():
+        is_pkg = _is_package(name, mods)
+        pkg = name if is_pkg else name.rpartition(".")[0]
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                for alias in node.names:
+                    target = alias.name
+                    while target and target not in mods:
+                        target = target.rpartition(".")[0]
+                    if target:
+                        edges[name].add(target)
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    parts = pkg.split(".")
+                    anchor = ".".join(parts[: len(parts) - (node.level - 1)])
+                    base = f"{anchor}.{node.module}" if node.module else anchor
+                else:
+                    base = node.module or ""
+                if not (base == package or base.startswith(package + ".")):
+                    continue
+                edges[name] |= resolve_from(base, [a.name for a in node.names])
+        edges[name] |= {t for t in lazy[name].values() if t in mods}
+        edges[name].discard(name)
+    return edges
+
+
+def cycles(edges: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components of more than one module (Tarjan, iterative)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    on_stack: set[str] = set()
+    stack: list[str] = []
+    out: list[list[str]] = []
+    counter = 0
+    for start in sorted(edges):
+        if start in index:
+            continue
+        work = [(start, iter(sorted(edges[start])))]
+        index[start] = low[start] = counter
+        counter += 1
+        stack.append(start)
+        on_stack.add(start)
+        while work:
+            node, it = work[-1]
+            advanced = False
+            for nxt in it:
+                if nxt not in index:
+                    index[nxt] = low[nxt] = counter
+                    counter += 1
+                    stack.append(nxt)
+                    on_stack.add(nxt)
+                    work.append((nxt, iter(sorted(edges.get(nxt, ())))))
+                    advanced = True
+                    break
+                if nxt in on_stack:
+                    low[node] = min(low[node], index[nxt])
+            if advanced:
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[node])
+            if low[node] == index[node]:
+                comp = []
+                while True:
+                    m = stack.pop()
+                    on_stack.discard(m)
+                    comp.append(m)
+                    if m == node:
+                        break
+                if len(comp) > 1:
+                    out.append(sorted(comp))
+    return sorted(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--edges", metavar="MODULE", help="print what MODULE imports")
+    args = ap.parse_args(argv)
+    edges = graph()
+    if args.edges:
+        for target in sorted(edges.get(args.edges, ())):
+            print(target)
+        return 0
+    found = cycles(edges)
+    for comp in found:
+        print(f"cycle of {len(comp)}: " + ", ".join(comp))
+    if not found:
+        print(f"no import cycle among {len(edges)} modules")
+    return 1 if found else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,120 @@
+"""Number formatting and the one summary type shared by every result, the CLI and the report.
+
+Every result's ``summary()`` returns a :class:`Summary`: a read-only mapping of the
+figures (what simulation.json / design.json hold) that prints as readable lines. A script
+can index it (``s["consensus_rate"]``), serialise it (``s.to_dict()``) and print it
+(``print(s)``); Jupyter shows the lines.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Summary", "number", "numbers"]
+
+
+def number(v: Any, digits: int = 6) -> str:
+    """One value for a message, a table or a summary line.
+
+    ``None`` is an em dash, booleans are yes/no, integers exact, floats to ``digits``
+    significant digits with ``-0`` shown as ``0``, complex values as ``a + bj`` and
+    sequences as ``[a, b, ...]``.
+    """
+    if v is None:
+        return "—"
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        if math.isnan(v):
+            return "NaN"
+        if math.isinf(v):
+            return "∞" if v > 0 else "−∞"
+        if v == 0:
+            return "0"
+        return f"{v:.{digits}g}"
+    if isinstance(v, (complex, np.complexfloating)):
+        v = complex(v)
+        if abs(v.imag) <= 1e-12 * max(abs(v.real), 1e-300):
+            return number(v.real, digits)
+        sign = "+" if v.imag >= 0 else "−"
+        return f"{number(v.real, digits)} {sign} {number(abs(v.imag), digits)}j"
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return numbers(v, digits)
+    return str(v)
+
+
+def numbers(values: Any, digits: int = 6) -> str:
+    """A list of values as ``[a, b, ...]`` (see :func:`number`)."""
+    arr = np.atleast_1d(np.asarray(values))
+    if arr.dtype == object:
+        return "[" + ", ".join(number(x, digits) for x in arr.tolist()) + "]"
+    return "[" + ", ".join(number(x, digits) for x in arr.ravel()) + "]"
+
+
+class Summary(Mapping[str, Any]):
+    """The figures of a result, as a read-only mapping that prints as readable lines.
+
+    Parameters
+    ----------
+    data : Mapping
+        The figures (JSON-ready values). Copied; later changes to ``data`` are not seen.
+    lines : sequence of str
+        The human-readable rendering, one line each.
+    title : str, optional
+        A first line naming the result.
+    """
+
+    __slots__ = ("_data", "_lines", "_title")
+
+    def __init__(self, data: Mapping[str, Any], lines: Sequence[str], *, title: str = "") -> None:
+        self._data = dict(data)
+        self._lines = tuple(str(x) for x in lines)
+        self._title = str(title)
+
+    def __getitem__(self, key: str) -> Any:
+        return self._data[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._data)
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    @property
+    def lines(self) -> tuple[str, ...]:
+        """The readable lines (without the title)."""
+        return self._lines
+
+    @property
+    def text(self) -> str:
+        """The title and the lines, joined by newlines (what ``print`` shows)."""
+        return "\n".join(([self._title] if self._title else []) + list(self._lines))
+
+    def to_dict(self) -> dict[str, Any]:
+        """A plain (mutable) copy of the figures."""
+        return dict(self._data)
+
+    def __str__(self) -> str:
+        return self.text
+
+    def __repr__(self) -> str:
+        return self.text
+
+    def _repr_pretty_(self, p: Any, cycle: bool) -> None:  # IPython
+        p.text(self.text)
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, Summary):
+            return self._data == other._data
+        if isinstance(other, Mapping):
+            return self._data == dict(other)
+        return NotImplemented
+
+    __hash__ = None  # type: ignore[assignment]

@@ -1,0 +1,5 @@
+"""The extended state observer (Section III): operating set, bounds M and eps, Remark 3."""
+
+from zihdesign.eso._eso import EsoBounds, OperatingSet, eso_bounds, operating_set, sup_abs_F
+
+__all__ = ["EsoBounds", "OperatingSet", "eso_bounds", "operating_set", "sup_abs_F"]

@@ -1,0 +1,28 @@
+"""Layer 3: the only layer that sees a Spec.
+
+A :class:`Problem` is built once from a spec; :func:`design`, :func:`check`,
+:func:`normal_form`, :func:`pareto`, :func:`simulate` and the studies work on it.
+"""
+
+from zihdesign.workflow._api import Problem, build_problem, check, design, normal_form, pareto
+from zihdesign.workflow._design import Design
+from zihdesign.workflow._margins import MarginStudy, empirical_margins
+from zihdesign.workflow._sweep import DosSweep, dos_level_sweep, feng_ishii_level_bound
+from zihdesign.workflow._verify import Verification, simulate
+
+__all__ = [
+    "Design",
+    "DosSweep",
+    "MarginStudy",
+    "Problem",
+    "Verification",
+    "build_problem",
+    "check",
+    "design",
+    "dos_level_sweep",
+    "empirical_margins",
+    "feng_ishii_level_bound",
+    "normal_form",
+    "pareto",
+    "simulate",
+]

@@ -1,0 +1,175 @@
+"""How much DoS each scheme tolerates: a sweep over attack levels on shared patterns."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from zihdesign.errors import SimulationError
+
+__all__ = ["DosSweep", "DosSweepRow", "dos_level_sweep", "feng_ishii_level_bound"]
+
+
+def feng_ishii_level_bound(gamma1: float, gamma2: float) -> float:
+    """The tolerable DoS level of Feng and Ishii quoted in Remark 8:
+    1/T_D + T/tau_D < -ln gamma1 / (ln gamma2 - ln gamma1)."""
+    return -math.log(gamma1) / (math.log(gamma2) - math.log(gamma1))
+
+
+@dataclass(frozen=True)
+class DosSweepRow:
+    """Consensus rates of both schemes at one DoS level."""
+
+    level: float
+    mean_dos_fraction: float
+    zih_consensus_rate: float
+    zih_saturation_rate: float
+    baseline_consensus_rate: float
+    baseline_saturation_rate: float
+    baseline_median_relative_error: float
+
+
+@dataclass(frozen=True)
+class DosSweep:
+    """The outcome of :func:`dos_level_sweep`.
+
+    A baseline run "reaches consensus" when its quantizer never saturates and its final
+    consensus error, relative to the size of the (diverging) states, is below
+    ``relative_tolerance``; ours when the absolute consensus tolerance is met.
+    """
+
+    model: str
+    rows: tuple[DosSweepRow, ...]
+    runs: int
+    steps: int
+    seed: int
+    relative_tolerance: float
+    theoretical_baseline_level: float | None
+
+    def breakdown(self, scheme: str = "baseline", rate: float = 0.5) -> float | None:
+        """The smallest level at which the consensus rate drops below ``rate``."""
+        key = "baseline_consensus_rate" if scheme == "baseline" else "zih_consensus_rate"
+        for r in self.rows:
+            if getattr(r, key) < rate:
+                return r.level
+        return None
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict."""
+        return {
+            "model": self.model,
+            "runs": self.runs,
+            "steps": self.steps,
+            "seed": self.seed,
+            "relative_tolerance": self.relative_tolerance,
+            "theoretical_baseline_level": self.theoretical_baseline_level,
+            "baseline_breakdown": self.breakdown("baseline"),
+            "zih_breakdown": self.breakdown("zih"),
+            "rows": [asdict(r) for r in self.rows],
+        }
+
+    def plot(self, ax=None):
+        """Consensus rate of both schemes against the DoS level."""
+        import matplotlib.pyplot as plt
+
+        if ax is None:
+            _, ax = plt.subplots(figsize=(6.0, 3.4), constrained_layout=True)
+        lv = [r.level for r in self.rows]
+        ax.plot(lv, [r.zih_consensus_rate for r in self.rows], "o-", label="zooming-in and holding")
+        ax.plot(
+            lv, [r.baseline_consensus_rate for r in self.rows], "s-", label="Feng-Ishii baseline"
+        )
+        if self.theoretical_baseline_level is not None:
+            ax.axvline(
+                self.theoretical_baseline_level,
+                color="0.5",
+                ls="--",
+                label="baseline's certified level",
+            )
+        ax.set_xlabel(f"DoS level ({self.model} loss probability)")
+        ax.set_ylabel("consensus rate")
+        ax.set_ylim(-0.05, 1.05)
+        ax.legend(fontsize=8)
+        return ax.figure
+
+
+def dos_level_sweep(
+    spec,
+    levels,
+    *,
+    runs: int = 20,
+    steps: int | None = None,
+    seed: int = 0,
+    model: str = "bernoulli",
+    relative_tolerance: float = 1e-6,
+) -> DosSweep:
+    """Run our design and the Feng-Ishii baseline on the same random attacks per level.
+
+    Parameters
+    ----------
+    spec : Spec, path, TOML text or dict
+        A linear spec with a ``[baseline]`` table.
+    levels : sequence of float
+        Loss probabilities (``bernoulli``) in [0, 1).
+    runs, steps, seed : int
+        Monte-Carlo runs per level, attempts per run and the seed of the patterns.
+    """
+    from zihdesign.dos import Bernoulli
+    from zihdesign.workflow._api import build_problem, design
+    from zihdesign.workflow._verify import run_feng_ishii, run_zih_linear
+
+    if model != "bernoulli":
+        raise SimulationError(f"unknown sweep model {model!r}; valid: bernoulli", field="model")
+    problem = build_problem(spec)
+    if problem.spec.baseline is None or problem.canonical is None:
+        raise SimulationError(
+            "the sweep needs a linear plant and a [baseline] table", field="baseline"
+        )
+    d = design(problem.spec)
+    p, b = d.parameters, problem.spec.baseline
+    steps = int(steps or problem.spec.simulate.steps or 200)
+    init = problem.initial
+    rng_x = np.random.default_rng([seed, 1])
+    x0 = (
+        init.sample(problem.graph.n, runs, rng_x)
+        if init.box is not None
+        else np.broadcast_to(init.states, (runs, *init.states.shape)).copy()
+    )
+    rows = []
+    for i, lev in enumerate(levels):
+        if not 0 <= lev < 1:
+            raise SimulationError(f"levels must lie in [0, 1), got {lev}", field="levels")
+        success = Bernoulli(lev).sample_batch(
+            runs, steps + 1, T=p.T, rng=np.random.default_rng([seed, 0, i])
+        )
+        ours = run_zih_linear(problem, p, x0, success, record="summary")
+        theirs = run_feng_ishii(problem, b, x0, success, record="summary")
+        scale = np.maximum(np.max(np.abs(theirs.final_state), axis=(1, 2)), 1.0)
+        rel = theirs.final_consensus_error / scale
+        ok_b = (
+            (theirs.quantizer_saturations == 0)
+            & (rel < relative_tolerance)
+            & (theirs.diverged_at < 0)
+        )
+        rows.append(
+            DosSweepRow(
+                float(lev),
+                float(np.mean(ours.dos_fraction)),
+                float(np.mean(ours.consensus_reached)),
+                float(np.mean(ours.quantizer_saturations > 0)),
+                float(np.mean(ok_b)),
+                float(np.mean(theirs.quantizer_saturations > 0)),
+                float(np.median(rel)),
+            )
+        )
+    return DosSweep(
+        model,
+        tuple(rows),
+        runs,
+        steps,
+        seed,
+        relative_tolerance,
+        feng_ishii_level_bound(float(b.gamma1), float(b.gamma2)),
+    )

@@ -1,0 +1,537 @@
+"""The eps line search of Remark 3 and the ESO design of strict-feedback agents.
+
+Theorems 1 and 2 guarantee practical consensus for every eps below some eps† that no
+constructive formula gives (Remark 3: "such parameters can be decided by a simple trial
+and error procedure ... or by a simple line search"). :func:`tune_eps` is that line
+search, made reproducible:
+
+* The grid (``[tuning] eps_grid``) is tried from the **largest** eps down (a larger eps
+  is a cheaper, less stiff observer, with smaller peaking), and the search **stops at
+  the first eps for which every run succeeds**; smaller eps are not simulated.
+* Every eps sees the **same** Monte-Carlo runs (common random numbers): ``runs`` initial
+  states drawn uniformly from the initial set and ``runs`` DoS patterns drawn from the
+  spec's ``[dos]`` model, with generators seeded by ``[seed, 10]`` (DoS) and
+  ``[seed, 11]`` (initial states).
+* A run **succeeds** when it does not diverge, the quantizer never saturates at a
+  successful attempt (``|argument| <= K + 1/2``), no ESO estimate is saturated after the
+  transient (``t >= [tuning] transient``), and the outputs are in practical consensus at
+  the end: ``max |y_i - y_j| <= sigma`` over the last 10 % of the horizon. A failed run
+  is counted under its first failing criterion in that order (``failures``) and under
+  every criterion it fails (``reasons``).
+* The saturation bounds M are the operating-set bounds of ``synthesis/_eso.py`` unless
+  given. After an eps succeeds, M is refined with the envelope of the successful runs
+  (``M_margin`` times the largest |rho_j| and |F| after the transient, keeping the
+  larger of the two bounds); if that raises some M_j by more than 5 %, the same eps is
+  re-run with the new M and the search resumes downwards from it if it no longer
+  succeeds (at most two refinements).
+* A tuning run is stopped as diverged once a plant state exceeds 1000 max(1, M_1..M_r)
+  (the simulator's own threshold, 1e6, makes diverging runs the most expensive ones).
+
+What is and is not guaranteed: a chosen eps passed the runs simulated, nothing more; the
+theorems give no eps† to compare with.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["EpsTrial", "EpsTuning", "classify_runs", "eso_design", "run_envelope", "tune_eps"]
+
+FAILURE_KINDS = ("diverged", "quantizer_saturation", "eso_saturation", "no_consensus")
+_MAX_REFINEMENTS = 2
+#: Relative increase of some M_j (margin x envelope over the M in use) that triggers a
+#: re-check of the chosen eps; smaller excesses leave M as simulated.
+M_RAISE_TOL = 0.05
+#: A tuning run is stopped as diverged once a plant state exceeds this factor times
+#: max(1, M_1, ..., M_r).
+DIVERGENCE_FACTOR = 1e3
+
+
+def classify_runs(results, sigma: float, window: float | None = None) -> list[list[str]]:
+    """Failure reasons of each run (empty list = success), in :data:`FAILURE_KINDS` order."""
+    from zihdesign.workflow._nonlinear import RESIDUAL_WINDOW, residual_consensus_error
+
+    window = RESIDUAL_WINDOW if window is None else window
+    out = []
+    for res in results:
+        st = res.stats
+        why = []
+        if res.status != "ok":
+            why.append("diverged")
+        if int(st["quantizer_saturations"]) > 0:
+            why.append("quantizer_saturation")
+        if int(st["eso_saturation_count_after_transient"]) > 0:
+            why.append("eso_saturation")
+        if residual_consensus_error(res, window) > sigma:
+            why.append("no_consensus")
+        out.append(why)
+    return out
+
+
+def run_envelope(results, transient: float) -> tuple[float, ...] | None:
+    """Largest |rho_j| (j <= r) and |F| over the recorded instants ``t >= transient`` of the
+    runs that did not diverge; None when there are none (or nothing was recorded)."""
+    env = None
+    for res in results:
+        if res.status != "ok" or res.rho is None or res.rho_hat is None or res.eso_error is None:
+            continue
+        sel = np.asarray(res.t) >= transient - 1e-12
+        if not sel.any():
+            continue
+        r = res.rho.shape[2]
+        rho = np.abs(res.rho[sel]).max(axis=(0, 1))
+        F = np.abs(res.rho_hat[sel, :, r] + res.eso_error[sel, :, r]).max()
+        cur = np.append(rho, F)
+        env = cur if env is None else np.maximum(env, cur)
+    return None if env is None else tuple(float(v) for v in env)
+
+
+@dataclass(frozen=True)
+class EpsTrial:
+    """The Monte-Carlo runs at one eps.
+
+    Attributes
+    ----------
+    eps : float
+    runs, successes : int
+    failures : dict
+        Failed runs by their first failing criterion (:data:`FAILURE_KINDS`).
+    reasons : dict
+        Runs failing each criterion (a run may count several times).
+    worst_residual_consensus_error : float
+        Largest ``max |y_i - y_j|`` over the final 10 % of the horizon (inf: diverged).
+    worst_eso_error_after_transient : list of float
+        Per state j, the largest ``|rho_j - rho_hat_j|`` after the transient.
+    max_quantizer_argument : float
+    M : tuple of float
+        Saturation bounds used.
+    seconds : float
+    note : str
+    """
+
+    eps: float
+    runs: int
+    successes: int
+    failures: dict
+    reasons: dict
+    worst_residual_consensus_error: float
+    worst_eso_error_after_transient: list
+    max_quantizer_argument: float
+    M: tuple
+    seconds: float
+    note: str = ""
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.runs if self.runs else 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        resid = self.worst_residual_consensus_error
+        return {
+            "eps": self.eps,
+            "runs": self.runs,
+            "successes": self.successes,
+            "success_rate": self.rate,
+            "failures": dict(self.failures),
+            "reasons": dict(self.reasons),
+            "worst_residual_consensus_error": None if not math.isfinite(resid) else resid,
+            "worst_eso_error_after_transient": list(self.worst_eso_error_after_transient),
+            "max_quantizer_argument": self.max_quantizer_argument,
+            "M": list(self.M),
+            "seconds": self.seconds,
+            "note": self.note,
+        }
+
+
+@dataclass(frozen=True)
+class EpsTuning:
+    """The result of :func:`tune_eps`.
+
+    Attributes
+    ----------
+    trials : tuple of EpsTrial
+        In the order simulated (largest eps first; re-checks after an M refinement are
+        separate trials with a ``note``).
+    chosen : float or None
+        The largest grid eps whose runs all succeeded (with the final M); None if none.
+    reason : str
+        Why this eps (and why not the larger ones).
+    M : tuple of float
+        The saturation bounds in force for ``chosen``.
+    envelope : tuple of float or None
+        Largest |rho_j|, |F| after the transient in the runs of ``chosen``.
+    settings : dict
+        Grid, runs, seed, sigma, transient, horizon, DoS table, l, M fixed or not.
+    """
+
+    trials: tuple
+    chosen: float | None
+    reason: str
+    M: tuple
+    envelope: tuple | None
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def success(self) -> bool:
+        return self.chosen is not None
+
+    def table(self) -> str:
+        """A plain-text table of the trials."""
+        head = (
+            f"{'eps':>10} {'success':>9} {'diverged':>9} {'q-sat':>6} {'eso-sat':>8} "
+            f"{'no-cons':>8} {'resid':>10}  note"
+        )
+        lines = [head]
+        for t in self.trials:
+            f = t.failures
+            resid = t.worst_residual_consensus_error
+            lines.append(
+                f"{t.eps:>10.3g} {t.successes:>4}/{t.runs:<4} {f['diverged']:>9} "
+                f"{f['quantizer_saturation']:>6} {f['eso_saturation']:>8} "
+                f"{f['no_consensus']:>8} {resid:>10.3g}  {t.note}"
+            )
+        lines.append(f"chosen: {self.chosen} ({self.reason})")
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "chosen": self.chosen,
+            "reason": self.reason,
+            "M": list(self.M),
+            "envelope": None if self.envelope is None else list(self.envelope),
+            "trials": [t.to_dict() for t in self.trials],
+            "settings": dict(self.settings),
+        }
+
+    def plot(self, ax=None):
+        """Success rate against eps (log scale), the chosen eps marked."""
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(5.5, 3.2)) if ax is None else (ax.figure, ax)
+        eps = [t.eps for t in self.trials]
+        rate = [t.rate for t in self.trials]
+        ax.plot(eps, rate, "o-", lw=1.2)
+        if self.chosen is not None:
+            ax.axvline(
+                self.chosen, color="0.5", ls="--", lw=1, label=f"chosen eps = {self.chosen:g}"
+            )
+            ax.legend(fontsize="small")
+        ax.set_xscale("log")
+        ax.set_xlabel(r"$\varepsilon$")
+        ax.set_ylabel("success rate")
+        ax.set_ylim(-0.05, 1.05)
+        fig.tight_layout()
+        return fig
+
+
+def _trial(eps, results, sigma, M, l, seconds, note="") -> EpsTrial:  # noqa: E741
+    from zihdesign.workflow._nonlinear import residual_consensus_error
+
+    why = classify_runs(results, sigma)
+    failures = dict.fromkeys(FAILURE_KINDS, 0)
+    reasons = dict.fromkeys(FAILURE_KINDS, 0)
+    for w in why:
+        if w:
+            failures[w[0]] += 1
+        for kind in w:
+            reasons[kind] += 1
+    n = len(results[0].stats["eso_error_after_transient_by_state"]) if results else 0
+    eso_err = np.zeros(n)
+    for res in results:
+        eso_err = np.maximum(eso_err, np.asarray(res.stats["eso_error_after_transient_by_state"]))
+    resid = max((residual_consensus_error(r) for r in results), default=math.inf)
+    qmax = max((float(r.stats["max_quantizer_argument"]) for r in results), default=0.0)
+    return EpsTrial(
+        float(eps),
+        len(results),
+        sum(1 for w in why if not w),
+        failures,
+        reasons,
+        float(resid),
+        eso_err.tolist(),
+        qmax,
+        tuple(float(v) for v in M),
+        float(seconds),
+        note,
+    )
+
+
+def _default_l(spec, r: int) -> list[float]:
+    """``[design] l``, else ``choose_eso_gains(r, bandwidth=[design] eso_bandwidth)``."""
+    from zihdesign.gains import choose_eso_gains
+
+    d = spec.design
+    if d.l is not None:
+        return [float(v) for v in d.l]
+    return choose_eso_gains(r, bandwidth=float(d.eso_bandwidth)).tolist()
+
+
+def _dos(problem, dos_model):
+    from zihdesign.dos import NoDos, make_dos_model
+
+    if dos_model is not None:
+        if isinstance(dos_model, dict):
+            return make_dos_model(dos_model), dict(dos_model)
+        return dos_model, dos_model.to_dict()
+    table = problem.spec.dos
+    if table is None:
+        return NoDos(), {"model": "none"}
+    return make_dos_model(dict(table)), dict(table)
+
+
+def tune_eps(
+    problem,
+    params,
+    *,
+    grid=None,
+    runs: int | None = None,
+    seed: int | None = None,
+    sigma: float | None = None,
+    transient: float | None = None,
+    horizon: float | None = None,
+    M=None,
+    l=None,  # noqa: E741
+    dos_model=None,
+    margin: float | None = None,
+    refine_M: bool = True,
+    batch_size: int = 1,
+    progress: bool = False,
+    _bound_M=None,
+) -> EpsTuning:
+    """Find the largest eps on the grid for which every Monte-Carlo run succeeds.
+
+    Parameters
+    ----------
+    problem : Problem
+        A strict-feedback problem (graph, plant, initial set, ``[dos]``, ``[tuning]``).
+    params : ProtocolParameters
+        c, gamma1, beta0, K, k, T of the protocol.
+    grid : sequence of float, optional
+        eps values (default ``[tuning] eps_grid``), tried from the largest down.
+    runs, seed, sigma, transient, horizon : optional
+        Default from ``[tuning]``.
+    M : sequence of float, optional
+        Fixed saturation bounds (no refinement); default: the operating-set bounds,
+        refined from the envelope (``refine_M``).
+    l : sequence of float, optional
+        ESO gains (default ``[design] l`` or ``choose_eso_gains(r, eso_bandwidth)``).
+    dos_model : DosModel or dict, optional
+        Default: the spec's ``[dos]`` (no attack without one).
+    margin : float, optional
+        ``M_margin`` for the refinement (default ``[tuning] M_margin``).
+    batch_size : int
+        Runs per compiled simulator call (1 is fastest, see ``_nonlinear_glue``).
+
+    Returns
+    -------
+    EpsTuning
+    """
+    from zihdesign.eso._eso import eso_bounds
+    from zihdesign.workflow._nonlinear import initial_states, simulate_runs
+
+    spec = problem.spec
+    tun = spec.tuning
+    r = problem.plant.relative_degree
+    grid = sorted({float(e) for e in (tun.eps_grid if grid is None else grid)}, reverse=True)
+    runs = int(tun.runs if runs is None else runs)
+    seed = int(tun.seed if seed is None else seed)
+    sigma = float(tun.sigma if sigma is None else sigma)
+    transient = float(tun.transient if transient is None else transient)
+    horizon = float(tun.horizon if horizon is None else horizon)
+    margin = float(tun.M_margin if margin is None else margin)
+    T = float(params.T)
+    steps = max(1, math.ceil(horizon / T - 1e-9))
+    if l is None:
+        l = _default_l(spec, r)  # noqa: E741
+    l = [float(v) for v in l]  # noqa: E741
+    fixed_M = M is not None
+    if fixed_M:
+        M_cur = tuple(float(v) for v in M)
+    elif _bound_M is not None:  # the operating-set bound, computed by the caller
+        M_cur = tuple(float(v) for v in _bound_M)
+    else:
+        M_cur = eso_bounds(
+            problem, k=params.k, margin=margin, given=(), horizon=steps * T, warn=False
+        ).M
+    model, table = _dos(problem, dos_model)
+    success = np.asarray(
+        model.sample_batch(runs, steps + 1, T=T, rng=np.random.default_rng([seed, 10])), dtype=bool
+    )
+    x0, z0 = initial_states(problem, runs, np.random.default_rng([seed, 11]))
+    tau0 = min(transient, steps * T)
+
+    def simulate(eps, Mv):
+        t0 = time.perf_counter()
+        # a plant state 1000 times beyond the bounds on rho is a failed run: stop it there
+        # (diverging runs are the expensive ones: their substeps are refined)
+        thr = DIVERGENCE_FACTOR * max(1.0, *(abs(v) for v in Mv[:-1]))
+        res = simulate_runs(
+            problem,
+            params,
+            eps=eps,
+            l=l,
+            M=Mv,
+            x0=x0,
+            z0=z0,
+            success=success,
+            sigma=sigma,
+            tau0=tau0,
+            record=("rho", "rho_hat", "eso_error"),
+            decimate=1,
+            batch_size=batch_size,
+            progress=progress,
+            divergence_threshold=thr,
+        )
+        return res, time.perf_counter() - t0
+
+    trials: list[EpsTrial] = []
+    chosen = None
+    envelope = None
+    reason = ""
+    refinements = 0
+    idx = 0
+    while idx < len(grid):
+        eps = grid[idx]
+        res, sec = simulate(eps, M_cur)
+        note = (
+            "re-check with M refined from the envelope"
+            if (trials and trials[-1].eps == eps)
+            else ""
+        )
+        trial = _trial(eps, res, sigma, M_cur, l, sec, note)
+        trials.append(trial)
+        if trial.successes < trial.runs:
+            idx += 1
+            continue
+        env = run_envelope(res, tau0)
+        envelope = env
+        if fixed_M or not refine_M or env is None or refinements >= _MAX_REFINEMENTS:
+            chosen = eps
+            break
+        # raise M_j only where margin * envelope exceeds it by more than M_RAISE_TOL
+        M_new = tuple(
+            margin * b if margin * b > a * (1 + M_RAISE_TOL) else a
+            for a, b in zip(M_cur, env, strict=True)
+        )
+        if M_new == M_cur:
+            chosen = eps
+            break
+        M_cur = M_new
+        refinements += 1  # re-run the same eps with the refined M
+    larger = [t for t in trials if chosen is None or t.eps > chosen]
+    if chosen is not None:
+        if larger:
+            why = ", ".join(
+                f"eps = {t.eps:g}: {t.successes}/{t.runs} ("
+                + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in t.failures.items() if v)
+                + ")"
+                for t in larger
+            )
+            reason = f"largest grid eps with all {runs} runs successful; larger eps failed: {why}"
+        else:
+            reason = f"the largest grid eps; all {runs} runs successful"
+    else:
+        reason = "no grid eps succeeded in all runs; lower the grid or relax sigma"
+    settings = {
+        "grid": grid,
+        "runs": runs,
+        "seed": seed,
+        "sigma": sigma,
+        "transient": transient,
+        "horizon": steps * T,
+        "steps": steps,
+        "dos": table,
+        "l": l,
+        "M_fixed": fixed_M,
+        "M_margin": margin,
+        "residual_window": 0.1,
+        "seeds": {"dos": [seed, 10], "initial_states": [seed, 11]},
+    }
+    return EpsTuning(tuple(trials), chosen, reason, tuple(M_cur), envelope, settings)
+
+
+def eso_design(problem, params=None, *, progress: bool = False, **tune_kw) -> dict[str, Any]:
+    """ESO settings of a strict-feedback design: the spec's where given, tuned otherwise.
+
+    Parameters
+    ----------
+    problem : Problem
+    params : ProtocolParameters, optional
+        Needed when eps is tuned (the Monte-Carlo runs simulate the protocol).
+    **tune_kw
+        Passed to :func:`tune_eps`.
+
+    Returns
+    -------
+    dict
+        ``{"eps", "l", "M", "bounds": EsoBounds.to_dict(), "tuning": EpsTuning.to_dict() or
+        None, "given": [...]}``, JSON-ready. With ``[design] eps`` given nothing is
+        simulated and ``tuning`` is None; a given ``[design] M`` is used as it is and
+        checked (``bounds["messages"]``). If no grid eps succeeds, the one with the best
+        success rate (the smallest among ties) is returned and ``tuning["chosen"]`` is
+        None, with a :class:`~zihdesign.ZihWarning`.
+    """
+    import warnings
+
+    from zihdesign._core.warnings import ZihWarning
+    from zihdesign.eso._eso import eso_bounds
+    from zihdesign.gains import validate_eso_gains
+
+    spec = problem.spec
+    d = spec.design
+    r = problem.plant.relative_degree
+    k = params.k if params is not None else problem.k
+    given = [name for name in ("eps", "l", "M") if getattr(d, name) is not None]
+    l = _default_l(spec, r)  # noqa: E741
+    validate_eso_gains(l)
+    bounds = eso_bounds(
+        problem, k=k, given=d.M, horizon=tune_kw.get("horizon"), margin=tune_kw.get("margin")
+    )
+    tuning = None
+    if d.eps is not None:
+        eps = float(d.eps)
+        M = list(bounds.M)
+    else:
+        if params is None:
+            raise ValueError("tuning eps needs the protocol parameters (params)")
+        free_M = tuple(bounds.margin * v for v in bounds.operating_sup)
+        tuning = tune_eps(
+            problem,
+            params,
+            l=l,
+            M=d.M,
+            progress=progress,
+            _bound_M=None if d.M is not None else free_M,
+            **tune_kw,
+        )
+        if tuning.envelope is not None:
+            bounds = bounds.with_envelope(tuning.envelope)
+        if tuning.chosen is not None:
+            eps = tuning.chosen
+        else:
+            best = max(tuning.trials, key=lambda t: (t.rate, -t.eps))
+            eps = best.eps
+            warnings.warn(
+                f"no eps on the grid succeeded in every run; using eps = {eps:g} "
+                f"({best.successes}/{best.runs} runs)",
+                ZihWarning,
+                stacklevel=2,
+            )
+        M = list(tuning.M) if d.M is None else [float(v) for v in d.M]
+        if d.M is None:
+            from dataclasses import replace
+
+            bounds = replace(bounds, M=tuple(M))
+    return {
+        "eps": float(eps),
+        "l": [float(v) for v in l],
+        "M": [float(v) for v in M],
+        "given": given,
+        "bounds": bounds.to_dict(),
+        "tuning": None if tuning is None else tuning.to_dict(),
+    }
