@@ -155,6 +155,138 @@ def cycles(edges: dict[str, set[str]]) -> list[list[str]]:
     return sorted(out)
 
 
+#: Third-party packages slow enough to import that a function-level import may defer them.
+HEAVY = (
+    "casadi",
+    "control",
+    "cvxpy",
+    "jinja2",
+    "matplotlib",
+    "mpmath",
+    "networkx",
+    "rich",
+    "scipy.optimize",
+    "scipy.stats",
+    "sympy",
+)
+
+
+def _is_type_checking(node: ast.AST) -> bool:
+    test = getattr(node, "test", None)
+    return isinstance(node, ast.If) and (
+        (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING")
+        or (isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+    )
+
+
+def _module_level(tree: ast.Module) -> list[ast.stmt]:
+    """Statements executed at import: the body, into if/try blocks, not TYPE_CHECKING."""
+    out: list[ast.stmt] = []
+    todo = list(tree.body)
+    while todo:
+        node = todo.pop()
+        if _is_type_checking(node):
+            continue
+        if isinstance(node, (ast.If, ast.Try)):
+            for part in ("body", "orelse", "finalbody"):
+                todo.extend(getattr(node, part, []))
+            for h in getattr(node, "handlers", []):
+                todo.extend(h.body)
+            continue
+        out.append(node)
+    return out
+
+
+def deferred_imports(root: Path = ROOT, package: str = PACKAGE) -> list[tuple[str, int, str]]:
+    """Imports inside functions: ``(module, line, imported name)``, package or third-party."""
+    mods = modules(root, package)
+    trees = {name: ast.parse(path.read_text(encoding="utf-8")) for name, path in mods.items()}
+    lazy = {name: _lazy_map(trees[name], name, _is_package(name, mods)) for name in mods}
+    out: list[tuple[str, int, str]] = []
+    for name, path in mods.items():
+        tree = trees[name]
+        for fn in ast.walk(tree):
+            if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for node in ast.walk(fn):
+                if isinstance(node, ast.Import):
+                    out.extend((name, node.lineno, a.name) for a in node.names)
+                elif isinstance(node, ast.ImportFrom):
+                    if node.level:
+                        is_pkg = path.name == "__init__.py"
+                        parts = (name if is_pkg else name.rpartition(".")[0]).split(".")
+                        anchor = ".".join(parts[: len(parts) - (node.level - 1)])
+                        base = f"{anchor}.{node.module}" if node.module else anchor
+                    else:
+                        base = node.module or ""
+                    for a in node.names:
+                        sub = f"{base}.{a.name}"
+                        if sub in mods:
+                            out.append((name, node.lineno, sub))
+                        elif a.name in lazy.get(base, {}):
+                            out.append((name, node.lineno, lazy[base][a.name]))
+                        else:
+                            out.append((name, node.lineno, base))
+    return sorted(set(out))
+
+
+def eager_externals(root: Path = ROOT, package: str = PACKAGE) -> dict[str, set[str]]:
+    """For each module, the third-party modules its import (module level, transitively
+    through the package's own module-level imports) loads."""
+    mods = modules(root, package)
+    direct: dict[str, set[str]] = {}
+    internal: dict[str, set[str]] = {}
+    for name, path in mods.items():
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        is_pkg = path.name == "__init__.py"
+        pkg = name if is_pkg else name.rpartition(".")[0]
+        ext: set[str] = set()
+        inn: set[str] = set()
+        for node in _module_level(tree):
+            targets: list[str] = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    parts = pkg.split(".")
+                    anchor = ".".join(parts[: len(parts) - (node.level - 1)])
+                    base = f"{anchor}.{node.module}" if node.module else anchor
+                else:
+                    base = node.module or ""
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in mods else base
+                           for a in node.names]
+            for tgt in targets:
+                if tgt == package or tgt.startswith(package + "."):
+                    while tgt and tgt not in mods:
+                        tgt = tgt.rpartition(".")[0]
+                    if tgt:
+                        inn.add(tgt)
+                        # importing a.b.c imports the packages a.b and a first
+                        parent = tgt.rpartition(".")[0]
+                        while parent:
+                            if parent in mods:
+                                inn.add(parent)
+                            parent = parent.rpartition(".")[0]
+                else:
+                    ext.add(tgt)
+        direct[name], internal[name] = ext, inn
+    closure: dict[str, set[str]] = {}
+    for name in mods:
+        seen, todo, ext = {name}, [name], set()
+        while todo:
+            m = todo.pop()
+            ext |= direct[m]
+            for n in internal[m] - seen:
+                seen.add(n)
+                todo.append(n)
+        closure[name] = ext
+    return closure
+
+
+def loads_heavy(externals: set[str]) -> bool:
+    return any(e == h or e.startswith(h + ".") for e in externals for h in HEAVY)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--edges", metavar="MODULE", help="print what MODULE imports")
