@@ -32,7 +32,7 @@ import zihdesign  # noqa: E402
 
 project = "zihdesign"
 author = "zihdesign developers"
-copyright = "zihdesign developers"  # noqa: A001
+copyright = "zihdesign developers"
 release = version = zihdesign.__version__
 
 extensions = [
@@ -70,6 +70,7 @@ autosummary_generate = True
 autodoc_member_order = "groupwise"
 autodoc_typehints = "signature"
 autodoc_typehints_format = "short"
+python_use_unqualified_type_names = True
 add_module_names = False
 numpydoc_show_class_members = False  # the class template lists members with autodoc
 numpydoc_class_members_toctree = False
@@ -167,14 +168,26 @@ def _constant_doc(fullname: str, obj: object) -> list[str]:
 
 def _process_docstring(app, what, name, obj, options, lines):
     # A constant without a doc comment would show the docstring of its type (tuple, str).
-    if what in ("data", "attribute") and lines and "\n".join(lines).strip() == (
-        inspect.cleandoc(type(obj).__doc__ or "")
+    if (
+        what in ("data", "attribute")
+        and lines
+        and "\n".join(lines).strip() == (inspect.cleandoc(type(obj).__doc__ or ""))
     ):
         lines[:] = _constant_doc(name, obj) if what == "data" else []
 
 
+def _process_signature(app, what, name, obj, options, signature, return_annotation):
+    # A dataclass field with default_factory shows as "= <factory>", which the Python
+    # domain cannot parse: the whole signature would then print as raw text.
+    if signature and "<factory>" in signature:
+        signature = signature.replace("<factory>", "...")
+    return signature, return_annotation
+
+
 def setup(app):
     app.connect("autodoc-process-docstring", _process_docstring, priority=100)
+    app.connect("autodoc-process-signature", _process_signature)
+
 
 # The generated pages are rewritten at every build; remove the old ones so that a name
 # gone from __all__ leaves no orphan page behind (an orphan is a warning under -W).
