@@ -14,6 +14,7 @@ from __future__ import annotations
 import importlib
 import inspect
 import os
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -76,24 +77,14 @@ numpydoc_show_class_members = False  # the class template lists members with aut
 numpydoc_class_members_toctree = False
 numpydoc_validation_checks: set[str] = set()
 
-# The packages of the API reference (docs/reference/index.rst lists the same).  What each
-# page shows comes from the package's __all__, read here, so a name added to or moved
-# between packages appears without editing the docs.
-API_PACKAGES = [
-    "zihdesign",
-    "zihdesign.graph",
-    "zihdesign.spec",
-    "zihdesign.plant",
-    "zihdesign.dos",
-    "zihdesign.gains",
-    "zihdesign.theorems",
-    "zihdesign.synthesis",
-    "zihdesign.sim",
-    "zihdesign.protocol",
-    "zihdesign.eso",
-    "zihdesign.report",
-    "zihdesign.errors",
-]
+# The packages of the API reference: those docs/reference/index.rst lists (one place to add
+# a package). What each page shows comes from the package's __all__, read here, so a name
+# added to or moved between packages appears without editing the docs.
+API_PACKAGES = re.findall(
+    r"^   (zihdesign[\w.]*)\s*$",
+    (DOCS / "reference" / "index.rst").read_text(encoding="utf-8"),
+    re.MULTILINE,
+)
 
 
 def _home(package: str, name: str, obj: object, modules: dict) -> str | None:
