@@ -45,7 +45,16 @@ extensions = [
 ]
 
 templates_path = ["_templates"]
-exclude_patterns = ["_build", "**/.ipynb_checkpoints", "Thumbs.db", ".DS_Store"]
+exclude_patterns = [
+    "_build",
+    "**/.ipynb_checkpoints",
+    "Thumbs.db",
+    ".DS_Store",
+    # of notebooks/ only the notebooks themselves, not what a run may leave beside them
+    "notebooks/*/**",
+    "notebooks/**.md",
+    "notebooks/**.rst",
+]
 root_doc = "index"
 # Unlabelled code (indented formulas, bare ``` fences) is shown as it is, not lexed.
 highlight_language = "none"
