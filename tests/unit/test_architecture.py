@@ -12,7 +12,7 @@ import pytest
 from paper_data import ROOT
 
 sys.path.insert(0, str(ROOT / "tools"))
-import imports as graph_tool  # noqa: E402  (tools/ is not a package)
+import imports as graph_tool
 
 
 def test_the_tool_finds_a_planted_cycle(tmp_path):
