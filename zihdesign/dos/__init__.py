@@ -6,11 +6,11 @@ all links at once. Models draw patterns one at a time (``sample``) or as a Monte
 batch (``sample_batch``); :func:`make_dos_model` builds a model from a ``[dos]`` table.
 """
 
+from zihdesign.dos._base import DosModel
 from zihdesign.dos._models import (
     PAPER_VB_FAILED,
     Bernoulli,
     BoundedLosses,
-    DosModel,
     FailedInstants,
     GilbertElliott,
     NoDos,

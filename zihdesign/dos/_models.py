@@ -10,18 +10,16 @@ at the integer k and an attack ``[s, e)`` kills the attempts ``ceil(s) .. ceil(e
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
-from typing import Any, ClassVar
+from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
-from zihdesign._core.io import to_jsonable
-from zihdesign.dos._pattern import DosPattern, _run_position, failure_runs
+from zihdesign.dos._base import DosModel
+from zihdesign.dos._pattern import _run_position, failure_runs
 from zihdesign.dos._validate import (
     GRID_EPS,
-    as_rng,
     ceil_grid,
-    check_count,
     check_T,
     choice,
     duration_range,
@@ -68,91 +66,6 @@ def _fill_intervals(
     )
     covered = np.cumsum(diff.reshape(runs, n + 1)[:, :n], axis=1)
     return covered <= 0
-
-
-class DosModel:
-    """Base class of the DoS models.
-
-    Subclasses are frozen dataclasses with a class attribute ``name`` (the spec name,
-    e.g. ``"sustained"``) and implement ``_batch``.
-    """
-
-    name: ClassVar[str] = ""
-    #: Whether sampling draws random numbers (and therefore needs ``rng``).
-    random: ClassVar[bool] = True
-
-    # ----------------------------------------------------------------- sampling
-    def sample_batch(
-        self, runs: int, n_attempts: int, *, T: float, rng: np.random.Generator | int | None = None
-    ) -> np.ndarray:
-        """Draw ``runs`` independent patterns at once.
-
-        Parameters
-        ----------
-        runs : int
-            Number of Monte-Carlo runs (>= 1).
-        n_attempts : int
-            Attempts k = 0 .. n_attempts - 1 per run (>= 1).
-        T : float
-            Sampling period in seconds.
-        rng : numpy.random.Generator or int, optional
-            Source of randomness (an int is a seed for :func:`numpy.random.default_rng`).
-            Required by the random models; ignored by the deterministic ones.
-
-        Returns
-        -------
-        ndarray of bool, shape (runs, n_attempts)
-            ``True`` = the attempt succeeded; column 0 is all True (v0 = 0).
-        """
-        runs = check_count(runs, "runs")
-        n = check_count(n_attempts, "n_attempts")
-        T = check_T(T)
-        gen = as_rng(rng, needed=self.random, model=self.name)
-        out = np.ascontiguousarray(self._batch(runs, n, T, gen), dtype=bool)
-        out[:, 0] = True
-        return out
-
-    def sample(
-        self, n_attempts: int, *, T: float, rng: np.random.Generator | int | None = None
-    ) -> DosPattern:
-        """Draw one pattern (the first row of a one-run :meth:`sample_batch`)."""
-        T = check_T(T)
-        row = self.sample_batch(1, n_attempts, T=T, rng=rng)[0]
-        return DosPattern(row, T, self.name, self.params())
-
-    def _batch(
-        self, runs: int, n: int, T: float, rng: np.random.Generator | None
-    ) -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    # ----------------------------------------------------------------- figures
-    def omega(self, T: float) -> int | None:
-        """Bound Omega on consecutive losses that every pattern of the model obeys.
-
-        This is Assumption A4's bound in attempts (``v_{l+1} - v_l <= Omega + 1``), or
-        None when the model can produce arbitrarily long runs of losses.
-        """
-        raise NotImplementedError  # pragma: no cover - abstract
-
-    # ----------------------------------------------------------------- JSON
-    def params(self) -> dict[str, Any]:
-        """The model's parameters, JSON-ready (no ``model`` key)."""
-        return {
-            f.name: to_jsonable(getattr(self, f.name), nan="keep")
-            for f in fields(self)  # type: ignore[arg-type]
-            if not f.name.startswith("_")
-        }
-
-    def to_dict(self) -> dict[str, Any]:
-        """A ``[dos]`` spec table that :func:`make_dos_model` turns back into this model."""
-        return {"model": self.name, **self.params()}
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any], *, where: str = "dos") -> DosModel:
-        """Inverse of :meth:`to_dict` (any model name; see :func:`make_dos_model`)."""
-        from zihdesign.dos._spec import make_dos_model
-
-        return make_dos_model(d, where=where)
 
 
 def _tile(row: np.ndarray, runs: int) -> np.ndarray:

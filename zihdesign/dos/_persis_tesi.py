@@ -26,7 +26,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from zihdesign._core.warnings import ZihWarning
-from zihdesign.dos._models import DosModel, _fill_intervals
+from zihdesign.dos._base import DosModel
+from zihdesign.dos._models import _fill_intervals
 from zihdesign.dos._pattern import DosPattern, failure_runs
 from zihdesign.dos._validate import GRID_EPS, check_T, choice, real
 from zihdesign.errors import DosError

@@ -840,3 +840,13 @@ def test_spec_errors_use_where_prefix():
     assert info.value.field == "x.dos.fail"
     with pytest.raises(DosError, match="must be a table"):
         make_dos_model([("model", "none")])  # type: ignore[arg-type]
+
+
+def test_model_registry_rejects_unknown_and_duplicate_names():
+    # A model class enters the registry of make_dos_model when its class statement runs;
+    # a name outside MODELS, or a second class under a taken name, is a programming error.
+    with pytest.raises(TypeError, match="not in MODELS"):
+        type("Jamming", (DosModel,), {"name": "jamming"})
+    with pytest.raises(TypeError, match="two DoS models"):
+        type("OtherNone", (DosModel,), {"name": "none"})
+    assert type(make_dos_model({"model": "none"})) is NoDos
