@@ -23,7 +23,6 @@ from paper_data import EXAMPLES
 import zihdesign as z
 from zihdesign._core.warnings import ZihWarning
 from zihdesign.dos import make_dos_model
-from zihdesign.eso._eso import eso_bounds
 from zihdesign.parameters import ProtocolParameters
 from zihdesign.workflow._api import build_problem
 from zihdesign.workflow._nonlinear import (
@@ -31,7 +30,7 @@ from zihdesign.workflow._nonlinear import (
     residual_consensus_error,
     simulate_runs,
 )
-from zihdesign.workflow._tuning import classify_runs
+from zihdesign.workflow._tuning import classify_runs, eso_bounds_of
 
 EX = str(EXAMPLES)
 PAPER_K10 = os.path.join(EX, "paper_va_nonlinear_k10.toml")
@@ -119,7 +118,7 @@ def test_shipped_specs_certify_and_describe_the_paper():
         assert d.extras["eso"]["tuning"] is None  # eps fixed here: nothing simulated
     # ... but the paper's M_4 = 100 is below sup |F| over the paper's own initial set
     with pytest.warns(ZihWarning):
-        b = eso_bounds(build_problem(PAPER_K10))
+        b = eso_bounds_of(build_problem(PAPER_K10))
     assert b.below_initial[-1]
 
 
@@ -164,7 +163,7 @@ def test_smaller_eps_gives_smaller_errors(design_k10):
     # the ESO error after the transient is O(eps^(r+2-j)). Both are checked on the same
     # runs (same initial states and DoS patterns).
     problem, design = design_k10
-    M = list(eso_bounds(problem, warn=False).M)
+    M = list(eso_bounds_of(problem, warn=False).M)
     out = {}
     for eps in (3e-4, 1e-4):
         out[eps] = _mc(DESIGN_K10, design.parameters, eps, M, 150.0, label="toolbox K=10 design")
@@ -187,7 +186,7 @@ def test_toolbox_k1_design_no_quantizer_saturation_early():
     # (see the slow test), so only the early properties are checked here.
     table, design = _untuned(DESIGN_K1, 3e-4)
     problem = build_problem(table)
-    M = list(eso_bounds(problem, warn=False).M)
+    M = list(eso_bounds_of(problem, warn=False).M)
     res, _why, _resid, eso = _mc(
         table, design.parameters, 3e-4, M, 20.0, runs=3, label="toolbox K=1 design (early)"
     )
@@ -224,7 +223,7 @@ def test_beta0_from_28_alone_saturates_the_2bit_quantizer_at_the_corner():
     states[0] = 5.0  # agent 1 at the corner: h_1(0) = 4*5 + 4*5 + 5 = 45
     table["initial"] = {"coordinates": "normal-form", "states": states.tolist()}
     problem = build_problem(table)
-    M = list(eso_bounds(problem, warn=False).M)
+    M = list(eso_bounds_of(problem, warn=False).M)
     # Horizon 2 s: only the first successful attempts matter here.
     for p, label in ((only28, "beta0 from (28) only"), (shipped, "synthesized beta0")):
         (r,), _, _, _ = _mc(table, p, 1e-4, M, 2.0, runs=1, label=f"K=1 corner, {label}")

@@ -4,7 +4,7 @@ Remark 3 of the paper asks for ``M_j >= sup_i |rho_ij|`` (j <= r + 1, rho_{r+1} 
 extended state) "such that the saturations will not be invoked in the steady state of the
 observer". The supremum is over the set the closed loop operates in, which the paper
 leaves open. zihdesign computes it over a documented **operating set** and then refines
-it from simulation (``synthesis/_tuning.py``):
+it from simulation (the eps line search of ``workflow/_tuning.py``):
 
 * **rho** (per agent, one box for all agents): the hull of the initial rho box and the
   *consensus set* ``{rho_1 = h*/k_1, rho_2 = ... = rho_r = 0}``, h* ranging over
@@ -12,12 +12,16 @@ it from simulation (``synthesis/_tuning.py``):
   For an initial box in normal-form coordinates the rho box is the box itself; for a box
   in the original states it is a rigorous outer box of its image ``rho(box)`` (interval
   branch and bound, ``plant/_bounds.py``); explicit states give their hull.
-* **z**: ``[initial] zero_box`` if given (a set containing z(t) for all t, Assumption A3),
-  else the initial z box (right when the zero dynamics are non-expansive, as in the
-  paper's example, where ``|z|`` decreases).
+* **z**: a given ``zero_box`` (``[initial] zero_box``: a set containing z(t) for all t,
+  Assumption A3), else the initial z box (right when the zero dynamics are
+  non-expansive, as in the paper's example, where ``|z|`` decreases).
 * **w**, per agent: the range of ``w(t, i)`` sampled every ``T/8`` (at least 2001 points)
-  over ``[0, horizon]`` (horizon: the largest of ``[tuning] horizon``, the simulated
-  horizon ``[simulate] horizon`` or ``steps * T``, and a horizon the caller asks for).
+  over ``[0, horizon]``. The horizon is an argument: the workflow passes the largest of
+  ``[tuning] horizon``, the simulated horizon (``[simulate] horizon`` or ``steps * T``)
+  and a horizon its caller asks for, so the ranges cover every run the bounds serve.
+
+This module sees no spec: the plant, the initial set, k, T, the horizon and the optional
+``zero_box`` / given M / margin are explicit arguments.
 
 ``sup |rho_j|`` (j <= r) over a box is exact (the larger endpoint modulus). ``sup |F|`` is
 found with CasADi/IPOPT from several seeded starts (the box centre, the best of 2000
@@ -25,9 +29,10 @@ seeded samples and the vertices, random points), maximizing ``F`` and ``-F`` per
 the value reported is *attained*, hence a lower bound of the true supremum, and the
 interval branch and bound of ``plant/_bounds.py`` gives a rigorous upper bound beside it.
 The chosen M is ``M_margin`` (``[tuning] M_margin``, default 1.2) times the larger of that
-supremum and the simulated envelope, i.e. the largest |rho_j| and |F| seen after the
-transient in the tuning runs. A given ``[design] M`` is kept, and :class:`EsoBounds` says
-(and a :class:`~zihdesign.ZihWarning` warns) when it lies below either supremum.
+supremum and the simulated envelope (:func:`run_envelope`), i.e. the largest |rho_j| and
+|F| seen after the transient in the tuning runs. A given ``[design] M`` is kept, and
+:class:`EsoBounds` says (and a :class:`~zihdesign.ZihWarning` warns) when it lies below
+either supremum.
 """
 
 from __future__ import annotations
@@ -42,8 +47,17 @@ import numpy as np
 from zihdesign._core.warnings import ZihWarning
 from zihdesign.errors import SpecError
 
-__all__ = ["EsoBounds", "OperatingSet", "eso_bounds", "operating_set", "sup_abs_F"]
+__all__ = [
+    "DEFAULT_M_MARGIN",
+    "EsoBounds",
+    "OperatingSet",
+    "eso_bounds",
+    "operating_set",
+    "run_envelope",
+    "sup_abs_F",
+]
 
+#: ``[tuning] M_margin``'s default: M = 1.2 x the larger supremum.
 DEFAULT_M_MARGIN = 1.2
 _W_GRID_MIN = 2001
 _NLP_SAMPLES = 2000
@@ -106,16 +120,6 @@ def _kk(k, r: int) -> np.ndarray:
     return np.append(kk, 1.0)
 
 
-def _simulated_horizon(spec) -> float:
-    T = float(spec.network.T)
-    sim = spec.simulate
-    if sim.horizon is not None:
-        return float(sim.horizon)
-    from zihdesign.workflow._verify import DEFAULT_STEPS
-
-    return (sim.steps or DEFAULT_STEPS) * T
-
-
 def _w_ranges(plant, horizon: float, T: float) -> np.ndarray:
     N = plant.n_agents
     nw = len(plant.disturbances)
@@ -136,17 +140,38 @@ def _w_ranges(plant, horizon: float, T: float) -> np.ndarray:
     return out
 
 
-def operating_set(problem, *, k=None, horizon: float | None = None) -> OperatingSet:
-    """The operating set of ``problem`` (module docstring), with h-gains ``k``."""
+def operating_set(
+    plant, initial, k, *, T: float, horizon: float, zero_box=None
+) -> OperatingSet:
+    """The operating set of a strict-feedback plant (see the module docstring).
+
+    Parameters
+    ----------
+    plant : StrictFeedbackPlant
+    initial : InitialSet
+        The initial states or box (original or normal-form coordinates).
+    k : sequence of float
+        h-gains ``k_1 .. k_{r-1}`` (a trailing ``k_r = 1`` is accepted).
+    T : float
+        Sampling period (the disturbance grid is at most ``T/8``).
+    horizon : float
+        Time span ``[0, horizon]`` of the disturbance ranges; the caller makes it cover
+        every run the bounds are for.
+    zero_box : (n_z, 2) array_like, optional
+        A box containing z(t) for all t (Assumption A3); default: the initial z box.
+
+    Raises
+    ------
+    SpecError
+        Empty initial set, wrong length of k or of ``zero_box``.
+    """
     from zihdesign.plant._bounds import h_expression, range_over_box
 
-    plant = problem.plant
-    spec = problem.spec
-    init = problem.initial
+    init = initial
     r = plant.relative_degree
     nz = len(plant.zero_states)
-    kk = _kk(problem.k if k is None else k, r)
-    T = float(spec.network.T)
+    kk = _kk(k, r)
+    T = float(T)
     if init.empty:
         raise SpecError("the saturation bounds need [initial] states or box", field="initial")
     P = np.asarray(plant.parameter_values, dtype=float)
@@ -207,9 +232,8 @@ def operating_set(problem, *, k=None, horizon: float | None = None) -> Operating
         "hull of the initial rho box and the consensus set {rho_1 = h*/k_1, rho_j = 0}, "
         "h* in [min h(0), max h(0)]"
     )
-    zb = spec.initial.zero_box if spec.initial is not None else None
-    if zb is not None:
-        zbox = np.asarray(zb, dtype=float).reshape(-1, 2)
+    if zero_box is not None:
+        zbox = np.asarray(zero_box, dtype=float).reshape(-1, 2)
         if zbox.shape[0] != nz:
             raise SpecError(
                 f"zero_box needs {nz} rows, got {zbox.shape[0]}", field="initial.zero_box"
@@ -222,10 +246,10 @@ def operating_set(problem, *, k=None, horizon: float | None = None) -> Operating
         zp = init.states[:, r:]
         zbox = np.column_stack([zp.min(axis=0), zp.max(axis=0)]) if nz else np.zeros((0, 2))
         notes["z"] = "hull of the initial z states (no [initial] zero_box given)"
-    # the disturbance ranges cover the tuning runs and the verification runs (and a
-    # longer horizon if asked for)
-    horizon = max(float(spec.tuning.horizon), _simulated_horizon(spec), float(horizon or 0.0))
-    w = _w_ranges(plant, float(horizon), T)
+    horizon = float(horizon)
+    if not (math.isfinite(horizon) and horizon >= 0):
+        raise ValueError(f"horizon must be a finite number >= 0, got {horizon!r}")
+    w = _w_ranges(plant, horizon, T)
     notes["w"] = f"range of w(t, i) sampled every <= T/8 over [0, {float(horizon):g}] s"
     return OperatingSet(rho0, rho_op, zbox, w, np.array([h_lo, h_hi]), float(horizon), notes)
 
@@ -462,31 +486,38 @@ class EsoBounds:
 
 
 def eso_bounds(
-    problem,
+    plant,
+    initial,
+    k,
     *,
-    k=None,
-    margin: float | None = None,
+    T: float,
+    horizon: float,
+    margin: float = DEFAULT_M_MARGIN,
     given=None,
-    horizon: float | None = None,
+    zero_box=None,
     envelope=None,
     seed: int = 0,
     interval: bool = True,
     warn: bool = True,
 ) -> EsoBounds:
-    """The saturation bounds of a strict-feedback problem (module docstring).
+    """The saturation bounds M of Remark 3 for a strict-feedback plant (module docstring).
 
     Parameters
     ----------
-    problem : Problem
-    k : sequence of float, optional
-        h-gains (default ``problem.k``).
-    margin : float, optional
-        Default ``[tuning] M_margin``.
-    given : sequence of float, optional
-        Fixed M (default ``[design] M``; ``()`` ignores it); checked against the suprema,
-        never changed.
-    horizon : float, optional
+    plant : StrictFeedbackPlant
+    initial : InitialSet
+    k : sequence of float
+        h-gains ``k_1 .. k_{r-1}``.
+    T : float
+        Sampling period.
+    horizon : float
         Span of the disturbance ranges (see :func:`operating_set`).
+    margin : float
+        ``M_margin``: M = margin x the larger supremum.
+    given : sequence of float, optional
+        Fixed M (``None`` or ``()``: none); checked against the suprema, never changed.
+    zero_box : (n_z, 2) array_like, optional
+        See :func:`operating_set`.
     envelope : sequence of float, optional
         Simulated envelope to refine with (see :meth:`EsoBounds.with_envelope`).
     seed : int
@@ -496,20 +527,14 @@ def eso_bounds(
     warn : bool
         Issue a :class:`ZihWarning` when a given M is below a supremum.
     """
-    plant = problem.plant
     r = plant.relative_degree
-    spec = problem.spec
-    if margin is None:
-        margin = float(spec.tuning.M_margin)
-    if given is None and spec.design.M is not None:
-        given = spec.design.M
-    if given is not None and len(given) == 0:  # () means "ignore [design] M"
+    if given is not None and len(given) == 0:  # () means "no given M"
         given = None
     if given is not None:
         given = tuple(float(v) for v in given)
         if len(given) != r + 1:
             raise SpecError(f"M needs r + 1 = {r + 1} entries, got {len(given)}", field="design.M")
-    ops = operating_set(problem, k=k, horizon=horizon)
+    ops = operating_set(plant, initial, k, T=T, horizon=horizon, zero_box=zero_box)
     P = np.asarray(plant.parameter_values, dtype=float).reshape(plant.n_agents, -1)
     cache: dict = {}
     sup_init = sup_op = up_op = 0.0
@@ -540,3 +565,25 @@ def eso_bounds(
         for msg in out.messages():
             warnings.warn(msg, ZihWarning, stacklevel=2)
     return out
+
+
+def run_envelope(results, transient: float) -> tuple[float, ...] | None:
+    """Largest |rho_j| (j <= r) and |F| over the recorded instants ``t >= transient`` of the
+    runs that did not diverge; None when there are none (or nothing was recorded).
+
+    F, the extended state rho_{r+1}, is not recorded; it is the estimate plus the
+    estimation error, ``rho_hat_{r+1} + (rho_{r+1} - rho_hat_{r+1})``.
+    """
+    env = None
+    for res in results:
+        if res.status != "ok" or res.rho is None or res.rho_hat is None or res.eso_error is None:
+            continue
+        sel = np.asarray(res.t) >= transient - 1e-12
+        if not sel.any():
+            continue
+        r = res.rho.shape[2]
+        rho = np.abs(res.rho[sel]).max(axis=(0, 1))
+        F = np.abs(res.rho_hat[sel, :, r] + res.eso_error[sel, :, r]).max()
+        cur = np.append(rho, F)
+        env = cur if env is None else np.maximum(env, cur)
+    return None if env is None else tuple(float(v) for v in env)

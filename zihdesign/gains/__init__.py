@@ -10,6 +10,8 @@
 See ``docs/gains.md``.
 """
 
+from zihdesign.gains._ch import ch_of_box, ch_of_states
+from zihdesign.gains._common import SEPARATION_TOL, UNIT_CIRCLE_MARGIN
 from zihdesign.gains._continuous import (
     DEFAULT_HURWITZ_POLE,
     HURWITZ_MARGIN,
@@ -22,10 +24,6 @@ from zihdesign.gains._continuous import (
 from zihdesign.gains._discrete import (
     DEFAULT_P_MAX,
     DEFAULT_S_MIN,
-    SEPARATION_TOL,
-    UNIT_CIRCLE_MARGIN,
-    ch_of_box,
-    ch_of_states,
     choose_discrete_k,
     default_discrete_poles,
     validate_discrete_k,

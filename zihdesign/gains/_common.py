@@ -8,7 +8,25 @@ import numpy as np
 
 from zihdesign.errors import GainError
 
-__all__ = ["as_k", "as_poles", "coefficients_from_poles", "companion", "fmt", "shift_pair"]
+__all__ = [
+    "SEPARATION_TOL",
+    "UNIT_CIRCLE_MARGIN",
+    "as_k",
+    "as_poles",
+    "coefficients_from_poles",
+    "companion",
+    "fmt",
+    "shift_pair",
+]
+
+#: Two eigenvalues of A~ closer than this (absolute; they lie in the unit disc) count as
+#: repeated. Eigenvalues of a double root are only computed to about sqrt(eps) ~ 1.5e-8,
+#: so the tolerance sits well above that.
+SEPARATION_TOL = 1e-6
+
+#: "Inside the unit circle" means ``|lambda| <= 1 - UNIT_CIRCLE_MARGIN``, so that an
+#: eigenvalue on the circle cannot pass through rounding.
+UNIT_CIRCLE_MARGIN = 1e-9
 
 
 def fmt(values: Any, digits: int = 6) -> str:

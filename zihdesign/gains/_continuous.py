@@ -136,7 +136,9 @@ def choose_hurwitz_k(r: int, *, poles: Any = None) -> GainChoice:
 def eso_matrix(l: Any) -> np.ndarray:  # noqa: E741 - the paper's name
     """The matrix E of (34): first column ``-l``, ones on the superdiagonal.
 
-    Its characteristic polynomial is ``s^(r+1) + l_1 s^r + ... + l_{r+1}``.
+    Its characteristic polynomial is ``s^(r+1) + l_1 s^r + ... + l_{r+1}``. This is the
+    one home of E in zihdesign: the ESO simulator, :func:`validate_eso_gains` and the
+    eso layer (:mod:`zihdesign.eso` re-exports it) all build E here.
 
     Parameters
     ----------

@@ -12,7 +12,10 @@ from typing import Any
 import numpy as np
 
 from zihdesign.errors import GainError, SolverError
+from zihdesign.gains._ch import _box, _states, ch_of_box, ch_of_states
 from zihdesign.gains._common import (
+    SEPARATION_TOL,
+    UNIT_CIRCLE_MARGIN,
     as_k,
     as_poles,
     coefficients_from_poles,
@@ -20,28 +23,16 @@ from zihdesign.gains._common import (
     fmt,
     shift_pair,
 )
+from zihdesign.gains._optimize import optimize_poles
 from zihdesign.gains._result import GainChoice
 
 __all__ = [
     "DEFAULT_P_MAX",
     "DEFAULT_S_MIN",
-    "SEPARATION_TOL",
-    "UNIT_CIRCLE_MARGIN",
-    "ch_of_box",
-    "ch_of_states",
     "choose_discrete_k",
     "default_discrete_poles",
     "validate_discrete_k",
 ]
-
-#: Two eigenvalues of A~ closer than this (absolute; they lie in the unit disc) count as
-#: repeated. Eigenvalues of a double root are only computed to about sqrt(eps) ~ 1.5e-8,
-#: so the tolerance sits well above that.
-SEPARATION_TOL = 1e-6
-
-#: "Inside the unit circle" means ``|lambda| <= 1 - UNIT_CIRCLE_MARGIN``, so that an
-#: eigenvalue on the circle cannot pass through rounding.
-UNIT_CIRCLE_MARGIN = 1e-9
 
 #: Defaults of ``method="optimize"``: poles in [-0.5, 0.5] (no slower than the default
 #: poles +-0.5) with pairwise separation >= 0.1 (keeps Gamma in Section IV well-conditioned).
@@ -149,68 +140,6 @@ def _check_r(r: Any) -> int:
 # ============================================================================ criteria
 
 
-def _states(x0: Any, r: int, field: str = "x0") -> np.ndarray:
-    try:
-        x = np.asarray(x0, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise GainError("initial states must be an (N, r) array of numbers", field=field) from exc
-    if x.ndim == 1:
-        x = x[None, :]
-    if x.ndim != 2 or x.shape[1] != r or x.shape[0] == 0:
-        raise GainError(f"initial states must have shape (N, {r}), got {x.shape}", field=field)
-    if not np.all(np.isfinite(x)):
-        raise GainError("initial states have non-finite entries", field=field)
-    return x
-
-
-def _box(box: Any, r: int, field: str = "box") -> tuple[np.ndarray, np.ndarray]:
-    try:
-        lo, hi = box
-        lo = np.asarray(lo, dtype=np.float64).reshape(-1)
-        hi = np.asarray(hi, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError) as exc:
-        raise GainError("box must be a pair (lo, hi) of length-r vectors", field=field) from exc
-    if lo.shape != (r,) or hi.shape != (r,):
-        raise GainError(
-            f"box bounds must both have length r = {r}, got {lo.shape} and {hi.shape}",
-            field=field,
-        )
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-        raise GainError("box bounds must be finite", field=field)
-    if np.any(lo > hi):
-        j = int(np.flatnonzero(lo > hi)[0])
-        raise GainError(f"box has lo[{j}] = {lo[j]:g} > hi[{j}] = {hi[j]:g}", field=field)
-    return lo, hi
-
-
-def ch_of_states(k: Any, x0_canonical: Any) -> float:
-    """``C_h = max_i |h_i(0)|`` over given initial states (canonical coordinates).
-
-    Parameters
-    ----------
-    k : (r-1,) array_like
-    x0_canonical : (N, r) array_like
-    """
-    kk = as_k(k)
-    x = _states(x0_canonical, kk.size + 1)
-    return float(np.max(np.abs(x[:, :-1] @ kk + x[:, -1])))
-
-
-def ch_of_box(k: Any, lo: Any, hi: Any) -> float:
-    """Exact ``sup |h|`` over the box ``lo <= x <= hi`` (canonical coordinates).
-
-    h is affine in x, so over a box its maximum is ``sum_j max(k_j lo_j, k_j hi_j)``
-    and its minimum ``sum_j min(k_j lo_j, k_j hi_j)`` (with ``k_r = 1``), and
-    ``sup |h| = max(h_max, -h_min)``. (The bound ``sum_j max(|k_j lo_j|, |k_j hi_j|)``
-    is exact only for boxes symmetric about 0.)
-    """
-    kk = as_k(k)
-    lo_a, hi_a = _box((lo, hi), kk.size + 1)
-    kr = np.append(kk, 1.0)
-    a, b = kr * lo_a, kr * hi_a
-    return float(max(np.maximum(a, b).sum(), -np.minimum(a, b).sum()))
-
-
 def _criterion(kk: np.ndarray, x0: np.ndarray | None, box: tuple | None) -> float | None:
     if x0 is not None:
         return ch_of_states(kk, x0)
@@ -314,8 +243,6 @@ def choose_discrete_k(
                 field="design.k",
             )
         extra = None if poles is None else as_poles(poles, n, "design.poles", real=True)
-        from zihdesign.gains._optimize import optimize_poles
-
         p = optimize_poles(
             n,
             x0=x0_arr,

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from zihdesign.errors import GainError, SolverError
-from zihdesign.gains._common import coefficients_from_poles, fmt
+from zihdesign.gains._ch import ch_of_box, ch_of_states
+from zihdesign.gains._common import SEPARATION_TOL, UNIT_CIRCLE_MARGIN, coefficients_from_poles, fmt
 
 __all__ = ["optimize_poles"]
 
@@ -32,8 +33,6 @@ def _feasible(p: np.ndarray, p_max: float, s_min: float) -> bool:
 
 
 def _value(p: np.ndarray, x0: np.ndarray | None, box: tuple | None) -> float:
-    from zihdesign.gains._discrete import ch_of_box, ch_of_states
-
     kk = coefficients_from_poles(p)
     return ch_of_states(kk, x0) if x0 is not None else ch_of_box(kk, *box)
 
@@ -50,8 +49,6 @@ def optimize_poles(
     extra_start: np.ndarray | None = None,
 ) -> np.ndarray:
     """Sorted poles of A~ minimizing C_h (states ``x0`` or ``box``), multi-start IPOPT."""
-    from zihdesign.gains._discrete import SEPARATION_TOL, UNIT_CIRCLE_MARGIN
-
     if not (np.isfinite(p_max) and 0 < p_max <= 1.0 - 1e3 * UNIT_CIRCLE_MARGIN):
         raise GainError(
             f"p_max must be in (0, {1 - 1e3 * UNIT_CIRCLE_MARGIN:g}] so that the poles stay "

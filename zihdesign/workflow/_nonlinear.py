@@ -138,9 +138,9 @@ def eso_settings(problem, design=None) -> dict[str, Any]:
         if l is None:
             l = choose_eso_gains(r, bandwidth=float(d.eso_bandwidth)).tolist()  # noqa: E741
         if M is None:
-            from zihdesign.eso._eso import eso_bounds
+            from zihdesign.workflow._tuning import eso_bounds_of
 
-            M = list(eso_bounds(problem).M)
+            M = list(eso_bounds_of(problem).M)
         out = {"eps": float(eps), "l": l, "M": M, "source": source}
     if spec.simulate.eps is not None:
         out["eps"] = float(spec.simulate.eps)

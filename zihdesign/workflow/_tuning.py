@@ -40,7 +40,18 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["EpsTrial", "EpsTuning", "classify_runs", "eso_design", "run_envelope", "tune_eps"]
+from zihdesign.eso._eso import EsoBounds, eso_bounds, run_envelope
+from zihdesign.workflow._verify import DEFAULT_STEPS
+
+__all__ = [
+    "EpsTrial",
+    "EpsTuning",
+    "classify_runs",
+    "eso_bounds_of",
+    "eso_design",
+    "run_envelope",
+    "tune_eps",
+]
 
 FAILURE_KINDS = ("diverged", "quantizer_saturation", "eso_saturation", "no_consensus")
 _MAX_REFINEMENTS = 2
@@ -71,24 +82,6 @@ def classify_runs(results, sigma: float, window: float | None = None) -> list[li
             why.append("no_consensus")
         out.append(why)
     return out
-
-
-def run_envelope(results, transient: float) -> tuple[float, ...] | None:
-    """Largest |rho_j| (j <= r) and |F| over the recorded instants ``t >= transient`` of the
-    runs that did not diverge; None when there are none (or nothing was recorded)."""
-    env = None
-    for res in results:
-        if res.status != "ok" or res.rho is None or res.rho_hat is None or res.eso_error is None:
-            continue
-        sel = np.asarray(res.t) >= transient - 1e-12
-        if not sel.any():
-            continue
-        r = res.rho.shape[2]
-        rho = np.abs(res.rho[sel]).max(axis=(0, 1))
-        F = np.abs(res.rho_hat[sel, :, r] + res.eso_error[sel, :, r]).max()
-        cur = np.append(rho, F)
-        env = cur if env is None else np.maximum(env, cur)
-    return None if env is None else tuple(float(v) for v in env)
 
 
 @dataclass(frozen=True)
@@ -284,6 +277,34 @@ def _dos(problem, dos_model):
     return make_dos_model(dict(table)), dict(table)
 
 
+def eso_bounds_of(
+    problem, *, k=None, margin=None, given=None, horizon=None, **kw
+) -> EsoBounds:
+    """:func:`zihdesign.eso.eso_bounds` of a strict-feedback problem, with the spec's defaults.
+
+    ``k`` defaults to ``problem.k``, ``margin`` to ``[tuning] M_margin``, ``given`` to
+    ``[design] M`` (``()`` ignores it) and the zero box to ``[initial] zero_box``. The
+    disturbance ranges span the largest of ``[tuning] horizon``, the simulated horizon
+    (``[simulate] horizon``, else ``steps * T``) and ``horizon``, so they cover the tuning
+    runs and the verification runs. Other keywords go to ``eso_bounds``.
+    """
+    spec = problem.spec
+    T = float(spec.network.T)
+    sim = spec.simulate
+    simulated = float(sim.horizon) if sim.horizon is not None else (sim.steps or DEFAULT_STEPS) * T
+    return eso_bounds(
+        problem.plant,
+        problem.initial,
+        problem.k if k is None else k,
+        T=T,
+        horizon=max(float(spec.tuning.horizon), simulated, float(horizon or 0.0)),
+        margin=float(spec.tuning.M_margin if margin is None else margin),
+        given=spec.design.M if given is None else given,
+        zero_box=spec.initial.zero_box if spec.initial is not None else None,
+        **kw,
+    )
+
+
 def tune_eps(
     problem,
     params,
@@ -331,7 +352,6 @@ def tune_eps(
     -------
     EpsTuning
     """
-    from zihdesign.eso._eso import eso_bounds
     from zihdesign.workflow._nonlinear import initial_states, simulate_runs
 
     spec = problem.spec
@@ -355,7 +375,7 @@ def tune_eps(
     elif _bound_M is not None:  # the operating-set bound, computed by the caller
         M_cur = tuple(float(v) for v in _bound_M)
     else:
-        M_cur = eso_bounds(
+        M_cur = eso_bounds_of(
             problem, k=params.k, margin=margin, given=(), horizon=steps * T, warn=False
         ).M
     model, table = _dos(problem, dos_model)
@@ -479,7 +499,6 @@ def eso_design(problem, params=None, *, progress: bool = False, **tune_kw) -> di
     import warnings
 
     from zihdesign._core.warnings import ZihWarning
-    from zihdesign.eso._eso import eso_bounds
     from zihdesign.gains import validate_eso_gains
 
     spec = problem.spec
@@ -489,7 +508,7 @@ def eso_design(problem, params=None, *, progress: bool = False, **tune_kw) -> di
     given = [name for name in ("eps", "l", "M") if getattr(d, name) is not None]
     l = _default_l(spec, r)  # noqa: E741
     validate_eso_gains(l)
-    bounds = eso_bounds(
+    bounds = eso_bounds_of(
         problem, k=k, given=d.M, horizon=tune_kw.get("horizon"), margin=tune_kw.get("margin")
     )
     tuning = None

@@ -17,11 +17,10 @@ from paper_data import EXAMPLES as _EXAMPLES
 
 import zihdesign as z
 from zihdesign._core.warnings import ZihWarning
-from zihdesign.eso._eso import eso_bounds
 from zihdesign.plant._bounds import IntervalProgram, bound_over_box, sup_abs_h_box
 from zihdesign.plant._strict_feedback import StrictFeedbackPlant
 from zihdesign.workflow._api import build_problem
-from zihdesign.workflow._tuning import eso_design, tune_eps
+from zihdesign.workflow._tuning import eso_bounds_of, eso_design, tune_eps
 
 EXAMPLES = str(_EXAMPLES)
 
@@ -167,7 +166,7 @@ def test_bound_over_box_modes():
 def test_M_from_nlp_is_at_least_the_sampled_sup():
     problem = build_problem(os.path.join(EXAMPLES, "paper_va_nonlinear_k10.toml"))
     with pytest.warns(ZihWarning):
-        b = eso_bounds(problem)
+        b = eso_bounds_of(problem)
     ops = b.operating_set
     plant = problem.plant
     F = plant.casadi_functions()["F_rho"]
@@ -191,13 +190,13 @@ def test_M_from_nlp_is_at_least_the_sampled_sup():
     # rho bounds over a box are its endpoints; the operating set contains the initial set
     assert all(o >= i for o, i in zip(b.operating_sup, b.initial_sup, strict=True))
     # a given M above every bound is not flagged
-    generous = eso_bounds(problem, given=[1e9] * 4, warn=False)
+    generous = eso_bounds_of(problem, given=[1e9] * 4, warn=False)
     assert generous.below == (False,) * 4 and generous.messages() == []
 
 
 def test_M_without_given_is_margin_times_sup():
     problem = build_problem(os.path.join(EXAMPLES, "design_va_nonlinear_k10.toml"))
-    b = eso_bounds(problem, warn=False)
+    b = eso_bounds_of(problem, warn=False)
     assert b.given is None and b.below is None
     for m, s in zip(b.M, b.operating_sup, strict=True):
         assert m == pytest.approx(b.margin * s)
@@ -212,7 +211,7 @@ def test_paper_M_check_against_its_own_initial_set():
     """The paper's M = (10, 10, 10, 100) against rho(0), z(0) in [0, 5]^4."""
     problem = build_problem(os.path.join(EXAMPLES, "paper_va_nonlinear_k10.toml"))
     with pytest.warns(ZihWarning, match="M_4 = 100"):
-        b = eso_bounds(problem)
+        b = eso_bounds_of(problem)
     # independent figure: at rho = (5, 0, 5), z = 5, w = max w_i, F is
     # rho3 - p3 rho3 + p1 rho1... = 5 - 5 p3 + 5 p1 + 125 p2 + 5 + w, largest for agent 5
     P = problem.plant.parameter_values
@@ -296,7 +295,7 @@ def test_tuned_eps_properties(tuned):
     # within sigma (the extended state F is the hardest one and is not asserted)
     assert max(last.worst_eso_error_after_transient[:-1]) <= TUNE_SPEC["tuning"]["sigma"]
     # the envelope refinement never lowers M below the operating-set bound
-    b = eso_bounds(problem, warn=False)
+    b = eso_bounds_of(problem, warn=False)
     assert all(m >= bm - 1e-12 for m, bm in zip(tu.M, b.M, strict=True))
     # the success rate plot
     import matplotlib
@@ -362,7 +361,7 @@ def test_operating_set_of_an_original_coordinates_box_encloses_rho():
     box = np.array([[-1, 1.5], [-2, 1], [0, 2]], float)
     problem = replace(build_problem(spec), initial=InitialSet(None, box, "original"))
     spec["initial"] = {"box": box.tolist()}
-    b = eso_bounds(problem, warn=False)
+    b = eso_bounds_of(problem, warn=False)
     ops = b.operating_set
     plant = problem.plant
     pts = _grid(np.asarray(spec["initial"]["box"], float), 21)
