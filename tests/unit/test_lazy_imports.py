@@ -37,7 +37,13 @@ def test_a_linear_design_needs_neither_sympy_nor_casadi_nor_cvxpy():
 
 
 def test_a_strict_feedback_spec_loads_them_when_it_needs_them():
+    spec = str(EXAMPLES / "design_va_nonlinear_k1.toml")
+    # The normal form is sympy work; CasADi loads only once the plant is lowered to it.
+    loaded = _loaded_after(f"import zihdesign as z\nz.normal_form({spec!r})\n")
+    assert "sympy" in loaded
+    assert "casadi" not in loaded
     code = (
-        f"import zihdesign as z\nz.normal_form({str(EXAMPLES / 'design_va_nonlinear_k1.toml')!r})\n"
+        "from zihdesign.workflow import build_problem\n"
+        f"build_problem({spec!r}).plant.casadi_functions()\n"
     )
     assert {"sympy", "casadi"} <= _loaded_after(code)

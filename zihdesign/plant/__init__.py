@@ -21,7 +21,8 @@ _LAZY = {
     "predicted_consensus_state_user": "._linear",
     "warn_if_trivial": "._linear",
     "StrictFeedbackPlant": "._strict_feedback",
-    "h_from_rho": "._strict_feedback",
+    "NormalForm": "._normal_form",
+    "h_from_rho": "._normal_form",
 }
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
@@ -41,7 +42,8 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         predicted_consensus_state_user,
         warn_if_trivial,
     )
-    from zihdesign.plant._strict_feedback import StrictFeedbackPlant, h_from_rho
+    from zihdesign.plant._normal_form import NormalForm, h_from_rho
+    from zihdesign.plant._strict_feedback import StrictFeedbackPlant
 
 
 def __getattr__(name: str):
@@ -64,6 +66,7 @@ __all__ = [
     "CanonicalForm",
     "InitialSet",
     "LinearPlant",
+    "NormalForm",
     "StrictFeedbackPlant",
     "controllability_matrix",
     "expression_to_text",

@@ -44,7 +44,9 @@ from typing import Any
 import numpy as np
 import sympy
 
+from zihdesign._core.budget import check_derivative
 from zihdesign.errors import PlantError
+from zihdesign.plant._normal_form import _occurrences, _tree_size
 
 __all__ = [
     "BoxBound",
@@ -454,9 +456,6 @@ def bound_over_box(
     n = len(variables)
     expr = sympy.sympify(expr)
     # the mean-value form needs every partial derivative: estimate their size first
-    from zihdesign._core.budget import check_derivative
-    from zihdesign.plant._strict_feedback import _occurrences, _tree_size
-
     size = _tree_size(expr)
     est = sum(_occurrences(expr, v) * (size + 4) for v in variables)
     check_derivative(est, "the gradient of a bounded expression", "plant.equations", error=PlantError)

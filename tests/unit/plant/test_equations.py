@@ -394,7 +394,12 @@ def test_sources_never_evaluate_text():
         "parse",
     }
     here = Path(_equations.__file__).parent
-    for path in (here / "_equations.py", here / "_strict_feedback.py"):
+    for path in (
+        here / "_equations.py",
+        here / "_strict_feedback.py",
+        here / "_normal_form.py",
+        here / "_lowering.py",
+    ):
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
             if isinstance(node, ast.Call):

@@ -458,10 +458,10 @@ def test_structure_check_is_fast_and_never_guesses():
 
 
 def test_normal_form_size_is_bounded(monkeypatch):
-    from zihdesign.plant import _strict_feedback
+    from zihdesign.plant import _normal_form
 
     # A small limit keeps the test fast; the growth per Lie derivative is the same.
-    monkeypatch.setattr(_strict_feedback, "MAX_NORMAL_FORM_NODES", 500)
+    monkeypatch.setattr(_normal_form, "MAX_NORMAL_FORM_NODES", 500)
     states = [f"x{k}" for k in range(1, 7)]
     eqs = {states[k]: f"tanh(x{k + 1}*x1)*sin(x{k + 1}) + x{k + 2}" for k in range(5)}
     eqs["x6"] = "u"
@@ -559,3 +559,42 @@ def test_custom_where_prefix():
     t["equations"]["x2"] = "x3 + z"
     with pytest.raises(EquationError, match=r"^agents\.plant\.equations\.x2: "):
         StrictFeedbackPlant.from_table(t, n_agents=5, where="agents.plant")
+
+
+def test_normal_form_is_derived_once_per_plant(monkeypatch):
+    # The plant derives (32) when it is built and every later use reads the result: a
+    # method that re-derived (or re-lowered to CasADi) would raise the counts below.
+    from zihdesign.plant import _normal_form
+    from zihdesign.plant import _strict_feedback as sf
+
+    calls = {"derive": 0, "lower": 0}
+    derive, lower = sf.derive_normal_form, sf.casadi_agent_functions
+
+    def counting_derive(*args, **kwargs):
+        calls["derive"] += 1
+        return derive(*args, **kwargs)
+
+    def counting_lower(*args, **kwargs):
+        calls["lower"] += 1
+        return lower(*args, **kwargs)
+
+    monkeypatch.setattr(sf, "derive_normal_form", counting_derive)
+    monkeypatch.setattr(_normal_form, "derive_normal_form", counting_derive)
+    monkeypatch.setattr(sf, "casadi_agent_functions", counting_lower)
+    p = plant(PAPER, n=4)
+    assert calls == {"derive": 1, "lower": 0}
+    nf = p.normal_form
+    assert isinstance(nf, _normal_form.NormalForm)
+    assert p.normal_form is nf
+    assert p.normal_form_dict() == p.normal_form_dict() == nf.to_dict()
+    assert (p.rho, p.F, p.F0, p.inverse, p.F_x) == (nf.rho, nf.F, nf.F0, nf.inverse, nf.F_x)
+    x = np.array([[0.3, -0.2, 0.1]])
+    np.testing.assert_allclose(p.from_rho(p.to_rho(x, p.parameter_values[0]),
+                                          p.parameter_values[0]), x)
+    p.rho_matrix(p.parameter_values[0])
+    first = p.casadi_functions()
+    second = p.casadi_functions()
+    assert first.keys() == second.keys() and first["F_rho"] is second["F_rho"]
+    assert calls == {"derive": 1, "lower": 1}
+    plant(PAPER, n=4)  # another plant derives its own
+    assert calls["derive"] == 2
