@@ -12,6 +12,8 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from zihdesign.errors import GraphError
+from zihdesign.graph._plot import MAX_DRAWN_AGENTS, plot_graph
+from zihdesign.graph._spectrum import Spectrum, laplacian_spectrum
 
 __all__ = ["MAX_WEIGHT", "Graph"]
 
@@ -291,11 +293,25 @@ class Graph:
         g.add_weighted_edges_from(self.edges())
         return g
 
-    def spectrum(self, *, method: str = "auto", dense_max: int = 2000):
+    def spectrum(self, *, method: str = "auto", dense_max: int = 2000) -> Spectrum:
         """Laplacian spectrum figures (lambda2, lambda_N, d*); see :func:`laplacian_spectrum`."""
-        from zihdesign.graph._spectrum import laplacian_spectrum
-
         return laplacian_spectrum(self, method=method, dense_max=dense_max)
+
+    def plot(self, ax=None, *, max_nodes: int = MAX_DRAWN_AGENTS):
+        """Draw the graph (networkx layout), or its degree histogram beyond ``max_nodes``.
+
+        Parameters
+        ----------
+        ax : matplotlib Axes, optional
+            Draw into these (e.g. a report's figure); default: a new pyplot-free figure.
+        max_nodes : int
+            Graphs with more agents are summarized by the histogram of their degrees.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        return plot_graph(self, ax, max_nodes=max_nodes)
 
     def to_dict(self) -> dict:
         """JSON-ready description: name, N, and the weighted edge list."""

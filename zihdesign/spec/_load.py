@@ -10,6 +10,7 @@ from typing import Any
 import tomllib
 from pydantic import ValidationError
 
+from zihdesign._core.io import decode_utf8
 from zihdesign.errors import SpecError
 from zihdesign.spec._schema import Spec
 
@@ -22,8 +23,6 @@ _TOKENS = re.compile(r"[\"'#\n\[\]{}\\]")
 
 def _decode(raw: bytes, path: Path) -> str:
     """The file as UTF-8 text (TOML requires UTF-8); other encodings fail in one line."""
-    from zihdesign._core.io import decode_utf8
-
     return decode_utf8(raw, what=str(path), error=SpecError)
 
 

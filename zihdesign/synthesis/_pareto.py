@@ -8,6 +8,7 @@ import math
 from dataclasses import asdict, dataclass
 
 from zihdesign.graph import Spectrum
+from zihdesign.synthesis._plot import plot_pareto
 from zihdesign.synthesis._synthesize import DEFAULT_BETA0_MARGIN, DEFAULT_MARGIN, synthesize
 
 __all__ = ["ParetoRow", "ParetoTable", "pareto_table"]
@@ -71,11 +72,28 @@ class ParetoTable:
             )
         return buf.getvalue()
 
-    def plot(self, ax=None, *, mark_K: int | None = None, paper: tuple | None = None):
-        """Bits against 1 - gamma1* and against transmissions (see :mod:`zihdesign.report`)."""
-        from zihdesign.report._plots import plot_pareto
+    def plot(
+        self,
+        ax=None,
+        *,
+        mark_K: int | None = None,
+        paper: tuple | None = None,
+        chosen: tuple | None = None,
+    ):
+        """Bits against 1 - gamma1* and against transmissions (see :func:`plot_pareto`).
 
-        return plot_pareto(self, ax=ax, mark_K=mark_K, paper=paper)
+        Parameters
+        ----------
+        ax : pair of matplotlib Axes, optional
+            Draw into these (e.g. a report's figure); default: a new pyplot figure.
+        mark_K, paper, chosen :
+            As in :func:`~zihdesign.synthesis.plot_pareto`.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        return plot_pareto(self, ax=ax, mark_K=mark_K, paper=paper, chosen=chosen)
 
     def __repr__(self) -> str:
         return f"ParetoTable(theorem={self.theorem!r}, K=1..{self.rows[-1].K}, N={self.spectrum.n})"

@@ -243,3 +243,20 @@ def test_pareto_columns():
             PAPER,
             theorem="1",
         ).certified
+
+
+def test_pareto_table_plot_marks_the_front_and_the_chosen_design():
+    from matplotlib.figure import Figure
+
+    t = pareto_table(family("star", 5).spectrum(), theorem="1", T=0.05, C_h=45, K_max=4)
+    fig = Figure()
+    axes = list(fig.subplots(1, 2))
+    row = t.rows[1]
+    chosen = (row.bits, row.one_minus_gamma1, row.transmissions, "design")
+    assert t.plot(ax=axes, chosen=chosen) is fig
+    left = axes[0].get_lines()
+    assert [tuple(ln.get_ydata()) for ln in left[:1]] == [tuple(float(r.bits) for r in t.rows)]
+    star = left[-1]
+    assert star.get_marker() == "*"
+    assert (star.get_xdata()[0], star.get_ydata()[0]) == (row.one_minus_gamma1, row.bits)
+    assert fig.texts[0].get_text() == "Theorem 1, N = 5"
