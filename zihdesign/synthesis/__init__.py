@@ -1,6 +1,7 @@
 """Synthesis of certified protocol parameters: closed forms first, cvxpy + Clarabel as cross-check."""
 
 from zihdesign.synthesis._pareto import ParetoRow, ParetoTable, pareto_table
+from zihdesign.synthesis._plot import plot_pareto
 from zihdesign.synthesis._synthesize import (
     DEFAULT_BETA0_MARGIN,
     DEFAULT_MARGIN,
@@ -25,6 +26,7 @@ __all__ = [
     "Theorem1Frontier",
     "beta0_minimum",
     "pareto_table",
+    "plot_pareto",
     "synthesize",
     "transmissions_to_precision",
 ]
