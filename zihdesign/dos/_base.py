@@ -38,14 +38,23 @@ _CLASSES: dict[str, type[DosModel]] = {}
 
 
 def register(cls: type[DosModel]) -> None:
-    """Enter a model class under its ``name`` (abstract classes have an empty name)."""
-    if not cls.name:
+    """Enter a model class that declares one of the :data:`MODELS` names.
+
+    A class that inherits its ``name`` (a subclass of a model) or declares a name outside
+    the spec vocabulary (a user's own model) is left out: ``make_dos_model`` cannot build
+    it, but it samples like any other model. Declaring a name another class holds is an
+    error, so a spec name always means one class.
+    """
+    name = cls.__dict__.get("name")
+    if name not in MODELS:
         return
-    if cls.name not in MODELS:
-        raise TypeError(f"DoS model name {cls.name!r} is not in MODELS")
-    if cls.name in _CLASSES and _CLASSES[cls.name].__qualname__ != cls.__qualname__:
-        raise TypeError(f"two DoS models are named {cls.name!r}")
-    _CLASSES[cls.name] = cls
+    held = _CLASSES.get(name)
+    if held is not None and (held.__module__, held.__qualname__) != (
+        cls.__module__,
+        cls.__qualname__,
+    ):
+        raise TypeError(f"DoS model {name!r} is already {held.__qualname__}")
+    _CLASSES[name] = cls
 
 
 def model_keys(name: str) -> tuple[tuple[str, ...], tuple[str, ...]]:

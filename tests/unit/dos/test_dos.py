@@ -842,11 +842,20 @@ def test_spec_errors_use_where_prefix():
         make_dos_model([("model", "none")])  # type: ignore[arg-type]
 
 
-def test_model_registry_rejects_unknown_and_duplicate_names():
-    # A model class enters the registry of make_dos_model when its class statement runs;
-    # a name outside MODELS, or a second class under a taken name, is a programming error.
-    with pytest.raises(TypeError, match="not in MODELS"):
-        type("Jamming", (DosModel,), {"name": "jamming"})
-    with pytest.raises(TypeError, match="two DoS models"):
+def test_model_registry_holds_one_class_per_spec_name():
+    # A model class enters the registry of make_dos_model when its class statement runs.
+    # Subclasses (inheriting a name) and user models (a name outside MODELS) stay out, and
+    # a second class declaring a taken spec name is an error.
+    class Quiet(NoDos):
+        pass
+
+    class Jamming(NoDos):
+        name = "jamming"
+
+    assert type(make_dos_model({"model": "none"})) is NoDos
+    assert Jamming().sample(3, T=1.0).success.all()
+    with pytest.raises(DosError, match="unknown DoS model 'jamming'"):
+        make_dos_model({"model": "jamming"})
+    with pytest.raises(TypeError, match="'none' is already NoDos"):
         type("OtherNone", (DosModel,), {"name": "none"})
     assert type(make_dos_model({"model": "none"})) is NoDos
