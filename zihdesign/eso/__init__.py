@@ -8,10 +8,12 @@ function takes the plant, the initial set, k, T and the horizon explicitly.
 
 from zihdesign.eso._eso import (
     DEFAULT_M_MARGIN,
+    M_RAISE_TOL,
     EsoBounds,
     OperatingSet,
     eso_bounds,
     operating_set,
+    raise_M,
     run_envelope,
     sup_abs_F,
 )
@@ -19,12 +21,14 @@ from zihdesign.gains import choose_eso_gains, eso_matrix, validate_eso_gains
 
 __all__ = [
     "DEFAULT_M_MARGIN",
+    "M_RAISE_TOL",
     "EsoBounds",
     "OperatingSet",
     "choose_eso_gains",
     "eso_bounds",
     "eso_matrix",
     "operating_set",
+    "raise_M",
     "run_envelope",
     "sup_abs_F",
     "validate_eso_gains",

@@ -49,16 +49,21 @@ from zihdesign.errors import SpecError
 
 __all__ = [
     "DEFAULT_M_MARGIN",
+    "M_RAISE_TOL",
     "EsoBounds",
     "OperatingSet",
     "eso_bounds",
     "operating_set",
+    "raise_M",
     "run_envelope",
     "sup_abs_F",
 ]
 
 #: ``[tuning] M_margin``'s default: M = 1.2 x the larger supremum.
 DEFAULT_M_MARGIN = 1.2
+#: Relative increase of some M_j (margin x envelope over the M in use) that triggers a
+#: re-check of the chosen eps; smaller excesses leave M as simulated.
+M_RAISE_TOL = 0.05
 _W_GRID_MIN = 2001
 _NLP_SAMPLES = 2000
 _NLP_STARTS = 6
@@ -587,3 +592,15 @@ def run_envelope(results, transient: float) -> tuple[float, ...] | None:
         cur = np.append(rho, F)
         env = cur if env is None else np.maximum(env, cur)
     return None if env is None else tuple(float(v) for v in env)
+
+
+def raise_M(M, envelope, margin: float, *, tol: float = M_RAISE_TOL) -> tuple[float, ...]:
+    """M refined with a simulated envelope: ``M_j`` becomes ``margin * envelope_j`` where
+    that exceeds ``M_j`` by more than the relative ``tol``, and stays otherwise.
+
+    Small excesses leave M as simulated, so a refinement only re-runs a trial when the
+    bound in use was clearly too tight.
+    """
+    return tuple(
+        margin * b if margin * b > a * (1 + tol) else a for a, b in zip(M, envelope, strict=True)
+    )

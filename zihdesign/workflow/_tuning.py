@@ -40,7 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from zihdesign.eso._eso import EsoBounds, eso_bounds, run_envelope
+# M_RAISE_TOL and run_envelope moved to the eso layer; the old names stay importable here.
+from zihdesign.eso._eso import M_RAISE_TOL, EsoBounds, eso_bounds, raise_M, run_envelope  # noqa: F401
 from zihdesign.workflow._verify import DEFAULT_STEPS
 
 __all__ = [
@@ -55,9 +56,6 @@ __all__ = [
 
 FAILURE_KINDS = ("diverged", "quantizer_saturation", "eso_saturation", "no_consensus")
 _MAX_REFINEMENTS = 2
-#: Relative increase of some M_j (margin x envelope over the M in use) that triggers a
-#: re-check of the chosen eps; smaller excesses leave M as simulated.
-M_RAISE_TOL = 0.05
 #: A tuning run is stopped as diverged once a plant state exceeds this factor times
 #: max(1, M_1, ..., M_r).
 DIVERGENCE_FACTOR = 1e3
@@ -433,11 +431,7 @@ def tune_eps(
         if fixed_M or not refine_M or env is None or refinements >= _MAX_REFINEMENTS:
             chosen = eps
             break
-        # raise M_j only where margin * envelope exceeds it by more than M_RAISE_TOL
-        M_new = tuple(
-            margin * b if margin * b > a * (1 + M_RAISE_TOL) else a
-            for a, b in zip(M_cur, env, strict=True)
-        )
+        M_new = raise_M(M_cur, env, margin)
         if M_new == M_cur:
             chosen = eps
             break

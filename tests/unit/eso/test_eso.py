@@ -120,3 +120,14 @@ def test_E_of_34_is_the_gains_one():
     assert np.allclose(np.poly(E)[1:], l)  # s^4 + l1 s^3 + ... + l4
     np.testing.assert_array_equal(E[:, 0], -l)
     np.testing.assert_array_equal(np.diag(E, 1), np.ones(3))
+
+
+def test_raise_M_only_beyond_the_tolerance():
+    from zihdesign.eso import M_RAISE_TOL, raise_M
+
+    M = (10.0, 10.0, 10.0)
+    # margin x envelope: 12 (raised), 10.4 (within 5 %: kept), 6 (below: kept)
+    assert raise_M(M, (10.0, 10.4 / 1.2, 5.0), 1.2) == (12.0, 10.0, 10.0)
+    assert raise_M(M, (10.0, 10.4 / 1.2, 5.0), 1.2, tol=0.01) == pytest.approx((12.0, 10.4, 10.0))
+    edge = 10.0 * (1 + M_RAISE_TOL) / 1.2
+    assert raise_M(M, (edge, edge, edge), 1.2) == M
