@@ -11,7 +11,11 @@ with heterogeneous parameters per agent and disturbance signals w(t). The normal
 uses rho_1 = y, rho_j = d rho_{j-1}/dt (j <= r) and the extended state
 rho_{r+1} = F(rho, z, w) = d rho_r/dt - u, see Section III-A of the paper.
 
-The derivation and the structure check are described in ``docs/equations.md``.
+This module is the plant: declarations, parameters, the parsed equations and signals.
+The structure check of (1) and the derivation of (32) are in ``plant/_normal_form.py``
+(run once, when the plant is built), the evaluation of the sympy trees with numpy and
+CasADi in ``plant/_lowering.py``. The derivation and the structure check are described
+in ``docs/equations.md``.
 """
 
 from __future__ import annotations
