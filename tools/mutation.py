@@ -67,12 +67,12 @@ TARGETS: dict[str, dict] = {
                "tests/unit/sim/test_simulate_linear.py", "-k", "quantiz or saturat or bits"],
     ),
     "scaling-linear": dict(
-        file="zihdesign/sim/_linear.py",
-        functions=["_schedule", "_log_gamma1", "_zih_loop:beta"],
+        file="zihdesign/sim/_linear_loop.py",
+        functions=["_schedule", "_zih_loop:beta"],
         tests=["tests/unit/protocol/test_quantizer_scaling.py", "tests/unit/sim/test_simulate_linear.py"],
     ),
     "scaling-nonlinear": dict(
-        file="zihdesign/sim/_nonlinear.py",
+        file="zihdesign/sim/_nl_build.py",
         functions=["_Builder._update:beta|qv|arg"],
         tests=["tests/unit/protocol/test_quantizer_scaling.py", "tests/unit/sim/test_simulate_nonlinear.py"],
     ),

@@ -43,7 +43,7 @@ def test_one_atomic_writer_and_no_cli_import_in_the_library():
     for p in PKG.rglob("*.py"):
         text = p.read_text(encoding="utf-8")
         rel = p.relative_to(PKG).as_posix()
-        if rel == "_core/io.py" or rel == "sim/_nonlinear.py":  # (compiler cache, below)
+        if rel == "_core/io.py" or rel == "sim/_nl_compile.py":  # (compiler cache, below)
             continue
         if re.search(r"mkstemp|NamedTemporaryFile|os\.replace|\.rename\(|write_text\(", text):
             writers.append(rel)
@@ -55,7 +55,7 @@ def test_one_atomic_writer_and_no_cli_import_in_the_library():
     assert io_imports == ["errors"]
     # the nonlinear simulator's compiled-code cache renames a compiler's output, not a
     # user output set: allowed, but nothing else there
-    nl = (PKG / "sim" / "_nonlinear.py").read_text(encoding="utf-8")
+    nl = (PKG / "sim" / "_nl_compile.py").read_text(encoding="utf-8")
     assert nl.count("os.replace(") == 1 and "mkstemp" not in nl
 
 

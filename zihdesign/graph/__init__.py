@@ -1,7 +1,16 @@
-"""Communication graphs (Assumption A1) and their Laplacian spectra."""
+"""Communication graphs (Assumption A1), their Laplacian spectra and the Laplacian check."""
 
 from zihdesign.graph._families import FAMILIES, family
 from zihdesign.graph._graph import Graph
+from zihdesign.graph._laplacian import LaplacianMatrix, validate_laplacian
 from zihdesign.graph._spectrum import Spectrum, laplacian_spectrum
 
-__all__ = ["FAMILIES", "Graph", "Spectrum", "family", "laplacian_spectrum"]
+__all__ = [
+    "FAMILIES",
+    "Graph",
+    "LaplacianMatrix",
+    "Spectrum",
+    "family",
+    "laplacian_spectrum",
+    "validate_laplacian",
+]

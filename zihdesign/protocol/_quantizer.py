@@ -14,6 +14,10 @@ largest double below 1/2 (0.49999999999999994), for which ``|nu| + 0.5`` rounds 
 ``|nu| < 2**52`` (ties at the half-integers still round up, the value just below a
 half-integer never does), so the kernels here use ``floor(|nu| + nextafter(0.5, 0))``.
 
+The CasADi form :func:`quantize_casadi` builds the same expression (same half-down
+constant, same clip) for the compiled nonlinear simulator, so the numpy and compiled
+quantizers agree bit for bit.
+
 A *saturation event* is one quantized component with ``|nu| > K + 1/2``: there the
 quantization error exceeds 1/2 (in units of the scaling function), which is what the
 "never saturated" statement of Theorem 3 excludes.  ``|nu| = K + 1/2`` exactly is
@@ -28,8 +32,9 @@ from typing import Any
 import numpy as np
 
 from zihdesign.errors import SimulationError
+from zihdesign.parameters import bits_for_levels
 
-__all__ = ["bits_per_sample", "quantize"]
+__all__ = ["bits_per_sample", "quantize", "quantize_casadi", "quantize_into"]
 
 #: Largest double below 1/2; see the module docstring for why it replaces 0.5.
 _HALF_DOWN = float(np.nextafter(0.5, 0.0))
@@ -66,10 +71,15 @@ def bits_per_sample(K: int) -> int:
     Returns
     -------
     int
-        ``ceil(log2(2K + 1))``, computed exactly with integer arithmetic
-        (``(2K).bit_length()``, since 2K+1 is odd and never a power of two).
+        ``ceil(log2(2K + 1))``, computed exactly with integer arithmetic.
+
+    Notes
+    -----
+    The integer formula is :func:`zihdesign.parameters.bits_for_levels`, because
+    :attr:`zihdesign.ProtocolParameters.bits` needs it and the parameters sit below the
+    protocol in the layers; this function adds the validation of K.
     """
-    return (2 * _check_levels(K)).bit_length()
+    return bits_for_levels(2 * _check_levels(K) + 1)
 
 
 def quantize(nu: Any, K: int, *, out: np.ndarray | None = None) -> np.ndarray:
@@ -145,3 +155,24 @@ def quantize_into(
     if saturations is not None and not np.any(saturations):
         saturations = None
     return max_abs, saturations
+
+
+def quantize_casadi(nu: Any, K: Any) -> Any:
+    """The CasADi expression of q of (20), elementwise: the compiled form of :func:`quantize`.
+
+    Parameters
+    ----------
+    nu : casadi.SX or casadi.MX
+        Arguments (already divided by the scaling function).
+    K : casadi.SX, casadi.MX or int
+        Quantization parameter; may be a symbolic run-time input.
+
+    Returns
+    -------
+    casadi.SX or casadi.MX
+        ``sign(nu) * min(K, floor(|nu| + nextafter(1/2, 0)))``, the expression the numpy
+        kernel evaluates (see the module docstring for the half-down constant).
+    """
+    import casadi as ca  # deferred: casadi is optional and heavy
+
+    return ca.sign(nu) * ca.fmin(K, ca.floor(ca.fabs(nu) + _HALF_DOWN))

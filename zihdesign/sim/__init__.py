@@ -5,29 +5,67 @@ the success pattern and the initial states (no Spec is seen here).
   protocol (101) for known linear agents, vectorized over agents and Monte-Carlo runs.
 - :func:`simulate_feng_ishii` -- the zooming-in/zooming-out baseline (124), (125), (130).
 - :class:`LinearSimulation` -- the linear result (summary, trajectories, ``plot()``).
-- :func:`consensus_limit` -- the final consensus state (127).
+- :func:`simulate_zih_nonlinear`, :func:`simulate_zih_nonlinear_batch`,
+  :class:`NonlinearModel`, :class:`NonlinearSimulationResult` -- the compiled simulator of
+  Section III (imported on first use: they need casadi).
+- :class:`SimOptions`, :class:`NonlinearSimOptions` -- the engines' frozen options.
+- :func:`consensus_limit` -- the final consensus state (127) (home:
+  :mod:`zihdesign.protocol`).
 
-See ``docs/simulation.md``; the Spec-level entry point is :func:`zihdesign.simulate`.
+See ``docs/simulation.md`` and ``docs/simulation_nonlinear.md``; the Spec-level entry point
+is :func:`zihdesign.simulate`.
 """
 
-from zihdesign.protocol import bits_per_sample, quantize
+from typing import TYPE_CHECKING
+
+from zihdesign.protocol import bits_per_sample, consensus_limit, quantize
 from zihdesign.sim._baseline import simulate_feng_ishii
-from zihdesign.sim._linear import (
-    DIVERGENCE_THRESHOLD,
-    consensus_limit,
-    simulate_zih_canonical,
-    simulate_zih_linear,
-)
+from zihdesign.sim._linear import simulate_zih_canonical, simulate_zih_linear
+from zihdesign.sim._options import DIVERGENCE_THRESHOLD, NonlinearSimOptions, SimOptions
 from zihdesign.sim._result import SUMMARY_KEYS, LinearSimulation
+
+# The nonlinear engine needs casadi: its names load on first use (PEP 562), so that
+# `import zihdesign.sim` (and the linear engines) work without casadi importable.
+_LAZY = {
+    "NonlinearModel": "._nl_model",
+    "NonlinearSimulationResult": "._nonlinear_result",
+    "simulate_zih_nonlinear": "._nonlinear",
+    "simulate_zih_nonlinear_batch": "._nonlinear",
+}
+
+if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from zihdesign.sim._nl_model import NonlinearModel
+    from zihdesign.sim._nonlinear import simulate_zih_nonlinear, simulate_zih_nonlinear_batch
+    from zihdesign.sim._nonlinear_result import NonlinearSimulationResult
+
+
+def __getattr__(name: str):
+    import importlib
+
+    where = _LAZY.get(name)
+    if where is None:
+        raise AttributeError(f"module 'zihdesign.sim' has no attribute {name!r}")
+    return getattr(importlib.import_module(where, __name__), name)
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_LAZY})
+
 
 __all__ = [
     "DIVERGENCE_THRESHOLD",
     "SUMMARY_KEYS",
     "LinearSimulation",
+    "NonlinearModel",
+    "NonlinearSimOptions",
+    "NonlinearSimulationResult",
+    "SimOptions",
     "bits_per_sample",
     "consensus_limit",
     "quantize",
     "simulate_feng_ishii",
     "simulate_zih_canonical",
     "simulate_zih_linear",
+    "simulate_zih_nonlinear",
+    "simulate_zih_nonlinear_batch",
 ]

@@ -26,9 +26,12 @@ import numpy as np
 
 from zihdesign.dos import longest_failure_run
 from zihdesign.errors import SimulationError
-from zihdesign.protocol._quantizer import _check_levels, bits_per_sample, quantize_into
-from zihdesign.sim._linear import (
-    DIVERGENCE_THRESHOLD,
+from zihdesign.protocol import bits_per_sample, quantize_into
+from zihdesign.protocol._quantizer import _check_levels
+from zihdesign.sim._linear import _DENSE_MAX_N
+from zihdesign.sim._options import DIVERGENCE_THRESHOLD, SimOptions
+from zihdesign.sim._result import LinearSimulation, consensus_error
+from zihdesign.sim._validate import (
     _broadcast_runs,
     _check_record_size,
     _f,
@@ -40,7 +43,6 @@ from zihdesign.sim._linear import (
     _success,
     _vector,
 )
-from zihdesign.sim._result import LinearSimulation, consensus_error
 
 __all__ = ["simulate_feng_ishii"]
 
@@ -102,7 +104,8 @@ def simulate_feng_ishii(
     LinearSimulation
         ``scheme == "feng-ishii"``; ``predicted_consensus_state`` is None (with A
         unstable the common trajectory grows without bound);
-        ``bits_per_link_per_attempt = r * ceil(log2(2K + 1))``.
+        ``bits_per_link_per_attempt = r * bits_per_sample(K)`` (r channels of
+        ``ceil(log2(2K + 1))`` bits each).
     """
     Am = _real_array(A, "A")
     if Am.ndim != 2 or Am.shape[0] != Am.shape[1] or Am.shape[0] < 1:
@@ -119,22 +122,27 @@ def simulate_feng_ishii(
         )
     b0 = _scalar(beta0, "beta0")
     k_lev = _check_levels(K)
-    thr = _scalar(divergence_threshold, "divergence_threshold", low=0.0, high=1e300)
+    options = SimOptions(
+        record=record,
+        consensus_tolerance=consensus_tolerance,
+        divergence_threshold=divergence_threshold,
+    )
+    thr = options.divergence_threshold
     S, batched_s = _success(success)
     steps = S.shape[1] - 1
     X0, batched_x = _states(x0, "x0", lap.n, r)
     S, X0 = _broadcast_runs(S, X0, "x0")
     runs, N = S.shape[0], lap.n
-    rec = _record_steps(record, steps)
+    rec = _record_steps(options.record, steps)
     if rec is not None:
         _check_record_size(rec.shape[0], runs, N, r * (8 * 3 + 4))
-    if consensus_tolerance is None:
+    if options.consensus_tolerance is None:
         tol = 1e-6 * max(1.0, float(np.max(np.abs(X0))))
     else:
-        tol = _scalar(consensus_tolerance, "consensus_tolerance")
+        tol = options.consensus_tolerance
 
     out = _feng_ishii_loop(
-        Am, Bv, kc, lap.op, np.log(g1), np.log(g2), b0, k_lev, np.ascontiguousarray(S.T), X0,
+        Am, Bv, kc, lap.operator(_DENSE_MAX_N), np.log(g1), np.log(g2), b0, k_lev, np.ascontiguousarray(S.T), X0,
         rec, thr,
     )  # fmt: skip
     final = out["final_x"]

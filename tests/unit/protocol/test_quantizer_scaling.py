@@ -11,7 +11,7 @@ import pytest
 from zihdesign.errors import SimulationError
 from zihdesign.protocol import bits_per_sample, quantize
 from zihdesign.protocol._quantizer import quantize_into
-from zihdesign.sim._linear import _schedule
+from zihdesign.sim._linear_loop import _schedule
 from zihdesign.theorems import quantities as q
 
 
@@ -77,7 +77,7 @@ def test_quantize_into_statistics_per_run():
 
 # ---------------------------------------------------------------- log gamma1
 def test_log_gamma1_keeps_the_rate_when_gamma1_rounds_to_one():
-    from zihdesign.sim._linear import _log_gamma1
+    from zihdesign.sim._validate import _log_gamma1
 
     g, lg, omg = _log_gamma1(0.5, None)
     assert (g, omg) == (0.5, None) and lg == math.log(0.5)
@@ -96,7 +96,7 @@ def test_log_gamma1_keeps_the_rate_when_gamma1_rounds_to_one():
 
 
 def test_log_gamma1_consistency_tolerance_is_4_eps():
-    from zihdesign.sim._linear import _log_gamma1
+    from zihdesign.sim._validate import _log_gamma1
 
     # omg = 0.5 - m 2^-54: 1 - omg = 0.5 + m 2^-54 exactly (m even), so the mismatch with
     # gamma1 = 0.5 is m 2^-54; 4 eps = 2^-50 = 16 * 2^-54

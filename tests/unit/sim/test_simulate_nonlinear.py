@@ -1,4 +1,4 @@
-"""Tests of the compiled nonlinear closed-loop simulator (zihdesign.sim._nonlinear).
+"""Tests of the compiled nonlinear closed-loop simulator (zihdesign.sim.simulate_zih_nonlinear).
 
 The closed loop is Section III of the paper: plant (1), ESO (10) with L(eps), saturations
 rho-bar and h-bar (36), encoder (37) / decoder (38) with the quantizer (20), scaling
@@ -23,14 +23,14 @@ from scipy.sparse import csr_array
 
 from zihdesign._core.warnings import ZihWarning
 from zihdesign.errors import SimulationError
-from zihdesign.sim import _nonlinear as nl
-from zihdesign.sim._nonlinear import (
+from zihdesign.protocol import quantize
+from zihdesign.sim import (
     NonlinearModel,
-    quantize,
+    NonlinearSimulationResult,
     simulate_zih_nonlinear,
     simulate_zih_nonlinear_batch,
 )
-from zihdesign.sim._nonlinear_result import NonlinearSimulationResult
+from zihdesign.sim import _nl_compile as nl  # the compiled-code cache (no public name)
 
 # --------------------------------------------------------------------------------------
 # models built by hand with casadi SX (what the equation parser will deliver)

@@ -1,0 +1,183 @@
+"""Frozen options of the simulation engines (everything that is not the model, the graph,
+the protocol parameters, the success pattern or the initial state), with their defaults.
+
+:class:`SimOptions` configures the linear engines (zooming-in-and-holding and the
+Feng-Ishii baseline), :class:`NonlinearSimOptions` the compiled nonlinear one.  Both check
+their fields in ``__post_init__`` and raise :class:`~zihdesign.errors.SimulationError`
+naming the field (``simulate.record`` ..., or the bare keyword for the nonlinear engine,
+as its entry points always did).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from zihdesign.errors import SimulationError
+
+__all__ = [
+    "DIVERGENCE_THRESHOLD",
+    "NONLINEAR_CHUNK",
+    "NONLINEAR_DIVERGENCE_THRESHOLD",
+    "NONLINEAR_SIGMA",
+    "NonlinearSimOptions",
+    "SimOptions",
+]
+
+#: A linear run whose state exceeds this magnitude is stopped and marked diverged.
+DIVERGENCE_THRESHOLD = 1e150
+#: Largest divergence threshold accepted by the linear engines (room for one more step).
+_MAX_THRESHOLD = 1e300
+#: A nonlinear run diverges when a plant state or chi exceeds this in absolute value.
+NONLINEAR_DIVERGENCE_THRESHOLD = 1e6
+#: Sampling intervals per compiled call of the nonlinear engine (part of the compile key).
+NONLINEAR_CHUNK = 250
+#: Default tolerance of the nonlinear ``consensus_reached`` (final max |y_i - y_j|).
+NONLINEAR_SIGMA = 0.1
+
+_METHODS = ("etd", "direct")
+_BACKENDS = ("auto", "c", "vm")
+
+
+def _positive(value: Any, name: str, *, high: float = math.inf) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise SimulationError(f"expected a real number, got {value!r}", field=name)
+    v = float(value)
+    if not (math.isfinite(v) and 0 < v < high):
+        raise SimulationError(
+            f"must be a finite number in (0, {high:g}), got {value!r}", field=name
+        )
+    return v
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """Options of :func:`~zihdesign.sim.simulate_zih_canonical`,
+    :func:`~zihdesign.sim.simulate_zih_linear` and :func:`~zihdesign.sim.simulate_feng_ishii`.
+
+    Attributes
+    ----------
+    record : {"full", "summary"} or int
+        ``"full"`` records every attempt, an int ``d`` every d-th (and the last),
+        ``"summary"`` none (memory ``O(runs N r)``).
+    ideal : bool
+        Unquantized reference (zooming-in-and-holding only): ``chi = h`` at successful
+        attempts, held otherwise.
+    consensus_tolerance : float or None
+        Absolute tolerance of ``consensus_reached`` / ``prediction_agrees``; None:
+        ``1e-6 * max(1, max |x0|)``.
+    divergence_threshold : float
+        A run whose state magnitude exceeds this is stopped and marked diverged.
+    """
+
+    record: str | int = "full"
+    ideal: bool = False
+    consensus_tolerance: float | None = None
+    divergence_threshold: float = DIVERGENCE_THRESHOLD
+
+    def __post_init__(self) -> None:
+        rec = self.record
+        ok_int = isinstance(rec, numbers.Integral) and not isinstance(rec, bool) and rec >= 1
+        if not (rec in ("full", "summary") if isinstance(rec, str) else ok_int):
+            raise SimulationError(
+                f"must be 'full', 'summary' or a positive int decimation, got {rec!r}",
+                field="simulate.record",
+            )
+        if ok_int:
+            object.__setattr__(self, "record", int(rec))
+        if not isinstance(self.ideal, (bool, np.bool_)):
+            raise SimulationError(
+                f"must be True or False, got {self.ideal!r}", field="simulate.ideal"
+            )
+        object.__setattr__(self, "ideal", bool(self.ideal))
+        if self.consensus_tolerance is not None:
+            tol = _positive(self.consensus_tolerance, "simulate.consensus_tolerance")
+            object.__setattr__(self, "consensus_tolerance", tol)
+        thr = _positive(
+            self.divergence_threshold, "simulate.divergence_threshold", high=_MAX_THRESHOLD
+        )
+        object.__setattr__(self, "divergence_threshold", thr)
+
+
+@dataclass(frozen=True)
+class NonlinearSimOptions:
+    """Options of :func:`~zihdesign.sim.simulate_zih_nonlinear` and its batch form.
+
+    Attributes
+    ----------
+    substeps : None, int or (fine, coarse)
+        Substeps per sampling interval before adaptive refinement (None: chosen from T,
+        eps and the ESO gains).
+    method : {"etd", "direct"}
+        Integration scheme.
+    record : "all" or tuple of str
+        Arrays recorded at the sampling instants.
+    decimate : int
+        Keep every ``decimate``-th sampling instant (and the last).
+    divergence_threshold : float
+        Bound on the plant states and chi.
+    tau0 : float or None
+        End of the ESO transient for the ``*_after_transient`` statistics.
+    sigma : float or None
+        Tolerance of ``consensus_reached`` (None: 0.1).
+    backend : {"auto", "c", "vm"}
+        Compiled C (with VM fallback), C only, or the CasADi virtual machine.
+    cache_dir : pathlib.Path or None
+        Directory of compiled libraries.
+    chunk : int
+        Sampling intervals per compiled call.
+    """
+
+    substeps: int | tuple[int, int] | None = None
+    method: str = "etd"
+    record: str | tuple[str, ...] = "all"
+    decimate: int = 1
+    divergence_threshold: float = NONLINEAR_DIVERGENCE_THRESHOLD
+    tau0: float | None = None
+    sigma: float | None = None
+    backend: str = "auto"
+    cache_dir: Path | None = field(default=None)
+    chunk: int = NONLINEAR_CHUNK
+
+    def __post_init__(self) -> None:
+        if self.method not in _METHODS:
+            raise SimulationError(f"must be one of {_METHODS}, got {self.method!r}", field="method")
+        if self.backend not in _BACKENDS:
+            raise SimulationError("must be 'auto', 'c' or 'vm'", field="backend")
+        sub = self.substeps
+        if sub is not None:
+            if isinstance(sub, Iterable) and not isinstance(sub, str):
+                vals = tuple(int(s) for s in sub)
+                if len(vals) != 2:
+                    raise SimulationError(
+                        "must be an int or a (fine, coarse) pair", field="substeps"
+                    )
+            else:
+                vals = (int(sub), int(sub))
+            if min(vals) < 1:
+                raise SimulationError("substep counts must be >= 1", field="substeps")
+            object.__setattr__(self, "substeps", vals)
+        if self.record != "all":
+            names = (self.record,) if isinstance(self.record, str) else tuple(self.record)
+            object.__setattr__(self, "record", tuple(sorted(set(names))))
+        decimate = int(self.decimate)
+        if decimate < 1:
+            raise SimulationError("must be >= 1", field="decimate")
+        object.__setattr__(self, "decimate", decimate)
+        thr = float(self.divergence_threshold)
+        if not thr > 0:
+            raise SimulationError("must be positive", field="divergence_threshold")
+        object.__setattr__(self, "divergence_threshold", thr)
+        for name in ("tau0", "sigma"):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, float(v))
+        if self.cache_dir is not None:
+            object.__setattr__(self, "cache_dir", Path(self.cache_dir))
+        object.__setattr__(self, "chunk", max(1, int(self.chunk)))
