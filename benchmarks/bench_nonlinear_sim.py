@@ -44,7 +44,7 @@ from scipy.integrate import solve_ivp
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from zihdesign.sim._nonlinear import NonlinearModel, simulate_zih_nonlinear
+from zihdesign.sim import NonlinearModel, simulate_zih_nonlinear
 
 N = 5
 T = 0.05

@@ -200,9 +200,13 @@ def simulate_zih_nonlinear(
     versions <= 0.1: the product rounds once per zoom, so after ``n`` zooms it is off by
     up to ``n 2^-53`` relative (1.1e-12 after 10^4 successful attempts), and with
     ``1 - gamma1`` below double resolution (``gamma1 = 1 - 1e-17`` is 1.0) it does not zoom
-    at all. The closed form is within a few ulps of the exact value. Results therefore
-    move by that relative amount in ``beta`` and ``chi``; a quantizer code changes only if
-    an argument lies within it of a half-integer (none does in the test suite).
+    at all. The closed form is within a few ulps of the exact value. Measured on the
+    Section V-A example (N = 5, 800 attempts, 80 % successful, beta reaching its floor):
+    ``beta`` moved by at most 4 ulps (9.4e-16 relative), ``chi`` by 2.1e-15 relative and
+    the outputs ``y`` by 1e-13 absolute; a quantizer code can change only if an argument
+    lies that close to a half-integer. The quantizer's CasADi form now also adds the
+    largest double below 1/2 instead of 1/2 (:mod:`zihdesign.protocol._quantizer`), which
+    changes the code of exactly one input per sign (0.49999999999999994).
     """
     options = NonlinearSimOptions(
         substeps=substeps,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -10,6 +9,7 @@ import numpy as np
 
 from zihdesign._core.io import to_jsonable
 from zihdesign.dos import failure_spans, longest_failure_run
+from zihdesign.protocol import bits_per_sample
 
 __all__ = ["RECORDABLE", "NonlinearSimulationResult"]
 
@@ -167,7 +167,7 @@ class NonlinearSimulationResult:
             "final_mean_state": x_end.mean(axis=0).tolist(),
             "final_mean_rho": rho_end.mean(axis=0).tolist(),
             "predicted_consensus_state": None,
-            "bits_per_link_per_attempt": math.ceil(math.log2(2 * K + 1)),
+            "bits_per_link_per_attempt": bits_per_sample(K),
             "consensus_reached": bool(self.status == "ok" and cons <= sigma),
             "consensus_tolerance": sigma,
             "eso_transient_tau0": float(self.params["tau0"]),

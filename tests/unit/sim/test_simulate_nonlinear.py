@@ -691,3 +691,37 @@ def test_model_without_zero_dynamics_disturbance_or_parameters():
     assert res.metadata["backend"] == "casadi-vm"
     assert res.status == "ok" and res.z.shape == (41, 3, 0)
     assert res.summary()["final_consensus_error"] < 1.0
+
+
+def test_scaling_zooms_exactly_when_one_minus_gamma1_is_below_double_resolution(r2, cache):
+    """1 - gamma1 = 1e-17: gamma1 is 1.0 in double, so the old running product
+    beta <- gamma1 beta never moved; the closed form beta0 (1 - 1e-17)^n must match exact
+    rational arithmetic to a few ulps (and chi must be built from that beta)."""
+    from fractions import Fraction
+
+    steps, omg = 300, 1e-17
+    success = np.ones(steps + 1, bool)
+    success[100:120] = False  # held while blocked
+    kw = dict(R2, eps=0.01)
+    kw.update(gamma1=1.0, one_minus_gamma1=omg)
+    res = simulate_zih_nonlinear(
+        r2, PATH3, success=success, x0=np.ones((3, 2)), z0=np.zeros((3, 1)), cache_dir=cache, **kw
+    )
+    assert res.status == "ok"
+    n = np.cumsum(success) - 1  # successful attempts 1..k
+    beta0 = Fraction(kw["beta0"])
+    exact = [beta0 * (1 - Fraction(omg)) ** int(m) for m in n]
+    rel = [float(abs(Fraction(float(b)) - e) / e) for b, e in zip(res.beta, exact, strict=True)]
+    assert max(rel) <= 4 * 2.0**-52
+    # the old product would have stayed at beta0: 280 zooms of 1e-17 are 12 ulps of beta0
+    assert float(abs(beta0 - exact[-1]) / exact[-1]) > 10 * 2.0**-52
+    assert res.beta[-1] < res.beta[0] and res.beta[119] == res.beta[100]
+    # chi moves by beta(k-1) q(arg) at successful attempts k, with that beta
+    ok = success[1:]
+    dchi = np.diff(res.chi, axis=0)[ok] / res.beta[:-1, None][ok]
+    np.testing.assert_allclose(dchi, quantize(res.q_arg[1:][ok], kw["K"]), atol=1e-9)
+    with pytest.raises(SimulationError, match="one_minus_gamma1"):
+        simulate_zih_nonlinear(
+            r2, PATH3, success=success, x0=np.ones((3, 2)), cache_dir=cache,
+            **dict(kw, one_minus_gamma1=0.1),
+        )  # fmt: skip
