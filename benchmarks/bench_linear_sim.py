@@ -11,6 +11,10 @@ Run ``python benchmarks/bench_linear_sim.py`` (``--quick`` for a smaller smoke r
    beta0 = 130 so that beta0 > max_i |h_i(0)| / (K + 1/2) = 127.3), 4,000 attempts per
    run under ~95% DoS (attack durations U{0..95} alternating with free stretches
    U{0..5}, as in Section V), all runs in one batched call. Target: < 3 s.
+3. The Laplacian check of the engines (:func:`zihdesign.graph.validate_laplacian`) on a
+   10^6-agent ring, given as a built :class:`zihdesign.graph.Graph` (valid by
+   construction: taken as it is) and as its CSR Laplacian (checked in full: symmetry,
+   signs, row sums). Issue 15 measured the symmetry check alone at 0.29 s.
 
 Times are medians of several repetitions (wall clock, ``time.perf_counter``); peak
 memory is measured in a separate, untimed call with ``tracemalloc`` (numpy reports its
@@ -34,6 +38,7 @@ import scipy.sparse as sp
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from zihdesign.graph import Graph, validate_laplacian
 from zihdesign.sim import simulate_zih_canonical
 
 A_AUV = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.216, -1.502, 2.286]])
@@ -231,6 +236,15 @@ def main(argv: list[str] | None = None) -> int:
             f"worst error {agg['worst_final_consensus_error']:.3g}",
         )
     )
+
+    # ---------------------------------------------------------------- 3. Laplacian check
+    n_big = 100_000 if args.quick else 1_000_000
+    ring = Graph.from_edges([(i, i % n_big + 1) for i in range(1, n_big + 1)])
+    ring_csr = ring.laplacian
+    for label, value in (("Graph (as built)", ring), ("CSR array (full check)", ring_csr)):
+        t_val, _, _ = median_time(lambda value=value: validate_laplacian(value), reps)
+        rows.append((f"validate_laplacian, ring N={n_big}" if label[0] == "G" else "", label,
+                     f"{t_val * 1e3:.3f} ms", ""))  # fmt: skip
 
     widths = [max(len(row[i]) for row in rows) for i in range(4)]
     head = ("case", "implementation", f"median of {reps} (wall)", "peak traced")

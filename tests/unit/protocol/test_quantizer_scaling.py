@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 from zihdesign.errors import SimulationError
-from zihdesign.protocol import bits_per_sample, quantize
-from zihdesign.protocol._quantizer import quantize_into
+from zihdesign.protocol import bits_per_sample, quantize, quantize_into
 from zihdesign.sim._linear_loop import _schedule
 from zihdesign.theorems import quantities as q
 

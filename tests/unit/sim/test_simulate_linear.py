@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 
 from zihdesign._core.warnings import ZihWarning
 from zihdesign.errors import SimulationError
-from zihdesign.protocol._quantizer import quantize_into
+from zihdesign.protocol import quantize_into
 from zihdesign.sim import (
     SUMMARY_KEYS,
     LinearSimulation,
