@@ -120,15 +120,7 @@ def nonlinear_engine(
     R = x0.shape[0]
     steps = success.shape[1] - 1
     E = eso_matrix(lv)
-    if options.record == "all":
-        rec_names = set(RECORDABLE)
-    else:
-        rec_names = set(options.record)
-        unknown = rec_names - set(RECORDABLE)
-        if unknown:
-            raise SimulationError(
-                f"unknown names {sorted(unknown)}; valid: {sorted(RECORDABLE)}", field="record"
-            )
+    rec_names = set(RECORDABLE) if options.record == "all" else set(options.record)
     if method == "etd":
         resid = model.normal_form_residual()
         if resid > 1e-7:

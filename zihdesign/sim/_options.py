@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from zihdesign.errors import SimulationError
+from zihdesign.sim._nonlinear_result import RECORDABLE
 
 __all__ = [
     "DIVERGENCE_THRESHOLD",
@@ -164,8 +165,13 @@ class NonlinearSimOptions:
                 raise SimulationError("substep counts must be >= 1", field="substeps")
             object.__setattr__(self, "substeps", vals)
         if self.record != "all":
-            names = (self.record,) if isinstance(self.record, str) else tuple(self.record)
-            object.__setattr__(self, "record", tuple(sorted(set(names))))
+            names = {self.record} if isinstance(self.record, str) else set(self.record)
+            unknown = names - set(RECORDABLE)
+            if unknown:
+                raise SimulationError(
+                    f"unknown names {sorted(unknown)}; valid: {sorted(RECORDABLE)}", field="record"
+                )
+            object.__setattr__(self, "record", tuple(sorted(names)))
         decimate = int(self.decimate)
         if decimate < 1:
             raise SimulationError("must be >= 1", field="decimate")

@@ -20,12 +20,14 @@ from zihdesign.protocol import (
     bits_per_sample,
     consensus_limit,
     consensus_term,
+    consensus_term_casadi,
     coupling_operator,
     limit_direction,
     log_zoom_rate,
     quantize,
     quantize_casadi,
     scaling,
+    scaling_casadi,
     zoom_count,
 )
 
@@ -157,6 +159,35 @@ def test_scaling_holds_on_failure_and_respects_the_floor():
     # one step of the update: the count moves only on success
     assert zoom_count(np.array([3, 3]), np.array([True, False])).tolist() == [4, 3]
     np.testing.assert_allclose(scaling(8.0, log_zoom_rate(0.5), 3), 1.0, **close)
+
+
+@pytest.mark.parametrize("omg", [0.04, 1e-17])
+def test_casadi_scaling_equals_numpy_scaling(omg):
+    ca = pytest.importorskip("casadi")
+    n = np.arange(0, 5000, 7, dtype=float)
+    sym = ca.SX.sym("n", n.size)
+    b0, lg, fl = ca.SX.sym("b0"), ca.SX.sym("lg"), ca.SX.sym("fl")
+    fn = ca.Function("beta", [sym, b0, lg, fl], [scaling_casadi(b0, lg, sym, fl)])
+    lr = log_zoom_rate(omg)
+    for floor in (0.0, 0.3):
+        got = np.asarray(fn(n, 10.0, lr, floor)).ravel()
+        want = scaling(10.0, lr, n, floor=floor)
+        # both are beta0 exp(n lg) rounded once more by exp: at most an ulp apart
+        np.testing.assert_allclose(got, want, rtol=2 * ULP, atol=0)
+        assert np.all(got >= floor)
+
+
+def test_casadi_consensus_term_equals_numpy_consensus_term():
+    ca = pytest.importorskip("casadi")
+    rng = np.random.default_rng(2)
+    adj = np.triu(rng.random((6, 6)), 1)
+    lap = np.diag((adj + adj.T).sum(axis=1)) - (adj + adj.T)
+    chi = rng.normal(size=(6, 2))
+    L_s, chi_s, c_s = ca.SX.sym("L", 6, 6), ca.SX.sym("chi", 6, 2), ca.SX.sym("c")
+    fn = ca.Function("u", [L_s, chi_s, c_s], [consensus_term_casadi(L_s, chi_s, c_s)])
+    np.testing.assert_allclose(
+        np.asarray(fn(lap, chi, 0.7)), consensus_term(lap, chi, 0.7), rtol=0, atol=1e-14
+    )
 
 
 # ------------------------------------------------------------------------ consensus law

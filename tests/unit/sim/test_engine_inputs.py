@@ -117,6 +117,7 @@ def test_bad_sim_options_name_the_field(kw, field):
         ({"substeps": 0}, "substeps"),
         ({"decimate": 0}, "decimate"),
         ({"divergence_threshold": 0.0}, "divergence_threshold"),
+        ({"record": ["y", "velocity"]}, "record"),
     ],
 )
 def test_bad_nonlinear_options_name_the_field(kw, field):
@@ -126,8 +127,8 @@ def test_bad_nonlinear_options_name_the_field(kw, field):
 
 
 def test_nonlinear_options_normalise():
-    opt = NonlinearSimOptions(substeps=4, record=["y", "chi", "y"], cache_dir="/tmp/x", chunk=0)
-    assert opt.substeps == (4, 4) and opt.record == ("chi", "y") and opt.chunk == 1
+    opt = NonlinearSimOptions(substeps=4, record=["h", "chi", "h"], cache_dir="/tmp/x", chunk=0)
+    assert opt.substeps == (4, 4) and opt.record == ("chi", "h") and opt.chunk == 1
     assert str(opt.cache_dir) == "/tmp/x"
 
 
