@@ -3,24 +3,12 @@
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass, field, replace
 
 from zihdesign.errors import SpecError
+from zihdesign.protocol._quantizer import bits_for_levels
 
-__all__ = ["ProtocolParameters", "bits_for_levels"]
-
-
-def bits_for_levels(levels: int) -> int:
-    """Bits per link and attempt for a quantizer with ``levels`` levels: ceil(log2(levels)).
-
-    The one bit count of the package (``zihdesign.protocol.bits_per_sample(K)`` is this
-    for ``levels = 2K + 1``). Integer arithmetic, so exact for any size: ceil(log2 n) is
-    the bit length of n - 1 (at least 1 bit, even for a single level).
-    """
-    if isinstance(levels, bool) or not isinstance(levels, numbers.Integral) or levels < 1:
-        raise SpecError(f"must be an integer >= 1, got {levels!r}", field="levels")
-    return max(1, (int(levels) - 1).bit_length())
+__all__ = ["ProtocolParameters"]
 
 
 def _finite(name: str, v, *, positive: bool = False) -> float:

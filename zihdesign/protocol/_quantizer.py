@@ -31,10 +31,15 @@ from typing import Any
 
 import numpy as np
 
-from zihdesign.errors import SimulationError
-from zihdesign.parameters import bits_for_levels
+from zihdesign.errors import SimulationError, SpecError
 
-__all__ = ["bits_per_sample", "quantize", "quantize_casadi", "quantize_into"]
+__all__ = [
+    "bits_for_levels",
+    "bits_per_sample",
+    "quantize",
+    "quantize_casadi",
+    "quantize_into",
+]
 
 #: Largest double below 1/2; see the module docstring for why it replaces 0.5.
 _HALF_DOWN = float(np.nextafter(0.5, 0.0))
@@ -42,6 +47,18 @@ _HALF_DOWN = float(np.nextafter(0.5, 0.0))
 #: K above this would make ``floor(|nu| + 1/2)`` inexact (doubles >= 2**52 are integers
 #: whose neighbours are >= 1 apart) -- far beyond any meaningful channel anyway.
 _K_MAX = 2**52
+
+
+def bits_for_levels(levels: int) -> int:
+    """Bits per link and attempt for a quantizer with ``levels`` levels: ceil(log2(levels)).
+
+    The one bit count of the package: :func:`bits_per_sample` is this for
+    ``levels = 2K + 1`` and :attr:`zihdesign.ProtocolParameters.bits` calls it. Integer arithmetic, so exact for any size: ceil(log2 n) is
+    the bit length of n - 1 (at least 1 bit, even for a single level).
+    """
+    if isinstance(levels, bool) or not isinstance(levels, numbers.Integral) or levels < 1:
+        raise SpecError(f"must be an integer >= 1, got {levels!r}", field="levels")
+    return max(1, (int(levels) - 1).bit_length())
 
 
 def _check_levels(K: Any, field: str = "simulate.K") -> int:
@@ -75,9 +92,8 @@ def bits_per_sample(K: int) -> int:
 
     Notes
     -----
-    The integer formula is :func:`zihdesign.parameters.bits_for_levels`, because
-    :attr:`zihdesign.ProtocolParameters.bits` needs it and the parameters sit below the
-    protocol in the layers; this function adds the validation of K.
+    The integer formula is :func:`bits_for_levels`; this function adds the validation
+    of K.
     """
     return bits_for_levels(2 * _check_levels(K) + 1)
 
