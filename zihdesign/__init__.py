@@ -16,8 +16,8 @@ from zihdesign.errors import InfeasibleError, SolverError, SpecError, ZihError
 # SIGINT/SIGTERM handling before the heavy imports run, so even a Ctrl-C at start-up
 # ends in one line instead of a traceback.
 _LAZY = {
-    "Problem": ".workflow._api",
-    "build_problem": ".workflow._api",
+    "Problem": ".workflow._problem",
+    "build_problem": ".workflow._problem",
     "check": ".workflow._api",
     "design": ".workflow._api",
     "normal_form": ".workflow._api",
@@ -32,7 +32,7 @@ _LAZY = {
     "dos_level_sweep": ".workflow._sweep",
     "MarginStudy": ".workflow._margins",
     "empirical_margins": ".workflow._margins",
-    "simulate": ".workflow._verify",
+    "simulate": ".workflow._simulate",
     "Spec": ".spec",
     "load_spec": ".spec",
     "ParetoTable": ".synthesis",
@@ -49,11 +49,13 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from zihdesign.spec import Spec, load_spec
     from zihdesign.synthesis import ParetoTable, pareto_table, synthesize
     from zihdesign.theorems import Certificate, Condition, certify
-    from zihdesign.workflow._api import Problem, build_problem, check, design, normal_form, pareto
+    from zihdesign.workflow._api import check, design, normal_form, pareto
     from zihdesign.workflow._design import Design
     from zihdesign.workflow._margins import MarginStudy, empirical_margins
+    from zihdesign.workflow._problem import Problem, build_problem
+    from zihdesign.workflow._simulate import simulate
     from zihdesign.workflow._sweep import DosSweep, dos_level_sweep
-    from zihdesign.workflow._verify import Verification, simulate
+    from zihdesign.workflow._verify import Verification
 
 
 def __getattr__(name: str):

@@ -111,7 +111,7 @@ def _simulated_horizon(spec) -> float:
     sim = spec.simulate
     if sim.horizon is not None:
         return float(sim.horizon)
-    from zihdesign.workflow._verify import DEFAULT_STEPS
+    from zihdesign.workflow._problem import DEFAULT_STEPS
 
     return (sim.steps or DEFAULT_STEPS) * T
 

@@ -105,3 +105,22 @@ class InitialSet:
             raise SpecError("simulation needs initial states or an initial box", field="initial")
         lo, hi = self.box[:, 0], self.box[:, 1]
         return lo + (hi - lo) * rng.random((runs, n_agents, self.box.shape[0]))
+
+    def draw(self, n_agents: int, runs: int, rng: np.random.Generator) -> np.ndarray:
+        """The initial states of ``runs`` simulation runs, shape (runs, N, n).
+
+        Uniform draws from the box when there is one and more than one run (or no
+        explicit states); the explicit states otherwise, repeated for every run (only
+        the DoS pattern then changes between runs). ``rng`` is used only for draws.
+
+        Raises
+        ------
+        SpecError
+            Neither states nor a box (only a C_h) was given.
+        """
+        if self.empty:
+            raise SpecError("simulation needs [initial] states or box", field="initial")
+        if self.box is not None and (runs > 1 or self.states is None):
+            lo, hi = self.box[:, 0], self.box[:, 1]
+            return lo + (hi - lo) * rng.random((runs, n_agents, self.box.shape[0]))
+        return np.broadcast_to(self.states, (runs, *self.states.shape)).copy()

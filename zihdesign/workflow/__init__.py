@@ -1,21 +1,37 @@
 """Layer 3: the only layer that sees a Spec.
 
-A :class:`Problem` is built once from a spec; :func:`design`, :func:`check`,
-:func:`normal_form`, :func:`pareto`, :func:`simulate` and the studies work on it.
+A :class:`Problem` is built once from a spec (:func:`build_problem`); :func:`design`,
+:func:`check`, :func:`normal_form`, :func:`pareto`, :func:`simulate` and the studies
+take either a spec or that problem and work on it.
 """
 
 from zihdesign.workflow._api import Problem, build_problem, check, design, normal_form, pareto
+from zihdesign.workflow._blocks import (
+    ChBound,
+    EsoBlock,
+    GainsBlock,
+    Provenance,
+    SolverInfo,
+    VerificationRecord,
+)
 from zihdesign.workflow._design import Design
 from zihdesign.workflow._margins import MarginStudy, empirical_margins
+from zihdesign.workflow._simulate import simulate
 from zihdesign.workflow._sweep import DosSweep, dos_level_sweep, feng_ishii_level_bound
-from zihdesign.workflow._verify import Verification, simulate
+from zihdesign.workflow._verify import Verification
 
 __all__ = [
+    "ChBound",
     "Design",
     "DosSweep",
+    "EsoBlock",
+    "GainsBlock",
     "MarginStudy",
     "Problem",
+    "Provenance",
+    "SolverInfo",
     "Verification",
+    "VerificationRecord",
     "build_problem",
     "check",
     "design",

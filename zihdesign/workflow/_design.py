@@ -3,22 +3,79 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from zihdesign._core.budget import MAX_DESIGN_JSON_BYTES
+from zihdesign._core.fmt import Summary
 from zihdesign._version import __version__
 from zihdesign.errors import SpecError
 from zihdesign.graph import Spectrum
 from zihdesign.parameters import ProtocolParameters
+from zihdesign.spec import load_spec
 from zihdesign.theorems import Certificate
-from zihdesign.workflow._trust import Trust
+from zihdesign.workflow._blocks import (
+    ChBound,
+    EsoBlock,
+    GainsBlock,
+    Provenance,
+    SolverInfo,
+    VerificationRecord,
+)
+from zihdesign.workflow._problem import Problem, build_graph
+from zihdesign.workflow._trust import Trust, recheck, validate
 
 __all__ = ["Design"]
 
 
-@dataclass(frozen=True, eq=False)
+#: design.json keys of the blocks a Design types (the rest are kept verbatim in ``other``).
+_TOP_KEYS = (
+    "zihdesign_version",
+    "name",
+    "graph",
+    "parameters",
+    "synthesized",
+    "C_h",
+    "certificate",
+    "solver",
+    "plant",
+    "verification",
+)
+_EXTRA_KEYS = ("gains", "reproducibility", "objective", "normal_form", "eso")
+#: The set's file digests: checked by from_json, rewritten on save (never kept).
+_OUTPUTS = "outputs"
+
+
+def _block(value, cls, what: str):
+    """``value`` as a ``cls`` block: kept if it is one, parsed if it is a mapping."""
+    if value is None or isinstance(value, cls):
+        return value
+    if isinstance(value, Mapping):
+        return cls.from_dict(value)
+    raise SpecError(f"must be an object, got {type(value).__name__}", field=f"design.json:{what}")
+
+
+def _plain(value, what: str) -> dict | None:
+    if value is None:
+        return None
+    if not isinstance(value, Mapping):
+        raise SpecError(f"must be an object, got {type(value).__name__}", field=f"design.json:{what}")
+    return dict(value)
+
+
+def _verification(value, simulation) -> VerificationRecord | None:
+    if simulation is not None:
+        return VerificationRecord(run=simulation)
+    if value is None or isinstance(value, VerificationRecord):
+        return value
+    if isinstance(value, Mapping):
+        return VerificationRecord.from_dict(value)
+    return VerificationRecord(run=value)  # a Verification of this session
+
+
+@dataclass(frozen=True, eq=False, init=False)
 class Design:
     """A protocol design: certified parameters with everything needed to trust them.
 
@@ -33,21 +90,43 @@ class Design:
         ``certificate.certified`` says whether the chosen theorem certifies the design.
     synthesized : tuple of str
         The parameters the toolbox chose (the rest came from the spec).
-    C_h : dict
-        ``{"value", "source", "true_bound"}``: the C_h used and where it came from.
-    solver : dict
-        Solver calls, statuses, retries and fallbacks of the synthesis.
+    C_h : ChBound
+        The C_h used and where it came from (``value``, ``source``, ``true_bound``).
+    solver : SolverInfo
+        How the synthesis found the parameters (empty for :func:`~zihdesign.check`).
     plant : dict or None
-        The agent model (and its canonical / normal form) as JSON.
-    verification : dict or None
-        The simulation summary when the design was verified.
-    extras : dict
-        Further JSON blocks (``normal_form``, ``gains``, ``pareto``, ``reproducibility``).
+        The agent model (and its canonical form) as JSON.
+    verification : VerificationRecord or None
+        The verification, held once: the live :class:`~zihdesign.Verification` of this
+        session, or the summary stored in a design.json.
+    gains : GainsBlock or None
+        How k was chosen.
+    eso : EsoBlock or None
+        The ESO settings (eps, l, M) of a strict-feedback design and how they were found.
+    objective : dict or None
+        The synthesis objective and margin.
+    normal_form : dict or None
+        The normal form (32) of a strict-feedback plant, as text.
+    provenance : Provenance or None
+        Spec hash, Python and package versions and the command (``reproducibility``).
+    other : dict
+        Further top-level keys of a loaded design.json, kept as they are.
+    version : str
+        The zihdesign version that made the design.
     trust : Trust
         ``computed`` for a design made in this session; for a loaded design.json
         ``verified`` or ``forged`` (see :meth:`from_dict` and docs/design-json.md).
         ``certificate`` of a loaded design is always the re-derived one; the stored
         claim is ``trust.stored``.
+    problem : Problem or None
+        The problem the design was made from in this session (not serialized): the
+        report draws its graph and later simulations reuse it.
+
+    Notes
+    -----
+    The constructor also takes the 0.1.0 forms: dicts for the blocks, and ``extras``
+    (a dict with ``gains``, ``reproducibility``, ``objective``, ``normal_form``,
+    ``eso`` and further keys), which is split into the typed blocks.
     """
 
     name: str | None
@@ -55,21 +134,100 @@ class Design:
     parameters: ProtocolParameters
     certificate: Certificate
     synthesized: tuple[str, ...]
-    C_h: dict
-    solver: dict = field(default_factory=dict)
-    plant: dict | None = None
-    verification: dict | None = None
-    extras: dict = field(default_factory=dict)
-    version: str = __version__
-    #: The full :class:`~zihdesign.Verification` when the design was verified in this
-    #: session (not serialized; design.json keeps its summary in ``verification``).
-    simulation: Any = field(default=None, repr=False, compare=False)
-    #: Whether the content was made here, or loaded and re-checked (not serialized).
-    trust: Trust = field(
-        default_factory=lambda: Trust("computed", "made in this session by zihdesign"),
-        repr=False,
-        compare=False,
-    )
+    C_h: ChBound
+    solver: SolverInfo
+    plant: dict | None
+    verification: VerificationRecord | None
+    gains: GainsBlock | None
+    eso: EsoBlock | None
+    objective: dict | None
+    normal_form: dict | None
+    provenance: Provenance | None
+    other: dict
+    version: str
+    trust: Trust = field(repr=False, compare=False)
+    problem: Any = field(repr=False, compare=False)
+
+    def __init__(
+        self,
+        name: str | None,
+        spectrum: Spectrum,
+        parameters: ProtocolParameters,
+        certificate: Certificate,
+        synthesized: Sequence[str] = (),
+        C_h: ChBound | Mapping | None = None,
+        solver: SolverInfo | Mapping | None = None,
+        plant: Mapping | None = None,
+        verification: Any = None,
+        extras: Mapping | None = None,
+        version: str = __version__,
+        *,
+        gains: GainsBlock | Mapping | None = None,
+        eso: EsoBlock | Mapping | None = None,
+        objective: Mapping | None = None,
+        normal_form: Mapping | None = None,
+        provenance: Provenance | Mapping | None = None,
+        other: Mapping | None = None,
+        trust: Trust | None = None,
+        problem: Any = None,
+        simulation: Any = None,
+    ) -> None:
+        blocks: dict[str, Any] = {
+            "gains": gains,
+            "reproducibility": provenance,
+            "objective": objective,
+            "normal_form": normal_form,
+            "eso": eso,
+        }
+        rest = dict(other or {})
+        for key, value in (extras or {}).items():
+            if key in blocks:
+                blocks[key] = value
+            elif key != _OUTPUTS:
+                rest[key] = value
+        if C_h is None:
+            C_h = ChBound(parameters.C_h, "given")
+        put = object.__setattr__
+        put(self, "name", name)
+        put(self, "spectrum", spectrum)
+        put(self, "parameters", parameters)
+        put(self, "certificate", certificate)
+        put(self, "synthesized", tuple(synthesized))
+        put(self, "C_h", _block(C_h, ChBound, "C_h"))
+        put(self, "solver", _block(solver, SolverInfo, "solver") or SolverInfo())
+        put(self, "plant", None if plant is None else _plain(plant, "plant"))
+        put(self, "verification", _verification(verification, simulation))
+        put(self, "gains", _block(blocks["gains"], GainsBlock, "gains"))
+        put(self, "eso", _block(blocks["eso"], EsoBlock, "eso"))
+        put(self, "objective", _plain(blocks["objective"], "objective"))
+        put(self, "normal_form", _plain(blocks["normal_form"], "normal_form"))
+        put(self, "provenance", _block(blocks["reproducibility"], Provenance, "reproducibility"))
+        put(self, "other", rest)
+        put(self, "version", str(version))
+        put(self, "trust", trust or Trust("computed", "made in this session by zihdesign"))
+        put(self, "problem", problem)
+
+    @property
+    def extras(self) -> dict[str, Any]:
+        """The further design.json blocks as 0.1.0 dicts (``gains``, ``reproducibility``,
+        ``objective``, ``normal_form``, ``eso``, ...); a fresh dict each time."""
+        out: dict[str, Any] = {
+            "gains": None if self.gains is None else self.gains.to_dict(),
+            "reproducibility": None if self.provenance is None else self.provenance.to_dict(),
+        }
+        if self.objective:
+            out["objective"] = dict(self.objective)
+        if self.normal_form is not None:
+            out["normal_form"] = dict(self.normal_form)
+        if self.eso is not None:
+            out["eso"] = self.eso.to_dict()
+        out.update(self.other)
+        return out
+
+    @property
+    def simulation(self) -> Any:
+        """The :class:`~zihdesign.Verification` of this session (None when loaded or unverified)."""
+        return None if self.verification is None else self.verification.run
 
     @property
     def certified(self) -> bool:
@@ -83,18 +241,17 @@ class Design:
 
     def to_dict(self) -> dict[str, Any]:
         """The design.json content."""
-        graph = self.spectrum.to_dict()
         out = {
             "zihdesign_version": self.version,
             "name": self.name,
-            "graph": graph,
+            "graph": self.spectrum.to_dict(),
             "parameters": self.parameters.to_dict(),
             "synthesized": list(self.synthesized),
-            "C_h": dict(self.C_h),
+            "C_h": self.C_h.to_dict(),
             "certificate": self.certificate.to_dict(),
-            "solver": dict(self.solver),
+            "solver": self.solver.to_dict(),
             "plant": self.plant,
-            "verification": self.verification,
+            "verification": None if self.verification is None else self.verification.to_dict(),
         }
         out.update(self.extras)
         return out
@@ -122,8 +279,9 @@ class Design:
         ----------
         d : dict
             design.json content.
-        spec : Spec, path or TOML text, optional
-            The spec the design came from (its graph is rebuilt for the spectrum check).
+        spec : Problem, Spec, path or TOML text, optional
+            The spec the design came from (its graph is rebuilt for the spectrum check;
+            a :class:`Problem` brings its spectrum, solved when it was built).
         graph : Graph, optional
             The communication graph (instead of ``spec``).
 
@@ -135,8 +293,6 @@ class Design:
             not an error here: it is reported by ``trust`` (``zihdesign report``
             refuses it).
         """
-        from zihdesign.workflow._trust import recheck, validate
-
         validate(d)
         spectrum = Spectrum.from_dict(d["graph"])
         params = ProtocolParameters.from_dict(d["parameters"])
@@ -145,38 +301,24 @@ class Design:
         except (KeyError, TypeError) as exc:
             raise SpecError(f"malformed condition ({exc})", field="design.json:certificate") from None
         fresh_spectrum = None
-        if graph is None and spec is not None:
-            from zihdesign.spec import load_spec
-            from zihdesign.workflow._api import build_graph
-
+        if isinstance(spec, Problem):
+            fresh_spectrum = spec.spectrum  # solved when the problem was built
+        elif graph is None and spec is not None:
             graph = build_graph(load_spec(spec).graph)
-        if graph is not None:
+        if graph is not None and fresh_spectrum is None:
             fresh_spectrum = graph.spectrum()
         trust, cert = recheck(d, params, spectrum, stored, fresh_spectrum=fresh_spectrum)
-        known = {
-            "zihdesign_version",
-            "name",
-            "graph",
-            "parameters",
-            "synthesized",
-            "C_h",
-            "certificate",
-            "solver",
-            "plant",
-            "verification",
-            "outputs",  # the set's file digests: checked by from_json, rewritten on save
-        }
         return cls(
             d.get("name"),
             spectrum,
             params,
             cert,
             tuple(d.get("synthesized", ())),
-            dict(d.get("C_h", {})),
-            dict(d.get("solver", {})),
+            ChBound.from_dict(d.get("C_h", {})),
+            SolverInfo.from_dict(d.get("solver") or {}),
             d.get("plant"),
             d.get("verification"),
-            {k: v for k, v in d.items() if k not in known},
+            {k: v for k, v in d.items() if k not in _TOP_KEYS},
             str(d.get("zihdesign_version", __version__)),
             trust=trust,
         )
@@ -219,8 +361,8 @@ class Design:
         check_outputs(p.parent, d, p.name)
         return cls.from_dict(d, spec=spec, graph=graph)
 
-    def summary(self) -> str:
-        """A readable multi-line summary (what the CLI prints)."""
+    def summary(self) -> Summary:
+        """The design.json figures, printing as the readable lines the CLI shows."""
         p = self.parameters
         s = self.spectrum
         lines = [
@@ -234,7 +376,7 @@ class Design:
             f"k = {list(p.k)}; synthesized: {', '.join(self.synthesized) or 'nothing'}",
             f"successful transmissions to shrink beta by 10^3: {p.transmissions_to_shrink():.6g}",
         ]
-        obj = self.extras.get("objective")
+        obj = self.objective
         if obj:
             line = f"objective: {obj['objective']}, margin {obj['margin']:g}"
             if obj.get("supremum"):
@@ -251,7 +393,7 @@ class Design:
         if self.trust.forged:
             # a loaded design.json whose stored certificate does not match: say it first
             lines.insert(1, f"FORGED/UNVERIFIED: {self.trust.reason}")
-        eso = self.extras.get("eso")
+        eso = None if self.eso is None else self.eso.to_dict()
         if eso:
             lines.append(
                 f"ESO: eps = {eso.get('eps')}, l = {eso.get('l')}, M = "
@@ -269,24 +411,27 @@ class Design:
                     )
                 lines.append(f"  chosen eps: {tuning.get('chosen')}")
         if self.verification:
-            v = self.verification
+            v = self.verification.summary()
             lines.append(
                 f"verification: consensus_reached = {v.get('consensus_reached')}, "
                 f"final consensus error = {v.get('final_consensus_error')}, "
                 f"quantizer saturations = {v.get('quantizer_saturations')}, "
                 f"DoS fraction = {v.get('dos_fraction')}"
             )
-        return "\n".join(lines)
+        return Summary(self.to_dict(), lines[1:], title=lines[0])
 
     def report(self, path: str | Path, **kw) -> dict:
         """Write report.html, report.md and report.pdf into the folder ``path``.
 
-        Keyword arguments go to :func:`zihdesign.report.write_report`; the verification
-        of this session, if any, is included.
+        Keyword arguments go to :func:`zihdesign.report.write_report`. The report is
+        given what this session already has: the verification run and the graph of
+        the problem the design was made from (nothing is rebuilt from the spec).
         """
         from zihdesign.report import write_report
 
         kw.setdefault("verification", self.simulation)
+        if self.problem is not None:
+            kw.setdefault("graph", self.problem.graph)
         return write_report(self, path, **kw)
 
     def _repr_html_(self) -> str:

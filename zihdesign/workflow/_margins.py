@@ -7,6 +7,10 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from zihdesign.errors import SimulationError
+from zihdesign.theorems import certify
+from zihdesign.workflow._make import synthesized_design
+from zihdesign.workflow._problem import as_problem
+from zihdesign.workflow._simulate import simulate
 
 __all__ = ["MarginRow", "MarginStudy", "empirical_margins"]
 
@@ -77,16 +81,13 @@ def empirical_margins(spec, *, beta0_factors=(1.0, 0.8, 0.6, 0.4, 0.2, 0.1),
     each of ``beta0_factors`` (below 1 leaves the certificate), and 1 - gamma1 times each
     of ``rate_factors`` (above 1 zooms in faster than certified; c is kept). Each variant
     is re-certified and simulated over ``runs`` seeded runs (initial states from the
-    initial box when there is one, DoS patterns from the spec).
+    initial box when there is one, DoS patterns from the spec). ``spec`` may be a
+    ready :class:`~zihdesign.Problem`.
     """
-    from zihdesign.theorems import certify
-    from zihdesign.workflow._api import build_problem, design
-    from zihdesign.workflow._verify import simulate
-
-    problem = build_problem(spec)
-    if problem.spec.plant is None or problem.spec.plant.get("type") != "linear":
+    problem = as_problem(spec)
+    if problem.plant_type != "linear":
         raise SimulationError("empirical_margins supports linear plants", field="plant.type")
-    base = design(problem.spec)
+    base = synthesized_design(problem)
     steps = int(steps or problem.spec.simulate.steps or 400)
     rows = []
     for knob, factors in (("beta0", beta0_factors), ("one_minus_gamma1", rate_factors)):
@@ -99,7 +100,7 @@ def empirical_margins(spec, *, beta0_factors=(1.0, 0.8, 0.6, 0.4, 0.2, 0.1),
             cert = certify(p, problem.spectrum, theorem=problem.theorem,
                            C_h_true=problem.C_h_true, C_h_source=problem.C_h_source)
             d = replace(base, parameters=p, certificate=cert)
-            v = simulate(problem.spec, design=d, runs=runs, steps=steps, seed=seed)
+            v = simulate(problem, design=d, runs=runs, steps=steps, seed=seed)
             r = v.result
             rows.append(MarginRow(knob, float(f), p.beta0, p.one_minus_gamma1, cert.certified,
                                   float(np.mean(r.consensus_reached)),

@@ -1,7 +1,7 @@
 """Glue between a strict-feedback :class:`~zihdesign.Problem` / Design and the compiled
-nonlinear simulator (``_nonlinear.py``).
+nonlinear simulator (``zihdesign/sim/_nonlinear.py``).
 
-:func:`simulate_nonlinear_problem` is what :mod:`zihdesign.workflow._verify` calls for
+:func:`simulate_nonlinear_problem` is what :mod:`zihdesign.workflow._simulate` calls for
 strict-feedback plants; :func:`nonlinear_model`, :func:`initial_states`,
 :func:`eso_settings` and :func:`simulate_runs` are shared with the eps tuning
 (``zihdesign/workflow/_tuning.py``).
@@ -12,16 +12,18 @@ Conventions
   ``coordinates = "normal-form"`` the chain rows are rho_1..rho_r and are mapped to the
   original states with the plant's exact inverse ``x(rho)`` (per agent, since the
   parameters differ); with ``"original"`` they are x_1..x_r.
-* Initial states are drawn uniformly from the box (with the caller's generator) when
-  there is more than one run or no explicit states; explicit states are used as they are
-  for a single run (and repeated, with only the DoS pattern changing, when there is no
-  box).
-* The ESO settings (eps, l, M) come from ``design.extras["eso"]`` when the design has
-  them, else from the spec: ``[simulate] eps`` (a verification override), then
-  ``[design] eps``; ``[design] l`` or ``choose_eso_gains(r, bandwidth=eso_bandwidth)``;
-  ``[design] M`` or the operating-set bound of ``synthesis/_eso.py``. Without any eps the
-  Remark-3 line search of ``synthesis/_tuning.py`` is run (slow; ``design()`` stores its
-  result in ``extras["eso"]``).
+* Initial states are drawn by :meth:`InitialSet.draw
+  <zihdesign.plant._initial.InitialSet.draw>` (uniform over the box with the caller's
+  generator when there is more than one run or no explicit states; the explicit states
+  otherwise, repeated with only the DoS pattern changing).
+* The ESO settings (eps, l, M) are an :class:`~zihdesign.eso.EsoSettings`, frozen before
+  anything is simulated: the design's (``Design.eso``) when it has them, else the
+  spec's ``[design] eps`` with ``[design] l`` or ``choose_eso_gains(r,
+  bandwidth=eso_bandwidth)`` and ``[design] M`` or the operating-set bound of
+  ``zihdesign/eso/_eso.py``; ``[simulate] eps`` overrides eps for a verification. A
+  simulation never tunes eps: that is :func:`zihdesign.design`'s job (the Remark-3 line
+  search of ``workflow/_tuning.py``); without an eps anywhere :func:`eso_settings`
+  raises :class:`~zihdesign.errors.SpecError`.
 * The consensus tolerance is the caller's ``tol`` (``[simulate] tolerance``), else
   ``[tuning] sigma``; the end of the ESO transient for the ``*_after_transient`` figures
   is ``[tuning] transient`` seconds (capped at the horizon).
@@ -43,9 +45,12 @@ import numpy as np
 
 from zihdesign._core.io import to_jsonable
 from zihdesign.errors import SpecError
+from zihdesign.eso import EsoSettings, eso_bounds
+from zihdesign.gains import choose_eso_gains
 
 __all__ = [
     "NonlinearRuns",
+    "default_eso_gains",
     "eso_settings",
     "initial_states",
     "nonlinear_model",
@@ -79,20 +84,14 @@ def nonlinear_model(plant) -> Any:
 def initial_states(problem, runs: int, rng) -> tuple[np.ndarray, np.ndarray]:
     """Initial states ``(x0, z0)`` of shapes (runs, N, r) and (runs, N, n_z), original states.
 
-    Drawn uniformly from ``[initial] box`` when ``runs > 1`` or no explicit states are
-    given; explicit states otherwise (see the module docstring).
+    Drawn by :meth:`InitialSet.draw` (see the module docstring); normal-form rows are
+    mapped to the original states with the plant's exact inverse, agent by agent.
     """
     plant = problem.plant
     init = problem.initial
-    N = problem.graph.n
     r = plant.relative_degree
     nz = len(plant.zero_states)
-    if init.empty:
-        raise SpecError("simulation needs [initial] states or box", field="initial")
-    if init.box is not None and (runs > 1 or init.states is None):
-        X = init.sample(N, runs, rng)
-    else:
-        X = np.broadcast_to(init.states, (runs, *init.states.shape)).copy()
+    X = init.draw(problem.graph.n, runs, rng)
     if X.shape[-1] != r + nz:
         raise SpecError(
             f"initial rows must be the {r} chain states then the {nz} zero states, got "
@@ -108,49 +107,47 @@ def initial_states(problem, runs: int, rng) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(x0, dtype=float), np.ascontiguousarray(z0, dtype=float)
 
 
-def eso_settings(problem, design=None) -> dict[str, Any]:
-    """``{"eps", "l", "M", "source"}`` for a simulation of ``design`` (module docstring)."""
-    from zihdesign.gains import choose_eso_gains, validate_eso_gains
+def eso_settings(problem, design=None) -> EsoSettings:
+    """The ESO settings a simulation of ``design`` uses (module docstring); never tunes.
 
+    Raises
+    ------
+    SpecError
+        Neither the design (``Design.eso``) nor the spec (``[design] eps`` or
+        ``[simulate] eps``) gives eps: design the problem with :func:`zihdesign.design`
+        first, which tunes eps before anything is simulated.
+    """
     spec = problem.spec
     r = problem.plant.relative_degree
-    extras = getattr(design, "extras", None) or {}
-    eso = extras.get("eso") if isinstance(extras, dict) else None
-    if eso and all(eso.get(k) is not None for k in ("eps", "l", "M")):
-        out = {
-            "eps": float(eso["eps"]),
-            "l": [float(v) for v in eso["l"]],
-            "M": [float(v) for v in eso["M"]],
-            "source": "design.extras.eso",
-        }
+    block = getattr(design, "eso", None)
+    if block is not None:
+        out = block.settings
     else:
         d = spec.design
-        eps = d.eps if d.eps is not None else spec.simulate.eps  # no tuning when overridden
-        l = [float(v) for v in d.l] if d.l is not None else None  # noqa: E741
-        M = [float(v) for v in d.M] if d.M is not None else None
-        source = "spec"
+        eps = d.eps if d.eps is not None else spec.simulate.eps
         if eps is None:
-            from zihdesign.workflow._tuning import eso_design
-
-            tuned = eso_design(problem, design.parameters if design is not None else None)
-            eps, l, M = tuned["eps"], tuned["l"], tuned["M"]  # noqa: E741
-            source = "tuned (zihdesign.workflow._tuning.eso_design)"
-        if l is None:
-            l = choose_eso_gains(r, bandwidth=float(d.eso_bandwidth)).tolist()  # noqa: E741
-        if M is None:
-            from zihdesign.eso._eso import eso_bounds
-
-            M = list(eso_bounds(problem).M)
-        out = {"eps": float(eps), "l": l, "M": M, "source": source}
+            raise SpecError(
+                "the simulation needs the ESO's eps: give [design] eps (or [simulate] eps), "
+                "or simulate a design made by zihdesign.design, which tunes it",
+                field="design.eps",
+            )
+        l = default_eso_gains(spec, r)  # noqa: E741
+        if d.M is not None:
+            M = [float(v) for v in d.M]
+        else:
+            M = list(eso_bounds(problem, horizon=problem.eso_horizon).M)
+        out = EsoSettings(float(eps), tuple(l), tuple(M), "spec")
     if spec.simulate.eps is not None:
-        out["eps"] = float(spec.simulate.eps)
-        out["source"] += " (eps from [simulate] eps)"
-    validate_eso_gains(out["l"])
-    if len(out["l"]) != r + 1:
-        raise SpecError(f"l needs r + 1 = {r + 1} entries, got {len(out['l'])}", field="design.l")
-    if len(out["M"]) != r + 1:
-        raise SpecError(f"M needs r + 1 = {r + 1} entries, got {len(out['M'])}", field="design.M")
-    return out
+        out = out.with_eps(float(spec.simulate.eps), out.source + " (eps from [simulate] eps)")
+    return out.check(r)
+
+
+def default_eso_gains(spec, r: int) -> list[float]:
+    """``[design] l``, else ``choose_eso_gains(r, bandwidth=[design] eso_bandwidth)``."""
+    d = spec.design
+    if d.l is not None:
+        return [float(v) for v in d.l]
+    return choose_eso_gains(r, bandwidth=float(d.eso_bandwidth)).tolist()
 
 
 def simulate_runs(
@@ -379,7 +376,8 @@ def simulate_nonlinear_problem(
     problem : Problem
         Graph, plant and initial set.
     design : Design
-        ``parameters`` (c, gamma1, beta0, K, k, T) and optionally ``extras["eso"]``.
+        ``parameters`` (c, gamma1, beta0, K, k, T) and optionally ``eso`` (the ESO
+        settings; see :func:`eso_settings`).
     success : bool array, shape (runs, steps + 1)
         The DoS patterns; the horizon is ``steps * T``.
     runs : int
@@ -404,7 +402,7 @@ def simulate_nonlinear_problem(
         success = np.broadcast_to(success[:1], (runs, success.shape[1]))
     steps = success.shape[1] - 1
     T = float(design.parameters.T)
-    eso = eso_settings(problem, design)
+    eso = eso_settings(problem, design)  # frozen before any run starts
     x0, z0 = initial_states(problem, runs, rng)
     tun = problem.spec.tuning
     sigma = float(tol) if tol is not None else float(tun.sigma)
@@ -412,9 +410,9 @@ def simulate_nonlinear_problem(
     results = simulate_runs(
         problem,
         design.parameters,
-        eps=eso["eps"],
-        l=eso["l"],
-        M=eso["M"],
+        eps=eso.eps,
+        l=eso.l,
+        M=eso.M,
         x0=x0,
         z0=z0,
         success=success,
@@ -426,6 +424,6 @@ def simulate_nonlinear_problem(
         trace_decimate=max(trace_decimate or 1, _decimation(steps, _TRACE_MAX_INSTANTS)),
         progress=progress,
     )
-    result = NonlinearRuns(results, runs > 1, eso)
-    trace = NonlinearRuns(results[:1], False, eso)
+    result = NonlinearRuns(results, runs > 1, eso.to_dict())
+    trace = NonlinearRuns(results[:1], False, eso.to_dict())
     return result, None, trace, None

@@ -7,7 +7,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from zihdesign.dos import Bernoulli
 from zihdesign.errors import SimulationError
+from zihdesign.workflow._make import synthesized_design
+from zihdesign.workflow._problem import as_problem
+from zihdesign.workflow._simulate import run_feng_ishii, run_zih_linear
 
 __all__ = ["DosSweep", "DosSweepRow", "dos_level_sweep", "feng_ishii_level_bound"]
 
@@ -109,34 +113,24 @@ def dos_level_sweep(
 
     Parameters
     ----------
-    spec : Spec, path, TOML text or dict
+    spec : Problem, Spec, path, TOML text or dict
         A linear spec with a ``[baseline]`` table.
     levels : sequence of float
         Loss probabilities (``bernoulli``) in [0, 1).
     runs, steps, seed : int
         Monte-Carlo runs per level, attempts per run and the seed of the patterns.
     """
-    from zihdesign.dos import Bernoulli
-    from zihdesign.workflow._api import build_problem, design
-    from zihdesign.workflow._verify import run_feng_ishii, run_zih_linear
-
     if model != "bernoulli":
         raise SimulationError(f"unknown sweep model {model!r}; valid: bernoulli", field="model")
-    problem = build_problem(spec)
+    problem = as_problem(spec)
     if problem.spec.baseline is None or problem.canonical is None:
         raise SimulationError(
             "the sweep needs a linear plant and a [baseline] table", field="baseline"
         )
-    d = design(problem.spec)
+    d = synthesized_design(problem)
     p, b = d.parameters, problem.spec.baseline
     steps = int(steps or problem.spec.simulate.steps or 200)
-    init = problem.initial
-    rng_x = np.random.default_rng([seed, 1])
-    x0 = (
-        init.sample(problem.graph.n, runs, rng_x)
-        if init.box is not None
-        else np.broadcast_to(init.states, (runs, *init.states.shape)).copy()
-    )
+    x0 = problem.initial.draw(problem.graph.n, runs, np.random.default_rng([seed, 1]))
     rows = []
     for i, lev in enumerate(levels):
         if not 0 <= lev < 1:

@@ -18,7 +18,7 @@ search, made reproducible:
   the end: ``max |y_i - y_j| <= sigma`` over the last 10 % of the horizon. A failed run
   is counted under its first failing criterion in that order (``failures``) and under
   every criterion it fails (``reasons``).
-* The saturation bounds M are the operating-set bounds of ``synthesis/_eso.py`` unless
+* The saturation bounds M are the operating-set bounds of ``zihdesign/eso/_eso.py`` unless
   given. After an eps succeeds, M is refined with the envelope of the successful runs
   (``M_margin`` times the largest |rho_j| and |F| after the transient, keeping the
   larger of the two bounds); if that raises some M_j by more than 5 %, the same eps is
@@ -35,10 +35,23 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+import warnings
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+
+from zihdesign._core.warnings import ZihWarning
+from zihdesign.eso import eso_bounds
+from zihdesign.gains import validate_eso_gains
+from zihdesign.workflow._nonlinear import (
+    RESIDUAL_WINDOW,
+    default_eso_gains,
+    initial_states,
+    residual_consensus_error,
+    simulate_runs,
+)
+from zihdesign.workflow._problem import dos_model as _dos_model
 
 __all__ = ["EpsTrial", "EpsTuning", "classify_runs", "eso_design", "run_envelope", "tune_eps"]
 
@@ -54,8 +67,6 @@ DIVERGENCE_FACTOR = 1e3
 
 def classify_runs(results, sigma: float, window: float | None = None) -> list[list[str]]:
     """Failure reasons of each run (empty list = success), in :data:`FAILURE_KINDS` order."""
-    from zihdesign.workflow._nonlinear import RESIDUAL_WINDOW, residual_consensus_error
-
     window = RESIDUAL_WINDOW if window is None else window
     out = []
     for res in results:
@@ -230,8 +241,6 @@ class EpsTuning:
 
 
 def _trial(eps, results, sigma, M, l, seconds, note="") -> EpsTrial:  # noqa: E741
-    from zihdesign.workflow._nonlinear import residual_consensus_error
-
     why = classify_runs(results, sigma)
     failures = dict.fromkeys(FAILURE_KINDS, 0)
     reasons = dict.fromkeys(FAILURE_KINDS, 0)
@@ -261,27 +270,14 @@ def _trial(eps, results, sigma, M, l, seconds, note="") -> EpsTrial:  # noqa: E7
     )
 
 
-def _default_l(spec, r: int) -> list[float]:
-    """``[design] l``, else ``choose_eso_gains(r, bandwidth=[design] eso_bandwidth)``."""
-    from zihdesign.gains import choose_eso_gains
-
-    d = spec.design
-    if d.l is not None:
-        return [float(v) for v in d.l]
-    return choose_eso_gains(r, bandwidth=float(d.eso_bandwidth)).tolist()
-
-
 def _dos(problem, dos_model):
-    from zihdesign.dos import NoDos, make_dos_model
-
-    if dos_model is not None:
-        if isinstance(dos_model, dict):
-            return make_dos_model(dos_model), dict(dos_model)
-        return dos_model, dos_model.to_dict()
-    table = problem.spec.dos
-    if table is None:
-        return NoDos(), {"model": "none"}
-    return make_dos_model(dict(table)), dict(table)
+    """The attack of the tuning runs: ``dos_model`` (a model or a ``[dos]`` table), else
+    the problem's."""
+    if dos_model is None:
+        return problem.dos, dict(problem.dos_table)
+    if isinstance(dos_model, dict):
+        return _dos_model(dos_model)
+    return dos_model, dos_model.to_dict()
 
 
 def tune_eps(
@@ -325,15 +321,12 @@ def tune_eps(
     margin : float, optional
         ``M_margin`` for the refinement (default ``[tuning] M_margin``).
     batch_size : int
-        Runs per compiled simulator call (1 is fastest, see ``_nonlinear_glue``).
+        Runs per compiled simulator call (1 is fastest, see ``workflow/_nonlinear.py``).
 
     Returns
     -------
     EpsTuning
     """
-    from zihdesign.eso._eso import eso_bounds
-    from zihdesign.workflow._nonlinear import initial_states, simulate_runs
-
     spec = problem.spec
     tun = spec.tuning
     r = problem.plant.relative_degree
@@ -347,7 +340,7 @@ def tune_eps(
     T = float(params.T)
     steps = max(1, math.ceil(horizon / T - 1e-9))
     if l is None:
-        l = _default_l(spec, r)  # noqa: E741
+        l = default_eso_gains(spec, r)  # noqa: E741
     l = [float(v) for v in l]  # noqa: E741
     fixed_M = M is not None
     if fixed_M:
@@ -356,7 +349,12 @@ def tune_eps(
         M_cur = tuple(float(v) for v in _bound_M)
     else:
         M_cur = eso_bounds(
-            problem, k=params.k, margin=margin, given=(), horizon=steps * T, warn=False
+            problem,
+            k=params.k,
+            margin=margin,
+            given=(),
+            horizon=max(problem.eso_horizon, steps * T),
+            warn=False,
         ).M
     model, table = _dos(problem, dos_model)
     success = np.asarray(
@@ -476,22 +474,15 @@ def eso_design(problem, params=None, *, progress: bool = False, **tune_kw) -> di
         success rate (the smallest among ties) is returned and ``tuning["chosen"]`` is
         None, with a :class:`~zihdesign.ZihWarning`.
     """
-    import warnings
-
-    from zihdesign._core.warnings import ZihWarning
-    from zihdesign.eso._eso import eso_bounds
-    from zihdesign.gains import validate_eso_gains
-
     spec = problem.spec
     d = spec.design
     r = problem.plant.relative_degree
     k = params.k if params is not None else problem.k
     given = [name for name in ("eps", "l", "M") if getattr(d, name) is not None]
-    l = _default_l(spec, r)  # noqa: E741
+    l = default_eso_gains(spec, r)  # noqa: E741
     validate_eso_gains(l)
-    bounds = eso_bounds(
-        problem, k=k, given=d.M, horizon=tune_kw.get("horizon"), margin=tune_kw.get("margin")
-    )
+    horizon = max(problem.eso_horizon, float(tune_kw.get("horizon") or 0.0))
+    bounds = eso_bounds(problem, k=k, given=d.M, horizon=horizon, margin=tune_kw.get("margin"))
     tuning = None
     if d.eps is not None:
         eps = float(d.eps)
@@ -524,8 +515,6 @@ def eso_design(problem, params=None, *, progress: bool = False, **tune_kw) -> di
             )
         M = list(tuning.M) if d.M is None else [float(v) for v in d.M]
         if d.M is None:
-            from dataclasses import replace
-
             bounds = replace(bounds, M=tuple(M))
     return {
         "eps": float(eps),

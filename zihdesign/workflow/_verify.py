@@ -1,29 +1,20 @@
-"""Verification: simulate a design under the spec's DoS attack, with an optional baseline.
+"""Verification: a design simulated under the spec's DoS attack (see :func:`verify_design`).
 
-This is the glue between a spec / :class:`~zihdesign.Design` and the simulators; it
-draws the DoS patterns and initial states from seeded generators, runs the
-zooming-in-and-holding simulation, the Feng-Ishii baseline on exactly the same
-patterns and initial states, and packages the result for simulation.json.
+:func:`~zihdesign.simulate` itself lives in :mod:`zihdesign.workflow._simulate`.
 """
 
 from __future__ import annotations
 
-import itertools
-import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from zihdesign._core.budget import Budget
-from zihdesign.errors import SimulationError, SpecError
+from zihdesign.workflow._blocks import VerificationRecord
 
-__all__ = ["DEFAULT_STEPS", "SavedSimulation", "Verification", "simulate", "verify_design"]
+__all__ = ["SavedSimulation", "Verification", "verify_design"]
 
-#: Attempts simulated when neither the spec nor the caller says.
-DEFAULT_STEPS = 400
-_FULL_RECORD_LIMIT = 20_000_000  # floats of x kept for the trajectories file
 SIMULATION_JSON = "simulation.json"
 TRAJECTORIES_NPZ = "trajectories.npz"
 CONSENSUS_PNG = "consensus.png"
@@ -173,317 +164,6 @@ class Verification:
         return self.trace.plot(**kw)
 
 
-def _dos_model(spec):
-    from zihdesign.dos import NoDos, make_dos_model
-
-    table = dict(spec.dos) if spec.dos is not None else {"model": "none"}
-    model = make_dos_model(table) if spec.dos is not None else NoDos()
-    return model, table
-
-
-def _batch(model, runs: int, steps: int, T: float, rng) -> np.ndarray:
-    return np.asarray(model.sample_batch(runs, steps + 1, T=T, rng=rng), dtype=bool)
-
-
-def simulate(
-    spec,
-    *,
-    runs: int | None = None,
-    seed: int | None = None,
-    steps: int | None = None,
-    baseline: str | None = None,
-    design=None,
-    tolerance: float | None = None,
-    progress: bool = False,
-    record: int | str | None = None,
-    max_memory: Budget | str | int | None = None,
-) -> Verification:
-    """Simulate a spec's design under its ``[dos]`` attack.
-
-    Parameters
-    ----------
-    spec : Spec, path, TOML text or dict
-    runs : int, optional
-        Monte-Carlo runs (default ``[simulate] runs``, 1). With more than one run the
-        initial states are drawn uniformly from ``[initial] box`` when a box is given.
-    seed : int, optional
-        Seed of the DoS patterns and initial states (default ``[dos] seed`` /
-        ``[simulate] seed``).
-    steps : int, optional
-        Transmission attempts (default ``[simulate] steps``, else 400).
-    baseline : {"feng-ishii"}, optional
-        Also run the zooming-in/zooming-out baseline with the spec's ``[baseline]``.
-    design : Design, optional
-        Parameters to simulate; default ``zihdesign.design(spec)``.
-    tolerance : float, optional
-        Consensus tolerance (default ``[simulate] tolerance`` or the simulator's).
-    progress : bool
-        Show a progress bar for long Monte-Carlo batches.
-    record : int or "final", optional
-        What run 0 keeps for trajectories.npz and the figure: every N-th attempt (and
-        the last), or only the first and final states. Default: every attempt when it
-        fits (linear agents), at most 20,000 instants (strict-feedback agents).
-    max_memory : int or str, optional
-        Memory budget (bytes or e.g. ``"8GiB"``; default 4 GiB). The DoS patterns
-        (drawn up front, one per run and attempt) and the recorded trajectories are
-        estimated and refused over budget before anything is simulated.
-
-    Raises
-    ------
-    SimulationError
-        ``steps x runs x agents x states`` over the memory budget (the message gives
-        the estimate), or ``runs`` / ``steps`` / ``record`` out of range.
-    """
-    from zihdesign.workflow._api import build_problem
-    from zihdesign.workflow._api import design as make_design
-
-    budget = Budget.of(max_memory)
-    problem = build_problem(spec, max_memory=budget)
-    spec = problem.spec
-    sim = spec.simulate
-    runs = int(runs if runs is not None else sim.runs)
-    if steps is None and sim.steps is None and sim.horizon is not None:
-        steps = math.ceil(float(sim.horizon) / float(spec.network.T))
-    steps = int(steps if steps is not None else (sim.steps or DEFAULT_STEPS))
-    if runs < 1:
-        raise SimulationError(f"must be >= 1, got {runs}", field="runs")
-    if steps < 1:
-        raise SimulationError(f"must be >= 1, got {steps}", field="steps")
-    if seed is not None and (isinstance(seed, bool) or int(seed) != seed or seed < 0):
-        raise SimulationError(f"must be an integer >= 0, got {seed!r}", field="seed")
-    record = _record_option(record)
-    _check_budget(problem, budget, steps=steps, runs=runs, record=record)
-    if design is None:
-        design = make_design(spec, max_memory=budget)
-    base_seed = int(seed if seed is not None else sim.seed)
-    dos_seed = int(spec.dos.get("seed", base_seed)) if (spec.dos and seed is None) else base_seed
-    model, table = _dos_model(spec)
-    T = float(spec.network.T)
-    success = _batch(model, runs, steps, T, np.random.default_rng([dos_seed, 0]))
-    x_rng = np.random.default_rng([base_seed, 1])
-    tol = tolerance if tolerance is not None else sim.tolerance
-    ptype = spec.plant.get("type") if spec.plant else None
-    dos_info = {
-        **table,
-        "seed": dos_seed,
-        "runs": runs,
-        "steps": steps,
-        "initial_states_seed": base_seed,
-    }
-    trace_every = None if record is None else (steps if record == "final" else record)
-    if ptype == "linear":
-        out = _simulate_linear(
-            problem, design, success, runs, x_rng, tol, baseline, progress, trace_every
-        )
-    elif ptype == "strict-feedback":
-        if baseline:
-            raise SpecError(
-                "the Feng-Ishii baseline is for known linear agents", field="baseline"
-            )
-        out = _simulate_nonlinear(
-            problem, design, success, runs, x_rng, tol, progress, trace_every
-        )
-    else:
-        raise SpecError("simulation needs a [plant] (linear or strict-feedback)", field="plant")
-    result, bl, trace, bl_trace = out
-    return Verification(design, result, bl, trace, bl_trace, dos_info)
-
-
-def _record_option(record) -> int | str | None:
-    """``None``, a decimation N >= 1, or ``"final"`` (first and last state only)."""
-    if record is None or record == "final":
-        return record
-    if isinstance(record, str) and record.strip().isdigit():
-        record = int(record)
-    if isinstance(record, (int, np.integer)) and not isinstance(record, bool) and record >= 1:
-        return int(record)
-    raise SimulationError(
-        f"must be a positive integer N (record every N-th attempt) or 'final', got {record!r}",
-        field="simulate.record",
-    )
-
-
-def _check_budget(problem, budget: Budget, *, steps: int, runs: int, record) -> int:
-    """Estimate the simulation's memory from its sizes and refuse it over budget."""
-    n = problem.graph.n
-    ptype = problem.spec.plant.get("type") if problem.spec.plant else None
-    if ptype == "strict-feedback":
-        plant = problem.plant
-        states = plant.relative_degree + len(plant.zero_states)
-    elif problem.canonical is not None:
-        states = int(problem.canonical.r)
-    else:
-        states = len(problem.k) + 1
-    if record == "final":
-        instants, rec_runs = 2, 1
-    elif record is not None:
-        instants, rec_runs = math.ceil((steps + 1) / record) + 1, 1
-    elif ptype == "strict-feedback":
-        from zihdesign.workflow._nonlinear import _BATCH_MAX_INSTANTS, _TRACE_MAX_INSTANTS
-
-        instants = min(steps + 1, _TRACE_MAX_INSTANTS) + min(steps + 1, _BATCH_MAX_INSTANTS)
-        rec_runs = runs
-    else:
-        small = runs * (steps + 1) * n * states <= _FULL_RECORD_LIMIT
-        instants, rec_runs = steps + 1, (runs if small else 1)
-    return budget.simulation(
-        steps=steps,
-        runs=runs,
-        agents=n,
-        states=states,
-        recorded_instants=instants,
-        recorded_runs=rec_runs,
-        field="simulate.runs" if runs > steps else "simulate.steps",
-    )
-
-
-def _x0(problem, runs: int, rng) -> np.ndarray:
-    init = problem.initial
-    if init.empty:
-        raise SpecError("simulation needs [initial] states or box", field="initial")
-    if runs > 1 and init.box is not None:
-        return init.sample(problem.graph.n, runs, rng)
-    if init.states is None:
-        return init.sample(problem.graph.n, runs, rng)
-    return np.broadcast_to(init.states, (runs, *init.states.shape)).copy()
-
-
-def _chunks(runs: int, progress: bool):
-    size = max(1, min(runs, 100))
-    edges = [*range(0, runs, size), runs]
-    spans = list(itertools.pairwise(edges))
-    if progress and len(spans) > 1:
-        from rich.progress import track
-
-        return track(spans, description="simulating", transient=True)
-    return spans
-
-
-def run_zih_linear(problem, params, x0, success, *, record="full", tol=None):
-    """Protocol (101) for the problem's linear agents with the given parameters."""
-    from zihdesign.sim import simulate_zih_linear
-
-    p = params
-    return simulate_zih_linear(
-        problem.canonical,
-        p.k,
-        problem.graph.laplacian,
-        x0_user=x0,
-        success=success,
-        T=p.T,
-        c=p.c,
-        gamma1=p.gamma1,
-        one_minus_gamma1=p.one_minus_gamma1,
-        beta0=p.beta0,
-        K=p.K,
-        record=record,
-        consensus_tolerance=tol,
-    )
-
-
-def run_feng_ishii(problem, bcfg, x0, success, *, record="full", tol=None):
-    """The Feng-Ishii baseline (124), (125), (130) with a ``[baseline]`` table."""
-    from zihdesign.sim import simulate_feng_ishii
-
-    return simulate_feng_ishii(
-        problem.plant.A,
-        problem.plant.B,
-        problem.graph.laplacian,
-        Kc=bcfg.Kc,
-        gamma1=bcfg.gamma1,
-        gamma2=bcfg.gamma2,
-        beta0=bcfg.beta0,
-        K=bcfg.K,
-        success=success,
-        x0=x0,
-        record=record,
-        consensus_tolerance=tol,
-    )
-
-
-def baseline_table(problem, r: int):
-    """The spec's ``[baseline]`` table, checked against the plant's order."""
-    bcfg = problem.spec.baseline
-    if bcfg is None:
-        raise SpecError(
-            "the feng-ishii baseline needs a [baseline] table with Kc, gamma1, "
-            "gamma2, beta0, K (the paper's AUV values: Kc = [0.0720, -0.4426, "
-            "0.4029], gamma1 = 0.9, gamma2 = 4.8, beta0 = 100, K = 1600)",
-            field="baseline",
-        )
-    if len(bcfg.Kc) != r:
-        raise SpecError(f"Kc needs {r} entries, got {len(bcfg.Kc)}", field="baseline.Kc")
-    return bcfg
-
-
-def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progress, every=None):
-    p = design.parameters
-    x0 = _x0(problem, runs, rng)
-    n, r = x0.shape[1], x0.shape[2]
-    # with an explicit --record the batch keeps summaries only and run 0 the decimation
-    small = every is None and runs * (success.shape[1]) * n * r <= _FULL_RECORD_LIMIT
-    trace_record = "full" if every is None else every
-
-    def ours(sl, record):
-        return run_zih_linear(problem, p, x0[sl], success[sl], record=record, tol=tol)
-
-    bcfg = None
-    if baseline:
-        if baseline != "feng-ishii":
-            raise SpecError(f"unknown baseline {baseline!r}; valid: feng-ishii", field="baseline")
-        bcfg = baseline_table(problem, r)
-
-    def theirs(sl, record):
-        return run_feng_ishii(problem, bcfg, x0[sl], success[sl], record=record, tol=tol)
-
-    first = slice(0, 1)
-    if every is not None and runs == 1:
-        # one run: its decimated recording is also the result (the summary figures are
-        # accumulated over every attempt whatever is recorded)
-        result = trace = _concat([ours(first, trace_record)], False)
-        bl = bl_trace = _concat([theirs(first, trace_record)], False) if bcfg is not None else None
-        return result, bl, trace, bl_trace
-    results, bres = [], []
-    spans = [(0, runs)] if small else _chunks(runs, progress)
-    for a, b in spans:
-        sl = slice(a, b)
-        results.append(ours(sl, "full" if small else "summary"))
-        if bcfg is not None:
-            bres.append(theirs(sl, "full" if small else "summary"))
-    result = _concat(results, runs > 1)
-    bl = _concat(bres, runs > 1) if bres else None
-    trace = ours(first, trace_record) if not (small and runs == 1) else result
-    bl_trace = None
-    if bcfg is not None:
-        bl_trace = theirs(first, trace_record) if not (small and runs == 1) else bl
-    return result, bl, trace, bl_trace
-
-
-def _concat(parts, batched: bool):
-    """Join summary-recorded chunks along the run axis (their arrays lead with runs)."""
-    if len(parts) == 1:
-        out = parts[0]
-        return replace(out, batched=batched) if out.batched != batched else out
-    from dataclasses import fields
-
-    first = parts[0]
-    n0 = first.success.shape[0]
-    changes: dict[str, Any] = {"batched": batched}
-    for f in fields(first):
-        v = getattr(first, f.name)
-        if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == n0:
-            changes[f.name] = np.concatenate([getattr(p, f.name) for p in parts], axis=0)
-    return replace(first, **changes)
-
-
-def _simulate_nonlinear(problem, design, success, runs, rng, tol, progress, every=None):
-    from zihdesign.workflow._nonlinear import simulate_nonlinear_problem
-
-    return simulate_nonlinear_problem(
-        problem, design, success, runs, rng, tol, progress, trace_decimate=every
-    )
-
-
 def verify_design(
     problem,
     design,
@@ -497,9 +177,17 @@ def verify_design(
     record=None,
     max_memory=None,
 ):
-    """Simulate a design and return it with ``verification`` filled in."""
+    """Simulate ``design`` on ``problem`` and return it with ``verification`` filled in.
+
+    Parameters are those of :func:`~zihdesign.simulate`; the problem is not rebuilt and
+    the design's frozen ESO settings are used (nothing is tuned here).
+    """
+    # imported here only while Verification is defined in this module (it moves to
+    # workflow/_results.py); then this import goes to the top
+    from zihdesign.workflow._simulate import simulate
+
     v = simulate(
-        problem.spec,
+        problem,
         runs=runs,
         seed=seed,
         steps=steps,
@@ -510,4 +198,4 @@ def verify_design(
         record=record,
         max_memory=max_memory,
     )
-    return replace(design, verification=v.summary(), simulation=v)
+    return replace(design, verification=VerificationRecord(run=v))

@@ -1,0 +1,446 @@
+"""The problem a spec poses, built once: graph, spectrum, plant, gains, C_h, attack model.
+
+:func:`build_problem` is the only place in zihdesign where a spec becomes objects; every
+workflow function (design, check, normal form, Pareto table, simulation, eps tuning and
+the studies) takes either a spec or a ready :class:`Problem` and works on the latter, so
+one command parses the spec, builds the graph, solves the spectrum, derives the normal
+form and bounds C_h once each.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from zihdesign._core.budget import Budget, check_chain
+from zihdesign.dos import DosModel, NoDos, make_dos_model
+from zihdesign.errors import SpecError
+from zihdesign.graph import Graph, Spectrum, family
+from zihdesign.plant._initial import InitialSet, sup_abs_linear_over_box
+from zihdesign.spec import Spec, load_spec
+
+__all__ = [
+    "DEFAULT_STEPS",
+    "Problem",
+    "as_problem",
+    "build_graph",
+    "build_problem",
+    "ch_bound",
+    "check_chain_sizes",
+    "dos_model",
+]
+
+#: Attempts simulated when neither the spec nor the caller says.
+DEFAULT_STEPS = 400
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    """Everything a spec determines before any synthesis, built once by :func:`build_problem`.
+
+    Attributes
+    ----------
+    spec : Spec
+    graph : Graph
+    spectrum : Spectrum
+        lambda2, lambda_N, d* of ``graph`` (the one eigensolve).
+    plant : LinearPlant or StrictFeedbackPlant or None
+        A strict-feedback plant carries its normal form (32), derived when it was built.
+    canonical : object or None
+        The linear plant's canonical form (99).
+    k : tuple of float
+        The h-gains (given, or chosen by the documented default).
+    k_choice : dict or None
+        How k was chosen (poles, method).
+    theorem : str
+    initial : InitialSet
+    C_h_true : float or None
+        sup |h_i(0)| over the initial states or set (bounded once, by :func:`ch_bound`).
+    C_h_source : str
+    dos : DosModel
+        The spec's ``[dos]`` attack (:class:`~zihdesign.dos.NoDos` without one).
+    dos_table : dict
+        The ``[dos]`` table as recorded in simulation.json (``{"model": "none"}``
+        without one).
+    budget : Budget
+        The memory budget the problem was checked against; later stages (tuning,
+        simulation) use it unless given another.
+    """
+
+    spec: Spec
+    graph: Graph
+    spectrum: Spectrum
+    plant: Any
+    canonical: Any
+    k: tuple[float, ...]
+    k_choice: dict | None
+    theorem: str
+    initial: InitialSet
+    C_h_true: float | None
+    C_h_source: str
+    dos: DosModel = field(default_factory=NoDos)
+    dos_table: dict = field(default_factory=lambda: {"model": "none"})
+    budget: Budget = field(default_factory=Budget, repr=False)
+
+    @property
+    def C_h(self) -> float:
+        """The C_h in force: the given one if any, else the true bound."""
+        given = self.spec.initial.C_h if self.spec.initial else None
+        if given is not None:
+            return float(given)
+        if self.C_h_true is None:
+            raise SpecError("give initial.C_h or initial states / box", field="initial")
+        return float(self.C_h_true)
+
+    @property
+    def plant_type(self) -> str | None:
+        """``"linear"``, ``"strict-feedback"`` or None (no ``[plant]``)."""
+        return self.spec.plant.get("type") if self.spec.plant is not None else None
+
+    @property
+    def states_per_agent(self) -> int:
+        """Simulated states per agent: chain and zero states, or the linear order r."""
+        if self.plant_type == "strict-feedback":
+            return self.plant.relative_degree + len(self.plant.zero_states)
+        if self.canonical is not None:
+            return int(self.canonical.r)
+        return len(self.k) + 1
+
+    @property
+    def T(self) -> float:
+        """The sampling period ``[network] T``."""
+        return float(self.spec.network.T)
+
+    def steps(self, steps: int | None = None) -> int:
+        """Attempts a simulation runs: ``steps``, else ``[simulate] steps``, else
+        ``[simulate] horizon / T`` rounded up, else :data:`DEFAULT_STEPS`."""
+        if steps is not None:
+            return int(steps)
+        sim = self.spec.simulate
+        if sim.steps is None and sim.horizon is not None:
+            return math.ceil(float(sim.horizon) / self.T)
+        return int(sim.steps or DEFAULT_STEPS)
+
+    @property
+    def eso_horizon(self) -> float:
+        """The span the ESO's disturbance ranges must cover: the tuning runs' horizon
+        and the verification's (``[simulate] horizon``, else its attempts x T)."""
+        sim = self.spec.simulate
+        simulated = (
+            float(sim.horizon) if sim.horizon is not None else (sim.steps or DEFAULT_STEPS) * self.T
+        )
+        return max(float(self.spec.tuning.horizon), simulated)
+
+    @cached_property
+    def normal_form(self) -> dict | None:
+        """The normal form (32) of a strict-feedback plant as text (None otherwise).
+
+        Printed from the plant's derived normal form; nothing is derived again.
+        """
+        if self.plant_type != "strict-feedback":
+            return None
+        return self.plant.normal_form_dict()
+
+
+def as_problem(
+    spec: Problem | Spec | str | Path | dict, *, max_memory: Budget | str | int | None = None
+) -> Problem:
+    """``spec`` itself when it is a :class:`Problem`, else :func:`build_problem` of it.
+
+    A ready problem keeps the budget it was built with unless ``max_memory`` is given.
+    """
+    if isinstance(spec, Problem):
+        if max_memory is not None:
+            return replace(spec, budget=Budget.of(max_memory))
+        return spec
+    return build_problem(spec, max_memory=max_memory)
+
+
+def dos_model(table: Mapping[str, Any] | None, *, where: str = "dos") -> tuple[DosModel, dict]:
+    """The attack model of a ``[dos]`` table and the table as recorded.
+
+    The one place a spec's DoS table becomes a model: no table means no attack
+    (:class:`~zihdesign.dos.NoDos`, recorded as ``{"model": "none"}``).
+    """
+    if table is None:
+        return NoDos(), {"model": "none"}
+    return make_dos_model(dict(table), where=where), dict(table)
+
+
+def _largest_index(edges) -> tuple[float, int]:
+    """The largest finite agent index of an edge list and the edge that holds it."""
+    best, where = 0.0, 0
+    for i, e in enumerate(edges):
+        for v in e[:2]:
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                fv = float(v)
+                if np.isfinite(fv) and fv > best:
+                    best, where = fv, i
+    return best, where
+
+
+def build_graph(section, *, max_memory: Budget | str | int | None = None) -> Graph:
+    """The graph of a ``[graph]`` section (its size checked against the budget first)."""
+    budget = Budget.of(max_memory)
+    if section.edges is not None:
+        n = section.n if isinstance(section.n, int) else None
+        # an agent index sets N: [[1, 10**15]] would allocate a 10^15-agent Laplacian
+        largest, where = _largest_index(section.edges)
+        agents = max(int(largest), n or 0)
+        # blame what sets N: the n given, or the edge with the largest agent index
+        field = "graph.n" if n is not None and n >= largest else f"graph.edges[{where}]"
+        budget.graph(agents=agents, edges=len(section.edges), field=field)
+        return Graph.from_edges(section.edges, n)
+    if section.adjacency is not None:
+        rows = len(section.adjacency)
+        budget.graph(agents=rows, edges=rows * (rows - 1) / 2, field="graph.adjacency")
+        return Graph.from_adjacency(section.adjacency)
+    return family(
+        section.family, section.n, seed=section.seed, radius=section.radius, max_memory=budget
+    )
+
+
+def check_chain_sizes(spec: Spec) -> None:
+    """Chain length r (states, A rows, k entries) within budget before any plant is built."""
+    table = spec.plant or {}
+    ptype = table.get("type")
+    if ptype == "strict-feedback" and isinstance(table.get("states"), list):
+        check_chain(len(table["states"]), "plant.states")
+    if ptype == "linear" and isinstance(table.get("A"), list):
+        check_chain(len(table["A"]), "plant.A")
+    if spec.design.k is not None:
+        check_chain(len(spec.design.k) + 1, "design.k")
+    if spec.design.poles is not None:
+        check_chain(len(spec.design.poles), "design.poles")
+
+
+def _linear_plant(table: dict, T: float):
+    from zihdesign.plant._linear import LinearPlant, warn_if_trivial
+
+    allowed = {"type", "A", "B"}
+    for key in table:
+        if key not in allowed:
+            raise SpecError(
+                f"unknown key {key!r} for a linear plant; valid keys: type, A, B",
+                field=f"plant.{key}",
+            )
+    for key in ("A", "B"):
+        if key not in table:
+            raise SpecError("required key is missing", field=f"plant.{key}")
+    plant = LinearPlant(table["A"], table["B"], T=T)
+    warn_if_trivial(plant, stacklevel=4)
+    return plant
+
+
+def build_problem(
+    spec: Spec | str | Path | dict, *, max_memory: Budget | str | int | None = None
+) -> Problem:
+    """Validate a spec and compute everything that does not need an optimizer.
+
+    Parameters
+    ----------
+    spec : Spec, path, TOML text or dict
+    max_memory : int or str, optional
+        Bytes or a size text such as ``"8GiB"`` (default 4 GiB): bounds the graph here,
+        and the eps tuning and simulations of the problem later; the chain length is
+        bounded too (see docs/spec.md, "Budgets").
+
+    Returns
+    -------
+    Problem
+        Pass it to :func:`~zihdesign.design`, :func:`~zihdesign.check`,
+        :func:`~zihdesign.simulate`, ... instead of the spec to build nothing again.
+    """
+    if isinstance(spec, Problem):
+        return as_problem(spec, max_memory=max_memory)
+    budget = Budget.of(max_memory)
+    spec = spec if isinstance(spec, Spec) else load_spec(spec)
+    check_chain_sizes(spec)
+    # certify and design do not sample the attack, but a [dos] they ignore is a mistake
+    # the user should hear about before trusting the certificate: built (and checked) here
+    dos, dos_table = dos_model(spec.dos)
+    graph = build_graph(spec.graph, max_memory=budget)
+    spectrum = graph.spectrum()
+    plant = canonical = None
+    ptype = None
+    if spec.plant is not None:
+        ptype = spec.plant.get("type")
+        if ptype == "linear":
+            plant = _linear_plant(spec.plant, float(spec.network.T))
+            canonical = plant.canonical()
+        elif ptype == "strict-feedback":
+            from zihdesign.plant._strict_feedback import StrictFeedbackPlant
+
+            plant = StrictFeedbackPlant.from_table(spec.plant, n_agents=graph.n, where="plant")
+        else:
+            raise SpecError(
+                f"unknown plant type {ptype!r}; valid: linear, strict-feedback", field="plant.type"
+            )
+    theorem = spec.design.theorem
+    if theorem == "auto":
+        theorem = "3" if ptype == "linear" else "1"
+    if ptype == "linear" and theorem != "3":
+        raise SpecError(
+            f"a linear plant is covered by Theorem 3, not Theorem {theorem}", field="design.theorem"
+        )
+    if ptype == "strict-feedback" and theorem == "3":
+        raise SpecError("Theorem 3 is for known linear agents; use 1 or 2", field="design.theorem")
+
+    r = None
+    if plant is not None:
+        r = plant.r if ptype == "linear" else plant.relative_degree
+    k, k_choice = _gains(spec, ptype, r, canonical, graph.n)
+    if r is None and k:
+        r = len(k) + 1
+    if r is not None and k and len(k) != r - 1:
+        raise SpecError(
+            f"k needs r - 1 = {r - 1} entries for r = {r} states, got {len(k)}", field="design.k"
+        )
+    initial = (
+        InitialSet.from_section(
+            spec.initial, n_agents=graph.n, n_states=_initial_dim(plant, ptype, r)
+        )
+        if spec.initial is not None
+        else InitialSet()
+    )
+    C_h_true, source = None, ""
+    if not initial.empty:
+        if not k and r is None:
+            raise SpecError(
+                "initial states need design.k (or a [plant]) to compute h_i(0)", field="design.k"
+            )
+        C_h_true, source = ch_bound(plant, canonical, k, initial)
+    if spec.initial is None:
+        raise SpecError("give an [initial] section with states, box or C_h", field="initial")
+    return Problem(
+        spec,
+        graph,
+        spectrum,
+        plant,
+        canonical,
+        tuple(k),
+        k_choice,
+        theorem,
+        initial,
+        C_h_true,
+        source,
+        dos,
+        dos_table,
+        budget,
+    )
+
+
+def _initial_dim(plant, ptype, r) -> int | None:
+    if ptype == "strict-feedback":
+        return r + len(plant.zero_states)  # chain states, then zero-dynamics states
+    return r
+
+
+def _gains(
+    spec: Spec, ptype: str | None, r: int | None, canonical, n_agents: int
+) -> tuple[list[float], dict | None]:
+    """k as given, or by the documented default (poles, python-control placement).
+
+    ``k_method = "optimize"`` (linear agents) minimizes C_h over the initial states or
+    box with CasADi, subject to real distinct poles (see docs/gains.md).
+    """
+    from zihdesign.gains import (
+        choose_discrete_k,
+        choose_hurwitz_k,
+        validate_discrete_k,
+        validate_hurwitz_k,
+    )
+
+    if spec.design.k is not None:
+        k = [float(v) for v in spec.design.k]
+        if ptype == "linear":
+            validate_discrete_k(k, field="design.k")
+        elif ptype == "strict-feedback":
+            validate_hurwitz_k(k, field="design.k")
+        return k, {"method": "given"}
+    d = spec.design
+    if ptype == "linear":
+        kw: dict[str, Any] = {"poles": d.poles, "method": d.k_method}
+        if d.k_method == "optimize":
+            init = spec.initial
+            if init is not None and init.states is not None:
+                x = np.asarray(init.states, dtype=float)
+                if x.shape == (n_agents, r):
+                    kw["x0"] = canonical.to_canonical(x)
+            elif init is not None and init.box is not None and canonical.is_identity:
+                b = np.asarray(init.box, dtype=float)
+                kw["box"] = (b[:, 0], b[:, 1])
+            else:
+                raise SpecError(
+                    'k_method = "optimize" minimizes C_h over initial.states (or '
+                    "initial.box for a plant already in canonical form)",
+                    field="design.k_method",
+                )
+        g = choose_discrete_k(r, **kw)
+        return list(g.k), g.to_dict()
+    if ptype == "strict-feedback":
+        g = choose_hurwitz_k(r, poles=d.poles)
+        return list(g.k), g.to_dict()
+    if d.poles is not None or d.k_method != "place":
+        raise SpecError("choosing k needs a [plant]; give design.k", field="design.poles")
+    return [], None
+
+
+def _h_weights(canonical, k) -> np.ndarray:
+    """Row vector w with h = w . x(0) in the coordinates of the initial set.
+
+    Linear plants: h is evaluated in the canonical form, x_c = P x, so w = [k, 1] P.
+    Without a plant the initial set is already in canonical coordinates.
+    """
+    kk = np.append(np.asarray(k, dtype=float), 1.0)
+    return kk if canonical is None else kk @ np.asarray(canonical.P)
+
+
+def ch_bound(plant, canonical, k, initial: InitialSet) -> tuple[float, str]:
+    """sup_i |h_i(0)| over the initial states or box, and what it was taken over.
+
+    The one C_h bound of a problem (called once, by :func:`build_problem`): linear in
+    x(0) for linear agents and for strict-feedback agents given in normal-form
+    coordinates or with a linear coordinate change; an interval branch-and-bound upper
+    bound otherwise.
+    """
+    if plant is not None and hasattr(plant, "relative_degree"):
+        return _sup_abs_h_strict_feedback(plant, k, initial)
+    return initial.sup_abs_linear(_h_weights(canonical, k))
+
+
+def _sup_abs_h_strict_feedback(plant, k, initial: InitialSet) -> tuple[float, str]:
+    """sup_i |h_i(0)| for strict-feedback agents (h = [k, 1] . rho, eq. (2)).
+
+    In normal-form coordinates h is linear in rho, so states and boxes are exact. In the
+    original coordinates explicit states are mapped through rho(x); a box is exact when
+    the coordinate change is linear (rho = M x, as in the paper's (18)), agent by agent
+    since the parameters may differ between agents.
+    """
+    r = plant.relative_degree
+    kk = np.append(np.asarray(k, dtype=float), 1.0)
+    P = np.asarray(plant.parameter_values)
+    if initial.coordinates == "normal-form":
+        if initial.states is not None:
+            return float(np.max(np.abs(initial.states[:, :r] @ kk))), "the initial states"
+        return sup_abs_linear_over_box(kk, initial.box[:r]), "the initial box (normal form)"
+    if initial.states is not None:
+        h = plant.h_from_x(kk[:-1], initial.states[:, :r], P if P.size else None)
+        return float(np.max(np.abs(h))), "the initial states"
+    best = 0.0
+    for p in P if P.size else [None]:
+        M = plant.rho_matrix(p)
+        if M is None:
+            # rho(x) is nonlinear: a rigorous interval branch-and-bound upper bound
+            from zihdesign.plant._bounds import sup_abs_h_box
+
+            upper, _lower = sup_abs_h_box(plant, kk[:-1], initial.box[:r], P if P.size else None)
+            return float(upper), "the initial box (interval upper bound)"
+        best = max(best, sup_abs_linear_over_box(kk @ np.asarray(M), initial.box[:r]))
+    return best, "the initial box"
