@@ -29,6 +29,7 @@ from zihdesign.workflow._problem import (
     build_problem,
     check_chain_sizes,
 )
+from zihdesign.workflow._verify import verify_design
 
 __all__ = ["Problem", "build_graph", "build_problem", "check", "design", "normal_form", "pareto"]
 
@@ -86,8 +87,6 @@ def design(
         progress=bool(simulate_options.get("progress", False)),
     )
     if verify:
-        from zihdesign.workflow._verify import verify_design
-
         out = verify_design(problem, out, **simulate_options)
     return out
 

@@ -308,6 +308,12 @@ class Design:
         if graph is not None and fresh_spectrum is None:
             fresh_spectrum = graph.spectrum()
         trust, cert = recheck(d, params, spectrum, stored, fresh_spectrum=fresh_spectrum)
+        verification = d.get("verification")
+        if verification is not None and not isinstance(verification, Mapping):
+            raise SpecError(
+                f"must be an object, got {type(verification).__name__}",
+                field="design.json:verification",
+            )
         return cls(
             d.get("name"),
             spectrum,
@@ -317,7 +323,7 @@ class Design:
             ChBound.from_dict(d.get("C_h", {})),
             SolverInfo.from_dict(d.get("solver") or {}),
             d.get("plant"),
-            d.get("verification"),
+            verification,
             {k: v for k, v in d.items() if k not in _TOP_KEYS},
             str(d.get("zihdesign_version", __version__)),
             trust=trust,

@@ -21,8 +21,15 @@ import numpy as np
 from zihdesign._core.budget import Budget, check_chain
 from zihdesign.dos import DosModel, NoDos, make_dos_model
 from zihdesign.errors import SpecError
+from zihdesign.gains import (
+    choose_discrete_k,
+    choose_hurwitz_k,
+    validate_discrete_k,
+    validate_hurwitz_k,
+)
 from zihdesign.graph import Graph, Spectrum, family
 from zihdesign.plant._initial import InitialSet, sup_abs_linear_over_box
+from zihdesign.plant._linear import LinearPlant, warn_if_trivial
 from zihdesign.spec import Spec, load_spec
 
 __all__ = [
@@ -221,8 +228,6 @@ def check_chain_sizes(spec: Spec) -> None:
 
 
 def _linear_plant(table: dict, T: float):
-    from zihdesign.plant._linear import LinearPlant, warn_if_trivial
-
     allowed = {"type", "A", "B"}
     for key in table:
         if key not in allowed:
@@ -350,13 +355,6 @@ def _gains(
     ``k_method = "optimize"`` (linear agents) minimizes C_h over the initial states or
     box with CasADi, subject to real distinct poles (see docs/gains.md).
     """
-    from zihdesign.gains import (
-        choose_discrete_k,
-        choose_hurwitz_k,
-        validate_discrete_k,
-        validate_hurwitz_k,
-    )
-
     if spec.design.k is not None:
         k = [float(v) for v in spec.design.k]
         if ptype == "linear":

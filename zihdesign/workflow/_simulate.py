@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -84,9 +84,9 @@ def simulate(
         the last), or only the first and final states. Default: every attempt when it
         fits (linear agents), at most 20,000 instants (strict-feedback agents).
     max_memory : int or str, optional
-        Memory budget (bytes or e.g. ``"8GiB"``; default 4 GiB, or the problem's). The DoS patterns
-        (drawn up front, one per run and attempt) and the recorded trajectories are
-        estimated and refused over budget before anything is simulated.
+        Memory budget (bytes or e.g. ``"8GiB"``; default 4 GiB, or the problem's). The
+        DoS patterns (drawn up front, one per run and attempt) and the recorded
+        trajectories are estimated and refused over budget before anything is simulated.
 
     Raises
     ------
@@ -109,7 +109,7 @@ def simulate(
     record = _record_option(record)
     _check_budget(problem, budget, steps=steps, runs=runs, record=record)
     if design is None:
-        design = synthesized_design(problem, progress=progress)
+        design = synthesized_design(problem)
     base_seed = int(seed if seed is not None else sim.seed)
     dos_seed = int(spec.dos.get("seed", base_seed)) if (spec.dos and seed is None) else base_seed
     T = problem.T
@@ -299,8 +299,6 @@ def _concat(parts, batched: bool):
     if len(parts) == 1:
         out = parts[0]
         return replace(out, batched=batched) if out.batched != batched else out
-    from dataclasses import fields
-
     first = parts[0]
     n0 = first.success.shape[0]
     changes: dict[str, Any] = {"batched": batched}
