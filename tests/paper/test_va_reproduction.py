@@ -21,11 +21,10 @@ import pytest
 from paper_data import EXAMPLES
 
 import zihdesign as z
+from zihdesign import build_problem
 from zihdesign._core.warnings import ZihWarning
-from zihdesign.dos import make_dos_model
-from zihdesign.eso._eso import eso_bounds
+from zihdesign.eso import eso_bounds
 from zihdesign.parameters import ProtocolParameters
-from zihdesign.workflow._api import build_problem
 from zihdesign.workflow._nonlinear import (
     initial_states,
     residual_consensus_error,
@@ -50,8 +49,7 @@ def _mc(spec, params, eps, M, horizon, runs=4, seed=0, label=""):
     problem = build_problem(spec)
     T = float(params.T)
     steps = math.ceil(horizon / T - 1e-9)
-    dos = make_dos_model(dict(problem.spec.dos))
-    success = dos.sample_batch(runs, steps + 1, T=T, rng=np.random.default_rng([seed, 10]))
+    success = problem.dos.sample_batch(runs, steps + 1, T=T, rng=np.random.default_rng([seed, 10]))
     x0, z0 = initial_states(problem, runs, np.random.default_rng([seed, 11]))
     res = simulate_runs(
         problem,

@@ -30,7 +30,9 @@ from zihdesign.workflow._trust import Trust, recheck, validate
 __all__ = ["Design"]
 
 
-#: design.json keys of the blocks a Design types (the rest are kept verbatim in ``other``).
+#: The design.json keys :meth:`Design.from_dict` reads itself; the others go through
+#: ``extras`` (typed blocks for gains, reproducibility, objective, normal_form, eso; any
+#: further key kept verbatim in ``other``).
 _TOP_KEYS = (
     "zihdesign_version",
     "name",
@@ -43,7 +45,6 @@ _TOP_KEYS = (
     "plant",
     "verification",
 )
-_EXTRA_KEYS = ("gains", "reproducibility", "objective", "normal_form", "eso")
 #: The set's file digests: checked by from_json, rewritten on save (never kept).
 _OUTPUTS = "outputs"
 

@@ -16,11 +16,11 @@ from hypothesis import strategies as st
 from paper_data import EXAMPLES as _EXAMPLES
 
 import zihdesign as z
+from zihdesign import build_problem
 from zihdesign._core.warnings import ZihWarning
-from zihdesign.eso._eso import eso_bounds
+from zihdesign.eso import eso_bounds
 from zihdesign.plant._bounds import IntervalProgram, bound_over_box, sup_abs_h_box
 from zihdesign.plant._strict_feedback import StrictFeedbackPlant
-from zihdesign.workflow._api import build_problem
 from zihdesign.workflow._tuning import eso_design, tune_eps
 
 EXAMPLES = str(_EXAMPLES)

@@ -76,7 +76,7 @@ def test_baseline_diverges_and_does_worse_on_the_same_attack(examples_dir):
 
 
 def test_baseline_breakdown_level_near_papers_007(examples_dir):
-    from zihdesign.workflow._sweep import dos_level_sweep
+    from zihdesign import dos_level_sweep
 
     sweep = dos_level_sweep(
         ex(examples_dir, "paper_vb_k1600.toml"), [0.0, 0.04, 0.1, 0.2], runs=20, steps=200
@@ -221,7 +221,7 @@ def test_certified_design_never_saturates_under_bounded_losses(omega, seed, K):
     d = z.design(spec)
     assert d.certified
     problem = z.build_problem(spec)
-    x0 = problem.initial.sample(6, 8, rng)
+    x0 = problem.initial.draw(6, 8, rng)
     success = BoundedLosses(omega, mode="random", p=0.9).sample_batch(8, 600, T=1.0, rng=rng)
     p = d.parameters
     r = simulate_zih_linear(
