@@ -156,3 +156,24 @@ def test_normal_form_of_a_problem_is_its_plants(monkeypatch):
     nf = z.normal_form(problem)
     assert nf == problem.plant.normal_form_dict() and nf["rho"] == ["x1", "x2"]
     assert counts.get("normal form", 0) == 0
+
+
+@pytest.mark.parametrize(
+    ("args", "pieces"),
+    [
+        (["simulate", EXAMPLES / "paper_vb_k1600.toml", "-o", "{out}"], PIECES),
+        (["simulate", SMALL_SF, "-o", "{out}"], (*PIECES, "normal form")),
+        (["certify", EXAMPLES / "paper_vb_k1600.toml"], PIECES),
+        (["pareto", EXAMPLES / "auv_k1.toml", "--k-max", "3"], PIECES),
+        # the normal form needs the plant only: no spectrum, no C_h
+        (["normal-form", SMALL_SF], ("spec parse", "graph", "normal form")),
+    ],
+    ids=["simulate-linear", "simulate-strict-feedback", "certify", "pareto", "normal-form"],
+)
+def test_every_command_builds_each_piece_once(tmp_path, monkeypatch, args, pieces):
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    counts, _ = _install(monkeypatch)
+    code = _cli([str(a).replace("{out}", str(tmp_path / "out")) for a in args])
+    assert code in (0, 3)  # 3: the paper's K = 1600 parameters are not certified
+    assert {p: counts.get(p, 0) for p in pieces} == dict.fromkeys(pieces, 1), counts
+    assert set(counts) - {"linear C_h bound"} <= set(pieces), counts
