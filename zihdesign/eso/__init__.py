@@ -17,12 +17,14 @@ from zihdesign.eso._eso import (
     run_envelope,
     sup_abs_F,
 )
+from zihdesign.eso._settings import EsoSettings
 from zihdesign.gains import choose_eso_gains, eso_matrix, validate_eso_gains
 
 __all__ = [
     "DEFAULT_M_MARGIN",
     "M_RAISE_TOL",
     "EsoBounds",
+    "EsoSettings",
     "OperatingSet",
     "choose_eso_gains",
     "eso_bounds",

@@ -18,7 +18,7 @@ search, made reproducible:
   the end: ``max |y_i - y_j| <= sigma`` over the last 10 % of the horizon. A failed run
   is counted under its first failing criterion in that order (``failures``) and under
   every criterion it fails (``reasons``).
-* The saturation bounds M are the operating-set bounds of ``synthesis/_eso.py`` unless
+* The saturation bounds M are the operating-set bounds of ``zihdesign/eso/_eso.py`` unless
   given. After an eps succeeds, M is refined with the envelope of the successful runs
   (``M_margin`` times the largest |rho_j| and |F| after the transient, keeping the
   larger of the two bounds); if that raises some M_j by more than 5 %, the same eps is
@@ -35,14 +35,26 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+import warnings
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
+from zihdesign._core.warnings import ZihWarning
+
 # M_RAISE_TOL and run_envelope moved to the eso layer; the old names stay importable here.
-from zihdesign.eso._eso import M_RAISE_TOL, EsoBounds, eso_bounds, raise_M, run_envelope  # noqa: F401
-from zihdesign.workflow._verify import DEFAULT_STEPS
+from zihdesign.eso import M_RAISE_TOL, EsoBounds, raise_M, run_envelope  # noqa: F401
+from zihdesign.gains import validate_eso_gains
+from zihdesign.workflow._nonlinear import (
+    RESIDUAL_WINDOW,
+    default_eso_gains,
+    initial_states,
+    residual_consensus_error,
+    simulate_runs,
+)
+from zihdesign.workflow._problem import dos_model as _dos_model
+from zihdesign.workflow._problem import eso_bounds_of
 
 __all__ = [
     "EpsTrial",
@@ -63,8 +75,6 @@ DIVERGENCE_FACTOR = 1e3
 
 def classify_runs(results, sigma: float, window: float | None = None) -> list[list[str]]:
     """Failure reasons of each run (empty list = success), in :data:`FAILURE_KINDS` order."""
-    from zihdesign.workflow._nonlinear import RESIDUAL_WINDOW, residual_consensus_error
-
     window = RESIDUAL_WINDOW if window is None else window
     out = []
     for res in results:
@@ -221,8 +231,6 @@ class EpsTuning:
 
 
 def _trial(eps, results, sigma, M, l, seconds, note="") -> EpsTrial:  # noqa: E741
-    from zihdesign.workflow._nonlinear import residual_consensus_error
-
     why = classify_runs(results, sigma)
     failures = dict.fromkeys(FAILURE_KINDS, 0)
     reasons = dict.fromkeys(FAILURE_KINDS, 0)
@@ -252,55 +260,14 @@ def _trial(eps, results, sigma, M, l, seconds, note="") -> EpsTrial:  # noqa: E7
     )
 
 
-def _default_l(spec, r: int) -> list[float]:
-    """``[design] l``, else ``choose_eso_gains(r, bandwidth=[design] eso_bandwidth)``."""
-    from zihdesign.gains import choose_eso_gains
-
-    d = spec.design
-    if d.l is not None:
-        return [float(v) for v in d.l]
-    return choose_eso_gains(r, bandwidth=float(d.eso_bandwidth)).tolist()
-
-
 def _dos(problem, dos_model):
-    from zihdesign.dos import NoDos, make_dos_model
-
-    if dos_model is not None:
-        if isinstance(dos_model, dict):
-            return make_dos_model(dos_model), dict(dos_model)
-        return dos_model, dos_model.to_dict()
-    table = problem.spec.dos
-    if table is None:
-        return NoDos(), {"model": "none"}
-    return make_dos_model(dict(table)), dict(table)
-
-
-def eso_bounds_of(
-    problem, *, k=None, margin=None, given=None, horizon=None, **kw
-) -> EsoBounds:
-    """:func:`zihdesign.eso.eso_bounds` of a strict-feedback problem, with the spec's defaults.
-
-    ``k`` defaults to ``problem.k``, ``margin`` to ``[tuning] M_margin``, ``given`` to
-    ``[design] M`` (``()`` ignores it) and the zero box to ``[initial] zero_box``. The
-    disturbance ranges span the largest of ``[tuning] horizon``, the simulated horizon
-    (``[simulate] horizon``, else ``steps * T``) and ``horizon``, so they cover the tuning
-    runs and the verification runs. Other keywords go to ``eso_bounds``.
-    """
-    spec = problem.spec
-    T = float(spec.network.T)
-    sim = spec.simulate
-    simulated = float(sim.horizon) if sim.horizon is not None else (sim.steps or DEFAULT_STEPS) * T
-    return eso_bounds(
-        problem.plant,
-        problem.initial,
-        problem.k if k is None else k,
-        T=T,
-        horizon=max(float(spec.tuning.horizon), simulated, float(horizon or 0.0)),
-        margin=float(spec.tuning.M_margin if margin is None else margin),
-        given=spec.design.M if given is None else given,
-        zero_box=spec.initial.zero_box if spec.initial is not None else None,
-        **kw,
-    )
+    """The attack of the tuning runs: ``dos_model`` (a model or a ``[dos]`` table), else
+    the problem's."""
+    if dos_model is None:
+        return problem.dos, dict(problem.dos_table)
+    if isinstance(dos_model, dict):
+        return _dos_model(dos_model)
+    return dos_model, dos_model.to_dict()
 
 
 def tune_eps(
@@ -344,14 +311,12 @@ def tune_eps(
     margin : float, optional
         ``M_margin`` for the refinement (default ``[tuning] M_margin``).
     batch_size : int
-        Runs per compiled simulator call (1 is fastest, see ``_nonlinear_glue``).
+        Runs per compiled simulator call (1 is fastest, see ``workflow/_nonlinear.py``).
 
     Returns
     -------
     EpsTuning
     """
-    from zihdesign.workflow._nonlinear import initial_states, simulate_runs
-
     spec = problem.spec
     tun = spec.tuning
     r = problem.plant.relative_degree
@@ -365,7 +330,7 @@ def tune_eps(
     T = float(params.T)
     steps = max(1, math.ceil(horizon / T - 1e-9))
     if l is None:
-        l = _default_l(spec, r)  # noqa: E741
+        l = default_eso_gains(spec, r)  # noqa: E741
     l = [float(v) for v in l]  # noqa: E741
     fixed_M = M is not None
     if fixed_M:
@@ -490,17 +455,12 @@ def eso_design(problem, params=None, *, progress: bool = False, **tune_kw) -> di
         success rate (the smallest among ties) is returned and ``tuning["chosen"]`` is
         None, with a :class:`~zihdesign.ZihWarning`.
     """
-    import warnings
-
-    from zihdesign._core.warnings import ZihWarning
-    from zihdesign.gains import validate_eso_gains
-
     spec = problem.spec
     d = spec.design
     r = problem.plant.relative_degree
     k = params.k if params is not None else problem.k
     given = [name for name in ("eps", "l", "M") if getattr(d, name) is not None]
-    l = _default_l(spec, r)  # noqa: E741
+    l = default_eso_gains(spec, r)  # noqa: E741
     validate_eso_gains(l)
     bounds = eso_bounds_of(
         problem, k=k, given=d.M, horizon=tune_kw.get("horizon"), margin=tune_kw.get("margin")
@@ -537,8 +497,6 @@ def eso_design(problem, params=None, *, progress: bool = False, **tune_kw) -> di
             )
         M = list(tuning.M) if d.M is None else [float(v) for v in d.M]
         if d.M is None:
-            from dataclasses import replace
-
             bounds = replace(bounds, M=tuple(M))
     return {
         "eps": float(eps),
