@@ -5,6 +5,7 @@ the success pattern and the initial states (no Spec is seen here).
   protocol (101) for known linear agents, vectorized over agents and Monte-Carlo runs.
 - :func:`simulate_feng_ishii` -- the zooming-in/zooming-out baseline (124), (125), (130).
 - :class:`LinearSimulation` -- the linear result (summary, trajectories, ``plot()``).
+- :class:`SimulationResult` -- the interface every simulation result implements.
 - :func:`consensus_limit` -- the final consensus state (127).
 
 See ``docs/simulation.md``; the Spec-level entry point is :func:`zihdesign.simulate`.
@@ -12,6 +13,7 @@ See ``docs/simulation.md``; the Spec-level entry point is :func:`zihdesign.simul
 
 from zihdesign.protocol import bits_per_sample, quantize
 from zihdesign.sim._baseline import simulate_feng_ishii
+from zihdesign.sim._interface import SIGNALS, SimulationResult
 from zihdesign.sim._linear import (
     DIVERGENCE_THRESHOLD,
     consensus_limit,
@@ -22,8 +24,10 @@ from zihdesign.sim._result import SUMMARY_KEYS, LinearSimulation
 
 __all__ = [
     "DIVERGENCE_THRESHOLD",
+    "SIGNALS",
     "SUMMARY_KEYS",
     "LinearSimulation",
+    "SimulationResult",
     "bits_per_sample",
     "consensus_limit",
     "quantize",

@@ -8,10 +8,20 @@ from typing import Any
 
 import numpy as np
 
+from zihdesign._core.fmt import Summary
 from zihdesign._core.io import to_jsonable
 from zihdesign.dos import failure_spans, longest_failure_run
+from zihdesign.sim._interface import check_signal, summary_lines
 
-__all__ = ["RECORDABLE", "NonlinearSimulationResult"]
+__all__ = [
+    "RECORDABLE",
+    "RESIDUAL_WINDOW",
+    "NonlinearSimulationResult",
+    "residual_consensus_error",
+]
+
+#: Fraction of the horizon at its end over which the residual consensus error is taken.
+RESIDUAL_WINDOW = 0.1
 
 #: Optional record names (``t, k, y, beta, dos`` are always recorded).
 RECORDABLE = (
@@ -130,18 +140,99 @@ class NonlinearSimulationResult:
         s = self.params.get("sigma")
         return DEFAULT_SIGMA if s is None else float(s)
 
-    def summary(self) -> dict[str, Any]:
+    # the interface (zihdesign.sim._interface) ---------------------------------------------
+    @property
+    def scheme(self) -> str:
+        """``"zih"``: the zooming-in-and-holding protocol (nonlinear agents)."""
+        return "zih"
+
+    @property
+    def dt(self) -> float:
+        """Sampling period T in seconds."""
+        return float(self.params["T"])
+
+    @property
+    def time(self) -> np.ndarray:
+        """``(n,)`` seconds of the recorded sampling instants (``t``)."""
+        return self.t
+
+    @property
+    def recorded_attempts(self) -> np.ndarray:
+        """``(n,)`` attempt index of each recorded instant (``k``)."""
+        return self.k
+
+    @property
+    def runs(self) -> int:
+        """One run."""
+        return 1
+
+    @property
+    def steps(self) -> int:
+        """Attempts after the initial instant (``success`` has ``steps + 1``)."""
+        return int(self.success.size) - 1
+
+    def _final_error(self) -> float:
+        y_end = np.asarray(self.stats["final"]["y"], dtype=float)
+        return float(y_end.max() - y_end.min())
+
+    @property
+    def final_consensus_error(self) -> np.ndarray:
+        """``(1,)``: ``max_{i,j} |y_i - y_j|`` at the last valid instant."""
+        return np.array([self._final_error()])
+
+    @property
+    def consensus_reached(self) -> np.ndarray:
+        """``(1,)`` bool: not diverged and the final error within ``sigma``."""
+        return np.array([self.status == "ok" and self._final_error() <= self.sigma])
+
+    def failure_spans(self, run: int = 0) -> list[tuple[float, float]]:
+        """``(start, width)`` in seconds of each run of failed attempts, cut where the
+        run stopped."""
+        check_signal("beta", run, 1)
+        last = int(self.stats["last_valid_step"])
+        return failure_spans(self.success[: last + 1], self.dt, last=last)
+
+    def stopped_at(self, run: int = 0) -> int | None:
+        """Attempt at which the run diverged, None if it did not."""
+        check_signal("beta", run, 1)
+        return None if self.diverged_at is None else round(self.diverged_at / self.dt)
+
+    def signal(self, name: str, run: int = 0) -> np.ndarray | None:
+        """Recorded signal ``name`` (see :mod:`zihdesign.sim._interface`), or None."""
+        check_signal(name, run, 1)
+        if name == "beta":
+            return self.beta
+        if name == "output":
+            return self.y
+        if name == "eso_error":
+            return self.eso_error
+        if name == "quantizer_argument":
+            if self.q_arg is None:
+                return None
+            delivered = np.asarray(self.success)[self.k] & (self.k > 0)
+            return np.where(delivered[:, None], self.q_arg, np.nan)
+        if self.x is None:
+            return None
+        if name == "state":
+            return self.x
+        return self.x - self.x.mean(axis=1, keepdims=True)  # "disagreement"
+
+    def summary(self) -> Summary:
         """Scalar summary, keys compatible with the linear simulator's simulation.json."""
+        data = self._summary_data()
+        return Summary(data, summary_lines(data, T=self.dt, steps=self.steps),
+                       title=f"nonlinear zih simulation, N = {self.n_agents}")
+
+    def _summary_data(self) -> dict[str, Any]:
         st = self.stats
         last = int(st["last_valid_step"])
         attempts_flags = self.success[1 : last + 1]
         attempts = int(attempts_flags.size)
         succ = int(attempts_flags.sum())
         final = st["final"]
-        y_end = np.asarray(final["y"], dtype=float)
         rho_end = np.asarray(final["rho"], dtype=float)
         x_end = np.asarray(final["x"], dtype=float)
-        cons = float(y_end.max() - y_end.min())
+        cons = self._final_error()
         cons_rho = float(np.max(rho_end.max(axis=0) - rho_end.min(axis=0)))
         K = int(self.params["K"])
         eso_err = st["eso_error_after_transient_by_state"]
@@ -195,7 +286,7 @@ class NonlinearSimulationResult:
             "stats": to_jsonable(self.stats, nan="keep"),
             "params": to_jsonable(self.params, nan="keep"),
             "metadata": to_jsonable(self.metadata, nan="keep"),
-            "summary": to_jsonable(self.summary(), nan="keep"),
+            "summary": to_jsonable(self._summary_data(), nan="keep"),
         }
 
     @classmethod
@@ -219,9 +310,7 @@ class NonlinearSimulationResult:
     # plots -------------------------------------------------------------------------------
     def failed_intervals(self) -> list[tuple[float, float]]:
         """Merged time intervals ``[kT, (k+1)T)`` during which attempt k had failed."""
-        T = float(self.params["T"])
-        last = int(self.stats["last_valid_step"])
-        return [(a, a + w) for a, w in failure_spans(self.success[: last + 1], T, last=last)]
+        return [(a, a + w) for a, w in self.failure_spans()]
 
     def plot(self, kind: str = "outputs", *, agent: int = 1, ax: Any = None):
         """Plot y_i(t) with failed-attempt intervals in gray (like Figs. 2 and 4), or
@@ -263,3 +352,21 @@ class NonlinearSimulationResult:
             axes[-1, 0].set_xlabel("t")
             return fig
         raise ValueError(f"kind must be 'outputs' or 'eso', got {kind!r}")
+
+
+def residual_consensus_error(
+    result: NonlinearSimulationResult, window: float = RESIDUAL_WINDOW
+) -> float:
+    """``max |y_i - y_j|`` over the recorded instants of the last ``window`` of the horizon.
+
+    A diverged run gives ``inf``.
+    """
+    if result.status != "ok":
+        return math.inf
+    t, y = np.asarray(result.t), np.asarray(result.y)
+    horizon = float(result.params["steps"]) * float(result.params["T"])
+    sel = t >= horizon * (1.0 - window) - 1e-12
+    if not sel.any():
+        sel = t >= t[-1]
+    spread = y[sel].max(axis=1) - y[sel].min(axis=1)
+    return float(spread.max())

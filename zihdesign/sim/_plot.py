@@ -7,15 +7,11 @@ only when a plot is asked for.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-from zihdesign.dos import failure_spans
 from zihdesign.errors import SimulationError
-
-if TYPE_CHECKING:
-    from zihdesign.sim._result import LinearSimulation
 
 __all__ = ["plot_consensus"]
 
@@ -26,25 +22,27 @@ _TITLES = {
 }
 
 
-def _draw(ax: Any, res: LinearSimulation, run: int, component: int, title: str | None) -> None:
-    if res.x is None or res.record_steps is None:
+def _draw(ax: Any, res: Any, run: int, component: int, title: str | None) -> None:
+    # ``res`` is any SimulationResult (zihdesign.sim._interface): only its members are used.
+    disagreement = res.signal("disagreement", run)
+    if disagreement is None or res.recorded_attempts.size == 0:
         raise SimulationError(
             "plotting needs recorded trajectories; simulate with record='full' or a decimation",
             field="simulate.record",
         )
-    if not 0 <= run < res.runs:
-        raise SimulationError(f"run must be in 0..{res.runs - 1}, got {run}", field="plot.run")
-    if not 0 <= component < res.order:
+    order = disagreement.shape[-1]
+    if not 0 <= component < order:
         raise SimulationError(
-            f"component must be in 0..{res.order - 1}, got {component}", field="plot.component"
+            f"component must be in 0..{order - 1}, got {component}", field="plot.component"
         )
-    ks = res.record_steps
-    delta = res.delta()[:, run, :, component]
-    stop = int(max(res.diverged_at[run], res.halted_at[run] if res.scheme == "feng-ishii" else -1))
-    if stop >= 0:  # a stopped run is drawn up to the attempt where it stopped
+    ks = res.recorded_attempts
+    delta = disagreement[:, :, component]
+    stop = res.stopped_at(run)
+    if stop is not None:  # a stopped run is drawn up to the attempt where it stopped
         keep = ks <= stop
         ks, delta = ks[keep], delta[keep]
-    spans = failure_spans(res.success[run])
+    # the spans are in seconds; this figure counts attempts (as the paper's Figs. 5-6)
+    spans = [(a / res.dt, w / res.dt) for a, w in res.failure_spans(run)]
     if spans:
         # One collection for all spans: thousands of attempts under 95% DoS stay cheap.
         ax.broken_barh(spans, (0, 1), transform=ax.get_xaxis_transform(), color="0.85", lw=0)
@@ -54,7 +52,7 @@ def _draw(ax: Any, res: LinearSimulation, run: int, component: int, title: str |
     ax.set_xlabel("k")
     ax.set_ylabel(rf"$\delta_{{i{component + 1}}}(kT)$")
     label = title if title is not None else _TITLES.get(res.scheme, res.scheme)
-    if stop >= 0:
+    if stop is not None:
         label += f" (stopped at k = {stop})"
     ax.set_title(label, fontsize=10)
     if delta.shape[1] <= 10:
@@ -62,8 +60,8 @@ def _draw(ax: Any, res: LinearSimulation, run: int, component: int, title: str |
 
 
 def plot_consensus(
-    result: LinearSimulation,
-    baseline: LinearSimulation | None = None,
+    result: Any,
+    baseline: Any = None,
     *,
     run: int = 0,
     component: int = 0,
@@ -74,9 +72,10 @@ def plot_consensus(
 
     Parameters
     ----------
-    result : LinearSimulation
-        A run with recorded trajectories.
-    baseline : LinearSimulation, optional
+    result : SimulationResult
+        A run with recorded trajectories (any result of the interface of
+        :mod:`zihdesign.sim._interface`).
+    baseline : SimulationResult, optional
         Drawn on the left, ``result`` on the right (the layout of Fig. 5).
     run : int
         Which Monte-Carlo run to draw.

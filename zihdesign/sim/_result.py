@@ -13,8 +13,12 @@ from typing import Any
 
 import numpy as np
 
+from zihdesign._core.fmt import Summary
 from zihdesign._core.io import to_jsonable
+from zihdesign.dos import failure_spans
 from zihdesign.errors import SimulationError
+from zihdesign.sim._interface import check_signal, summary_lines
+from zihdesign.sim._plot import plot_consensus
 
 __all__ = ["LinearSimulation"]
 
@@ -79,8 +83,6 @@ _TRAJECTORY_FIELDS = (
     "max_argument_per_attempt",
     "saturations_per_attempt",
 )
-
-
 
 
 def _from_jsonable(value: Any, dtype: Any) -> np.ndarray | None:
@@ -311,6 +313,56 @@ class LinearSimulation:
             )
         return self.x - self.x.mean(axis=2, keepdims=True)
 
+    # ------------------------------------------------------------------ the interface
+    @property
+    def dt(self) -> float:
+        """Sampling period T in seconds; 1.0 for the Feng-Ishii baseline, whose engine
+        works in attempts (its ``time`` then counts attempts)."""
+        return float(self.params.get("T", 1.0))
+
+    @property
+    def recorded_attempts(self) -> np.ndarray:
+        """``(n_rec,)`` attempts at which trajectories were recorded (empty if none)."""
+        if self.record_steps is None:
+            return np.zeros(0, dtype=np.int64)
+        return np.asarray(self.record_steps, dtype=np.int64)
+
+    @property
+    def time(self) -> np.ndarray:
+        """``(n_rec,)`` seconds of the recorded instants, ``k * dt``."""
+        return self.recorded_attempts * self.dt
+
+    def failure_spans(self, run: int = 0) -> list[tuple[float, float]]:
+        """``(start, width)`` in seconds of each run of failed attempts of run ``run``."""
+        check_signal("beta", run, self.runs)
+        return failure_spans(self.success[run], self.dt)
+
+    def stopped_at(self, run: int = 0) -> int | None:
+        """Attempt at which run ``run`` was stopped (diverged; for the baseline also the
+        scaling function's resolution halt), None if it ran to the end."""
+        check_signal("beta", run, self.runs)
+        halted = int(self.halted_at[run]) if self.scheme == "feng-ishii" else -1
+        stop = max(int(self.diverged_at[run]), halted)
+        return stop if stop >= 0 else None
+
+    def signal(self, name: str, run: int = 0) -> np.ndarray | None:
+        """Recorded signal ``name`` of run ``run``, time first (see
+        :mod:`zihdesign.sim._interface`); None if not recorded (``eso_error`` never is)."""
+        check_signal(name, run, self.runs)
+        if name == "beta":
+            return None if self.beta is None else self.beta[:, run]
+        if name == "quantizer_argument":
+            return None if self.argument is None else self.argument[:, run]
+        if name == "eso_error":
+            return None
+        if self.x is None:
+            return None
+        if name == "state":
+            return self.x[:, run]
+        if name == "output":
+            return self.x[:, run, :, 0]
+        return self.delta()[:, run]  # "disagreement"
+
     # ------------------------------------------------------------------ summary
     def _run_summary(self, i: int) -> dict[str, Any]:
         pred = self.predicted_consensus_state
@@ -330,21 +382,26 @@ class LinearSimulation:
             "diverged_at_attempt": int(self.diverged_at[i]) if self.diverged_at[i] >= 0 else None,
         }
 
-    def summary(self) -> dict[str, Any]:
-        """The figures of the CLI's ``simulation.json`` (JSON-ready).
+    def summary(self) -> Summary:
+        """The figures of the CLI's ``simulation.json`` (JSON-ready), printable.
 
         Returns
         -------
-        dict
+        Summary
             For one run exactly the keys ``attempts, successful_transmissions,
             dos_fraction, max_consecutive_losses, quantizer_saturations,
             max_quantizer_argument, final_consensus_error, final_mean_state,
             predicted_consensus_state, bits_per_link_per_attempt, consensus_reached,
-            consensus_tolerance``. For a batch the per-run figures become lists (the
-            run-independent ``attempts``, ``bits_per_link_per_attempt`` and
-            ``consensus_tolerance`` stay scalars) and ``runs`` and ``aggregate`` are
+            consensus_tolerance, diverged_at_attempt``. For a batch the per-run figures
+            become lists (the run-independent ``attempts``, ``bits_per_link_per_attempt``
+            and ``consensus_tolerance`` stay scalars) and ``runs`` and ``aggregate`` are
             added.
         """
+        data = self._summary_data()
+        return Summary(data, summary_lines(data, T=self.dt, steps=self.steps),
+                       title=f"{self.scheme} simulation, N = {self.n_agents}")
+
+    def _summary_data(self) -> dict[str, Any]:
         if not self.batched:
             return self._run_summary(0)
         per_run = [self._run_summary(i) for i in range(self.runs)]
@@ -456,8 +513,6 @@ class LinearSimulation:
         -------
         matplotlib.figure.Figure
         """
-        from zihdesign.sim._plot import plot_consensus  # matplotlib is imported only when plotting
-
         return plot_consensus(self, baseline, **kwargs)
 
     def __repr__(self) -> str:

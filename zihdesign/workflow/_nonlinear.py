@@ -32,19 +32,18 @@ Conventions
 
 from __future__ import annotations
 
-import json
 import math
 import weakref
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from zihdesign._core.io import to_jsonable
 from zihdesign.errors import SpecError
+from zihdesign.sim._nonlinear_result import RESIDUAL_WINDOW, residual_consensus_error
+from zihdesign.workflow._results import NonlinearRuns
 
 __all__ = [
+    "RESIDUAL_WINDOW",
     "NonlinearRuns",
     "eso_settings",
     "initial_states",
@@ -54,8 +53,6 @@ __all__ = [
     "simulate_runs",
 ]
 
-#: Fraction of the horizon at its end over which the residual consensus error is taken.
-RESIDUAL_WINDOW = 0.1
 _TRACE_MAX_INSTANTS = 20_000
 _BATCH_MAX_INSTANTS = 2_000
 
@@ -225,148 +222,8 @@ def simulate_runs(
     return tuple(out)
 
 
-def residual_consensus_error(result, window: float = RESIDUAL_WINDOW) -> float:
-    """``max |y_i - y_j|`` over the recorded instants of the last ``window`` of the horizon.
-
-    A diverged run gives ``inf``.
-    """
-    if result.status != "ok":
-        return math.inf
-    t, y = np.asarray(result.t), np.asarray(result.y)
-    horizon = float(result.params["steps"]) * float(result.params["T"])
-    sel = t >= horizon * (1.0 - window) - 1e-12
-    if not sel.any():
-        sel = t >= t[-1]
-    spread = y[sel].max(axis=1) - y[sel].min(axis=1)
-    return float(spread.max())
-
-
 def _decimation(steps: int, limit: int) -> int:
     return max(1, math.ceil((steps + 1) / limit))
-
-
-@dataclass(frozen=True, eq=False)
-class NonlinearRuns:
-    """One or more nonlinear closed-loop runs with the interface :class:`Verification` needs.
-
-    Attributes
-    ----------
-    results : tuple of NonlinearSimulationResult
-    batched : bool
-        Whether :meth:`summary` reports per-run lists and an ``aggregate``.
-    eso : dict
-        The ESO settings used (``eps``, ``l``, ``M``, ``source``).
-    """
-
-    results: tuple
-    batched: bool
-    eso: dict = field(default_factory=dict)
-
-    @property
-    def runs(self) -> int:
-        return len(self.results)
-
-    def _run_summary(self, i: int) -> dict[str, Any]:
-        res = self.results[i]
-        s = dict(res.summary())
-        resid = residual_consensus_error(res)
-        s["residual_consensus_error"] = resid if math.isfinite(resid) else None
-        s["consensus_held_final_window"] = bool(resid <= s["consensus_tolerance"])
-        return s
-
-    def summary(self) -> dict[str, Any]:
-        """simulation.json figures: the simulator's summary keys (which include the linear
-        ones), ``residual_consensus_error`` (max spread of y over the last 10 % of the
-        horizon) and ``eso``; for a batch per-run lists plus ``runs`` and ``aggregate``."""
-        per = [self._run_summary(i) for i in range(self.runs)]
-        if not self.batched:
-            out = per[0]
-            out["eso"] = dict(self.eso)
-            return out
-        shared = (
-            "horizon",
-            "bits_per_link_per_attempt",
-            "consensus_tolerance",
-            "eso_transient_tau0",
-            "predicted_consensus_state",
-        )
-        out: dict[str, Any] = {
-            key: per[0][key] if key in shared else [d[key] for d in per] for key in per[0]
-        }
-        reached = np.array([d["consensus_reached"] for d in per])
-        final = np.array([d["final_consensus_error"] for d in per], dtype=float)
-        resid = np.array(
-            [
-                np.inf if d["residual_consensus_error"] is None else d["residual_consensus_error"]
-                for d in per
-            ],
-            dtype=float,
-        )
-        qmax = np.array([d["max_quantizer_argument"] for d in per], dtype=float)
-        out["runs"] = self.runs
-        out["eso"] = dict(self.eso)
-        out["aggregate"] = {
-            "consensus_rate": float(np.mean(reached)),
-            "runs_reaching_consensus": int(np.count_nonzero(reached)),
-            "worst_final_consensus_error": float(np.max(final)),
-            "median_final_consensus_error": float(np.median(final)),
-            "worst_residual_consensus_error": (
-                float(np.max(resid)) if np.all(np.isfinite(resid)) else None
-            ),
-            "runs_with_saturation": int(sum(d["quantizer_saturations"] > 0 for d in per)),
-            "max_quantizer_argument": float(np.max(qmax)) if qmax.size else None,
-            "diverged_runs": int(sum(d["status"] != "ok" for d in per)),
-            "mean_dos_fraction": float(np.mean([d["dos_fraction"] for d in per])),
-            "max_consecutive_losses": int(max(d["max_consecutive_losses"] for d in per)),
-            "runs_with_eso_saturation_after_transient": int(
-                sum(d["eso_saturation_after_transient"] for d in per)
-            ),
-            "worst_eso_error_after_transient": float(
-                max(d["eso_error_after_transient"] for d in per)
-            ),
-        }
-        return out
-
-    def plot(self, kind: str = "outputs", *, run: int = 0, **kw):
-        """y_i(t) with failed attempts shaded (``kind="eso"``: rho_j and rho_hat_j)."""
-        return self.results[run].plot(kind, **kw)
-
-    def save_npz(self, path: str | Path) -> Path:
-        """Write run 0's recorded arrays, per-run figures and a JSON ``meta`` to ``path``."""
-        from zihdesign.sim._nonlinear_result import RECORDABLE
-
-        path = Path(path)
-        first = self.results[0]
-        arrays: dict[str, np.ndarray] = {}
-        for name in ("t", "k", "y", "beta", "dos", *RECORDABLE):
-            arr = getattr(first, name, None)
-            if arr is not None:
-                arrays[name] = np.asarray(arr)
-        arrays["success"] = np.asarray(first.success)
-        if self.runs > 1:
-            per = [self._run_summary(i) for i in range(self.runs)]
-            arrays["runs_final_consensus_error"] = np.array(
-                [d["final_consensus_error"] for d in per], dtype=float
-            )
-            arrays["runs_residual_consensus_error"] = np.array(
-                [
-                    np.inf
-                    if d["residual_consensus_error"] is None
-                    else d["residual_consensus_error"]
-                    for d in per
-                ],
-                dtype=float,
-            )
-            arrays["runs_diverged"] = np.array([d["status"] != "ok" for d in per])
-        meta = {
-            "summary": to_jsonable(self.summary(), nan="keep"),
-            "params": to_jsonable(first.params, nan="keep"),
-            "eso": to_jsonable(self.eso, nan="keep"),
-        }
-        np.savez(path, meta=np.array(json.dumps(meta, allow_nan=True)), **arrays)
-        return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
-
-
 
 
 def simulate_nonlinear_problem(

@@ -302,7 +302,7 @@ def test_auv_final_state_is_eq_127_value_133_40():
     assert s["quantizer_saturations"] == 0 and s["max_quantizer_argument"] < 1600.5
     assert s["bits_per_link_per_attempt"] == 12  # ceil(log2(3201))
     assert s["final_consensus_error"] < 1e-10
-    json.dumps(s)
+    json.dumps(s.to_dict())
 
 
 def test_auv_baseline_diverges_in_state_and_is_worse():
@@ -517,7 +517,7 @@ def test_divergence_is_flagged_without_inf_or_nan():
     for arr in (res.final_state, res.x, res.h, res.chi, res.beta):
         assert np.all(np.isfinite(arr))
     assert not res.consensus_reached[0]
-    json.dumps(res.summary())
+    json.dumps(res.summary().to_dict())
     long_dos = np.ones(401, dtype=bool)
     long_dos[5:300] = False  # beta grows by 4.8 per failed attempt: 4.8^295 > 1e150
     base = simulate_feng_ishii(A_AUV, B_AUV, star_laplacian(), success=long_dos, x0=X0_AUV,
