@@ -278,16 +278,22 @@ class Design:
             )
         return "\n".join(lines)
 
-    def report(self, path: str | Path, **kw) -> dict:
+    def report(self, path: str | Path, *, spec=None, graph=None, pareto=None, problem=None,
+               **kw) -> dict:
         """Write report.html, report.md and report.pdf into the folder ``path``.
 
-        Keyword arguments go to :func:`zihdesign.report.write_report`; the verification
-        of this session, if any, is included.
+        ``spec``, ``graph``, ``pareto`` and ``problem`` go to
+        :func:`zihdesign.workflow.report_inputs` (what the report draws); further keyword
+        arguments (``verification``, ``paper``, ``formats``, ``index``) to
+        :func:`zihdesign.report.write_report`. The verification of this session, if any,
+        is included.
         """
         from zihdesign.report import write_report
+        from zihdesign.workflow._reporting import report_inputs
 
         kw.setdefault("verification", self.simulation)
-        return write_report(self, path, **kw)
+        inputs = report_inputs(self, spec=spec, graph=graph, pareto=pareto, problem=problem)
+        return write_report(self, path, **inputs, **kw)
 
     def _repr_html_(self) -> str:
         from zihdesign.report import render_html

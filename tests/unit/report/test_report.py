@@ -15,6 +15,7 @@ from paper_data import EXAMPLES
 import zihdesign as z
 from zihdesign.errors import SpecError
 from zihdesign.report import Report, build_report, render_html, write_report
+from zihdesign.workflow import report_inputs
 
 pytestmark = pytest.mark.report
 
@@ -123,31 +124,30 @@ def strict_feedback_design(**plant_changes):
 
 
 def nonlinear_verification(design):
-    """A real Verification around a synthetic nonlinear trace (ESO errors included)."""
+    """A real Verification around a synthetic nonlinear run (ESO errors included)."""
     from zihdesign.sim._nonlinear_result import NonlinearSimulationResult
+    from zihdesign.workflow._results import NonlinearRuns
 
     n, N, r = 121, 5, 3
     t = np.arange(n) * 0.05
     rng = np.random.default_rng(0)
     success = rng.random(n) > 0.3
     success[0] = True
-    arrays = {"t": t, "k": np.arange(n), "y": np.exp(-t)[:, None] * rng.normal(size=(1, N)),
+    y = np.exp(-t)[:, None] * rng.normal(size=(1, N))
+    arrays = {"t": t, "k": np.arange(n), "y": y,
               "beta": 50 * np.exp(-t), "dos": ~success, "q_arg": rng.uniform(-3, 3, (n, N)),
               "eso_error": np.exp(-3 * t)[:, None, None] * rng.normal(size=(1, N, r + 1))}
+    final = {"y": y[-1].tolist(), "rho": np.zeros((N, r)).tolist(),
+             "x": np.zeros((N, r)).tolist()}
+    stats = {"last_valid_step": n - 1, "final": final, "quantizer_saturations": 0,
+             "max_quantizer_argument": 3.0, "eso_saturation_count_after_transient": 0,
+             "eso_error_after_transient_by_state": [0.01] * (r + 1)}
     trace = NonlinearSimulationResult.from_arrays(
-        arrays=arrays, success=success, stats={"last_valid_step": n - 1},
-        params={"T": 0.05, "K": 10, "tau0": 1.0, "steps": n - 1}, status="ok",
+        arrays=arrays, success=success, stats=stats,
+        params={"T": 0.05, "K": 10, "tau0": 1.0, "steps": n - 1, "sigma": 0.1}, status="ok",
         diverged_at=None, metadata={})
-
-    class Result:  # the batch result; only its summary is read
-        runs = 1
-
-        @staticmethod
-        def summary():
-            return {"status": "ok", "attempts": n - 1, "consensus_reached": True,
-                    "final_consensus_error": 1e-3, "eso_error_after_transient": 0.01}
-
-    return z.Verification(design, Result(), None, trace, None,
+    runs = NonlinearRuns((trace,), False, {"eps": 0.01, "l": [1.0] * (r + 1), "M": [1.0] * (r + 1)})
+    return z.Verification(design, runs, None, runs, None,
                           {"model": "bernoulli", "p": 0.3, "seed": 3, "runs": 1, "steps": n - 1})
 
 
@@ -157,7 +157,7 @@ def certified(tmp_path_factory):
     spec = EXAMPLES / "auv_k1.toml"
     d = z.design(spec)
     out = tmp_path_factory.mktemp("certified")
-    return d, write_report(d, out, spec=spec), out
+    return d, d.report(out, spec=spec), out
 
 
 @pytest.fixture(scope="module")
@@ -167,7 +167,7 @@ def uncertified(tmp_path_factory):
     out = tmp_path_factory.mktemp("uncertified")
     paper = (d.parameters.bits, d.parameters.one_minus_gamma1,
              d.parameters.transmissions_to_shrink(), "paper, Sec. V-B")
-    return d, write_report(d, out, spec=spec, paper=paper), out
+    return d, d.report(out, spec=spec, paper=paper), out
 
 
 @pytest.fixture(scope="module")
@@ -175,7 +175,7 @@ def verified(tmp_path_factory):
     spec = EXAMPLES / "paper_vb_k1600.toml"
     v = z.simulate(spec, baseline="feng-ishii")
     out = tmp_path_factory.mktemp("verified")
-    return v, write_report(v.design, out, verification=v, spec=spec, formats=("html", "md")), out
+    return v, v.design.report(out, verification=v, spec=spec, formats=("html", "md")), out
 
 
 @pytest.fixture(params=["certified", "uncertified"])
@@ -321,7 +321,7 @@ def test_monte_carlo_summary(tmp_path):
 def test_strict_feedback_plant_and_eso(tmp_path):
     d = strict_feedback_design()
     v = nonlinear_verification(d)
-    paths = write_report(d, tmp_path, verification=v, formats=("html", "md"))
+    paths = d.report(tmp_path, verification=v, formats=("html", "md"))
     rep_html = paths["html"].read_text(encoding="utf-8")
     assert_offline(rep_html)
     assert "eso" in {k.split(":", 1)[1] for k in paths if k.startswith("figure:")}
@@ -343,8 +343,8 @@ def test_hostile_equation_text_is_never_evaluated(tmp_path):
     evil = f"__import__('os').system('touch {marker}')"
     d = strict_feedback_design(equations=dict(SF_PLANT["equations"], x2=evil))
     d = dataclasses.replace(d, name="<script>alert(1)</script> & co")
-    rep = build_report(d, pareto=z.pareto_table(d.spectrum, theorem="2", T=0.05, C_h=10.0,
-                                                k=(2.0, 3.0), K_max=2))
+    table = z.pareto_table(d.spectrum, theorem="2", T=0.05, C_h=10.0, k=(2.0, 3.0), K_max=2)
+    rep = build_report(d, **report_inputs(d, pareto=table))
     assert not marker.exists()
     assert_offline(rep.html)
     assert "&lt;script&gt;alert(1)&lt;/script&gt; &amp; co" in rep.html
@@ -400,12 +400,13 @@ def test_graph_from_recorded_command(tmp_path, monkeypatch):
     d = z.design("examples/auv_k1.toml", argv=["zihdesign", "design", "examples/auv_k1.toml"])
     back = z.Design.from_json(d.to_json())
     pareto = z.pareto("examples/auv_k1.toml", K_max=2)
-    rep = build_report(back, pareto=pareto)
+    rep = build_report(back, **report_inputs(back, pareto=pareto))
     assert "graph" in {f.name for f in rep.figures}
     # a spec that changed since is not used
     changed = dict(back.extras)
     changed["reproducibility"] = dict(changed["reproducibility"], spec_sha256="0" * 64)
-    rep = build_report(dataclasses.replace(back, extras=changed), pareto=pareto)
+    changed_design = dataclasses.replace(back, extras=changed)
+    rep = build_report(changed_design, **report_inputs(changed_design, pareto=pareto))
     assert "graph" not in {f.name for f in rep.figures}
     assert "The graph is not drawn" in rep.html
 
@@ -414,7 +415,7 @@ def test_large_graph_draws_degree_histogram():
     spec = {"name": "ring, N = 300", "graph": {"family": "ring", "n": 300},
             "network": {"T": 1.0, "K": 1}, "initial": {"C_h": 1.0}, "design": {"theorem": "1"}}
     d = z.design(spec)
-    rep = build_report(d, spec=spec, pareto=z.pareto(spec, K_max=2))
+    rep = build_report(d, **report_inputs(d, spec=spec, pareto=z.pareto(spec, K_max=2)))
     assert "graph" in {f.name for f in rep.figures}
     assert "too many to draw" in rep.html and "degree histogram" in rep.html.lower()
 

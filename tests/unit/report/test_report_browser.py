@@ -26,7 +26,6 @@ import pytest
 from paper_data import ROOT
 
 import zihdesign as z
-from zihdesign.report import write_report
 
 pytestmark = pytest.mark.report
 
@@ -212,14 +211,14 @@ def verified_report(tmp_path_factory):
     spec = EXAMPLES / "paper_vb_k1600.toml"
     v = z.simulate(spec, baseline="feng-ishii")
     out = tmp_path_factory.mktemp("browser")
-    return write_report(v.design, out, verification=v, spec=spec, formats=("html",))["html"]
+    return v.design.report(out, verification=v, spec=spec, formats=("html",))["html"]
 
 
 @pytest.fixture(scope="module")
 def certified_report(tmp_path_factory):
     spec = EXAMPLES / "auv_k1.toml"
     out = tmp_path_factory.mktemp("browser-certified")
-    return write_report(z.design(spec), out, spec=spec, formats=("html",))["html"]
+    return z.design(spec).report(out, spec=spec, formats=("html",))["html"]
 
 
 def _check(result: dict, min_images: int) -> None:

@@ -1,0 +1,470 @@
+"""The sections of a report, built from the objects the caller hands in.
+
+Nothing here computes a design, reads a spec or builds a graph: the design, its
+verification (any :class:`~zihdesign.sim.SimulationResult`), the graph, the Pareto table
+and the plant equations arrive ready; this module turns them into tables, formulas and
+figures.
+"""
+
+from __future__ import annotations
+
+import io
+import shlex
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from zihdesign._core.warnings import ZihWarning
+from zihdesign.report._latex import _REL, _gamma1_text, _Math, fmt
+from zihdesign.report._model import (
+    FIG_DPI,
+    MAX_DRAWN_AGENTS,
+    Cell,
+    PlantEquations,
+    ReportFigure,
+    Table,
+)
+from zihdesign.report._plant import _PlantSections
+from zihdesign.report._plots import (
+    _figure,
+    mark_design,
+    plot_beta,
+    plot_eso,
+    plot_monte_carlo,
+    plot_quantizer,
+)
+
+__all__: list[str] = []
+
+
+def _figure_png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=FIG_DPI, metadata={"Software": None})
+    return buf.getvalue()
+
+
+def _detach(fig) -> None:
+    """Close a pyplot-managed figure (no-op for bare Figures)."""
+    try:
+        import matplotlib.pyplot as plt
+
+        if fig.number in plt.get_fignums() if hasattr(fig, "number") else False:
+            plt.close(fig)
+    except Exception:  # pragma: no cover - pyplot unavailable
+        pass
+
+
+class _Builder(_PlantSections):
+    """Builds every section of one report (see :func:`zihdesign.report.build_report`)."""
+
+    def __init__(self, design: Any, *, verification: Any = None, graph: Any = None,
+                 graph_source: str | None = None, pareto: Any = None, pareto_note: str = "",
+                 paper: tuple | None = None, equations: PlantEquations | None = None) -> None:
+        self.d = design
+        self.verification = verification
+        self.graph = graph
+        self.graph_source = graph_source
+        self.pareto = pareto
+        self.pareto_note = pareto_note
+        self.paper = paper
+        self.equations = equations
+        self.math = _Math()
+        self.figures: list[ReportFigure] = []
+        self.notes: list[str] = []  # problems drawing the report (shown at the end)
+
+    # ---------------------------------------------------------------- helpers
+    def add_figure(self, name: str, caption: str, make: Callable[[], Any]) -> ReportFigure | None:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                fig = make()
+                png = _figure_png(fig)
+        except Exception as exc:  # one figure failing must not lose the report
+            msg = f"figure '{name}' could not be drawn: {type(exc).__name__}: {exc}"
+            self.notes.append(msg)
+            warnings.warn(msg, ZihWarning, stacklevel=4)
+            return None
+        _detach(fig)
+        f = ReportFigure(name, caption, png, fig)
+        self.figures.append(f)
+        return f
+
+    # ---------------------------------------------------------------- header
+    def header(self) -> dict:
+        d, p = self.d, self.d.parameters
+        cert = d.certificate
+        title = d.name or "zihdesign design"
+        tx = p.transmissions_to_shrink()
+        key = [
+            ("agents N", fmt(d.spectrum.n)),
+            ("quantizer", f"K = {p.K}: {p.levels} levels, {p.bits} bits per link and attempt"),
+            ("sampling period T", f"{fmt(p.T)} s"),
+            ("gain c", fmt(p.c, 10)),
+            ("zooming rate γ₁", _gamma1_text(p)),
+            ("β₀", fmt(p.beta0, 8)),
+            ("successful transmissions for β to shrink by 10³", fmt(tx)),
+        ]
+        verdict = f"Theorem {cert.theorem}: {'CERTIFIED' if cert.certified else 'NOT CERTIFIED'}"
+        trust = d.trust
+        forged = bool(trust.forged)
+        if forged:
+            # a forged design.json rendered --as-stored: say so on every page (the title
+            # is in every PDF page footer and the HTML/Markdown heading), and show the
+            # re-derived certificate beside the stored claim
+            claim = trust.stored
+            title = f"FORGED/UNVERIFIED — {title}"
+            verdict = (
+                f"FORGED/UNVERIFIED — re-derived Theorem {cert.theorem}: "
+                f"{'CERTIFIED' if cert.certified else 'NOT CERTIFIED'}; the file claims "
+                f"{'CERTIFIED' if claim is not None and claim.certified else 'NOT CERTIFIED'}"
+            )
+        return {
+            "title": title,
+            "theorem": cert.theorem,
+            "certified": bool(cert.certified) and not forged,
+            "forged": forged,
+            "trust_reason": trust.reason if forged else "",
+            "status": "certified" if cert.certified else "not certified",
+            "verdict": verdict,
+            "failed": [f"{c.equation} {c.name}" for c in cert.failed],
+            "key": Table.kv(key),
+            "version": d.version,
+        }
+
+    # ---------------------------------------------------------------- graph
+    def graph_section(self) -> dict:
+        s = self.d.spectrum
+        graph = self.graph
+        fig = None
+        note = ""
+        if graph is not None:
+            large = graph.n > MAX_DRAWN_AGENTS
+            if large:
+                note = (f"N = {graph.n} agents is too many to draw (more than {MAX_DRAWN_AGENTS}): "
+                        "the histogram of the agents' degrees is shown instead.")
+                cap = f"Degree histogram of the {graph.n}-agent communication graph."
+            else:
+                cap = f"The communication graph ({graph.n} agents, {graph.n_edges} edges)."
+
+            def make():
+                fig, axes = _figure((5.0, 3.0) if large else (4.6, 3.4))
+                graph.plot(ax=axes[0, 0], max_nodes=MAX_DRAWN_AGENTS)
+                return fig
+
+            fig = self.add_figure("graph", cap, make)
+        else:
+            note = ("The graph is not drawn: design.json records only its spectrum, and the spec "
+                    "it came from was not found. Pass graph= or spec= to draw it.")
+        rows = [("agents N", fmt(s.n))]
+        if graph is not None:
+            deg = np.asarray(graph.degrees, dtype=float)
+            rows += [("edges", fmt(graph.n_edges)),
+                     ("degree min / mean / max", f"{fmt(deg.min())} / {fmt(deg.mean(), 4)} / {fmt(deg.max())}")]
+        rows += [
+            ("λ₂ (algebraic connectivity)", fmt(s.lambda2, 12)),
+            ("λ₂ enclosure", f"[{fmt(s.lambda2_bounds[0], 15)}, {fmt(s.lambda2_bounds[1], 15)}]"),
+            ("λ_N (largest Laplacian eigenvalue)", fmt(s.lambda_max, 12)),
+            ("λ_N enclosure", f"[{fmt(s.lambda_max_bounds[0], 15)}, {fmt(s.lambda_max_bounds[1], 15)}]"),
+            ("d* (largest degree)", fmt(s.max_degree, 12)),
+            ("eigenvalue method", s.method),
+        ]
+        if graph is not None and self.graph_source:
+            rows.append(("graph drawn from", self.graph_source))
+        return {"figure": fig, "note": note,
+                "table": Table.kv(rows, "Graph spectrum. The certificate evaluates every "
+                                        "condition at the worst corner of the enclosures.")}
+
+    # ---------------------------------------------------------------- network
+    def network_section(self) -> Table:
+        d, p = self.d, self.d.parameters
+        syn = set(d.synthesized)
+
+        def how(name):
+            return Cell("synthesized" if name in syn else "given", "")
+
+        omg = p.one_minus_gamma1
+        ch = d.C_h or {}
+        rows = [
+            ("T", "sampling period (s)", fmt(p.T), Cell("given")),
+            ("K", "quantizer range (20)", fmt(p.K), how("K")),
+            ("2K + 1", "quantization levels", fmt(p.levels), Cell("")),
+            ("bits", "per link and attempt, ⌈log₂(2K + 1)⌉", fmt(p.bits), Cell("")),
+            ("c", "consensus gain", fmt(p.c, 12), how("c")),
+            ("γ₁", "zooming rate of β (82)", _gamma1_text(p, short=True), how("gamma1")),
+            ("1 − γ₁", "kept exactly", fmt(omg, 12), how("gamma1")),
+        ]
+        if p.eps0 is not None:
+            rows.append(("ε₀", "existence variable of (98)", fmt(p.eps0, 10), how("eps0")))
+        rows += [
+            ("β₀", "initial scaling β(0)", fmt(p.beta0, 12), how("beta0")),
+            ("C_h", f"bound on max_i |h_i(0)| ({ch.get('source') or 'given'})", fmt(p.C_h, 10),
+             Cell("given" if ch.get("source") == "given" else "computed")),
+        ]
+        if ch.get("true_bound") is not None:
+            over = ch.get("true_bound_over") or "the initial states"
+            rows.append(("sup |h_i(0)|", f"true bound over {over}", fmt(ch["true_bound"], 10),
+                         Cell("computed")))
+        rows.append(("", "successful transmissions for β to shrink by 10³",
+                     fmt(p.transmissions_to_shrink()), Cell("")))
+        cells = [(Cell(a, "sym"), b, Cell(c, "num"), e) for a, b, c, e in rows]
+        return Table.make(("symbol", "meaning", "value", "source"), cells,
+                          "Network, quantizer and protocol parameters.")
+
+    def solver_rows(self) -> list[tuple[str, str]]:
+        s = self.d.solver or {}
+        if not s:
+            return []
+        st = s.get("statuses") or {}
+        return [("solver calls", fmt(s.get("calls"))),
+                ("solver statuses", ", ".join(f"{k}: {v}" for k, v in st.items()) or "—"),
+                ("retries / fallbacks", f"{fmt(s.get('retries'))} / {fmt(s.get('fallbacks'))}")]
+
+    # ---------------------------------------------------------------- certificate
+    def certificate_section(self) -> dict:
+        cert = self.d.certificate
+        rows = []
+        req = cert.required_margin
+        for i, c in enumerate(cert.conditions, 1):
+            ok = c.meets(req)
+            verdict = "pass" if ok else ("thin" if c.holds else "FAIL")
+            own = c.origin != "paper"
+            rows.append((
+                Cell(str(i), "num"), Cell(c.equation + (" *" if own else ""), "ref"),
+                Cell(c.name, "cond"),
+                Cell(fmt(c.value, 10), "num"), Cell(_REL.get(c.relation, c.relation), "rel"),
+                Cell(fmt(c.bound, 10), "num"), Cell(fmt(c.margin, 3), "num"),
+                Cell(fmt(c.rel_margin, 3) if c.strict else "—", "num"),
+                Cell(verdict, "pass" if ok else "fail"),
+                Cell(c.decided_by, ""), Cell(c.note or "", "note"),
+            ))
+        caption = (
+            f"Theorem {cert.theorem}: every condition, decided independently of the optimizer. "
+            "The margin is in the units of the inequality (positive: it holds); the relative "
+            "margin is over the condition's scale"
+            + (f", and every strict condition must keep at least {fmt(req, 3)}" if req > 0 else "")
+            + "."
+        )
+        if any(c.origin != "paper" for c in cert.conditions):
+            caption += (" * zihdesign's own condition: the first interval of the proof, derived "
+                        "in docs/proofs.md (not among the paper's).")
+        table = Table.make(("#", "eq.", "condition", "value", "rel.", "bound", "margin",
+                            "rel. margin", "holds", "decided by", "note"), rows, caption, "cert")
+        notes = list(cert.notes)
+        if cert.eso_headroom is not None:
+            notes.append(cert.eso_headroom.describe() + " (docs/proofs.md, step 5)")
+        obj = (self.d.extras or {}).get("objective") or {}
+        if obj.get("supremum"):
+            notes.append("margin 0: this design is the supremum and sits on a bound; its "
+                         "parameters rounded for printing may not be certified.")
+        return {"table": table, "notes": notes, "verdict": self.header()["verdict"],
+                "n": len(cert.conditions), "n_failed": len(cert.failed)}
+
+    # ---------------------------------------------------------------- pareto
+    def pareto_section(self) -> dict | None:
+        p = self.d.parameters
+        table = self.pareto
+        if table is None:
+            if not self.pareto_note:
+                return None
+            return {"figure": None, "table": None, "note": self.pareto_note}
+        label = f"this design, K = {p.K} ({self.d.status})"
+        chosen = (p.bits, p.one_minus_gamma1, p.transmissions_to_shrink(table.shrink), label)
+        paper = self.paper
+
+        def make():
+            fig, axes = _figure((9.0, 3.4), ncols=2)
+            pair = list(axes[0])
+            table.plot(ax=pair, paper=paper)
+            mark_design(pair, chosen)  # at its own values: it need not be the table's optimum
+            return fig
+
+        fig = self.add_figure(
+            "pareto",
+            "Certified trade-off: bits per link against the fastest certified zooming rate "
+            "1 − γ₁* (left) and against the successful transmissions for β to shrink by "
+            f"{table.shrink:g} (right). Star: this design"
+            + ("; square: " + str(paper[3]) if paper is not None else "") + ".", make)
+        rows = [(Cell(fmt(r.K), "num"), Cell(fmt(r.levels), "num"), Cell(fmt(r.bits), "num"),
+                 Cell(fmt(r.one_minus_gamma1, 6), "num"), Cell(fmt(r.c, 6), "num"),
+                 Cell(fmt(r.eps0, 4), "num"), Cell(fmt(r.beta0, 6), "num"),
+                 Cell(fmt(r.transmissions), "num"), Cell("★" if r.pareto else "", "pass"))
+                for r in table.rows]
+        t = Table.make(("K", "levels", "bits", "1 − γ₁*", "c*", "ε₀", "β₀", "transmissions", "Pareto"),
+                       rows, f"Fastest certified design for each K (transmissions: successful "
+                             f"transmissions for β to shrink by {table.shrink:g}).")
+        return {"figure": fig, "table": t, "note": self.pareto_note}
+
+    # ---------------------------------------------------------------- verification
+    def verification_section(self) -> dict | None:
+        v = self.verification
+        if v is None and not self.d.verification:
+            return None
+        summary = v.summary() if v is not None else dict(self.d.verification)
+        figs: list[ReportFigure] = []
+        notes: list[str] = []
+        if v is not None:
+            baseline = v.baseline_trace
+            what = ("δ_i1(kT) = x_i1 − mean_j x_j1" if self._plant_kind() == "linear"
+                    else "the outputs y_i(t)")
+            cap = (f"Consensus under attack: {what}; failed attempts (DoS) shaded"
+                   + ("; left: the Feng–Ishii baseline on the same attack and initial states."
+                      if baseline is not None else "."))
+            K = self.d.parameters.K
+            made = [
+                self.add_figure("consensus", cap, v.plot),
+                self.add_figure("beta", "The scaling function β; under DoS it is held "
+                                "(zooming-in and holding)"
+                                + (" while the baseline's zooms out" if baseline is not None else "")
+                                + ".", lambda: plot_beta(v, baseline)),
+                self.add_figure("quantizer", "Quantizer arguments of the delivered samples "
+                                "against the quantizer range ±(K + 1/2): no saturation "
+                                "while they stay inside.", lambda: plot_quantizer(v, K)),
+            ]
+            if v.signal("eso_error") is not None:
+                tau0 = summary.get("eso_transient_tau0")
+                made.append(self.add_figure(
+                    "eso", "Extended-state-observer errors, largest over the agents, per "
+                    "estimated state.", lambda: plot_eso(v, tau0=tau0)))
+            if v.runs > 1:
+                errs = v.final_consensus_error
+                tol = summary.get("consensus_tolerance")
+                made.append(self.add_figure(
+                    "montecarlo", f"Final consensus errors of the {v.runs} Monte-Carlo runs.",
+                    lambda: plot_monte_carlo(errs, tol)))
+            figs = [f for f in made if f is not None]
+        else:
+            notes.append("design.json keeps the simulation summary only: pass the Verification "
+                         "(zihdesign.simulate(...)) to draw the trajectories.")
+        tables = [_outcome_table(summary)]
+        if summary.get("aggregate"):
+            agg = summary["aggregate"]
+            tables.append(Table.kv([(_label(k), fmt(val, 6)) for k, val in agg.items()],
+                                   f"Monte-Carlo summary over {summary.get('runs', '?')} runs."))
+        dos = summary.get("dos")
+        if dos:
+            tables.append(Table.kv([(_label(k), fmt(val) if not isinstance(val, str) else val)
+                                    for k, val in dos.items()],
+                                   "Attack model, seeds and horizon of the simulation."))
+        return {"figures": figs, "tables": tables, "notes": notes,
+                "certified": summary.get("certified", self.d.certified)}
+
+    def _plant_kind(self) -> str | None:
+        """``"linear"``, ``"strict-feedback"`` or None, from the design's plant block."""
+        plant = self.d.plant or {}
+        if plant.get("type"):
+            return plant["type"]
+        if "A" in plant:
+            return "linear"
+        return "strict-feedback" if plant or self.d.extras.get("normal_form") else None
+
+    # ---------------------------------------------------------------- reproducibility
+    def reproducibility_section(self) -> Table:
+        from zihdesign._version import __version__
+
+        rep = self.d.extras.get("reproducibility") or {}
+        rows: list[tuple[str, Any]] = [("zihdesign (design)", self.d.version),
+                                       ("zihdesign (report)", __version__)]
+        if rep.get("spec_sha256"):
+            rows.append(("spec SHA-256", Cell(rep["spec_sha256"], "code")))
+        cmd = rep.get("command")
+        if cmd:
+            rows.append(("command", Cell(shlex.join(str(c) for c in cmd)
+                                         if isinstance(cmd, list) else str(cmd), "code")))
+        if rep.get("python"):
+            rows.append(("Python", rep["python"]))
+        pk = rep.get("packages") or {}
+        if pk:
+            rows.append(("packages", ", ".join(f"{k} {v}" for k, v in pk.items())))
+        summary = None
+        if self.verification is not None:
+            summary = self.verification.summary()
+        elif self.d.verification:
+            summary = self.d.verification
+        if summary and summary.get("dos"):
+            dos = summary["dos"]
+            for key, lab in (("seed", "DoS pattern seed"), ("initial_states_seed", "initial states seed"),
+                             ("runs", "Monte-Carlo runs"), ("steps", "attempts simulated")):
+                if key in dos:
+                    rows.append((lab, fmt(dos[key])))
+        rows += self.solver_rows()
+        rows.append(("synthesized", ", ".join(self.d.synthesized) or "nothing (given parameters)"))
+        return Table.kv([(k, v if isinstance(v, Cell) else Cell(str(v), "")) for k, v in rows],
+                        "What it takes to make this design again.")
+
+
+_LABELS = {
+    "status": "status",
+    "diverged_at": "diverged at",
+    "horizon": "horizon (s)",
+    "final_time": "final time (s)",
+    "attempts": "transmission attempts",
+    "successful_transmissions": "successful transmissions",
+    "dos_fraction": "DoS fraction (failed attempts)",
+    "max_consecutive_losses": "longest run of losses",
+    "bits_per_link_per_attempt": "bits per link and attempt",
+    "quantizer_saturations": "quantizer saturations (|argument| > K + 1/2)",
+    "max_quantizer_argument": "largest |quantizer argument|",
+    "final_consensus_error": "final consensus error max_ij ‖x_i − x_j‖∞",
+    "final_consensus_error_rho": "final consensus error in ρ",
+    "consensus_tolerance": "consensus tolerance",
+    "consensus_reached": "consensus reached",
+    "final_mean_state": "final mean state",
+    "predicted_consensus_state": "predicted consensus state (127)",
+    "final_mean_rho": "final mean ρ",
+    "eso_transient_tau0": "ESO transient τ₀ (s)",
+    "eso_error_after_transient": "largest ESO error after τ₀",
+    "eso_error_after_transient_by_state": "largest ESO error after τ₀, per state",
+    "eso_saturation_after_transient": "ESO saturation after τ₀",
+    "eso_saturation_count_after_transient": "ESO saturations after τ₀",
+    "consensus_rate": "consensus rate",
+    "runs_reaching_consensus": "runs reaching consensus",
+    "worst_final_consensus_error": "worst final consensus error",
+    "median_final_consensus_error": "median final consensus error",
+    "runs_with_saturation": "runs with quantizer saturation",
+    "diverged_runs": "diverged runs",
+    "mean_dos_fraction": "mean DoS fraction",
+}
+_SKIP = {"dos", "baseline", "aggregate", "scheme", "certified", "runs"}
+
+
+def _label(key: str) -> str:
+    return _LABELS.get(key, key.replace("_", " "))
+
+
+def _summary_value(v: Any) -> str:
+    if isinstance(v, list) and v and all(isinstance(x, (bool, np.bool_)) for x in v):
+        return f"{sum(bool(x) for x in v)} of {len(v)} runs"
+    if isinstance(v, list) and len(v) > 6 and all(isinstance(x, (int, float)) or x is None for x in v):
+        xs = [x for x in v if x is not None]
+        if not xs:
+            return "—"
+        return f"{fmt(min(xs))} … {fmt(max(xs))} over {len(v)} runs"
+    if isinstance(v, list) and v and isinstance(v[0], list) and len(v) > 3:
+        return f"per run ({len(v)} runs; see simulation.json)"
+    return fmt(v, 8)
+
+
+def _outcome_table(summary: dict) -> Table:
+    base = summary.get("baseline")
+    keys = [k for k in _LABELS if k in summary or (base and k in base)]
+    keys += [k for k in summary if k not in _LABELS and k not in _SKIP]
+    keys = [k for k in keys if k not in _SKIP]
+    rows = []
+    for k in keys:
+        row = [_label(k), Cell(_summary_value(summary.get(k)), "num")]
+        if base is not None:
+            row.append(Cell(_summary_value(base.get(k)), "num"))
+        rows.append(row)
+    ours = "zooming-in and holding"
+    if base is not None:
+        header = ("figure", ours, "Feng–Ishii baseline")
+        cap = ("Simulation outcome beside the Feng–Ishii zooming-in/zooming-out baseline on the "
+               "same attack and initial states.")
+    else:
+        header = ("figure", ours)
+        cap = "Simulation outcome."
+    if summary.get("certified") is False:
+        cap += " The simulated design is not certified: a good run does not prove it."
+    return Table.make(header, rows, cap, "kv")
