@@ -11,7 +11,6 @@ import fcntl
 import json
 import os
 import re
-import types
 from pathlib import Path
 
 import pytest
@@ -260,23 +259,19 @@ def test_markdown_cells_use_backslash_escapes_not_html_entities():
     assert "&lt;" not in _md_cell("<script>") and "<script>" not in _md_cell("<script>")
 
 
-def test_diverged_summary_says_where(capsys):
-    from zihdesign.cli._app import _print_simulation
+def test_diverged_summary_says_where():
+    """The lines ``zihdesign simulate`` prints (``str(v.summary())``) say where a run
+    diverged."""
+    from zihdesign.sim._interface import summary_lines
 
     summary = {"attempts": 3, "successful_transmissions": 3, "dos_fraction": 0.0,
                "max_consecutive_losses": 0, "final_consensus_error": float("inf"),
                "consensus_reached": False, "consensus_tolerance": 1e-6,
                "quantizer_saturations": 2, "diverged_at_attempt": 3,
                "predicted_consensus_state": None}
-    v = types.SimpleNamespace(
-        summary=lambda: summary, dos={"steps": 400},
-        design=types.SimpleNamespace(parameters=types.SimpleNamespace(T=0.05)),
-    )
-    _print_simulation(v, {})
-    first = capsys.readouterr().out.splitlines()[1]
+    first = summary_lines(summary, T=0.05, steps=400)[0]
     assert first.startswith("DIVERGED at attempt 3 (t = 0.15 s) of 400")
     # the nonlinear summary carries the time only: the attempt is derived from it
     del summary["diverged_at_attempt"]
     summary.update(status="diverged", diverged_at=0.0, attempts=0)
-    _print_simulation(v, {})
-    assert "DIVERGED at attempt 0 (t = 0 s) of 400" in capsys.readouterr().out
+    assert "DIVERGED at attempt 0 (t = 0 s) of 400" in summary_lines(summary, T=0.05, steps=400)[0]

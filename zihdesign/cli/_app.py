@@ -27,10 +27,12 @@ import typer
 
 try:  # typer >= 0.20 vendors click as typer._click; older typer uses click itself
     from typer._click import exceptions as _click_errors
+    from typer._click.core import ParameterSource
     from typer._click.globals import get_current_context
 except ImportError:  # pragma: no cover - depends on the installed typer
     from click import exceptions as _click_errors
     from click import get_current_context
+    from click.core import ParameterSource
 
 from zihdesign._core.io import LOCK_NAME, lock
 from zihdesign._core.warnings import ZihWarning
@@ -125,12 +127,40 @@ def _origin(filename: str) -> str:
     return Path(filename).stem
 
 
+#: Library field paths of the keyword arguments the flags set, by flag (a budget error
+#: names the spec's simulate.steps / simulate.runs: the product is refused, not the value).
+_FLAG_FIELDS = {
+    "--runs": ("runs",),
+    "--steps": ("steps",),
+    "--seed": ("seed",),
+    "--record": ("simulate.record",),
+    "--k-max": ("design.K_max",),
+    "--max-memory": ("max_memory",),
+    "--verify": ("verify",),
+}
+
+
+def _flag_of(field: str) -> str | None:
+    """The flag the user typed that set ``field``, if any (a field the spec set keeps
+    its spec path: the same name in [simulate] or [design] is the file's, not a flag's)."""
+    ctx = get_current_context(silent=True)
+    if ctx is None:
+        return None
+    for param in ctx.command.params:
+        if ctx.get_parameter_source(param.name) is not ParameterSource.COMMANDLINE:
+            continue
+        for flag in param.opts:
+            if field in _FLAG_FIELDS.get(flag, ()):
+                return flag
+    return None
+
+
 @contextlib.contextmanager
 def _guard(source: Path | None = None) -> Iterator[list]:
     """Run a command body: every exception becomes one line and a typed exit status.
 
     ``source`` is the input file the command read (a spec or design.json); errors about
-    its content are prefixed with its path.
+    its content are prefixed with its path, errors about a flag's value name the flag.
     """
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -145,8 +175,13 @@ def _guard(source: Path | None = None) -> Iterator[list]:
             _say(f"error: {exc}")
             raise typer.Exit(EXIT_BAD_INPUT) from None
         except ZihError as exc:
-            # errors about the input file's content name the file; flag errors do not
+            # errors about the input file's content name the file; flag errors the flag
             field = str(exc.field)
+            flag = _flag_of(field)
+            if flag is not None:
+                text = str(exc).removeprefix(f"{field}: ")
+                _say(f"error: {flag}: {text}")
+                raise typer.Exit(EXIT_BAD_INPUT) from None
             named = (
                 source is None
                 or str(source) in str(exc)
@@ -242,11 +277,6 @@ def _quiet() -> Iterator[None]:
                          "libraries held back (rerun with --debug)")
 
 
-def _check_seed(seed: int | None) -> None:
-    if seed is not None and seed < 0:
-        raise ZihError(f"must be an integer >= 0, got {seed}", field="--seed")
-
-
 @app.command()
 def design(
     spec: SpecArg,
@@ -296,24 +326,7 @@ def design(
     import zihdesign as z
 
     with _guard(spec):
-        _check_seed(seed)
         with _out_lock(out, wait) if out is not None else contextlib.nullcontext():
-            opts = (
-                {
-                    "baseline": baseline,
-                    "runs": runs,
-                    "seed": seed,
-                    "record": record,
-                    "progress": True,
-                }
-                if verify
-                else {}
-            )
-            if objective is not None and objective not in ("rate", "transmissions", "bits"):
-                raise z.SpecError(
-                    f"unknown objective {objective!r}; valid: rate, transmissions, bits",
-                    field="design.objective",
-                )
             with _quiet():
                 d = z.design(
                     spec,
@@ -322,7 +335,7 @@ def design(
                     margin=margin,
                     argv=["zihdesign", *sys.argv[1:]],
                     max_memory=max_memory,
-                    **opts,
+                    **(_verify_options(baseline, runs, seed, record) if verify else {}),
                 )
             if out is not None:
                 if report:
@@ -335,19 +348,26 @@ def design(
 
                     with stage(out, "design.json") as st:
                         st.publish(d.to_dict())
-        typer.echo(d.summary())
+        typer.echo(str(d.summary()))
         if out is not None:
             typer.echo(f"wrote {out / 'design.json'}")
         if not d.certified:
             raise typer.Exit(EXIT_NOT_CERTIFIED)
 
 
-@app.command()
+def _verify_options(baseline, runs, seed, record) -> dict:
+    return {"baseline": baseline, "runs": runs, "seed": seed, "record": record,
+            "progress": True}
+
+
 def certify(
     spec: SpecArg,
     as_json: Annotated[bool, typer.Option("--json", help="Print the certificate as JSON.")] = False,
 ) -> None:
-    """Check the parameters the spec gives; exit 0 if certified, 3 if a condition fails."""
+    """Check the parameters the spec gives; exit 0 if certified, 3 if a condition fails.
+
+    `zihdesign check` is the same command (the API name: zihdesign.check).
+    """
     import zihdesign as z
 
     with _guard(spec):
@@ -358,6 +378,14 @@ def certify(
         else:
             typer.echo(d.certificate.table())
         raise typer.Exit(0 if d.certified else EXIT_NOT_CERTIFIED)
+
+
+app.command("certify")(certify)
+app.command(
+    "check",
+    help="Same as certify (the name of the API function zihdesign.check): check the "
+    "parameters the spec gives; exit 0 if certified, 3 if a condition fails.",
+)(certify)
 
 
 @app.command()
@@ -373,8 +401,6 @@ def pareto(
     import zihdesign as z
 
     with _guard(spec):
-        if k_max is not None and k_max < 1:
-            raise ZihError(f"must be >= 1, got {k_max}", field="--k-max")
         with _quiet():
             table = z.pareto(spec, K_max=k_max)
         _print_pareto(table, as_json, as_csv)
@@ -433,7 +459,6 @@ def simulate(
     import zihdesign as z
 
     with _guard(spec):
-        _check_seed(seed)
         with _out_lock(out, wait):
             with _quiet():
                 v = z.simulate(
@@ -447,54 +472,9 @@ def simulate(
                     max_memory=max_memory,
                 )
             paths = v.save(out)
-        _print_simulation(v, paths)
-
-
-def _print_simulation(v, paths) -> None:
-    s = v.summary()
-    agg = s.get("aggregate")
-    typer.echo(f"design: {v.design!r}")
-    if agg:
-        typer.echo(
-            f"runs: {s['runs']}, consensus rate {agg['consensus_rate']:.3f}, worst final "
-            f"consensus error {agg['worst_final_consensus_error']:.3g}, runs with "
-            f"quantizer saturation {agg['runs_with_saturation']}"
-            + (f", DIVERGED runs {agg['diverged_runs']}" if agg.get("diverged_runs") else "")
-        )
-    else:
-        k = s.get("diverged_at_attempt")
-        if k is not None or s.get("status") == "diverged":
-            T = float(v.design.parameters.T)
-            k = k if k is not None else round(float(s.get("diverged_at") or 0.0) / T)
-            typer.echo(
-                f"DIVERGED at attempt {k} (t = {k * T:g} s) of {v.dos.get('steps')}: the "
-                "states left the representable range; the figures below are at divergence"
-            )
-        typer.echo(
-            f"attempts {s['attempts']}, successful {s['successful_transmissions']}, DoS "
-            f"fraction {s['dos_fraction']:.3f}, longest loss run {s['max_consecutive_losses']}"
-        )
-        typer.echo(
-            f"final consensus error {s['final_consensus_error']:.6g} "
-            f"(consensus reached: {s['consensus_reached']}, tolerance {s['consensus_tolerance']:g}); "
-            f"quantizer saturations {s['quantizer_saturations']}"
-        )
-        if s.get("predicted_consensus_state") is not None:
-            typer.echo(
-                f"final mean state {s['final_mean_state']}, predicted (127) "
-                f"{s['predicted_consensus_state']}"
-            )
-    if "baseline" in s:
-        b = s["baseline"]
-        err = b.get("final_consensus_error")
-        if isinstance(err, list):
-            err = max(err)
-        typer.echo(
-            f"baseline feng-ishii: final consensus error {err:.6g}, "
-            f"bits per link per attempt {b.get('bits_per_link_per_attempt')}"
-        )
-    for p in paths.values():
-        typer.echo(f"wrote {p}")
+        typer.echo(str(v.summary()))
+        for p in paths.values():
+            typer.echo(f"wrote {p}")
 
 
 @app.command()
@@ -511,36 +491,20 @@ def report(
     import matplotlib
 
     matplotlib.use("Agg")
-    import zihdesign as z
-    from zihdesign._core.io import check_outputs, read_json
-    from zihdesign.report import write_report
+    from zihdesign.workflow import report_design_json
 
     with _guard(design_json):
-        raw = read_json(design_json, max_bytes=_MAX_DESIGN_BYTES)
-        check_outputs(design_json.parent, raw, design_json.name)
-        try:
-            d = z.Design.from_dict(raw, spec=spec)
-        except (KeyError, TypeError, ValueError, AttributeError) as exc:
-            if isinstance(exc, ZihError):
-                raise
-            what = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
-            raise OutputError(
-                f"not a zihdesign design.json ({what})", field=str(design_json)
-            ) from None
-        if d.trust.forged and not as_stored:
+        target = out or design_json.parent
+        with _out_lock(target, wait):
+            with _quiet() if verify else contextlib.nullcontext():
+                d, paths = report_design_json(
+                    design_json, target, spec=spec, verify=verify, as_stored=as_stored,
+                    formats=tuple(fmt) if fmt else ("html", "md", "pdf"),
+                )
+        if paths is None:
             # exit 3 like an uncertified design: the file claims what its parameters do not
             _say(f"error: {d.trust.line()}")
             raise typer.Exit(EXIT_NOT_CERTIFIED)
-        target = out or design_json.parent
-        with _out_lock(target, wait):
-            v = None
-            if verify:
-                if spec is None:
-                    raise ZihError("--verify needs --spec", field="--verify")
-                with _quiet():
-                    v = z.simulate(spec, design=d)
-            paths = write_report(d, target, verification=v, spec=spec, index=raw,
-                                 formats=tuple(fmt) if fmt else ("html", "md", "pdf"))
         for key, p in paths.items():
             if not key.startswith("figure:") and key != "design":
                 typer.echo(f"wrote {p}")

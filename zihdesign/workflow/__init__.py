@@ -7,7 +7,7 @@ A :class:`Problem` is built once from a spec; :func:`design`, :func:`check`,
 from zihdesign.workflow._api import Problem, build_problem, check, design, normal_form, pareto
 from zihdesign.workflow._design import Design
 from zihdesign.workflow._margins import MarginStudy, empirical_margins
-from zihdesign.workflow._reporting import report_inputs
+from zihdesign.workflow._reporting import report_design_json, report_inputs
 from zihdesign.workflow._sweep import DosSweep, dos_level_sweep, feng_ishii_level_bound
 from zihdesign.workflow._verify import Verification, simulate
 
@@ -25,6 +25,7 @@ __all__ = [
     "feng_ishii_level_bound",
     "normal_form",
     "pareto",
+    "report_design_json",
     "report_inputs",
     "simulate",
 ]

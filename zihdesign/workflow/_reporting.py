@@ -17,19 +17,24 @@ from pathlib import Path
 from typing import Any
 
 from zihdesign._core.fmt import number
-from zihdesign.errors import ZihError
+from zihdesign._core.io import check_outputs, read_json
+from zihdesign.errors import OutputError, SpecError, ZihError
 from zihdesign.graph import Graph
-from zihdesign.report import PlantEquations
+from zihdesign.report import FORMATS, PlantEquations
 from zihdesign.spec import Spec, load_spec, spec_hash
 from zihdesign.synthesis import pareto_table
 from zihdesign.workflow._api import build_graph
+from zihdesign.workflow._design import Design
+from zihdesign.workflow._verify import simulate
 
-__all__ = ["report_inputs"]
+__all__ = ["report_design_json", "report_inputs"]
 
 #: Above this many agents the report's Pareto table stops at K = 8.
 LARGE_N = 10_000
 #: Graphs are rebuilt from a spec for drawing only up to this many agents.
 MAX_REBUILT_AGENTS = 2_000_000
+#: Largest design.json a report is made of (a 1e6-agent spectrum is ~1 KB; edges ~MBs).
+MAX_DESIGN_BYTES = 50_000_000
 
 
 def report_inputs(design, *, spec=None, graph=None, pareto=None, problem=None) -> dict[str, Any]:
@@ -75,6 +80,69 @@ def report_inputs(design, *, spec=None, graph=None, pareto=None, problem=None) -
         "pareto_note": note,
         "equations": plant_equations(design.plant, design.extras.get("normal_form"), plant),
     }
+
+
+def report_design_json(
+    design_json: str | Path,
+    out: str | Path | None = None,
+    *,
+    spec=None,
+    verify: bool = False,
+    formats=FORMATS,
+    as_stored: bool = False,
+) -> tuple[Design, dict[str, Path] | None]:
+    """Write the report set of a design.json file (what ``zihdesign report`` does).
+
+    The file is read (at most 50 MB), its companions checked against its ``outputs``
+    block and its certificate re-derived (:meth:`Design.from_dict`). A forged file (its
+    stored certificate does not match its parameters) is not rendered unless
+    ``as_stored``; then every page is marked FORGED/UNVERIFIED.
+
+    Parameters
+    ----------
+    design_json : path
+    out : path, optional
+        The output folder (default: the folder of ``design_json``).
+    spec : path, optional
+        The spec (draws the graph, checks the spectrum; needed for ``verify``).
+    verify : bool
+        Simulate the design again under the spec's attack for the trajectory figures.
+    formats : sequence of {"html", "md", "pdf"}
+    as_stored : bool
+        Render a forged design.json anyway, marked.
+
+    Returns
+    -------
+    (Design, dict or None)
+        The design and the paths written (see :func:`zihdesign.report.write_report`);
+        None instead of the paths when the file is forged and ``as_stored`` is False
+        (``design.trust.line()`` says why).
+
+    Raises
+    ------
+    OutputError
+        The file is missing, unreadable, not a design.json, or a companion does not
+        belong to it.
+    SpecError
+        A field of the file is invalid, or ``verify`` without ``spec``.
+    """
+    design_json = Path(design_json)
+    if verify and spec is None:
+        raise SpecError("needs a spec to simulate", field="verify")
+    raw = read_json(design_json, max_bytes=MAX_DESIGN_BYTES)
+    check_outputs(design_json.parent, raw, design_json.name)
+    try:
+        d = Design.from_dict(raw, spec=spec)
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        if isinstance(exc, ZihError):
+            raise
+        what = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
+        raise OutputError(f"not a zihdesign design.json ({what})", field=str(design_json)) from None
+    if d.trust.forged and not as_stored:
+        return d, None
+    v = simulate(spec, design=d) if verify else None
+    target = Path(out) if out is not None else design_json.parent
+    return d, d.report(target, verification=v, spec=spec, index=raw, formats=formats)
 
 
 def _graph_from_spec(design, spec) -> tuple[Graph | None, str | None]:

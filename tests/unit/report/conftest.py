@@ -28,16 +28,18 @@ def _pareto_plot(self, ax=None, *, mark_K=None, paper=None):
 
 @pytest.fixture(scope="session", autouse=True)
 def _plot_methods():
-    """Session-wide (the module-scoped report fixtures draw before any function fixture)."""
-    if _MERGED:
-        yield
-        return
+    """Session-wide (the module-scoped report fixtures draw before any function fixture);
+    installed once even when tests/robustness/conftest.py loads this file again."""
     from zihdesign.graph import Graph
     from zihdesign.synthesis import ParetoTable
 
+    if _MERGED or "_standin" in vars(ParetoTable):
+        yield
+        return
     saved = ParetoTable.plot
     Graph.plot = _graph_plot
     ParetoTable.plot = _pareto_plot
+    ParetoTable._standin = True
     yield
-    del Graph.plot
+    del Graph.plot, ParetoTable._standin
     ParetoTable.plot = saved
