@@ -46,14 +46,10 @@ def _figure_png(fig) -> bytes:
 
 
 def _detach(fig) -> None:
-    """Close a pyplot-managed figure (no-op for bare Figures)."""
-    try:
-        import matplotlib.pyplot as plt
+    """Forget a pyplot-managed figure (``plt.close`` of a bare Figure does nothing)."""
+    import matplotlib.pyplot as plt
 
-        if fig.number in plt.get_fignums() if hasattr(fig, "number") else False:
-            plt.close(fig)
-    except Exception:  # pragma: no cover - pyplot unavailable
-        pass
+    plt.close(fig)
 
 
 class _Builder(_PlantSections):
