@@ -34,7 +34,7 @@ except ImportError:  # pragma: no cover - depends on the installed typer
     from click import get_current_context
     from click.core import ParameterSource
 
-from zihdesign._core.io import LOCK_NAME, lock
+from zihdesign._core.io import LOCK_NAME, lock, stage
 from zihdesign._core.warnings import ZihWarning
 from zihdesign.errors import OutputError, ZihError
 
@@ -335,7 +335,8 @@ def design(
                     margin=margin,
                     argv=["zihdesign", *sys.argv[1:]],
                     max_memory=max_memory,
-                    **(_verify_options(baseline, runs, seed, record) if verify else {}),
+                    **({"baseline": baseline, "runs": runs, "seed": seed, "record": record,
+                        "progress": True} if verify else {}),
                 )
             if out is not None:
                 if report:
@@ -344,8 +345,6 @@ def design(
                     matplotlib.use("Agg")
                     d.report(out, spec=spec)
                 else:
-                    from zihdesign._core.io import stage
-
                     with stage(out, "design.json") as st:
                         st.publish(d.to_dict())
         typer.echo(str(d.summary()))
@@ -353,11 +352,6 @@ def design(
             typer.echo(f"wrote {out / 'design.json'}")
         if not d.certified:
             raise typer.Exit(EXIT_NOT_CERTIFIED)
-
-
-def _verify_options(baseline, runs, seed, record) -> dict:
-    return {"baseline": baseline, "runs": runs, "seed": seed, "record": record,
-            "progress": True}
 
 
 def certify(

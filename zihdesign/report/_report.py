@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from zihdesign._core.io import lock, stage
 from zihdesign.errors import SpecError
 from zihdesign.report._model import (
     _RC,
@@ -109,8 +110,6 @@ class Report:
             ``{"html": path, "md": path, "pdf": path, "design": path}`` for the files
             written, plus ``"figure:<name>"`` for each PNG written next to report.md.
         """
-        from zihdesign._core.io import lock, stage
-
         formats = _check_formats(formats)
         if index is None:
             design = self.context.get("design_object")

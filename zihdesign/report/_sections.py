@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from zihdesign._core.warnings import ZihWarning
+from zihdesign._version import __version__
 from zihdesign.report._latex import _REL, _gamma1_text, _Math, fmt
 from zihdesign.report._model import (
     FIG_DPI,
@@ -357,8 +358,6 @@ class _Builder(_PlantSections):
 
     # ---------------------------------------------------------------- reproducibility
     def reproducibility_section(self) -> Table:
-        from zihdesign._version import __version__
-
         rep = self.d.extras.get("reproducibility") or {}
         rows: list[tuple[str, Any]] = [("zihdesign (design)", self.d.version),
                                        ("zihdesign (report)", __version__)]
