@@ -150,6 +150,28 @@ def test_certify_exit_codes(examples_dir):
     assert missing.exit_code == 2
 
 
+def test_check_is_certify(examples_dir):
+    """``check`` (the API's name) is the same command as ``certify``; --help lists both."""
+    for name in ("paper_va_k10.toml", "paper_vb_k1.toml"):
+        spec = os.path.join(examples_dir, name)
+        a, b = (runner.invoke(app, [cmd, spec]) for cmd in ("certify", "check"))
+        assert a.exit_code == b.exit_code and a.output == b.output
+    assert {a.exit_code, b.exit_code} == {3}
+    listed = runner.invoke(app, ["--help"]).output
+    assert re.search(r"^\s+certify\s", listed, re.M) and re.search(r"^\s+check\s", listed, re.M)
+
+
+def test_flag_values_are_blamed_on_the_flag(tmp_path, examples_dir):
+    """A library error about a value a flag gave names the flag, not the spec file."""
+    spec = os.path.join(examples_dir, "auv_k1.toml")
+    res = runner.invoke(app, ["simulate", spec, "-o", str(tmp_path / "o"), "--runs", "0"])
+    assert res.exit_code == 2
+    assert res.output.strip() == "error: --runs: must be >= 1, got 0"
+    res = runner.invoke(app, ["simulate", spec, "-o", str(tmp_path / "o"), "--steps", "0"])
+    assert res.output.strip() == "error: --steps: must be >= 1, got 0"
+    assert not (tmp_path / "o").exists()
+
+
 def test_pareto_outputs(examples_dir):
     spec = os.path.join(examples_dir, "design_va_k1.toml")
     j = runner.invoke(app, ["pareto", spec, "--k-max", "4", "--json"])

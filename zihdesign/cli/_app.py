@@ -127,15 +127,13 @@ def _origin(filename: str) -> str:
     return Path(filename).stem
 
 
-#: Library field paths of the keyword arguments the flags set, by flag (a budget error
-#: names the spec's simulate.steps / simulate.runs: the product is refused, not the value).
+#: Library field paths of the keyword arguments the flags set, by flag. Fields that also
+#: name a budget (simulate.steps / simulate.runs, design.K_max, max_memory) or a spec
+#: path (simulate.record) keep their library name: the refusal is about the request.
 _FLAG_FIELDS = {
     "--runs": ("runs",),
     "--steps": ("steps",),
     "--seed": ("seed",),
-    "--record": ("simulate.record",),
-    "--k-max": ("design.K_max",),
-    "--max-memory": ("max_memory",),
     "--verify": ("verify",),
 }
 
