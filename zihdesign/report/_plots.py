@@ -11,14 +11,12 @@ and the Pareto table draw themselves (``Graph.plot``, ``ParetoTable.plot``).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 __all__ = [
-    "mark_design",
     "plot_beta",
     "plot_design",
     "plot_eso",
@@ -58,20 +56,6 @@ def plot_design(design, ax=None):
     ax.set_xlabel("relative margin (positive: holds)")
     ax.set_title(f"Theorem {design.certificate.theorem}: {design.status}")
     return fig
-
-
-def mark_design(axes: Sequence[Any], chosen: tuple) -> None:
-    """Star a design on the two panels of a Pareto figure (``ParetoTable.plot``).
-
-    ``chosen`` is ``(bits, one_minus_gamma1, transmissions, label)``; a panel whose value
-    is not a positive finite number is left alone (its axis is logarithmic).
-    """
-    cb, cd, ctx, clab = chosen
-    if cd is not None and math.isfinite(cd) and cd > 0:
-        axes[0].plot(cd, cb, "*", ms=15, color="C3", mec="k", mew=0.5, label=clab, zorder=5)
-    if ctx is not None and math.isfinite(ctx) and ctx > 0:
-        axes[1].plot(ctx, cb, "*", ms=15, color="C3", mec="k", mew=0.5, zorder=5)
-    axes[0].legend(fontsize=8)
 
 
 # ---------------------------------------------------------------------------- traces

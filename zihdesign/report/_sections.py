@@ -30,7 +30,6 @@ from zihdesign.report._model import (
 from zihdesign.report._plant import _PlantSections
 from zihdesign.report._plots import (
     _figure,
-    mark_design,
     plot_beta,
     plot_eso,
     plot_monte_carlo,
@@ -272,9 +271,8 @@ class _Builder(_PlantSections):
 
         def make():
             fig, axes = _figure((9.0, 3.4), ncols=2)
-            pair = list(axes[0])
-            table.plot(ax=pair, paper=paper)
-            mark_design(pair, chosen)  # at its own values: it need not be the table's optimum
+            # the star at the design's own values: it need not be the table's optimum
+            table.plot(ax=list(axes[0]), chosen=chosen, paper=paper)
             return fig
 
         fig = self.add_figure(

@@ -1,7 +1,7 @@
 """Until helper H3's ``Graph.plot`` / ``ParetoTable.plot`` (graph/_plot.py,
 synthesis/_plot.py) are merged, the report tests draw with minimal stand-ins of the
 documented signatures ``plot_graph(graph, ax=None, *, max_nodes=...)`` and
-``plot_pareto(table, ax=None, *, mark_K=None, paper=None)``. Once they are merged this
+``plot_pareto(table, ax=None, *, mark_K=None, paper=None, chosen=None)``. Once they are merged this
 file installs nothing (and can be deleted)."""
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ def _graph_plot(self, ax=None, *, max_nodes=200):
     return ax.figure
 
 
-def _pareto_plot(self, ax=None, *, mark_K=None, paper=None):
+def _pareto_plot(self, ax=None, *, mark_K=None, paper=None, chosen=None):
     bits = [r.bits for r in self.rows]
     ax[0].plot([r.one_minus_gamma1 for r in self.rows], bits, "o")
     ax[1].plot([r.transmissions for r in self.rows], bits, "o")
