@@ -6,13 +6,9 @@ import math
 from dataclasses import dataclass, field, replace
 
 from zihdesign.errors import SpecError
+from zihdesign.protocol._quantizer import bits_for_levels
 
-__all__ = ["ProtocolParameters", "bits_for_levels"]
-
-
-def bits_for_levels(levels: int) -> int:
-    """Bits per link and attempt for a (2K+1)-level quantizer: ceil(log2(levels))."""
-    return max(1, math.ceil(math.log2(levels)))
+__all__ = ["ProtocolParameters"]
 
 
 def _finite(name: str, v, *, positive: bool = False) -> float:

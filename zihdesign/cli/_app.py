@@ -34,6 +34,7 @@ except ImportError:  # pragma: no cover - depends on the installed typer
     from click import get_current_context
     from click.core import ParameterSource
 
+import zihdesign as z
 from zihdesign._core.io import LOCK_NAME, lock, stage
 from zihdesign._core.warnings import ZihWarning
 from zihdesign.errors import OutputError, ZihError
@@ -127,13 +128,15 @@ def _origin(filename: str) -> str:
     return Path(filename).stem
 
 
-#: Library field paths of the keyword arguments the flags set, by flag. Fields that also
-#: name a budget (simulate.steps / simulate.runs, design.K_max, max_memory) or a spec
-#: path (simulate.record) keep their library name: the refusal is about the request.
+#: Library field paths of the values the flags set, by flag. The library names the spec's
+#: field (simulate.runs is [simulate] runs or the runs argument); when the user typed the
+#: flag, the line names the flag instead of blaming the spec file. design.K_max and
+#: max_memory keep their library names (a K range or budget refused as a request).
 _FLAG_FIELDS = {
-    "--runs": ("runs",),
-    "--steps": ("steps",),
-    "--seed": ("seed",),
+    "--runs": ("simulate.runs",),
+    "--steps": ("simulate.steps",),
+    "--seed": ("simulate.seed",),
+    "--record": ("simulate.record",),
     "--verify": ("verify",),
 }
 
@@ -321,8 +324,6 @@ def design(
 
     With --report, design.json and the report files are published as one set.
     """
-    import zihdesign as z
-
     with _guard(spec):
         with _out_lock(out, wait) if out is not None else contextlib.nullcontext():
             with _quiet():
@@ -360,8 +361,6 @@ def certify(
 
     `zihdesign check` is the same command (the API name: zihdesign.check).
     """
-    import zihdesign as z
-
     with _guard(spec):
         with _quiet():
             d = z.check(spec, argv=["zihdesign", *sys.argv[1:]])
@@ -390,8 +389,6 @@ def pareto(
     as_csv: Annotated[bool, typer.Option("--csv", help="Print CSV.")] = False,
 ) -> None:
     """The certified Pareto table: K, levels, bits, gamma1*, c*, beta0, transmissions."""
-    import zihdesign as z
-
     with _guard(spec):
         with _quiet():
             table = z.pareto(spec, K_max=k_max)
@@ -448,8 +445,6 @@ def simulate(
     import matplotlib
 
     matplotlib.use("Agg")
-    import zihdesign as z
-
     with _guard(spec):
         with _out_lock(out, wait):
             with _quiet():
@@ -483,13 +478,11 @@ def report(
     import matplotlib
 
     matplotlib.use("Agg")
-    from zihdesign.workflow import report_design_json
-
     with _guard(design_json):
         target = out or design_json.parent
         with _out_lock(target, wait):
             with _quiet() if verify else contextlib.nullcontext():
-                d, paths = report_design_json(
+                d, paths = z.workflow.report_design_json(
                     design_json, target, spec=spec, verify=verify, as_stored=as_stored,
                     formats=tuple(fmt) if fmt else ("html", "md", "pdf"),
                 )
@@ -508,8 +501,6 @@ def normal_form(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
     """The normal form (32) of a strict-feedback plant: rho_j, F, F0 and the inverse map."""
-    import zihdesign as z
-
     with _guard(spec):
         with _quiet():
             nf = z.normal_form(spec)

@@ -11,6 +11,7 @@ import numpy as np
 from zihdesign._core.fmt import Summary
 from zihdesign._core.io import to_jsonable
 from zihdesign.dos import failure_spans, longest_failure_run
+from zihdesign.protocol import bits_per_sample
 from zihdesign.sim._interface import check_signal, summary_lines
 
 __all__ = [
@@ -258,7 +259,7 @@ class NonlinearSimulationResult:
             "final_mean_state": x_end.mean(axis=0).tolist(),
             "final_mean_rho": rho_end.mean(axis=0).tolist(),
             "predicted_consensus_state": None,
-            "bits_per_link_per_attempt": math.ceil(math.log2(2 * K + 1)),
+            "bits_per_link_per_attempt": bits_per_sample(K),
             "consensus_reached": bool(self.status == "ok" and cons <= sigma),
             "consensus_tolerance": sigma,
             "eso_transient_tau0": float(self.params["tau0"]),

@@ -9,6 +9,7 @@ interface :class:`zihdesign.sim._interface.SimulationResult`.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from dataclasses import dataclass, field
@@ -18,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from zihdesign._core.fmt import Summary
-from zihdesign._core.io import to_jsonable
+from zihdesign._core.io import check_outputs, lock, read_json, read_verified, stage, to_jsonable
 from zihdesign.sim._interface import SimulationResult, check_signal, summary_lines
 from zihdesign.sim._nonlinear_result import RECORDABLE, residual_consensus_error
 
@@ -183,8 +184,6 @@ class Verification:
         dict
             ``{"json": path, "npz": path, "png": path}``.
         """
-        from zihdesign._core.io import lock, stage
-
         summary = self.summary().to_dict()
         with lock(out), stage(out, SIMULATION_JSON) as st:
             self._write_npz(st.path(TRAJECTORIES_NPZ), st.folder)
@@ -236,10 +235,6 @@ class Verification:
             simulation.json is missing or unreadable, or trajectories.npz /
             consensus.png do not match the sha256 it records (files of two runs).
         """
-        import io
-
-        from zihdesign._core.io import check_outputs, read_json, read_verified
-
         out = Path(out)
         folder = out.parent if out.name == SIMULATION_JSON else out
         summary = read_json(folder / SIMULATION_JSON)  # errors name the file

@@ -18,7 +18,7 @@ search, made reproducible:
   the end: ``max |y_i - y_j| <= sigma`` over the last 10 % of the horizon. A failed run
   is counted under its first failing criterion in that order (``failures``) and under
   every criterion it fails (``reasons``).
-* The saturation bounds M are the operating-set bounds of ``synthesis/_eso.py`` unless
+* The saturation bounds M are the operating-set bounds of ``zihdesign/eso/_eso.py`` unless
   given. After an eps succeeds, M is refined with the envelope of the successful runs
   (``M_margin`` times the largest |rho_j| and |F| after the transient, keeping the
   larger of the two bounds); if that raises some M_j by more than 5 %, the same eps is
@@ -35,18 +35,39 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+import warnings
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-__all__ = ["EpsTrial", "EpsTuning", "classify_runs", "eso_design", "run_envelope", "tune_eps"]
+from zihdesign._core.warnings import ZihWarning
+
+# M_RAISE_TOL and run_envelope moved to the eso layer; the old names stay importable here.
+from zihdesign.eso import M_RAISE_TOL, EsoBounds, raise_M, run_envelope  # noqa: F401
+from zihdesign.gains import validate_eso_gains
+from zihdesign.workflow._nonlinear import (
+    RESIDUAL_WINDOW,
+    default_eso_gains,
+    initial_states,
+    residual_consensus_error,
+    simulate_runs,
+)
+from zihdesign.workflow._problem import dos_model as _dos_model
+from zihdesign.workflow._problem import eso_bounds_of
+
+__all__ = [
+    "EpsTrial",
+    "EpsTuning",
+    "classify_runs",
+    "eso_bounds_of",
+    "eso_design",
+    "run_envelope",
+    "tune_eps",
+]
 
 FAILURE_KINDS = ("diverged", "quantizer_saturation", "eso_saturation", "no_consensus")
 _MAX_REFINEMENTS = 2
-#: Relative increase of some M_j (margin x envelope over the M in use) that triggers a
-#: re-check of the chosen eps; smaller excesses leave M as simulated.
-M_RAISE_TOL = 0.05
 #: A tuning run is stopped as diverged once a plant state exceeds this factor times
 #: max(1, M_1, ..., M_r).
 DIVERGENCE_FACTOR = 1e3
@@ -54,8 +75,6 @@ DIVERGENCE_FACTOR = 1e3
 
 def classify_runs(results, sigma: float, window: float | None = None) -> list[list[str]]:
     """Failure reasons of each run (empty list = success), in :data:`FAILURE_KINDS` order."""
-    from zihdesign.workflow._nonlinear import RESIDUAL_WINDOW, residual_consensus_error
-
     window = RESIDUAL_WINDOW if window is None else window
     out = []
     for res in results:
@@ -71,24 +90,6 @@ def classify_runs(results, sigma: float, window: float | None = None) -> list[li
             why.append("no_consensus")
         out.append(why)
     return out
-
-
-def run_envelope(results, transient: float) -> tuple[float, ...] | None:
-    """Largest |rho_j| (j <= r) and |F| over the recorded instants ``t >= transient`` of the
-    runs that did not diverge; None when there are none (or nothing was recorded)."""
-    env = None
-    for res in results:
-        if res.status != "ok" or res.rho is None or res.rho_hat is None or res.eso_error is None:
-            continue
-        sel = np.asarray(res.t) >= transient - 1e-12
-        if not sel.any():
-            continue
-        r = res.rho.shape[2]
-        rho = np.abs(res.rho[sel]).max(axis=(0, 1))
-        F = np.abs(res.rho_hat[sel, :, r] + res.eso_error[sel, :, r]).max()
-        cur = np.append(rho, F)
-        env = cur if env is None else np.maximum(env, cur)
-    return None if env is None else tuple(float(v) for v in env)
 
 
 @dataclass(frozen=True)
@@ -230,8 +231,6 @@ class EpsTuning:
 
 
 def _trial(eps, results, sigma, M, l, seconds, note="") -> EpsTrial:  # noqa: E741
-    from zihdesign.workflow._nonlinear import residual_consensus_error
-
     why = classify_runs(results, sigma)
     failures = dict.fromkeys(FAILURE_KINDS, 0)
     reasons = dict.fromkeys(FAILURE_KINDS, 0)
@@ -261,27 +260,14 @@ def _trial(eps, results, sigma, M, l, seconds, note="") -> EpsTrial:  # noqa: E7
     )
 
 
-def _default_l(spec, r: int) -> list[float]:
-    """``[design] l``, else ``choose_eso_gains(r, bandwidth=[design] eso_bandwidth)``."""
-    from zihdesign.gains import choose_eso_gains
-
-    d = spec.design
-    if d.l is not None:
-        return [float(v) for v in d.l]
-    return choose_eso_gains(r, bandwidth=float(d.eso_bandwidth)).tolist()
-
-
 def _dos(problem, dos_model):
-    from zihdesign.dos import NoDos, make_dos_model
-
-    if dos_model is not None:
-        if isinstance(dos_model, dict):
-            return make_dos_model(dos_model), dict(dos_model)
-        return dos_model, dos_model.to_dict()
-    table = problem.spec.dos
-    if table is None:
-        return NoDos(), {"model": "none"}
-    return make_dos_model(dict(table)), dict(table)
+    """The attack of the tuning runs: ``dos_model`` (a model or a ``[dos]`` table), else
+    the problem's."""
+    if dos_model is None:
+        return problem.dos, dict(problem.dos_table)
+    if isinstance(dos_model, dict):
+        return _dos_model(dos_model)
+    return dos_model, dos_model.to_dict()
 
 
 def tune_eps(
@@ -325,15 +311,12 @@ def tune_eps(
     margin : float, optional
         ``M_margin`` for the refinement (default ``[tuning] M_margin``).
     batch_size : int
-        Runs per compiled simulator call (1 is fastest, see ``_nonlinear_glue``).
+        Runs per compiled simulator call (1 is fastest, see ``workflow/_nonlinear.py``).
 
     Returns
     -------
     EpsTuning
     """
-    from zihdesign.eso._eso import eso_bounds
-    from zihdesign.workflow._nonlinear import initial_states, simulate_runs
-
     spec = problem.spec
     tun = spec.tuning
     r = problem.plant.relative_degree
@@ -347,7 +330,7 @@ def tune_eps(
     T = float(params.T)
     steps = max(1, math.ceil(horizon / T - 1e-9))
     if l is None:
-        l = _default_l(spec, r)  # noqa: E741
+        l = default_eso_gains(spec, r)  # noqa: E741
     l = [float(v) for v in l]  # noqa: E741
     fixed_M = M is not None
     if fixed_M:
@@ -355,7 +338,7 @@ def tune_eps(
     elif _bound_M is not None:  # the operating-set bound, computed by the caller
         M_cur = tuple(float(v) for v in _bound_M)
     else:
-        M_cur = eso_bounds(
+        M_cur = eso_bounds_of(
             problem, k=params.k, margin=margin, given=(), horizon=steps * T, warn=False
         ).M
     model, table = _dos(problem, dos_model)
@@ -413,11 +396,7 @@ def tune_eps(
         if fixed_M or not refine_M or env is None or refinements >= _MAX_REFINEMENTS:
             chosen = eps
             break
-        # raise M_j only where margin * envelope exceeds it by more than M_RAISE_TOL
-        M_new = tuple(
-            margin * b if margin * b > a * (1 + M_RAISE_TOL) else a
-            for a, b in zip(M_cur, env, strict=True)
-        )
+        M_new = raise_M(M_cur, env, margin)
         if M_new == M_cur:
             chosen = eps
             break
@@ -476,20 +455,14 @@ def eso_design(problem, params=None, *, progress: bool = False, **tune_kw) -> di
         success rate (the smallest among ties) is returned and ``tuning["chosen"]`` is
         None, with a :class:`~zihdesign.ZihWarning`.
     """
-    import warnings
-
-    from zihdesign._core.warnings import ZihWarning
-    from zihdesign.eso._eso import eso_bounds
-    from zihdesign.gains import validate_eso_gains
-
     spec = problem.spec
     d = spec.design
     r = problem.plant.relative_degree
     k = params.k if params is not None else problem.k
     given = [name for name in ("eps", "l", "M") if getattr(d, name) is not None]
-    l = _default_l(spec, r)  # noqa: E741
+    l = default_eso_gains(spec, r)  # noqa: E741
     validate_eso_gains(l)
-    bounds = eso_bounds(
+    bounds = eso_bounds_of(
         problem, k=k, given=d.M, horizon=tune_kw.get("horizon"), margin=tune_kw.get("margin")
     )
     tuning = None
@@ -524,8 +497,6 @@ def eso_design(problem, params=None, *, progress: bool = False, **tune_kw) -> di
             )
         M = list(tuning.M) if d.M is None else [float(v) for v in d.M]
         if d.M is None:
-            from dataclasses import replace
-
             bounds = replace(bounds, M=tuple(M))
     return {
         "eps": float(eps),
