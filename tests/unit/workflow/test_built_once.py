@@ -3,7 +3,7 @@
 Spies count the calls of the functions that do the work: the spec's validation
 (``Spec.model_validate``, which every parse ends in), the graph's construction
 (``Graph.__post_init__``), the eigensolve (``laplacian_spectrum``), the sympy derivation
-of the normal form (``StrictFeedbackPlant._derive_normal_form``) and the C_h bound
+of the normal form (``plant._strict_feedback.derive_normal_form``) and the C_h bound
 (``workflow._problem.ch_bound`` and, below it, ``InitialSet.sup_abs_linear``). On 0.1.0 the
 same run counted 2, 3, 2, 3 and 2: the verification rebuilt the problem from the spec and
 the report rebuilt the graph and the plant.
@@ -18,11 +18,11 @@ from pathlib import Path
 import pytest
 
 import zihdesign as z
-import zihdesign.graph._spectrum as spectrum_module
+import zihdesign.graph._graph as graph_module
+import zihdesign.plant._strict_feedback as strict_feedback_module
 import zihdesign.workflow._problem as problem_module
 from zihdesign.graph import Graph
 from zihdesign.plant._initial import InitialSet
-from zihdesign.plant._strict_feedback import StrictFeedbackPlant
 from zihdesign.spec import Spec
 from zihdesign.workflow import Design
 
@@ -50,15 +50,15 @@ def _install(mp: pytest.MonkeyPatch) -> tuple[collections.Counter, dict]:
     validate = Spec.model_validate.__func__
     mp.setattr(Spec, "model_validate", classmethod(_spy(counts, "spec parse", validate)))
     mp.setattr(Graph, "__post_init__", _spy(counts, "graph", Graph.__post_init__))
-    mp.setattr(
-        spectrum_module,
+    mp.setattr(  # where Graph.spectrum() calls it
+        graph_module,
         "laplacian_spectrum",
-        _spy(counts, "spectrum", spectrum_module.laplacian_spectrum),
+        _spy(counts, "spectrum", graph_module.laplacian_spectrum),
     )
     mp.setattr(
-        StrictFeedbackPlant,
-        "_derive_normal_form",
-        _spy(counts, "normal form", StrictFeedbackPlant._derive_normal_form),
+        strict_feedback_module,
+        "derive_normal_form",
+        _spy(counts, "normal form", strict_feedback_module.derive_normal_form),
     )
     mp.setattr(problem_module, "ch_bound", _spy(counts, "C_h bound", problem_module.ch_bound))
     mp.setattr(
@@ -124,12 +124,8 @@ def test_strict_feedback_design_and_verification_build_each_piece_once(strict_fe
     assert at_report.get("normal form") == 1, at_report
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="report rebuilds the plant (normal form) from design.json until H4's report is "
-    "given the normal-form text",
-)
 def test_strict_feedback_report_derives_no_normal_form_again(strict_feedback_run):
+    # the report is given the problem's plant (workflow.report_inputs): nothing re-derived
     _code, counts, _at_report, _out = strict_feedback_run
     assert counts.get("normal form") == 1, counts
 
