@@ -220,3 +220,46 @@ def test_gamma1_target_gives_smallest_K():
 def test_spec_error_is_value_error():
     with pytest.raises(SpecError):
         z.load_spec({"graph": {"edges": [[1, 2]]}})
+
+
+SMALL_SF = os.path.join(os.path.dirname(__file__), "..", "unit", "workflow", "data",
+                        "small_strict_feedback.toml")
+
+
+@pytest.mark.parametrize("extra", [[], ["--verify"]], ids=["report", "report --verify"])
+def test_report_of_a_design_json_builds_each_piece_once(tmp_path, monkeypatch, extra):
+    """``zihdesign report design.json --spec S [--verify]`` reads the spec, builds the
+    graph, solves its spectrum and derives the normal form once each (the spectrum
+    check, the simulation and the report share them)."""
+    import collections
+    import functools
+
+    import zihdesign.graph._graph as graph_module
+    import zihdesign.plant._strict_feedback as sf_module
+    from zihdesign.graph import Graph
+    from zihdesign.spec import Spec
+
+    out = tmp_path / "out"
+    assert runner.invoke(app, ["design", SMALL_SF, "-o", str(out)]).exit_code == 0
+    counts: collections.Counter = collections.Counter()
+
+    def spy(name, fn):
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            counts[name] += 1
+            return fn(*args, **kwargs)
+
+        return wrapper
+
+    monkeypatch.setattr(Spec, "model_validate",
+                        classmethod(spy("spec", Spec.model_validate.__func__)))
+    monkeypatch.setattr(Graph, "__post_init__", spy("graph", Graph.__post_init__))
+    monkeypatch.setattr(graph_module, "laplacian_spectrum",
+                        spy("spectrum", graph_module.laplacian_spectrum))
+    monkeypatch.setattr(sf_module, "derive_normal_form",
+                        spy("normal form", sf_module.derive_normal_form))
+    res = runner.invoke(app, ["report", str(out / "design.json"), "--spec", SMALL_SF,
+                              "--format", "md", *extra])
+    assert res.exit_code == 0, res.output
+    assert (out / "report.md").is_file()
+    assert dict(counts) == {"spec": 1, "graph": 1, "spectrum": 1, "normal form": 1}

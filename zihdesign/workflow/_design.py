@@ -437,13 +437,14 @@ class Design:
         the problem the design was made from (its graph and plant: nothing is rebuilt
         from the spec). ``spec``, ``graph``, ``pareto`` and ``problem`` go to
         :func:`zihdesign.workflow.report_inputs`; further keyword arguments
-        (``verification``, ``paper``, ``formats``, ``index``) to
+        (``verification``, ``paper``, ``formats``, ``index``, or any of what
+        ``report_inputs`` returns, e.g. ``graph_source``) to
         :func:`zihdesign.report.write_report`.
         """
         kw.setdefault("verification", self.simulation)
         inputs = report_inputs(self, spec=spec, graph=graph, pareto=pareto,
                                problem=problem if problem is not None else self.problem)
-        return write_report(self, path, **inputs, **kw)
+        return write_report(self, path, **{**inputs, **kw})  # what the caller gave wins
 
     def _repr_html_(self) -> str:
         return render_html(self)

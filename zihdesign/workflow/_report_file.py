@@ -7,7 +7,9 @@ from pathlib import Path
 from zihdesign._core.io import check_outputs, read_json
 from zihdesign.errors import OutputError, SpecError, ZihError
 from zihdesign.report import FORMATS
+from zihdesign.spec import load_spec
 from zihdesign.workflow._design import Design
+from zihdesign.workflow._problem import build_graph, build_problem
 from zihdesign.workflow._simulate import simulate
 
 __all__ = ["report_design_json"]
@@ -65,8 +67,16 @@ def report_design_json(
         raise SpecError("needs a spec to simulate", field="verify")
     raw = read_json(design_json, max_bytes=MAX_DESIGN_BYTES)
     check_outputs(design_json.parent, raw, design_json.name)
+    # the spec is read and its graph built once, for the spectrum check and the report
+    # (and, with verify, the whole problem, for the simulation too)
+    problem = build_problem(spec) if verify else None
+    graph = None
+    if problem is not None:
+        graph = problem.graph
+    elif spec is not None:
+        graph = build_graph(load_spec(spec).graph)
     try:
-        d = Design.from_dict(raw, spec=spec)
+        d = Design.from_dict(raw, spec=problem, graph=graph)
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         if isinstance(exc, ZihError):
             raise
@@ -74,6 +84,8 @@ def report_design_json(
         raise OutputError(f"not a zihdesign design.json ({what})", field=str(design_json)) from None
     if d.trust.forged and not as_stored:
         return d, None
-    v = simulate(spec, design=d) if verify else None
+    v = simulate(problem, design=d) if problem is not None else None
     target = Path(out) if out is not None else design_json.parent
-    return d, d.report(target, verification=v, spec=spec, index=raw, formats=formats)
+    return d, d.report(target, verification=v, graph=graph, problem=problem, index=raw,
+                       formats=formats,
+                       graph_source="the spec given" if graph is not None else None)
