@@ -10,6 +10,7 @@ from typing import Any
 
 from zihdesign._core.budget import MAX_DESIGN_JSON_BYTES
 from zihdesign._core.fmt import Summary
+from zihdesign._core.io import check_outputs, parse_json, read_json, write_atomic
 from zihdesign._version import __version__
 from zihdesign.errors import SpecError
 from zihdesign.graph import Spectrum
@@ -263,8 +264,6 @@ class Design:
         """JSON text of :meth:`to_dict`; also written to ``path`` if given."""
         text = json.dumps(self.to_dict(), indent=indent, allow_nan=True)
         if path is not None:
-            from zihdesign._core.io import write_atomic
-
             write_atomic(path, text + "\n")
         return text
 
@@ -348,8 +347,6 @@ class Design:
             The file is missing, not UTF-8, not JSON, nested too deeply, or a companion
             listed in ``outputs`` does not belong to it.
         """
-        from zihdesign._core.io import check_outputs, parse_json, read_json
-
         p = Path(source) if not str(source).lstrip().startswith("{") else None
         if p is None:
             text = str(source)

@@ -20,6 +20,7 @@ import numpy as np
 
 from zihdesign._core.budget import Budget
 from zihdesign.errors import SimulationError, SpecError
+from zihdesign.sim import simulate_feng_ishii, simulate_zih_linear
 from zihdesign.spec import Spec
 from zihdesign.workflow._make import synthesized_design
 from zihdesign.workflow._nonlinear import (
@@ -196,8 +197,6 @@ def _chunks(runs: int, progress: bool):
 
 def run_zih_linear(problem, params, x0, success, *, record="full", tol=None):
     """Protocol (101) for the problem's linear agents with the given parameters."""
-    from zihdesign.sim import simulate_zih_linear
-
     p = params
     return simulate_zih_linear(
         problem.canonical,
@@ -218,8 +217,6 @@ def run_zih_linear(problem, params, x0, success, *, record="full", tol=None):
 
 def run_feng_ishii(problem, bcfg, x0, success, *, record="full", tol=None):
     """The Feng-Ishii baseline (124), (125), (130) with a ``[baseline]`` table."""
-    from zihdesign.sim import simulate_feng_ishii
-
     return simulate_feng_ishii(
         problem.plant.A,
         problem.plant.B,
