@@ -43,7 +43,7 @@ import numpy as np
 from zihdesign._core.fmt import Summary, number
 from zihdesign.errors import SimulationError
 
-__all__ = ["SIGNALS", "SimulationResult", "check_signal", "summary_lines"]
+__all__ = ["SIGNALS", "SimulationResult", "check_run", "check_signal", "summary_lines"]
 
 #: The names :meth:`SimulationResult.signal` knows (see the module docstring).
 SIGNALS = ("beta", "quantizer_argument", "state", "disagreement", "output", "eso_error")
@@ -123,14 +123,19 @@ class SimulationResult(Protocol):
         ...
 
 
+def check_run(run: int, runs: int) -> None:
+    """Raise a :class:`SimulationError` unless ``run`` indexes one of ``runs`` runs."""
+    if isinstance(run, bool) or not isinstance(run, (int, np.integer)) or not 0 <= run < runs:
+        raise SimulationError(f"run must be in 0..{runs - 1}, got {run!r}", field="signal.run")
+
+
 def check_signal(name: str, run: int, runs: int) -> None:
     """Raise a :class:`SimulationError` for an unknown signal or run index."""
     if name not in SIGNALS:
         raise SimulationError(
             f"unknown signal {name!r}; valid: {', '.join(SIGNALS)}", field="signal.name"
         )
-    if isinstance(run, bool) or not isinstance(run, (int, np.integer)) or not 0 <= run < runs:
-        raise SimulationError(f"run must be in 0..{runs - 1}, got {run!r}", field="signal.run")
+    check_run(run, runs)
 
 
 def summary_lines(s: Mapping[str, Any], *, T: float, steps: int | None) -> list[str]:
@@ -174,7 +179,8 @@ def summary_lines(s: Mapping[str, Any], *, T: float, steps: int | None) -> list[
         if isinstance(err, list):
             err = max(err)
         lines.append(
-            f"baseline feng-ishii: final consensus error {number(err) if err is None else f'{err:.6g}'}, "
+            f"baseline feng-ishii: final consensus error "
+            f"{number(None) if err is None else format(err, '.6g')}, "
             f"bits per link per attempt {b.get('bits_per_link_per_attempt')}"
         )
     return lines

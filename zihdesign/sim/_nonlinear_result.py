@@ -12,7 +12,7 @@ from zihdesign._core.fmt import Summary
 from zihdesign._core.io import to_jsonable
 from zihdesign.dos import failure_spans, longest_failure_run
 from zihdesign.protocol import bits_per_sample
-from zihdesign.sim._interface import check_signal, summary_lines
+from zihdesign.sim._interface import check_run, check_signal, summary_lines
 
 __all__ = [
     "RECORDABLE",
@@ -189,13 +189,13 @@ class NonlinearSimulationResult:
     def failure_spans(self, run: int = 0) -> list[tuple[float, float]]:
         """``(start, width)`` in seconds of each run of failed attempts, cut where the
         run stopped."""
-        check_signal("beta", run, 1)
+        check_run(run, 1)
         last = int(self.stats["last_valid_step"])
         return failure_spans(self.success[: last + 1], self.dt, last=last)
 
     def stopped_at(self, run: int = 0) -> int | None:
         """Attempt at which the run diverged, None if it did not."""
-        check_signal("beta", run, 1)
+        check_run(run, 1)
         return None if self.diverged_at is None else round(self.diverged_at / self.dt)
 
     def signal(self, name: str, run: int = 0) -> np.ndarray | None:

@@ -17,7 +17,7 @@ from zihdesign._core.fmt import Summary
 from zihdesign._core.io import to_jsonable
 from zihdesign.dos import failure_spans
 from zihdesign.errors import SimulationError
-from zihdesign.sim._interface import check_signal, summary_lines
+from zihdesign.sim._interface import check_run, check_signal, summary_lines
 from zihdesign.sim._plot import plot_consensus
 
 __all__ = ["LinearSimulation"]
@@ -334,13 +334,13 @@ class LinearSimulation:
 
     def failure_spans(self, run: int = 0) -> list[tuple[float, float]]:
         """``(start, width)`` in seconds of each run of failed attempts of run ``run``."""
-        check_signal("beta", run, self.runs)
+        check_run(run, self.runs)
         return failure_spans(self.success[run], self.dt)
 
     def stopped_at(self, run: int = 0) -> int | None:
         """Attempt at which run ``run`` was stopped (diverged; for the baseline also the
         scaling function's resolution halt), None if it ran to the end."""
-        check_signal("beta", run, self.runs)
+        check_run(run, self.runs)
         halted = int(self.halted_at[run]) if self.scheme == "feng-ishii" else -1
         stop = max(int(self.diverged_at[run]), halted)
         return stop if stop >= 0 else None

@@ -20,7 +20,7 @@ import numpy as np
 
 from zihdesign._core.fmt import Summary
 from zihdesign._core.io import check_outputs, lock, read_json, read_verified, stage, to_jsonable
-from zihdesign.sim._interface import SimulationResult, check_signal, summary_lines
+from zihdesign.sim._interface import SimulationResult, check_run, check_signal, summary_lines
 from zihdesign.sim._nonlinear_result import RECORDABLE, residual_consensus_error
 
 if TYPE_CHECKING:
@@ -322,12 +322,12 @@ class NonlinearRuns:
 
     def failure_spans(self, run: int = 0) -> list[tuple[float, float]]:
         """``(start, width)`` in seconds of each run of failed attempts of run ``run``."""
-        check_signal("beta", run, self.runs)
+        check_run(run, self.runs)
         return self.results[run].failure_spans()
 
     def stopped_at(self, run: int = 0) -> int | None:
         """Attempt at which run ``run`` diverged, None if it did not."""
-        check_signal("beta", run, self.runs)
+        check_run(run, self.runs)
         return self.results[run].stopped_at()
 
     def signal(self, name: str, run: int = 0) -> np.ndarray | None:
