@@ -330,6 +330,11 @@ CLI = [
 ]
 
 
+#: The spec fields the CLI names by their flag when the flag was typed (cli/_app.py).
+_TYPED_FLAG = {"simulate.steps": "--steps", "simulate.runs": "--runs",
+               "simulate.record": "--record"}
+
+
 @pytest.mark.parametrize(("name", "cmd", "text", "args", "line"), CLI)
 def test_refused_in_one_line_cli(tmp_path, name, cmd, text, args, line):
     argv = [cmd, str(_spec(tmp_path, text)), *args]
@@ -339,8 +344,13 @@ def test_refused_in_one_line_cli(tmp_path, name, cmd, text, args, line):
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2, (r.returncode, r.stderr[-2000:])
     assert len(lines) == 1, r.stderr
-    # the CLI names the spec file before a field of its content: "error: PATH: field: ..."
+    # the CLI names the spec file before a field of its content: "error: PATH: field: ...",
+    # and the flag instead of the field when the user typed it: "error: --steps: ..."
     body = lines[0].removeprefix("error: ").removeprefix(f"{argv[1]}: ")
+    field = line.removeprefix("error: ").split(": ", 1)[0]
+    flag = _TYPED_FLAG.get(field)
+    if flag in args:
+        line = line.replace(f"error: {field}: ", f"error: {flag}: ", 1)
     assert ("error: " + body).startswith(line), lines[0]
     assert seconds < CAP
     if cmd == "simulate" and "memory" not in name:

@@ -5,6 +5,7 @@ the success pattern and the initial states (no Spec is seen here).
   protocol (101) for known linear agents, vectorized over agents and Monte-Carlo runs.
 - :func:`simulate_feng_ishii` -- the zooming-in/zooming-out baseline (124), (125), (130).
 - :class:`LinearSimulation` -- the linear result (summary, trajectories, ``plot()``).
+- :class:`SimulationResult` -- the interface every simulation result implements.
 - :func:`simulate_zih_nonlinear`, :func:`simulate_zih_nonlinear_batch`,
   :class:`NonlinearModel`, :class:`NonlinearSimulationResult` -- the compiled simulator of
   Section III (imported on first use: they need casadi).
@@ -20,6 +21,7 @@ from typing import TYPE_CHECKING
 
 from zihdesign.protocol import bits_per_sample, consensus_limit, quantize
 from zihdesign.sim._baseline import simulate_feng_ishii
+from zihdesign.sim._interface import SIGNALS, SimulationResult
 from zihdesign.sim._linear import simulate_zih_canonical, simulate_zih_linear
 from zihdesign.sim._options import DIVERGENCE_THRESHOLD, NonlinearSimOptions, SimOptions
 from zihdesign.sim._result import SUMMARY_KEYS, LinearSimulation
@@ -54,12 +56,14 @@ def __dir__() -> list[str]:
 
 __all__ = [
     "DIVERGENCE_THRESHOLD",
+    "SIGNALS",
     "SUMMARY_KEYS",
     "LinearSimulation",
     "NonlinearModel",
     "NonlinearSimOptions",
     "NonlinearSimulationResult",
     "SimOptions",
+    "SimulationResult",
     "bits_per_sample",
     "consensus_limit",
     "quantize",

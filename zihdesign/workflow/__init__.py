@@ -16,6 +16,8 @@ from zihdesign.workflow._blocks import (
 )
 from zihdesign.workflow._design import Design
 from zihdesign.workflow._margins import MarginStudy, empirical_margins
+from zihdesign.workflow._report_file import report_design_json
+from zihdesign.workflow._reporting import report_inputs
 from zihdesign.workflow._simulate import simulate
 from zihdesign.workflow._sweep import DosSweep, dos_level_sweep, feng_ishii_level_bound
 from zihdesign.workflow._verify import Verification
@@ -40,5 +42,7 @@ __all__ = [
     "feng_ishii_level_bound",
     "normal_form",
     "pareto",
+    "report_design_json",
+    "report_inputs",
     "simulate",
 ]

@@ -10,10 +10,12 @@ from typing import Any
 
 from zihdesign._core.budget import MAX_DESIGN_JSON_BYTES
 from zihdesign._core.fmt import Summary
+from zihdesign._core.io import check_outputs, parse_json, read_json, write_atomic
 from zihdesign._version import __version__
 from zihdesign.errors import SpecError
 from zihdesign.graph import Spectrum
 from zihdesign.parameters import ProtocolParameters
+from zihdesign.report import plot_design, render_html, write_report
 from zihdesign.spec import load_spec
 from zihdesign.theorems import Certificate
 from zihdesign.workflow._blocks import (
@@ -25,6 +27,7 @@ from zihdesign.workflow._blocks import (
     VerificationRecord,
 )
 from zihdesign.workflow._problem import Problem, build_graph
+from zihdesign.workflow._reporting import report_inputs
 from zihdesign.workflow._trust import Trust, recheck, validate
 
 __all__ = ["Design"]
@@ -261,8 +264,6 @@ class Design:
         """JSON text of :meth:`to_dict`; also written to ``path`` if given."""
         text = json.dumps(self.to_dict(), indent=indent, allow_nan=True)
         if path is not None:
-            from zihdesign._core.io import write_atomic
-
             write_atomic(path, text + "\n")
         return text
 
@@ -346,8 +347,6 @@ class Design:
             The file is missing, not UTF-8, not JSON, nested too deeply, or a companion
             listed in ``outputs`` does not belong to it.
         """
-        from zihdesign._core.io import check_outputs, parse_json, read_json
-
         p = Path(source) if not str(source).lstrip().startswith("{") else None
         if p is None:
             text = str(source)
@@ -427,29 +426,28 @@ class Design:
             )
         return Summary(self.to_dict(), lines[1:], title=lines[0])
 
-    def report(self, path: str | Path, **kw) -> dict:
+    def report(self, path: str | Path, *, spec=None, graph=None, pareto=None, problem=None,
+               **kw) -> dict:
         """Write report.html, report.md and report.pdf into the folder ``path``.
 
-        Keyword arguments go to :func:`zihdesign.report.write_report`. The report is
-        given what this session already has: the verification run and the graph of
-        the problem the design was made from (nothing is rebuilt from the spec).
+        The report is given what this session already has: the verification run and
+        the problem the design was made from (its graph and plant: nothing is rebuilt
+        from the spec). ``spec``, ``graph``, ``pareto`` and ``problem`` go to
+        :func:`zihdesign.workflow.report_inputs`; further keyword arguments
+        (``verification``, ``paper``, ``formats``, ``index``, or any of what
+        ``report_inputs`` returns, e.g. ``graph_source``) to
+        :func:`zihdesign.report.write_report`.
         """
-        from zihdesign.report import write_report
-
         kw.setdefault("verification", self.simulation)
-        if self.problem is not None:
-            kw.setdefault("graph", self.problem.graph)
-        return write_report(self, path, **kw)
+        inputs = report_inputs(self, spec=spec, graph=graph, pareto=pareto,
+                               problem=problem if problem is not None else self.problem)
+        return write_report(self, path, **{**inputs, **kw})  # what the caller gave wins
 
     def _repr_html_(self) -> str:
-        from zihdesign.report import render_html
-
         return render_html(self)
 
     def plot(self, **kw):
         """Plot the verification trajectories if present, else the certificate margins."""
-        from zihdesign.report._plots import plot_design
-
         return plot_design(self, **kw)
 
     def __repr__(self) -> str:

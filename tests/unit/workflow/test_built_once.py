@@ -3,7 +3,7 @@
 Spies count the calls of the functions that do the work: the spec's validation
 (``Spec.model_validate``, which every parse ends in), the graph's construction
 (``Graph.__post_init__``), the eigensolve (``laplacian_spectrum``), the sympy derivation
-of the normal form (``zihdesign.plant._normal_form.derive_normal_form``) and the C_h bound
+of the normal form (``plant._strict_feedback.derive_normal_form``) and the C_h bound
 (``workflow._problem.ch_bound`` and, below it, ``InitialSet.sup_abs_linear``). On 0.1.0 the
 same run counted 2, 3, 2, 3 and 2: the verification rebuilt the problem from the spec and
 the report rebuilt the graph and the plant.
@@ -19,7 +19,6 @@ import pytest
 
 import zihdesign as z
 import zihdesign.graph._graph as graph_module
-import zihdesign.graph._spectrum as spectrum_module
 import zihdesign.plant._strict_feedback as strict_feedback_module
 import zihdesign.workflow._problem as problem_module
 from zihdesign.graph import Graph
@@ -51,11 +50,11 @@ def _install(mp: pytest.MonkeyPatch) -> tuple[collections.Counter, dict]:
     validate = Spec.model_validate.__func__
     mp.setattr(Spec, "model_validate", classmethod(_spy(counts, "spec parse", validate)))
     mp.setattr(Graph, "__post_init__", _spy(counts, "graph", Graph.__post_init__))
-    # every spectrum goes through Graph.spectrum -> laplacian_spectrum (imported there)
-    spy = _spy(counts, "spectrum", spectrum_module.laplacian_spectrum)
-    mp.setattr(spectrum_module, "laplacian_spectrum", spy)
-    mp.setattr(graph_module, "laplacian_spectrum", spy)
-    # the one derivation of (32); StrictFeedbackPlant calls it through its module
+    mp.setattr(  # where Graph.spectrum() calls it
+        graph_module,
+        "laplacian_spectrum",
+        _spy(counts, "spectrum", graph_module.laplacian_spectrum),
+    )
     mp.setattr(
         strict_feedback_module,
         "derive_normal_form",
@@ -125,12 +124,8 @@ def test_strict_feedback_design_and_verification_build_each_piece_once(strict_fe
     assert at_report.get("normal form") == 1, at_report
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="report rebuilds the plant (normal form) from design.json until H4's report is "
-    "given the normal-form text",
-)
 def test_strict_feedback_report_derives_no_normal_form_again(strict_feedback_run):
+    # the report is given the problem's plant (workflow.report_inputs): nothing re-derived
     _code, counts, _at_report, _out = strict_feedback_run
     assert counts.get("normal form") == 1, counts
 
