@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Summary", "number", "numbers"]
+__all__ = ["Summary", "compact", "number", "numbers"]
 
 
 def number(v: Any, digits: int = 6) -> str:
@@ -56,6 +56,22 @@ def numbers(values: Any, digits: int = 6) -> str:
     if arr.dtype == object:
         return "[" + ", ".join(number(x, digits) for x in arr.tolist()) + "]"
     return "[" + ", ".join(number(x, digits) for x in arr.ravel()) + "]"
+
+
+def compact(values: Any, digits: int = 6) -> str:
+    """A list of numbers for an error message or a repr: ``[a, b+cj, ...]``, no ``-0``."""
+    arr = np.atleast_1d(np.asarray(values))
+    if np.iscomplexobj(arr):
+        parts = []
+        for v in arr:
+            # Adding 0.0 turns -0.0 into 0.0 so that messages do not show "-0".
+            re, im = v.real + 0.0, v.imag + 0.0
+            if im == 0:
+                parts.append(f"{re:.{digits}g}")
+            else:
+                parts.append(f"{re:.{digits}g}{im:+.{digits}g}j")
+        return "[" + ", ".join(parts) + "]"
+    return "[" + ", ".join(f"{float(v) + 0.0:.{digits}g}" for v in arr) + "]"
 
 
 class Summary(Mapping[str, Any]):

@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from zihdesign._core.fmt import compact as fmt
 from zihdesign.errors import GainError
 
 __all__ = [
@@ -27,22 +28,6 @@ SEPARATION_TOL = 1e-6
 #: "Inside the unit circle" means ``|lambda| <= 1 - UNIT_CIRCLE_MARGIN``, so that an
 #: eigenvalue on the circle cannot pass through rounding.
 UNIT_CIRCLE_MARGIN = 1e-9
-
-
-def fmt(values: Any, digits: int = 6) -> str:
-    """Compact list formatting for messages and reprs (complex values shown as a+bj)."""
-    arr = np.atleast_1d(np.asarray(values))
-    if np.iscomplexobj(arr):
-        parts = []
-        for v in arr:
-            # Adding 0.0 turns -0.0 into 0.0 so that messages do not show "-0".
-            re, im = v.real + 0.0, v.imag + 0.0
-            if im == 0:
-                parts.append(f"{re:.{digits}g}")
-            else:
-                parts.append(f"{re:.{digits}g}{im:+.{digits}g}j")
-        return "[" + ", ".join(parts) + "]"
-    return "[" + ", ".join(f"{float(v) + 0.0:.{digits}g}" for v in arr) + "]"
 
 
 def companion(c: np.ndarray) -> np.ndarray:

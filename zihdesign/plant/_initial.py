@@ -97,15 +97,6 @@ class InitialSet:
             return sup_abs_linear_over_box(np.asarray(w, float), self.box), "the initial box"
         raise SpecError("no initial states or box to bound |h_i(0)|", field="initial")
 
-    def sample(self, n_agents: int, runs: int, rng: np.random.Generator) -> np.ndarray:
-        """Initial states (runs, N, n): the explicit states, or uniform draws from the box."""
-        if self.states is not None:
-            return np.broadcast_to(self.states, (runs, *self.states.shape)).copy()
-        if self.box is None:
-            raise SpecError("simulation needs initial states or an initial box", field="initial")
-        lo, hi = self.box[:, 0], self.box[:, 1]
-        return lo + (hi - lo) * rng.random((runs, n_agents, self.box.shape[0]))
-
     def draw(self, n_agents: int, runs: int, rng: np.random.Generator) -> np.ndarray:
         """The initial states of ``runs`` simulation runs, shape (runs, N, n).
 

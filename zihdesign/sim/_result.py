@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from zihdesign._core.fmt import Summary
+from zihdesign._core.fmt import Summary, number
 from zihdesign._core.io import to_jsonable
 from zihdesign.dos import failure_spans
 from zihdesign.errors import SimulationError
@@ -102,10 +102,6 @@ def consensus_error(states: np.ndarray) -> np.ndarray:
     ``max_i x_il - min_i x_il``, which needs no pairwise array.
     """
     return (states.max(axis=-2) - states.min(axis=-2)).max(axis=-1)
-
-
-def _fmt(v: float) -> str:
-    return "nan" if not np.isfinite(v) else f"{v:.3g}"
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -525,9 +521,9 @@ class LinearSimulation:
             f"r={self.order}",
             f"steps={self.steps}",
             f"consensus_reached={reached}/{self.runs}",
-            f"worst_error={_fmt(float(np.max(self.final_consensus_error)))}",
+            f"worst_error={number(float(np.max(self.final_consensus_error)), 3)}",
             f"saturations={int(np.sum(self.quantizer_saturations))}",
-            f"dos_fraction={_fmt(float(np.mean(self.dos_fraction)))}",
+            f"dos_fraction={number(float(np.mean(self.dos_fraction)), 3)}",
         ]
         if np.any(self.diverged):
             parts.append(f"diverged={int(np.count_nonzero(self.diverged))}")
