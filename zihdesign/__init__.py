@@ -27,7 +27,8 @@ _LAZY = {
     "Spectrum": ".graph",
     "family": ".graph",
     "ProtocolParameters": ".parameters",
-    "Verification": ".workflow._verify",
+    "SimulationResult": ".sim._interface",
+    "Verification": ".workflow._results",
     "DosSweep": ".workflow._sweep",
     "dos_level_sweep": ".workflow._sweep",
     "MarginStudy": ".workflow._margins",
@@ -46,6 +47,7 @@ _LAZY = {
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from zihdesign.graph import Graph, Spectrum, family
     from zihdesign.parameters import ProtocolParameters
+    from zihdesign.sim._interface import SimulationResult
     from zihdesign.spec import Spec, load_spec
     from zihdesign.synthesis import ParetoTable, pareto_table, synthesize
     from zihdesign.theorems import Certificate, Condition, certify
@@ -55,7 +57,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from zihdesign.workflow._problem import Problem, build_problem
     from zihdesign.workflow._simulate import simulate
     from zihdesign.workflow._sweep import DosSweep, dos_level_sweep
-    from zihdesign.workflow._verify import Verification
+    from zihdesign.workflow._results import Verification
 
 
 def __getattr__(name: str):
@@ -89,6 +91,7 @@ __all__ = [
     "Problem",
     "ProtocolParameters",
     "SolverError",
+    "SimulationResult",
     "Spec",
     "SpecError",
     "Spectrum",
