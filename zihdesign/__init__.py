@@ -55,9 +55,9 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from zihdesign.workflow._design import Design
     from zihdesign.workflow._margins import MarginStudy, empirical_margins
     from zihdesign.workflow._problem import Problem, build_problem
+    from zihdesign.workflow._results import Verification
     from zihdesign.workflow._simulate import simulate
     from zihdesign.workflow._sweep import DosSweep, dos_level_sweep
-    from zihdesign.workflow._results import Verification
 
 
 def __getattr__(name: str):
@@ -90,8 +90,8 @@ __all__ = [
     "ParetoTable",
     "Problem",
     "ProtocolParameters",
-    "SolverError",
     "SimulationResult",
+    "SolverError",
     "Spec",
     "SpecError",
     "Spectrum",
