@@ -43,7 +43,7 @@ class ProtocolParameters:
     beta0 : float
         Initial scaling beta(0).
     C_h : float
-        Claimed bound on max_i |h_i(0)|.
+        Claimed bound on max_i ``|h_i(0)|``.
     k : tuple of float
         h = k_1 x_1 + ... + k_{r-1} x_{r-1} + x_r (k_r = 1 is implied).
     eps0 : float or None

@@ -243,7 +243,7 @@ class DosPattern:
 
     @property
     def successful_transmissions(self) -> int:
-        """Number of successful attempts, |H_v| within the horizon."""
+        """Number of successful attempts, ``|H_v|`` within the horizon."""
         return int(np.count_nonzero(self.success))
 
     @property

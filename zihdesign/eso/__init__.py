@@ -1,4 +1,4 @@
-"""The extended state observer (Section III): operating set, bounds M, sup |F|, Remark 3.
+"""The extended state observer (Section III): operating set, bounds M, sup ``|F|``, Remark 3.
 
 The ESO gains l and the matrix E of (34) live in :mod:`zihdesign.gains`
 (:func:`~zihdesign.gains.choose_eso_gains`, :func:`~zihdesign.gains.validate_eso_gains`,

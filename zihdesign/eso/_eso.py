@@ -29,8 +29,8 @@ seeded samples and the vertices, random points), maximizing ``F`` and ``-F`` per
 the value reported is *attained*, hence a lower bound of the true supremum, and the
 interval branch and bound of ``plant/_bounds.py`` gives a rigorous upper bound beside it.
 The chosen M is ``M_margin`` (``[tuning] M_margin``, default 1.2) times the larger of that
-supremum and the simulated envelope (:func:`run_envelope`), i.e. the largest |rho_j| and
-|F| seen after the transient in the tuning runs. A given ``[design] M`` is kept, and
+supremum and the simulated envelope (:func:`run_envelope`), i.e. the largest ``|rho_j|`` and
+``|F|`` seen after the transient in the tuning runs. A given ``[design] M`` is kept, and
 :class:`EsoBounds` says (and a :class:`~zihdesign.ZihWarning` warns) when it lies below
 either supremum.
 """
@@ -384,7 +384,7 @@ class EsoBounds:
         Rigorous upper bounds over the operating set (exact for rho; interval branch and
         bound for F).
     envelope : tuple of float or None
-        Largest |rho_j| and |F| observed after the transient in the tuning runs.
+        Largest ``|rho_j|`` and ``|F|`` observed after the transient in the tuning runs.
     margin : float
         ``M_margin``.
     M : tuple of float
@@ -393,7 +393,7 @@ class EsoBounds:
         ``[design] M`` as given.
     operating_set : OperatingSet
     argmax_F : list
-        Per agent, the point ``(rho, z, w)`` where the largest |F| was attained.
+        Per agent, the point ``(rho, z, w)`` where the largest ``|F|`` was attained.
     """
 
     names: tuple[str, ...]
@@ -528,7 +528,7 @@ def eso_bounds(
     seed : int
         Seed of the samples and IPOPT starts.
     interval : bool
-        Also compute the rigorous interval upper bound of sup |F|.
+        Also compute the rigorous interval upper bound of sup ``|F|``.
     warn : bool
         Issue a :class:`ZihWarning` when a given M is below a supremum.
     """
@@ -573,7 +573,7 @@ def eso_bounds(
 
 
 def run_envelope(results, transient: float) -> tuple[float, ...] | None:
-    """Largest |rho_j| (j <= r) and |F| over the recorded instants ``t >= transient`` of the
+    """Largest ``|rho_j|`` (j <= r) and ``|F|`` over the recorded instants ``t >= transient`` of the
     runs that did not diverge; None when there are none (or nothing was recorded).
 
     F, the extended state rho_{r+1}, is not recorded; it is the estimate plus the

@@ -60,7 +60,7 @@ def _sorted(eig: np.ndarray) -> np.ndarray:
 
 
 def validate_hurwitz_k(k: Any, *, field: str = "design.k") -> np.ndarray:
-    """Check that ``s^(r-1) + k_{r-1} s^(r-2) + ... + k_1`` is Hurwitz (Lemma 1).
+    """Check that ``s^(r-1) + k_{r-1} s^(r-2) + … + k_1`` is Hurwitz (Lemma 1).
 
     This is the characteristic polynomial of A~ in (132) (the paper's text writes degree r;
     see NOTES.md).

@@ -1,4 +1,4 @@
-"""Discrete-time gains k of Section IV: eigenvalues of A~ (132) real, distinct, |.| < 1.
+"""Discrete-time gains k of Section IV: eigenvalues of A~ (132) real, distinct, ``|.|`` < 1.
 
 The transmitted variable is ``h = k_1 x_1 + ... + k_{r-1} x_{r-1} + x_r`` (16), and
 ``x~(k+1) = A~ x~(k) + B~ h(k)`` (128) with A~ the companion matrix of (132), whose
@@ -119,7 +119,7 @@ def default_discrete_poles(r: int) -> np.ndarray:
 
     Equally spaced, symmetric about 0 and of modulus at most 0.5: real and distinct by
     construction, decaying at least as fast as ``0.5^k`` in (128), and the symmetry keeps
-    the odd elementary symmetric functions (hence half of k) zero, which keeps |h| small.
+    the odd elementary symmetric functions (hence half of k) zero, which keeps ``|h|`` small.
     For r = 3 this is ``+-0.5``, the paper's ``k = (-0.25, 0)`` (Section V-B). For r = 2
     the symmetric choice is the single pole 0 (``k_1 = 0``, ``h = x_2``).
     """
@@ -171,7 +171,7 @@ def choose_discrete_k(
     n_starts: int = 8,
     seed: int = 0,
 ) -> GainChoice:
-    """Choose k for Section IV (eigenvalues of A~ in (132) real, distinct, inside |z| < 1).
+    """Choose k for Section IV: eigenvalues of A~ in (132) real, distinct, of modulus below 1.
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Initial sets and C_h = sup_i |h_i(0)| (the bound that keeps the quantizer unsaturated)."""
+"""Initial sets and C_h = sup_i ``|h_i(0)|`` (the bound that keeps the quantizer unsaturated)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ __all__ = ["InitialSet", "sup_abs_linear_over_box"]
 
 
 def sup_abs_linear_over_box(w: np.ndarray, box: np.ndarray) -> float:
-    """Exact sup over a box of |w . x|: the max of |max| and |min| of the linear form.
+    """Exact sup over a box of ``|w @ x|``: the larger of ``|max|`` and ``|min|`` of the linear form.
 
     ``box`` has shape (n, 2) with rows [lo, hi]; the extremes of a linear form over a box
     are attained at vertices chosen coordinate by coordinate.
@@ -90,7 +90,7 @@ class InitialSet:
         return None
 
     def sup_abs_linear(self, w: np.ndarray) -> tuple[float, str]:
-        """sup |w . x(0)| over the set, with a description of the set."""
+        """sup ``|w @ x(0)|`` over the set, with a description of the set."""
         if self.states is not None:
             return float(np.max(np.abs(self.states @ w))), "the initial states"
         if self.box is not None:

@@ -78,7 +78,7 @@ def _numeric_array(value: Any, where: str, what: str) -> np.ndarray:
 
 
 def controllability_matrix(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """The controllability matrix ``[B, AB, ..., A^(r-1) B]`` of a single-input pair.
+    """The controllability matrix ``[B, AB, …, A^(r-1) B]`` of a single-input pair.
 
     Parameters
     ----------
@@ -373,7 +373,7 @@ class LinearPlant:
 
     @property
     def spectral_radius(self) -> float:
-        """max |eig(A)|."""
+        """max ``|eig(A)|``."""
         return float(np.max(np.abs(self.eigenvalues)))
 
     @property
@@ -453,7 +453,7 @@ def warn_if_trivial(plant: LinearPlant, *, stacklevel: int = 2) -> bool:
 
 
 def h_values(k: Any, x_canonical: Any) -> np.ndarray:
-    """``h = k_1 x_1 + ... + k_{r-1} x_{r-1} + x_r`` on the last axis, (16) with k_r = 1.
+    """``h = k_1 x_1 + … + k_{r-1} x_{r-1} + x_r`` on the last axis, (16) with k_r = 1.
 
     Parameters
     ----------

@@ -133,7 +133,7 @@ class NonlinearSimulationResult:
 
     @property
     def eso_error_abs(self) -> np.ndarray | None:
-        """|rho - rho_hat| including the extended state."""
+        """``|rho - rho_hat|`` including the extended state."""
         return None if self.eso_error is None else np.abs(self.eso_error)
 
     @property

@@ -343,7 +343,7 @@ def certify(
         Theorem 3: (97), (98), (134). Theorems 1 and 2 also get zihdesign's first-interval
         conditions ``(37), k=0``, ``(95), m=1`` and ``(136), m>=2`` (docs/proofs.md).
     C_h_true : float, optional
-        The true sup_i |h_i(0)| of the initial states or initial set; when given, the
+        The true sup_i ``|h_i(0)|`` of the initial states or initial set; when given, the
         certificate also requires ``C_h >= C_h_true`` and says so when it fails.
     C_h_source : str
         Where ``C_h_true`` comes from (for the note).

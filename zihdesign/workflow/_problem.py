@@ -69,7 +69,7 @@ class Problem:
     theorem : str
     initial : InitialSet
     C_h_true : float or None
-        sup |h_i(0)| over the initial states or set (bounded once, by :func:`ch_bound`).
+        sup ``|h_i(0)|`` over the initial states or set (bounded once, by :func:`ch_bound`).
     C_h_source : str
     dos : DosModel
         The spec's ``[dos]`` attack (:class:`~zihdesign.dos.NoDos` without one).
@@ -402,7 +402,7 @@ def _h_weights(canonical, k) -> np.ndarray:
 
 
 def ch_bound(plant, canonical, k, initial: InitialSet) -> tuple[float, str]:
-    """sup_i |h_i(0)| over the initial states or box, and what it was taken over.
+    """sup_i ``|h_i(0)|`` over the initial states or box, and what it was taken over.
 
     The one C_h bound of a problem (called once, by :func:`build_problem`): linear in
     x(0) for linear agents and for strict-feedback agents given in normal-form
@@ -415,7 +415,7 @@ def ch_bound(plant, canonical, k, initial: InitialSet) -> tuple[float, str]:
 
 
 def _sup_abs_h_strict_feedback(plant, k, initial: InitialSet) -> tuple[float, str]:
-    """sup_i |h_i(0)| for strict-feedback agents (h = [k, 1] . rho, eq. (2)).
+    """sup_i ``|h_i(0)|`` for strict-feedback agents (h = [k, 1] . rho, eq. (2)).
 
     In normal-form coordinates h is linear in rho, so states and boxes are exact. In the
     original coordinates explicit states are mapped through rho(x); a box is exact when
