@@ -47,3 +47,28 @@ def test_a_strict_feedback_spec_loads_them_when_it_needs_them():
         f"build_problem({spec!r}).plant.casadi_functions()\n"
     )
     assert {"sympy", "casadi"} <= _loaded_after(code)
+
+
+def test_linear_designs_work_when_casadi_and_sympy_cannot_be_imported():
+    """A user with only linear agents needs neither casadi nor sympy installed: block both
+    (an import of either raises ImportError) and design, certify, simulate and report."""
+    code = (
+        "import sys, tempfile\n"
+        "class Block:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] in ('casadi', 'sympy'):\n"
+        "            raise ImportError(f'{name} is blocked by the test')\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "import zihdesign as z\n"
+        f"d = z.design({str(EXAMPLES / 'auv_k1.toml')!r})\n"
+        "assert d.certified\n"
+        f"c = z.check({str(EXAMPLES / 'paper_vb_k1.toml')!r})\n"
+        f"v = z.simulate({str(EXAMPLES / 'auv_k1.toml')!r}, design=d, runs=2, steps=200)\n"
+        "assert v.summary()['runs'] == 2\n"
+        "print('ok')\n"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+        env={**__import__("os").environ, "MPLBACKEND": "Agg"},
+    )
+    assert res.returncode == 0 and res.stdout.strip().endswith("ok"), res.stderr[-3000:]
