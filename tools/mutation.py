@@ -76,6 +76,19 @@ TARGETS: dict[str, dict] = {
         functions=["_Builder._update:beta|qv|arg"],
         tests=["tests/unit/protocol/test_quantizer_scaling.py", "tests/unit/sim/test_simulate_nonlinear.py"],
     ),
+    # the protocol's one homes (docs/architecture.md): scaling (82)/(100), the consensus
+    # law and the limit (127)
+    "scaling": dict(
+        file="zihdesign/protocol/_scaling.py",
+        functions=None,
+        tests=["tests/unit/protocol", "tests/unit/sim/test_simulate_linear.py"],
+    ),
+    "consensus": dict(
+        file="zihdesign/protocol/_consensus.py",
+        functions=["consensus_term", "coupling_operator", "_gains", "limit_direction",
+                   "consensus_limit"],
+        tests=["tests/unit/protocol", "tests/unit/sim/test_simulate_linear.py"],
+    ),
     "dos": dict(
         file="zihdesign/dos/_models.py",
         functions=["_fill_intervals", "SustainedAttack._batch", "SustainedAttack.omega",
@@ -86,7 +99,8 @@ TARGETS: dict[str, dict] = {
     ),
     "dos-pattern": dict(
         file="zihdesign/dos/_pattern.py",
-        functions=["_failure_runs", "_run_position", "batch_summary"],
+        functions=["failure_runs", "failure_spans", "longest_failure_run", "_run_position",
+                   "batch_summary"],
         tests=["tests/unit/test_regressions_math.py", "tests/unit/dos/test_dos.py"],
     ),
     "spectrum": dict(

@@ -145,6 +145,16 @@ class Problem:
         )
         return max(float(self.spec.tuning.horizon), simulated)
 
+    def eso_bounds(self, **kw: Any) -> EsoBounds:
+        """The ESO bounds M of this strict-feedback problem with the spec's defaults.
+
+        :func:`zihdesign.eso.eso_bounds` on this problem's plant, initial set, k, T and
+        ESO horizon; keywords (``k``, ``margin``, ``given``, ``horizon``, ``warn``, ...)
+        override the spec's ``[tuning] M_margin``, ``[design] M`` and so on (see
+        :func:`eso_bounds_of`).
+        """
+        return eso_bounds_of(self, **kw)
+
     @cached_property
     def normal_form(self) -> dict | None:
         """The normal form (32) of a strict-feedback plant as text (None otherwise).
