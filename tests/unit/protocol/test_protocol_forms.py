@@ -111,6 +111,8 @@ def test_log_zoom_rate_keeps_one_minus_gamma1_below_double_resolution():
     assert log_zoom_rate(1e-17) == -1e-17
     assert log_zoom_rate(gamma1=0.5) == math.log(0.5)
     assert log_zoom_rate(0.25) == math.log1p(-0.25)
+    with pytest.raises(TypeError, match="one_minus_gamma1 or gamma1"):
+        log_zoom_rate()
 
 
 def test_scaling_at_1e_17_is_exact_where_the_running_product_does_not_move():
@@ -175,6 +177,11 @@ def test_casadi_scaling_equals_numpy_scaling(omg):
         # both are beta0 exp(n lg) rounded once more by exp: at most an ulp apart
         np.testing.assert_allclose(got, want, rtol=2 * ULP, atol=0)
         assert np.all(got >= floor)
+    # the default floor is none (0), as the numpy form's: beta0 exp(n lg) far below 1
+    deep = ca.Function("beta", [sym, b0, lg], [scaling_casadi(b0, lg, sym)])
+    got = np.asarray(deep(n, 1e-3, lr)).ravel()
+    np.testing.assert_allclose(got, scaling(1e-3, lr, n), rtol=2 * ULP, atol=0)
+    assert got.max() <= 1e-3
 
 
 def test_casadi_consensus_term_equals_numpy_consensus_term():
