@@ -101,7 +101,8 @@ TARGETS: dict[str, dict] = {
         file="zihdesign/dos/_pattern.py",
         functions=["failure_runs", "failure_spans", "longest_failure_run", "_run_position",
                    "batch_summary"],
-        tests=["tests/unit/test_regressions_math.py", "tests/unit/dos/test_dos.py"],
+        tests=["tests/unit/dos/test_failure_runs.py", "tests/unit/test_regressions_math.py",
+               "tests/unit/dos/test_dos.py"],
     ),
     "spectrum": dict(
         file="zihdesign/graph/_spectrum.py",
