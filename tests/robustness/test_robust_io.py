@@ -201,8 +201,7 @@ def test_verification_load_checks_the_set(sim_set, tmp_path):
 
 
 def test_design_report_set_and_from_json(tmp_path, monkeypatch):
-    from zihdesign.report import write_report
-    from zihdesign.report._report import Report
+    from zihdesign.report import Report, write_report
 
     d = z.check(EXAMPLES / "paper_vb_k1600.toml")
     pareto = z.pareto(EXAMPLES / "paper_vb_k1600.toml", K_max=2)

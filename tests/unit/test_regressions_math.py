@@ -13,8 +13,7 @@ from zihdesign.dos import Periodic, SustainedAttack
 from zihdesign.graph import Spectrum, family
 from zihdesign.parameters import ProtocolParameters as P
 from zihdesign.plant import h_from_rho
-from zihdesign.protocol import quantize
-from zihdesign.protocol._quantizer import quantize_into
+from zihdesign.protocol import quantize, quantize_into
 from zihdesign.theorems import certify
 from zihdesign.theorems import quantities as q
 
@@ -198,7 +197,7 @@ def test_h_from_rho_order_of_k():
 
 def test_spectrum_method_selection():
     from zihdesign.errors import GraphError
-    from zihdesign.graph._spectrum import laplacian_spectrum
+    from zihdesign.graph import laplacian_spectrum
 
     g = family("path", 10)
     with pytest.raises(GraphError):

@@ -15,17 +15,14 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from zihdesign.errors import EquationError
-from zihdesign.plant import _equations
-from zihdesign.plant._equations import (
+from zihdesign.plant import (
     FUNCTIONS,
-    MAX_DEPTH,
-    MAX_EXPONENT,
-    MAX_NODES,
-    MAX_TEXT_LENGTH,
+    _equations,
     expression_to_text,
     parse_expression,
     validate_name,
 )
+from zihdesign.plant._equations import MAX_DEPTH, MAX_EXPONENT, MAX_NODES, MAX_TEXT_LENGTH
 
 NAMES = ["x1", "x2", "x3", "z", "u", "w", "p1", "p2", "p3", "t", "i"]
 SYM = {n: sympy.Symbol(n, real=True) for n in NAMES}

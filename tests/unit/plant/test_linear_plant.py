@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from zihdesign._core.warnings import ZihWarning
 from zihdesign.errors import GainError, PlantError
-from zihdesign.plant._linear import (
+from zihdesign.plant import (
     CanonicalForm,
     LinearPlant,
     controllability_matrix,

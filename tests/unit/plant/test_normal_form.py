@@ -13,8 +13,7 @@ import sympy
 
 from zihdesign._core.warnings import ZihWarning
 from zihdesign.errors import EquationError, GainError, PlantError
-from zihdesign.plant._equations import parse_expression
-from zihdesign.plant._strict_feedback import StrictFeedbackPlant, h_from_rho
+from zihdesign.plant import StrictFeedbackPlant, h_from_rho, parse_expression
 
 # Section V-A, eq. (18), with the paper's parameters and disturbance.
 PAPER = {

@@ -108,7 +108,7 @@ def strict_feedback_design(**plant_changes):
     ``plant_changes`` overwrite keys of the design's plant block (as a hand-edited or
     hostile design.json could).
     """
-    from zihdesign.plant._strict_feedback import StrictFeedbackPlant
+    from zihdesign.plant import StrictFeedbackPlant
     from zihdesign.theorems import certify
 
     spectrum = z.family("star", 5).spectrum()
@@ -125,7 +125,7 @@ def strict_feedback_design(**plant_changes):
 
 def nonlinear_verification(design):
     """A real Verification around a synthetic nonlinear run (ESO errors included)."""
-    from zihdesign.sim._nonlinear_result import NonlinearSimulationResult
+    from zihdesign.sim import NonlinearSimulationResult
     from zihdesign.workflow._results import NonlinearRuns
 
     n, N, r = 121, 5, 3

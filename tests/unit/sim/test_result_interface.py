@@ -14,8 +14,7 @@ import zihdesign as z
 from zihdesign._core.fmt import Summary
 from zihdesign._core.io import to_jsonable
 from zihdesign.errors import SimulationError
-from zihdesign.sim import SIGNALS, LinearSimulation, SimulationResult
-from zihdesign.sim._nonlinear_result import NonlinearSimulationResult
+from zihdesign.sim import SIGNALS, LinearSimulation, NonlinearSimulationResult, SimulationResult
 
 matplotlib.use("Agg")
 

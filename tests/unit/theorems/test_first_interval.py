@@ -27,7 +27,8 @@ from zihdesign.graph import Spectrum
 from zihdesign.parameters import ProtocolParameters
 from zihdesign.synthesis import synthesize
 from zihdesign.theorems import beta0_infimum, certify
-from zihdesign.workflow._api import _fixed, build_problem
+from zihdesign.workflow import build_problem
+from zihdesign.workflow._api import _fixed
 
 DESIGNS = [
     "design_va_k1.toml",

@@ -22,7 +22,7 @@ import zihdesign.graph._graph as graph_module
 import zihdesign.plant._strict_feedback as strict_feedback_module
 import zihdesign.workflow._problem as problem_module
 from zihdesign.graph import Graph
-from zihdesign.plant._initial import InitialSet
+from zihdesign.plant import InitialSet
 from zihdesign.spec import Spec
 from zihdesign.workflow import Design
 

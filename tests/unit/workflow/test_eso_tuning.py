@@ -18,8 +18,8 @@ from paper_data import EXAMPLES as _EXAMPLES
 import zihdesign as z
 from zihdesign import build_problem
 from zihdesign._core.warnings import ZihWarning
+from zihdesign.plant import StrictFeedbackPlant
 from zihdesign.plant._bounds import IntervalProgram, bound_over_box, sup_abs_h_box
-from zihdesign.plant._strict_feedback import StrictFeedbackPlant
 from zihdesign.workflow._problem import eso_bounds_of
 from zihdesign.workflow._tuning import eso_design, tune_eps
 
@@ -357,7 +357,7 @@ def test_operating_set_of_an_original_coordinates_box_encloses_rho():
     # calls sup_abs_h_box for C_h; the operating set only needs problem.initial)
     from dataclasses import replace
 
-    from zihdesign.plant._initial import InitialSet
+    from zihdesign.plant import InitialSet
 
     box = np.array([[-1, 1.5], [-2, 1], [0, 2]], float)
     problem = replace(build_problem(spec), initial=InitialSet(None, box, "original"))

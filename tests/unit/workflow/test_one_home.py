@@ -14,7 +14,7 @@ import zihdesign.workflow._problem as problem_module
 import zihdesign.workflow._tuning as tuning_module
 from zihdesign.dos import NoDos
 from zihdesign.eso import EsoSettings
-from zihdesign.plant._initial import InitialSet
+from zihdesign.plant import InitialSet
 from zihdesign.workflow._nonlinear import eso_settings
 from zihdesign.workflow._problem import dos_model
 
