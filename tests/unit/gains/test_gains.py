@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from paper_data import X0_AUV
 
 from zihdesign.errors import GainError
 from zihdesign.gains import (
@@ -31,15 +32,7 @@ from zihdesign.gains import (
 _SETTINGS = settings(deadline=None, derandomize=True)
 
 # Section V-B initial states (the AUV model (131) is already canonical).
-AUV_X0 = np.array(
-    [
-        [57.55, 181.56, 113.06],
-        [96.21, 32.08, 180.69],
-        [26.76, 75.41, 197.66],
-        [71.21, 118.11, 79.59],
-        [108.91, 50.44, 19.41],
-    ]
-)
+AUV_X0 = X0_AUV
 # max_i |h_i(0)| with the paper's k = (-0.25, 0), by hand: agent 3 gives
 # -0.25 * 26.76 + 197.66 = 190.97 (above the paper's C_h = 150, see NOTES.md).
 AUV_CH_PAPER = 190.97

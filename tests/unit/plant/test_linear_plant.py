@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from paper_data import A_AUV, B_AUV, K_AUV_GAINS, X0_AUV
 
 from zihdesign._core.warnings import ZihWarning
 from zihdesign.errors import GainError, PlantError
@@ -23,18 +24,7 @@ from zihdesign.plant import (
 )
 
 # The AUV example of Section V-B, (131): already in controllable canonical form.
-AUV_A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.216, -1.502, 2.286]])
-AUV_B = np.array([0.0, 0.0, 1.0])
-AUV_K = (-0.25, 0.0)
-AUV_X0 = np.array(
-    [
-        [57.55, 181.56, 113.06],
-        [96.21, 32.08, 180.69],
-        [26.76, 75.41, 197.66],
-        [71.21, 118.11, 79.59],
-        [108.91, 50.44, 19.41],
-    ]
-)
+AUV_A, AUV_B, AUV_K, AUV_X0 = A_AUV, B_AUV, tuple(K_AUV_GAINS), X0_AUV
 
 #: Tolerance on P A P^-1 = A_c and P B = e_r, relative to 1 + ||A_c|| + ||A||, for the
 #: well-conditioned transformations generated below (cond(S) <= 16).

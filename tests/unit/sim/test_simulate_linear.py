@@ -18,6 +18,16 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from paper_data import (
+    A_AUV,
+    B_AUV,
+    FI_AUV,
+    X0_AUV,
+    ZIH_AUV,
+)
+from paper_data import A_AUV_COEF as A_COEF
+from paper_data import FAILURES_V_B as _FAILURES_V_B
+from paper_data import K_AUV_GAINS as K_AUV
 
 from zihdesign._core.warnings import ZihWarning
 from zihdesign.errors import SimulationError
@@ -34,23 +44,7 @@ from zihdesign.sim import (
 )
 
 # ----------------------------------------------------------------------------- fixtures
-A_AUV = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.216, -1.502, 2.286]])
-A_COEF = np.array([-0.216, 1.502, -2.286])  # last row of A is [-a_1, -a_2, -a_3]
-B_AUV = np.array([0.0, 0.0, 1.0])
-K_AUV = np.array([-0.25, 0.0])
-KC_AUV = np.array([0.0720, -0.4426, 0.4029])
-X0_AUV = np.array(
-    [
-        [57.55, 181.56, 113.06],
-        [96.21, 32.08, 180.69],
-        [26.76, 75.41, 197.66],
-        [71.21, 118.11, 79.59],
-        [108.91, 50.44, 19.41],
-    ]
-)
-FAILURES_V_B = [10, 30, 45, 70, 85, 105, 125, 145, 165, 185]
-ZIH_AUV = dict(T=1.0, c=0.2, gamma1=0.9, beta0=100.0, K=1600)
-FI_AUV = dict(Kc=KC_AUV, gamma1=0.9, gamma2=4.8, beta0=100.0, K=1600)
+FAILURES_V_B = list(_FAILURES_V_B)
 HYP = settings(
     max_examples=25,
     deadline=None,

@@ -1,4 +1,4 @@
-"""Section V-B reproduced end to end, and the verification CLI (issue: linear agents)."""
+"""Section V-B reproduced end to end (the AUVs of (131), Figs. 5 and 6), and the verification CLI."""
 
 import json
 import os
