@@ -39,8 +39,8 @@ def test_a_row_or_column_vector_of_gains_is_a_vector(k):
 @pytest.mark.parametrize(
     "k, match",
     [
-        ("0.06 0.5", "vector of real numbers"),
-        (b"\x00", "vector of real numbers"),
+        ("0.06 0.5", "vector of real numbers, got '0.06 0.5'"),  # text is named as given
+        (b"\x00", r"vector of real numbers, got b'\\x00'"),
         ([0.06 + 1j, 0.5], "dtype complex"),
         (np.array([0.06, None], dtype=object), "dtype object"),
         (np.zeros((2, 2)), r"shape \(r-1,\)"),
