@@ -4,10 +4,12 @@ run, against a literal loop over the attempts."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from zihdesign.dos import failure_runs, failure_spans, longest_failure_run
+from zihdesign.dos import batch_summary, failure_runs, failure_spans, longest_failure_run
+from zihdesign.errors import DosError
 
 
 def _literal_runs(success) -> list[tuple[int, int]]:
@@ -65,3 +67,28 @@ def test_longest_run_edge_cases():
     assert longest_failure_run(np.zeros((2, 0), dtype=bool)).tolist() == [0, 0]
     assert longest_failure_run([True, False, False, True, False]).tolist() == [2]
     assert longest_failure_run([[False, False, False]]).tolist() == [3]  # from attempt 0
+
+
+@given(patterns)
+def test_spans_default_to_attempt_units(success):
+    assert failure_spans(success) == [(float(s), float(n)) for s, n in _literal_runs(success)]
+
+
+@given(st.lists(st.booleans(), min_size=1, max_size=40))
+def test_run_position_counts_attempts_into_the_current_run(tail):
+    from zihdesign.dos._pattern import _run_position  # private: no public name exists
+
+    success = np.array([True, *tail])
+    want, k = [], 0
+    for ok in success:
+        k = 0 if ok else k + 1
+        want.append(k)
+    assert _run_position(success).tolist() == want  # one run, 1-D (the last axis)
+    assert _run_position(np.stack([success, success])).tolist() == [want, want]
+
+
+def test_batch_summary_of_no_runs_and_of_no_attempts():
+    empty = batch_summary(np.ones((0, 5), dtype=bool))
+    assert all(v.shape == (0,) for v in empty.values())
+    with pytest.raises(DosError, match="2-D boolean array"):
+        batch_summary(np.ones((2, 0), dtype=bool))
