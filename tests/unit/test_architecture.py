@@ -65,3 +65,25 @@ def test_architecture_doc_lists_every_module():
     missing = [m for m in graph_tool.modules() if f"`{m.removeprefix('zihdesign.')}`" not in text
                and f"`{m}`" not in text]
     assert missing == [], f"docs/architecture.md does not list: {missing}"
+
+
+def test_the_deprecated_simulators_alias_warns_and_re_exports_the_new_homes():
+    """``zihdesign.simulators`` (0.1.0's home of the engines) stays for one release."""
+    code = (
+        "import warnings\n"
+        "with warnings.catch_warnings(record=True) as w:\n"
+        "    warnings.simplefilter('always')\n"
+        "    import zihdesign.simulators as old\n"
+        "import zihdesign as z, zihdesign.sim as sim, zihdesign.protocol as protocol\n"
+        "assert any(issubclass(x.category, DeprecationWarning) and 'zihdesign.sim' in str(x.message)"
+        " for x in w), [str(x.message) for x in w]\n"
+        "assert old.simulate_zih_linear is sim.simulate_zih_linear\n"
+        "assert old.simulate_feng_ishii is sim.simulate_feng_ishii\n"
+        "assert old.quantize is protocol.quantize and old.consensus_limit is sim.consensus_limit\n"
+        "assert old.simulate is z.simulate and old.Verification is z.Verification\n"
+        "assert old.dos_level_sweep is z.dos_level_sweep and old.empirical_margins is z.empirical_margins\n"
+        "assert set(old.__all__) <= set(dir(old))\n"
+        "print('ok')\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
