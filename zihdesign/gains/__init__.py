@@ -10,7 +10,7 @@
 See ``docs/gains.md``.
 """
 
-from zihdesign.gains._ch import ch_of_box, ch_of_states
+from zihdesign.gains._ch import ch_of_box, ch_of_states, sup_abs_linear_over_box
 from zihdesign.gains._common import SEPARATION_TOL, UNIT_CIRCLE_MARGIN
 from zihdesign.gains._continuous import (
     DEFAULT_HURWITZ_POLE,
@@ -45,6 +45,7 @@ __all__ = [
     "choose_hurwitz_k",
     "default_discrete_poles",
     "eso_matrix",
+    "sup_abs_linear_over_box",
     "validate_discrete_k",
     "validate_eso_gains",
     "validate_hurwitz_k",

@@ -13,7 +13,7 @@ import numpy as np
 from zihdesign.errors import GainError
 from zihdesign.gains._common import as_k
 
-__all__ = ["ch_of_box", "ch_of_states"]
+__all__ = ["ch_of_box", "ch_of_states", "sup_abs_linear_over_box"]
 
 
 def _states(x0: Any, r: int, field: str = "x0") -> np.ndarray:
@@ -63,6 +63,18 @@ def ch_of_states(k: Any, x0_canonical: Any) -> float:
     return float(np.max(np.abs(x[:, :-1] @ kk + x[:, -1])))
 
 
+def sup_abs_linear_over_box(w: np.ndarray, box: np.ndarray) -> float:
+    """Exact sup over a box of ``|w @ x|``: the larger of ``|max|`` and ``|min|`` of the linear form.
+
+    ``box`` has shape (n, 2) with rows [lo, hi]; the extremes of a linear form over a box
+    are attained at vertices chosen coordinate by coordinate.
+    """
+    lo, hi = box[:, 0], box[:, 1]
+    hi_val = np.sum(np.maximum(w * lo, w * hi))
+    lo_val = np.sum(np.minimum(w * lo, w * hi))
+    return float(max(abs(hi_val), abs(lo_val)))
+
+
 def ch_of_box(k: Any, lo: Any, hi: Any) -> float:
     """Exact ``sup |h|`` over the box ``lo <= x <= hi`` (canonical coordinates).
 
@@ -73,6 +85,4 @@ def ch_of_box(k: Any, lo: Any, hi: Any) -> float:
     """
     kk = as_k(k)
     lo_a, hi_a = _box((lo, hi), kk.size + 1)
-    kr = np.append(kk, 1.0)
-    a, b = kr * lo_a, kr * hi_a
-    return float(max(np.maximum(a, b).sum(), -np.minimum(a, b).sum()))
+    return sup_abs_linear_over_box(np.append(kk, 1.0), np.column_stack([lo_a, hi_a]))

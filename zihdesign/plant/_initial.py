@@ -8,19 +8,10 @@ import numpy as np
 
 from zihdesign.errors import SpecError
 
+# the one formula of sup |w . x| over a box (it is C_h of (16) for a box of initial states)
+from zihdesign.gains import sup_abs_linear_over_box
+
 __all__ = ["InitialSet", "sup_abs_linear_over_box"]
-
-
-def sup_abs_linear_over_box(w: np.ndarray, box: np.ndarray) -> float:
-    """Exact sup over a box of ``|w @ x|``: the larger of ``|max|`` and ``|min|`` of the linear form.
-
-    ``box`` has shape (n, 2) with rows [lo, hi]; the extremes of a linear form over a box
-    are attained at vertices chosen coordinate by coordinate.
-    """
-    lo, hi = box[:, 0], box[:, 1]
-    hi_val = np.sum(np.maximum(w * lo, w * hi))
-    lo_val = np.sum(np.minimum(w * lo, w * hi))
-    return float(max(abs(hi_val), abs(lo_val)))
 
 
 @dataclass(frozen=True, eq=False)
