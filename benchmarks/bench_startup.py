@@ -70,6 +70,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not 1 <= args.repeat <= 50:
         ap.error("--repeat must be between 1 and 50")
+    if args.before and subprocess.run(
+        ["git", "rev-parse", "--verify", "--quiet", f"{args.before}^{{commit}}"],
+        cwd=ROOT, capture_output=True,
+    ).returncode != 0:  # checked before anything is measured
+        ap.error(f"--before {args.before}: not a revision of this repository")
 
     anchor = _median_wall([sys.executable, "-c", "import numpy"], Path(tempfile.gettempdir()),
                           args.repeat)
@@ -77,8 +82,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.before:
         with tempfile.TemporaryDirectory() as tmp:
             wt = Path(tmp) / "before"
-            subprocess.run(["git", "worktree", "add", "--detach", str(wt), args.before],
-                           cwd=ROOT, check=True, capture_output=True)
+            added = subprocess.run(["git", "worktree", "add", "--detach", str(wt), args.before],
+                                   cwd=ROOT, capture_output=True, text=True)
+            if added.returncode != 0:
+                ap.error(f"--before {args.before}: git worktree add failed: "
+                         f"{added.stderr.strip()[-300:]}")
             try:
                 rows.insert(0, (f"before ({args.before})", measure(wt, args.repeat)))
             finally:

@@ -292,6 +292,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--edges", metavar="MODULE", help="print what MODULE imports")
     args = ap.parse_args(argv)
     edges = graph()
+    if args.edges and args.edges not in edges:
+        ap.error(f"--edges {args.edges}: no such module of {PACKAGE} (e.g. {PACKAGE}.sim._linear)")
     if args.edges:
         for target in sorted(edges.get(args.edges, ())):
             print(target)
