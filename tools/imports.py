@@ -164,10 +164,13 @@ HEAVY = (
     "matplotlib",
     "mpmath",
     "networkx",
+    "pandas",
     "rich",
     "scipy.optimize",
     "scipy.stats",
     "sympy",
+    "weasyprint",
+    "xarray",
 )
 
 

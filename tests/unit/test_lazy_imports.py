@@ -7,7 +7,7 @@ import sys
 
 from paper_data import EXAMPLES
 
-HEAVY = ("cvxpy", "casadi", "sympy", "scipy.stats", "matplotlib")
+HEAVY = ("cvxpy", "casadi", "sympy", "scipy.stats", "matplotlib", "pandas", "xarray", "weasyprint")
 
 
 def _loaded_after(code: str) -> set[str]:
