@@ -134,3 +134,67 @@ class Summary(Mapping[str, Any]):
         return NotImplemented
 
     __hash__ = None  # type: ignore[assignment]
+
+
+__all__ += ["plus_minus"]  # appended here, beside the function, to keep the edit local
+
+
+def plus_minus(lo: float, hi: float, digits: int = 15) -> str:
+    """An enclosure ``[lo, hi]`` as ``value ± half-width``, e.g. ``1 ± 2e-14``.
+
+    The half-width is printed to one significant digit, rounded up, and the value (the
+    midpoint) to the decimal place of that digit (at most ``digits`` significant
+    digits, trailing zeros dropped: ``1.00000000000000 ± 2e-14`` is ``1 ± 2e-14``). The
+    printed interval contains ``[lo, hi]``, the value's own rounding included, up to a
+    millionth of its width (so float noise such as a half-width of ``2.000000000002e-14``
+    does not print as ``3e-14``). A point enclosure is ``value ± 0``; non-finite bounds
+    are printed as ``[lo, hi]``.
+
+    Parameters
+    ----------
+    lo, hi : float
+        The bounds, ``lo <= hi``.
+    digits : int
+        Most significant digits of the value.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    ValueError
+        ``lo > hi`` (not an enclosure) or ``digits < 1``.
+    """
+    lo, hi = float(lo), float(hi)
+    if digits < 1:
+        raise ValueError(f"digits must be >= 1, got {digits}")
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return f"[{number(lo, digits)}, {number(hi, digits)}]"
+    if lo > hi:
+        raise ValueError(f"not an enclosure: lo = {lo!r} > hi = {hi!r}")
+    mid = lo + (hi - lo) / 2  # no overflow for huge bounds of opposite signs
+    half = hi - mid
+    if half == 0:
+        return f"{number(mid, digits)} ± 0"
+    e = math.floor(math.log10(half))
+    if mid == 0:
+        value, err = "0", 0.0
+    else:
+        places = math.floor(math.log10(abs(mid))) - e + 1  # significant digits down to 10^e
+        if e >= 0 and abs(mid) < 1e15 and places <= digits:
+            value = f"{round(mid / 10**e) * 10**e:.0f}"  # 20, not %g's 2e+01
+        else:
+            value = number(mid, max(1, min(digits, places)))
+        err = abs(float(value) - mid)
+    # the printed value is off the midpoint by err: widen by it, then round up
+    lead = math.ceil((half + err) / 10.0**e * (1 - 1e-6))
+    if lead >= 10:
+        lead, e = 1, e + 1
+    if 0 <= e <= 15:
+        width = str(lead * 10**e)
+    elif -4 <= e < 0:
+        width = f"{lead * 10.0**e:.{-e}f}"
+    else:
+        width = f"{lead * 10.0**e:.0e}"  # 5e+18, 2e-14, as %g prints them
+    return f"{value} ± {width}"

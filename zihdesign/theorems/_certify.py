@@ -28,6 +28,11 @@ _RECHECK = 1e-9
 # rounding of ~1e-60, so a tie could otherwise be decided either way.
 _TIE = 1e-45
 _MP = q.mp_backend(60)
+#: A condition that holds with a relative margin at most this sits on its bound
+#: (:attr:`Condition.at_bound`): a ``margin = 0`` design is the supremum backed off by
+#: ``design.rtol`` (1e-7 by default, at most 1e-2 only when asked), and a non-strict
+#: condition met with equality has margin 0.
+AT_BOUND_RTOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,21 @@ class Condition:
         if not self.holds:
             return False
         return not (self.strict and required > 0) or self.rel_margin >= required
+
+    @property
+    def at_bound(self) -> bool:
+        """Holds, but on its bound: relative margin at most 1e-6 (``AT_BOUND_RTOL``).
+
+        The relative margin is ``rel_margin``, or for a condition without one (non-strict)
+        ``margin`` over ``max(|value|, |bound|)``. Equalities (``=``) are never flagged.
+        """
+        if not self.holds or self.relation in ("=", "=="):
+            return False
+        rel = self.rel_margin
+        if not math.isfinite(rel):
+            scale = max(abs(self.value), abs(self.bound))
+            rel = self.margin / scale if scale > 0 else self.margin
+        return rel <= AT_BOUND_RTOL
 
     def to_dict(self) -> dict:
         """JSON-ready dict."""
