@@ -1,4 +1,4 @@
-"""Design reports: one self-contained HTML page, Markdown with PNG figures, and a PDF.
+"""Design reports: one self-contained HTML page, Markdown with PNG figures, and its PDF.
 
 :func:`build_report` renders what it is given — the design (parameters, certificate,
 plant), its verification (any :class:`~zihdesign.sim.SimulationResult`), the
@@ -16,22 +16,27 @@ Design choices:
   the text is shown verbatim (escaped). Linear plants are rendered from their numbers.
 * **Formulas** are drawn with matplotlib's mathtext (no TeX installation); matrices are
   tables.
+* **One document.** report.pdf is report.html printed by WeasyPrint with the print
+  stylesheet (``_templates/print.css``), and report.md is rendered from the same
+  context: the three carry the same section, figure and equation numbers.
 * **One output set.** The report files are staged and published with design.json,
   which is renamed in last and records their sha256 (:mod:`zihdesign._core.io`).
 
 The pieces live in ``_model`` (tables, figures), ``_latex`` (formulas), ``_plant`` and
-``_sections`` (the sections), ``_plots`` (figures) and ``_pdf`` (the PDF).
+``_sections`` (the sections), ``_plots`` (figures) and ``_pdf`` (printing the HTML).
 """
 
 from __future__ import annotations
 
 import re
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from zihdesign._core.io import lock, stage
+from zihdesign._core.warnings import ZihWarning
 from zihdesign.errors import SpecError
 from zihdesign.report._model import (
     _RC,
@@ -42,7 +47,7 @@ from zihdesign.report._model import (
     ReportFigure,
     _check_formats,
 )
-from zihdesign.report._pdf import render_pdf
+from zihdesign.report._pdf import PANGO_HINT, pdf_available, render_pdf
 from zihdesign.report._sections import _Builder
 
 __all__ = ["FORMATS", "Report", "ReportFigure", "build_report", "render_html", "write_report"]
@@ -84,7 +89,13 @@ class Report:
         raise KeyError(f"no figure {name!r}; figures: {', '.join(f.name for f in self.figures)}")
 
     def pdf_bytes(self) -> bytes:
-        """The PDF version (tables as text pages, figures as vector pages)."""
+        """The PDF version: :attr:`html` printed on A4 pages by WeasyPrint.
+
+        Raises
+        ------
+        OutputError
+            WeasyPrint cannot load the Pango library it needs.
+        """
         return render_pdf(self)
 
     def save(self, out_dir: str | Path, formats: Sequence[str] = FORMATS, *,
@@ -111,6 +122,12 @@ class Report:
             written, plus ``"figure:<name>"`` for each PNG written next to report.md.
         """
         formats = _check_formats(formats)
+        why = pdf_available() if "pdf" in formats else None
+        if why is not None and len(formats) > 1:
+            # the other formats are still worth writing; asked alone, the PDF raises
+            warnings.warn(f"report.pdf not written: {PANGO_HINT} ({why})", ZihWarning,
+                          stacklevel=2)
+            formats = tuple(f for f in formats if f != "pdf")
         if index is None:
             design = self.context.get("design_object")
             if design is None:
@@ -170,8 +187,25 @@ def _md_cell(s: Any) -> str:
     return re.sub(r"([|*_<>`\[\]&])", r"\\\1", s)
 
 
-def _css() -> str:
-    return (Path(__file__).with_name("_templates") / "report.css").read_text(encoding="utf-8")
+def _css(name: str = "report.css") -> str:
+    return (Path(__file__).with_name("_templates") / name).read_text(encoding="utf-8")
+
+
+def _figref(figures: Sequence[ReportFigure]):
+    """``figref(figs)``: "Figure 3", "Figures 3 and 4" or "Figures 3–5", numbered as the
+    captions are (the order of ``figures``), for the text that cites them."""
+    number = {id(f): i for i, f in enumerate(figures, 1)}
+
+    def ref(figs: Sequence[ReportFigure]) -> str:
+        ns = sorted(number[id(f)] for f in figs)
+        if len(ns) == 1:
+            return f"Figure {ns[0]}"
+        if ns == list(range(ns[0], ns[-1] + 1)):
+            return (f"Figures {ns[0]} and {ns[1]}" if len(ns) == 2
+                    else f"Figures {ns[0]}–{ns[-1]}")
+        return "Figures " + ", ".join(map(str, ns[:-1])) + f" and {ns[-1]}"
+
+    return ref
 
 
 def build_report(design: Any, *, verification: Any = None, graph: Any = None,
@@ -232,6 +266,8 @@ def build_report(design: Any, *, verification: Any = None, graph: Any = None,
             ctx["report_notes"].insert(0, f"FORGED/UNVERIFIED: {head['trust_reason']}")
         ctx["figures"] = tuple(b.figures)
     ctx["fig_dpi"] = FIG_DPI
+    ctx["print_css"] = _css("print.css")
+    ctx["figref"] = _figref(b.figures)
     env = _env("html")
     fragment = env.get_template("fragment.html.j2").render(inline_css=True, **ctx)
     body = env.get_template("fragment.html.j2").render(inline_css=False, **ctx)

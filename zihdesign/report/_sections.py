@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from zihdesign._core.fmt import plus_minus
 from zihdesign._core.warnings import ZihWarning
 from zihdesign._version import __version__
 from zihdesign.report._latex import _REL, _gamma1_text, _Math, fmt
@@ -76,6 +77,7 @@ class _Builder(_PlantSections):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 fig = make()
+                fig = getattr(fig, "figure", fig)  # a ResultPlot wraps its Figure
                 png = _figure_png(fig)
         except Exception as exc:  # one figure failing must not lose the report
             msg = f"figure '{name}' could not be drawn: {type(exc).__name__}: {exc}"
@@ -118,6 +120,7 @@ class _Builder(_PlantSections):
             )
         return {
             "title": title,
+            "on_bound": self._on_bound_line(),
             "theorem": cert.theorem,
             "certified": bool(cert.certified) and not forged,
             "forged": forged,
@@ -128,6 +131,23 @@ class _Builder(_PlantSections):
             "key": Table.kv(key),
             "version": d.version,
         }
+
+    def _supremum(self) -> bool:
+        return bool(((self.d.extras or {}).get("objective") or {}).get("supremum"))
+
+    def _on_bound_line(self) -> str:
+        """One sentence naming the certified conditions the design sits on (or "")."""
+        cert = self.d.certificate
+        # strict conditions only: a non-strict one met with equality (a computed C_h is
+        # the true bound) is attained, which its row says; it is no weakness of the design
+        on = [c for c in cert.conditions
+              if c.strict and c.meets(cert.required_margin) and c.at_bound]
+        if not on:
+            return ""
+        what = "; ".join(f"{c.equation} {c.name}" for c in on)
+        head = ("Supremum, margin 0: the design sits on the bound of " if self._supremum()
+                else "On the bound: ")
+        return head + what + " (relative margin ≤ 1e-6; the condition holds with no room)."
 
     # ---------------------------------------------------------------- graph
     def graph_section(self) -> dict:
@@ -160,9 +180,9 @@ class _Builder(_PlantSections):
                      ("degree min / mean / max", f"{fmt(deg.min())} / {fmt(deg.mean(), 4)} / {fmt(deg.max())}")]
         rows += [
             ("λ₂ (algebraic connectivity)", fmt(s.lambda2, 12)),
-            ("λ₂ enclosure", f"[{fmt(s.lambda2_bounds[0], 15)}, {fmt(s.lambda2_bounds[1], 15)}]"),
+            ("λ₂ enclosure", plus_minus(*s.lambda2_bounds)),
             ("λ_N (largest Laplacian eigenvalue)", fmt(s.lambda_max, 12)),
-            ("λ_N enclosure", f"[{fmt(s.lambda_max_bounds[0], 15)}, {fmt(s.lambda_max_bounds[1], 15)}]"),
+            ("λ_N enclosure", plus_minus(*s.lambda_max_bounds)),
             ("d* (largest degree)", fmt(s.max_degree, 12)),
             ("eigenvalue method", s.method),
         ]
@@ -222,9 +242,14 @@ class _Builder(_PlantSections):
         cert = self.d.certificate
         rows = []
         req = cert.required_margin
+        supremum = self._supremum()
         for i, c in enumerate(cert.conditions, 1):
             ok = c.meets(req)
             verdict = "pass" if ok else ("thin" if c.holds else "FAIL")
+            cls = "pass" if ok else "fail"
+            if ok and c.at_bound:  # holds, with no room: say so rather than a bare "pass"
+                verdict = "supremum, margin 0" if supremum and c.strict else "on the bound"
+                cls = "bound"
             own = c.origin != "paper"
             rows.append((
                 Cell(str(i), "num"), Cell(c.equation + (" *" if own else ""), "ref"),
@@ -232,7 +257,7 @@ class _Builder(_PlantSections):
                 Cell(fmt(c.value, 10), "num"), Cell(_REL.get(c.relation, c.relation), "rel"),
                 Cell(fmt(c.bound, 10), "num"), Cell(fmt(c.margin, 3), "num"),
                 Cell(fmt(c.rel_margin, 3) if c.strict else "—", "num"),
-                Cell(verdict, "pass" if ok else "fail"),
+                Cell(verdict, cls),
                 Cell(c.decided_by, ""), Cell(c.note or "", "note"),
             ))
         caption = (
@@ -360,7 +385,7 @@ class _Builder(_PlantSections):
         rows: list[tuple[str, Any]] = [("zihdesign (design)", self.d.version),
                                        ("zihdesign (report)", __version__)]
         if rep.get("spec_sha256"):
-            rows.append(("spec SHA-256", Cell(rep["spec_sha256"], "code")))
+            rows.append(("spec SHA-256", Cell(rep["spec_sha256"], "code hash")))
         cmd = rep.get("command")
         if cmd:
             rows.append(("command", Cell(shlex.join(str(c) for c in cmd)

@@ -151,6 +151,19 @@ def nonlinear_verification(design):
                           {"model": "bernoulli", "p": 0.3, "seed": 3, "runs": 1, "steps": n - 1})
 
 
+def expected_verdict(c, required: float, supremum: bool) -> str:
+    """The certificate row's verdict, from the condition's numbers (not its properties)."""
+    if not c.meets(required):
+        return "thin" if c.holds else "FAIL"
+    rel = c.rel_margin
+    if rel != rel:  # no relative margin (non-strict): the margin over the larger side
+        scale = max(abs(c.value), abs(c.bound))
+        rel = c.margin / scale if scale else c.margin
+    if c.relation not in ("=", "==") and rel <= 1e-6:
+        return "supremum, margin 0" if supremum and c.strict else "on the bound"
+    return "pass"
+
+
 # ---------------------------------------------------------------------------- fixtures
 @pytest.fixture(scope="module")
 def certified(tmp_path_factory):
@@ -212,10 +225,11 @@ def test_certificate_table_has_one_row_per_condition(case):
     conds = d.certificate.conditions
     assert len(rows) == len(conds)
     req = d.certificate.required_margin
+    supremum = bool((d.extras.get("objective") or {}).get("supremum"))
     for row, c in zip(rows, conds, strict=True):
         own = "" if c.origin == "paper" else " *"
         assert row[1] == c.equation + own and row[2] == c.name
-        assert row[8] == ("pass" if c.meets(req) else "thin" if c.holds else "FAIL")
+        assert row[8] == expected_verdict(c, req, supremum)
         assert row[9] == c.decided_by
     assert sum(r[8] in ("FAIL", "thin") for r in rows) == len(d.certificate.failed)
     md = paths["md"].read_text(encoding="utf-8")
@@ -251,12 +265,18 @@ def test_markdown_links_resolve(case):
 
 
 def test_pdf(case):
+    """report.pdf is report.html printed (WeasyPrint), deterministically.
+
+    The page layout, its text and its numbering are checked in test_report_browser.py
+    (pdftotext, pdftoppm).
+    """
     _d, paths, _out = case
     data = paths["pdf"].read_bytes()
     assert data.startswith(b"%PDF-")
     assert data.rstrip().endswith(b"%%EOF")
-    pages = len(re.findall(rb"/Type\s*/Page[^s]", data))
-    assert pages >= 3
+    html = paths["html"].read_text(encoding="utf-8")
+    # the same document: printing the written report.html again gives the same bytes
+    assert Report("reprint", html, "", ()).pdf_bytes() == data
 
 
 def test_spec_sections(certified):
