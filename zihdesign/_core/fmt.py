@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Mapping, Sequence
+from fractions import Fraction
 from typing import Any
 
 import numpy as np
@@ -173,24 +174,28 @@ def plus_minus(lo: float, hi: float, digits: int = 15) -> str:
         return f"[{number(lo, digits)}, {number(hi, digits)}]"
     if lo > hi:
         raise ValueError(f"not an enclosure: lo = {lo!r} > hi = {hi!r}")
-    mid = lo + (hi - lo) / 2  # no overflow for huge bounds of opposite signs
-    half = hi - mid
+    # exact (rational) arithmetic: in floats the midpoint's own rounding is as large as
+    # the half-width of an enclosure a few ulps wide
+    d_half = (Fraction(hi) - Fraction(lo)) / 2
+    d_mid = Fraction(lo) + d_half
+    mid, half = float(d_mid), float(d_half)
     if half == 0:
         return f"{number(mid, digits)} ± 0"
     e = math.floor(math.log10(half))
     if mid == 0:
-        value, err = "0", 0.0
+        value, err = "0", abs(d_mid)
     else:
         places = math.floor(math.log10(abs(mid))) - e + 1  # significant digits down to 10^e
         if e >= 0 and abs(mid) < 1e15 and places <= digits:
             value = f"{round(mid / 10**e) * 10**e:.0f}"  # 20, not %g's 2e+01
         else:
             value = number(mid, max(1, min(digits, places)))
-        err = abs(float(value) - mid)
+        err = abs(Fraction(value) - d_mid)
     # the printed value is off the midpoint by err: widen by it, then round up
-    lead = math.ceil((half + err) / 10.0**e * (1 - 1e-6))
-    if lead >= 10:
-        lead, e = 1, e + 1
+    ratio = float((d_half + err) / Fraction(10) ** e) * (1 - 1e-6)
+    lead = math.ceil(ratio)
+    if lead >= 10:  # one digit at the next place up (the value keeps its digits)
+        lead, e = math.ceil(ratio / 10), e + 1
     if 0 <= e <= 15:
         width = str(lead * 10**e)
     elif -4 <= e < 0:

@@ -132,8 +132,8 @@ class Matrix:
 
 @dataclass(frozen=True, eq=False)
 class ReportFigure:
-    """A figure of the report: PNG bytes (embedded in HTML, written next to the Markdown)
-    and the matplotlib figure (drawn as vectors into the PDF)."""
+    """A figure of the report: PNG bytes (embedded in the HTML, and so in the PDF printed
+    from it; written next to the Markdown) and the matplotlib figure they were drawn from."""
 
     name: str
     caption: str

@@ -107,6 +107,10 @@ class Report:
         file); see :mod:`zihdesign._core.io`. If anything fails, ``out_dir`` keeps its old
         design.json and report set.
 
+        report.pdf needs WeasyPrint's Pango library: without it, the other formats asked
+        for are written and a ``ZihWarning`` says why the PDF is
+        not; asked alone, the PDF raises :class:`~zihdesign.errors.OutputError`.
+
         Parameters
         ----------
         out_dir : path
