@@ -10,8 +10,10 @@ from __future__ import annotations
 import copy
 import json
 import os
+import re
 import subprocess
 import sys
+import zlib
 from pathlib import Path
 
 import pytest
@@ -142,8 +144,16 @@ def test_cli_as_stored_marks_every_format(tmp_path, genuine):
         assert "re-derived Theorem 3: NOT CERTIFIED; the file claims CERTIFIED" in text
         assert "Theorem 3: CERTIFIED" not in text
     pdf = (tmp_path / "report.pdf").read_bytes()
-    # the title (which every PDF page footer repeats) is in the document info
-    assert b"FORGED/UNVERIFIED" in pdf or "FORGED/UNVERIFIED".encode("utf-16-be") in pdf
+    # the title (which every PDF page footer repeats) is in the document info and the
+    # outline, which WeasyPrint keeps in compressed object streams
+    for m in re.finditer(rb"stream\r?\n", pdf):
+        try:
+            pdf += zlib.decompressobj().decompress(pdf[m.end():m.end() + 4_000_000])
+        except zlib.error:
+            continue
+    utf16 = "FORGED/UNVERIFIED".encode("utf-16-be")
+    assert (b"FORGED/UNVERIFIED" in pdf or utf16 in pdf
+            or utf16.hex().encode() in pdf.lower())  # a <feff...> hex string
 
 
 def test_report_of_forged_design_in_process(genuine):
