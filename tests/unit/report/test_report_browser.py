@@ -455,6 +455,13 @@ def test_pdf_breaks_no_number(poppler, report_set):
 
 def test_pdf_has_no_mostly_blank_page(poppler, report_set, tmp_path):
     assert blank_pages(poppler, report_set["pdf"], tmp_path) == []
+    # every page is A4 (210 x 297 mm at 50 dpi), figures included: none is a page of its own size
+    from PIL import Image
+
+    sizes = {Image.open(p).size for p in tmp_path.glob("page-*.png")}
+    assert len(sizes) == 1, sizes
+    (w, h), = sizes
+    assert abs(w - 210 / 25.4 * 50) <= 1 and abs(h - 297 / 25.4 * 50) <= 1, sizes
 
 
 def test_pdf_checks_catch_a_bad_layout(poppler, tmp_path):
