@@ -461,6 +461,8 @@ def _summary_value(v: Any) -> str:
         return f"{fmt(min(xs))} … {fmt(max(xs))} over {len(v)} runs"
     if isinstance(v, list) and v and isinstance(v[0], list) and len(v) > 3:
         return f"per run ({len(v)} runs; see simulation.json)"
+    if isinstance(v, dict):  # e.g. the ESO settings: "eps = 0.003, l = [4, 6, 4, 1], ..."
+        return ", ".join(f"{k} = {_summary_value(x)}" for k, x in v.items())
     return fmt(v, 8)
 
 

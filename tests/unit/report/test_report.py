@@ -249,6 +249,24 @@ def test_verdict_and_failed_conditions(certified, uncertified):
     assert "190.97" in html
 
 
+def test_markdown_numbers_as_the_html(case):
+    """report.md has the HTML's section headings, figure numbers and equation numbers."""
+    _d, paths, _out = case
+    html = paths["html"].read_text(encoding="utf-8")
+    md = paths["md"].read_text(encoding="utf-8")
+    html_heads = [re.sub(r"<[^>]+>", "", h).strip()
+                  for h in re.findall(r"<h[23]>(.*?)</h[23]>", html)]
+    md_heads = re.findall(r"^#{2,3} (.+)$", md, flags=re.M)
+    assert [h.replace("\\", "") for h in md_heads] == html_heads
+    assert html_heads[0] == "1. Specification" and html_heads[1] == "1.1 Communication graph"
+    html_figs = re.findall(r"<b>Figure ([0-9]+)\.</b>", html)
+    assert html_figs == [str(i) for i in range(1, len(html_figs) + 1)] and html_figs
+    assert re.findall(r"^\*Figure ([0-9]+)\. ", md, flags=re.M) == html_figs
+    eqnos = set(re.findall(r'<span class="eqno">\(([0-9]+)\)</span>', html))
+    assert {"99", "132"} <= eqnos
+    assert eqnos <= set(re.findall(r"\\text\{\(([0-9]+)\)\}", md))
+
+
 def test_markdown_links_resolve(case):
     _d, paths, _out = case
     md = paths["md"].read_text(encoding="utf-8")
