@@ -146,3 +146,27 @@ def test_pdf_without_pango(monkeypatch, tmp_path, supremum_design):
     with pytest.raises(OutputError, match="Pango"):
         rep.save(tmp_path / "alone", ("pdf",))
     assert not (tmp_path / "alone" / "design.json").exists()
+
+
+def test_a_wrapped_figure_is_drawn(supremum_design):
+    """``add_figure`` takes a Figure or an object holding one in ``.figure`` (a plot
+    result), and draws the same PNG for both."""
+    from matplotlib.figure import Figure
+
+    from zihdesign.report._sections import _Builder
+
+    def make():
+        fig = Figure(figsize=(2, 1))
+        fig.add_subplot().plot([0, 1], [1, 0])
+        return fig
+
+    class Wrapped:  # the ControlPlot pattern: figure, axes, lines
+        def __init__(self):
+            self.figure = make()
+            self.axes = self.figure.axes
+
+    b = _Builder(supremum_design)
+    bare, wrapped = b.add_figure("bare", "a", make), b.add_figure("wrapped", "b", Wrapped)
+    assert wrapped is not None and wrapped.png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert wrapped.png == bare.png and isinstance(wrapped.figure, Figure)
+    assert b.notes == []
