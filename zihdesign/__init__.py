@@ -40,11 +40,13 @@ _LAZY = {
     "pareto_table": ".synthesis",
     "synthesize": ".synthesis",
     "Certificate": ".theorems",
+    "ResultPlot": "._core.plot",
     "Condition": ".theorems",
     "certify": ".theorems",
 }
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from zihdesign._core.plot import ResultPlot
     from zihdesign.graph import Graph, Spectrum, family
     from zihdesign.parameters import ProtocolParameters
     from zihdesign.sim._interface import SimulationResult
@@ -90,6 +92,7 @@ __all__ = [
     "ParetoTable",
     "Problem",
     "ProtocolParameters",
+    "ResultPlot",
     "SimulationResult",
     "SolverError",
     "Spec",

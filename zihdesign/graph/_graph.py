@@ -303,13 +303,14 @@ class Graph:
         Parameters
         ----------
         ax : matplotlib Axes, optional
-            Draw into these (e.g. a report's figure); default: a new pyplot-free figure.
+            Draw into these (e.g. a report's figure); default: a new pyplot figure.
         max_nodes : int
             Graphs with more agents are summarized by the histogram of their degrees.
 
         Returns
         -------
-        matplotlib.figure.Figure
+        ResultPlot
+            A pyplot figure (Jupyter displays it) and its one axes.
         """
         return plot_graph(self, ax, max_nodes=max_nodes)
 

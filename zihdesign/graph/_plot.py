@@ -7,18 +7,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from zihdesign._core.plot import ResultPlot, subplots
+
 __all__ = ["MAX_DRAWN_AGENTS", "plot_graph"]
 
 #: Above this many agents the graph is summarized by its degree histogram.
 MAX_DRAWN_AGENTS = 200
-
-
-def _figure(figsize):
-    """A pyplot-free figure and its one axes (no window, nothing shown twice)."""
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=figsize, layout="constrained")
-    return fig, fig.subplots(1, 1, squeeze=False)
 
 
 def _layout(g, n: int) -> dict:
@@ -38,18 +32,18 @@ def plot_graph(graph, ax=None, *, max_nodes: int = MAX_DRAWN_AGENTS):
     ----------
     graph : Graph
     ax : matplotlib Axes, optional
+        Draw there; a new pyplot figure otherwise.
     max_nodes : int
         Graphs with more agents are summarized by the histogram of their degrees.
 
     Returns
     -------
-    matplotlib.figure.Figure
+    ResultPlot
+        The figure and its one axes (the nodes and edges are collections, not lines).
     """
     n = graph.n
-    if ax is None:
-        fig, axes = _figure((4.6, 3.4) if n <= max_nodes else (5.0, 3.0))
-        ax = axes[0, 0]
-    fig = ax.figure
+    fig, grid = subplots(1, 1, ax=ax, figsize=(4.6, 3.4) if n <= max_nodes else (5.0, 3.0))
+    ax = grid[0, 0]
     if n > max_nodes:
         deg = np.asarray(graph.degrees, dtype=float)
         values, counts = np.unique(np.round(deg, 12), return_counts=True)
@@ -67,7 +61,7 @@ def plot_graph(graph, ax=None, *, max_nodes: int = MAX_DRAWN_AGENTS):
         ax.set_yscale("log" if counts.max() > 50 * max(counts.min(), 1) else "linear")
         ax.set_title(f"degree histogram, N = {n} (too many agents to draw)", fontsize=9)
         ax.grid(True, alpha=0.3)
-        return fig
+        return ResultPlot.of(fig, grid)
     import networkx as nx
 
     g = graph.to_networkx()
@@ -84,4 +78,4 @@ def plot_graph(graph, ax=None, *, max_nodes: int = MAX_DRAWN_AGENTS):
     ax.set_axis_off()
     ax.set_title(f"N = {n} agents, {g.number_of_edges()} edges", fontsize=9)
     ax.margins(0.08)
-    return fig
+    return ResultPlot.of(fig, grid)

@@ -76,6 +76,7 @@ class _Builder(_PlantSections):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 fig = make()
+                fig = getattr(fig, "figure", fig)  # a ResultPlot's figure (a Figure is its own)
                 png = _figure_png(fig)
         except Exception as exc:  # one figure failing must not lose the report
             msg = f"figure '{name}' could not be drawn: {type(exc).__name__}: {exc}"

@@ -10,7 +10,9 @@ import numpy as np
 
 from zihdesign._core.fmt import Summary
 from zihdesign._core.io import to_jsonable
+from zihdesign._core.plot import ResultPlot, attempts_axis, envelope, shade_dos, subplots
 from zihdesign.dos import failure_spans, longest_failure_run
+from zihdesign.errors import SimulationError
 from zihdesign.protocol import bits_per_sample
 from zihdesign.sim._interface import check_run, check_signal, summary_lines
 
@@ -314,45 +316,70 @@ class NonlinearSimulationResult:
         return [(a, a + w) for a, w in self.failure_spans()]
 
     def plot(self, kind: str = "outputs", *, agent: int = 1, ax: Any = None):
-        """Plot y_i(t) with failed-attempt intervals in gray (like Figs. 2 and 4), or
-        ``kind="eso"``: rho_j and rho_hat_j of one agent (like Fig. 3)."""
-        import matplotlib.pyplot as plt
+        """y_i(t) with the failed attempts shaded (Figs. 2 and 4), or ``kind="eso"``:
+        rho_j and rho_hat_j of one agent (Fig. 3).
 
+        Time in seconds, the attempt index k on the top axis; the failed attempts are
+        shaded with one legend entry; long runs are drawn through their min/max envelope
+        (every peak kept).
+
+        Parameters
+        ----------
+        kind : {"outputs", "eso"}
+        agent : int
+            1-based agent of the ESO plot.
+        ax : matplotlib Axes or array of them, optional
+            Draw there (one axes for ``"outputs"``, one per estimated state for
+            ``"eso"``); a new pyplot figure is made otherwise.
+
+        Returns
+        -------
+        ResultPlot
+        """
+        T = self.dt
+        end = self.steps * T  # the whole horizon, also for a run that diverged early
         if kind == "outputs":
-            if ax is None:
-                fig, ax = plt.subplots(figsize=(7, 3.5))
-            else:
-                fig = ax.figure
-            for a, b in self.failed_intervals():
-                ax.axvspan(a, b, color="0.85", lw=0, zorder=0)
+            fig, axes = subplots(1, 1, ax=ax, figsize=(7, 3.5))
+            a = axes[0, 0]
+            shade_dos(a, self.failure_spans())
             for i in range(self.n_agents):
-                ax.plot(self.t, self.y[:, i], lw=1.2, label=f"$y_{{{i + 1}}}$")
-            ax.set_xlabel("t")
-            ax.set_ylabel("y")
-            ax.set_xlim(self.t[0], self.t[-1])
-            ax.legend(ncol=min(5, self.n_agents), fontsize="small")
+                a.plot(*envelope(self.t, self.y[:, i]), lw=1.2, label=f"$y_{{{i + 1}}}$")
+            a.set_xlabel("t (s)")
+            a.set_ylabel("y")
+            a.set_xlim(0.0, end)
+            attempts_axis(a, T)
+            a.legend(ncol=min(6, self.n_agents + 1), fontsize="small")
             if self.status != "ok":
-                ax.set_title(f"diverged at t = {self.diverged_at:g}")
-            return fig
+                a.set_title(f"diverged at t = {self.diverged_at:g}")
+            return ResultPlot.of(fig, axes)
         if kind == "eso":
             if self.rho_hat is None or self.eso_error is None:
-                raise ValueError("the ESO plot needs rho_hat and eso_error recorded")
+                raise SimulationError("the ESO plot needs rho_hat and eso_error recorded",
+                                      field="simulate.record")
             i = int(agent) - 1
+            if not 0 <= i < self.n_agents:
+                raise SimulationError(f"agent must be in 1..{self.n_agents}, got {agent}",
+                                      field="plot.agent")
             n = self.rho_hat.shape[2]
-            fig, axes = plt.subplots(n, 1, figsize=(7, 1.8 * n), sharex=True, squeeze=False)
+            fig, axes = subplots(n, 1, ax=ax, figsize=(7, 1.8 * n), sharex=True)
             true = self.rho_hat + self.eso_error
             Mv = self.params.get("M")
             for j in range(n):
                 a = axes[j, 0]
-                a.plot(self.t, true[:, i, j], lw=1.4, label=rf"$\rho_{{{agent}{j + 1}}}$")
+                shade_dos(a, self.failure_spans(), label=None if j else "DoS (failed attempts)")
+                a.plot(*envelope(self.t, true[:, i, j]), lw=1.4,
+                       label=rf"$\rho_{{{agent}{j + 1}}}$")
                 est = self.rho_hat[:, i, j]
                 if Mv is not None:
                     est = np.clip(est, -Mv[j] * 1.5, Mv[j] * 1.5)  # the peaking is off-scale
-                a.plot(self.t, est, "--", lw=1.2, label=rf"$\hat\rho_{{{agent}{j + 1}}}$")
-                a.legend(loc="upper right", fontsize="small")
-            axes[-1, 0].set_xlabel("t")
-            return fig
-        raise ValueError(f"kind must be 'outputs' or 'eso', got {kind!r}")
+                a.plot(*envelope(self.t, est), "--", lw=1.2,
+                       label=rf"$\hat\rho_{{{agent}{j + 1}}}$")
+                a.set_xlim(0.0, end)
+                a.legend(loc="upper right", fontsize="small", ncol=3)
+            attempts_axis(axes[0, 0], T)
+            axes[-1, 0].set_xlabel("t (s)")
+            return ResultPlot.of(fig, axes)
+        raise SimulationError(f"kind must be 'outputs' or 'eso', got {kind!r}", field="plot.kind")
 
 
 def residual_consensus_error(

@@ -1,7 +1,8 @@
 """Plots of linear simulations in the style of the paper's Figs. 5-6.
 
 Kept apart from the computing modules so that matplotlib is imported only here, and
-only when a plot is asked for.
+only when a plot is asked for. Time is in seconds (``t = k T``), the attempt index k on
+the top axis; the figure is pyplot's, returned as a :class:`~zihdesign.ResultPlot`.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from zihdesign._core.plot import ResultPlot, attempts_axis, envelope, shade_dos, subplots
 from zihdesign.errors import SimulationError
 
 __all__ = ["plot_consensus"]
@@ -35,28 +37,30 @@ def _draw(ax: Any, res: Any, run: int, component: int, title: str | None) -> Non
         raise SimulationError(
             f"component must be in 0..{order - 1}, got {component}", field="plot.component"
         )
+    T = float(res.dt)
     ks = res.recorded_attempts
     delta = disagreement[:, :, component]
     stop = res.stopped_at(run)
     if stop is not None:  # a stopped run is drawn up to the attempt where it stopped
         keep = ks <= stop
         ks, delta = ks[keep], delta[keep]
-    # the spans are in seconds; this figure counts attempts (as the paper's Figs. 5-6)
-    spans = [(a / res.dt, w / res.dt) for a, w in res.failure_spans(run)]
-    if spans:
-        # One collection for all spans: thousands of attempts under 95% DoS stay cheap.
-        ax.broken_barh(spans, (0, 1), transform=ax.get_xaxis_transform(), color="0.85", lw=0)
-    for i in range(delta.shape[1]):
-        ax.plot(ks, delta[:, i], lw=1.0, label=f"i = {i + 1}" if delta.shape[1] <= 10 else None)
-    ax.set_xlim(0, res.steps)
-    ax.set_xlabel("k")
+    t = ks * T  # seconds, t = k T; the attempt index is the top axis (the paper's Figs. 5-6)
+    shade_dos(ax, res.failure_spans(run))
+    n = delta.shape[1]
+    for i in range(n):
+        # min/max envelope: a 40,000-attempt run draws fast and keeps every peak
+        ax.plot(*envelope(t, delta[:, i]), lw=1.0, label=f"i = {i + 1}" if n <= 10 else None)
+    ax.set_xlim(0, res.steps * T)
+    ax.set_xlabel("t = kT (s)")
+    attempts_axis(ax, T)
     ax.set_ylabel(rf"$\delta_{{i{component + 1}}}(kT)$")
     label = title if title is not None else _TITLES.get(res.scheme, res.scheme)
     if stop is not None:
         label += f" (stopped at k = {stop})"
     ax.set_title(label, fontsize=10)
-    if delta.shape[1] <= 10:
-        ax.legend(fontsize=8, loc="upper right")
+    handles, _ = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(fontsize=8, loc="upper right", ncol=2 if len(handles) > 6 else 1)
 
 
 def plot_consensus(
@@ -67,8 +71,13 @@ def plot_consensus(
     component: int = 0,
     axes: Sequence[Any] | Any | None = None,
     titles: Sequence[str] | None = None,
-) -> Any:
-    """Draw ``delta_il(k) = x_il(kT) - (1/N) sum_j x_jl(kT)`` against k.
+    ax: Sequence[Any] | Any | None = None,
+) -> ResultPlot:
+    """Draw ``delta_il(kT) = x_il(kT) - (1/N) sum_j x_jl(kT)`` against t = kT in seconds.
+
+    The attempt index k is the top axis; failed attempts are shaded with one legend
+    entry; long runs are drawn through their min/max envelope
+    (:func:`zihdesign._core.plot.envelope`: every peak kept).
 
     Parameters
     ----------
@@ -81,31 +90,28 @@ def plot_consensus(
         Which Monte-Carlo run to draw.
     component : int
         State component ``l - 1`` (0 draws ``delta_i1`` as in the paper).
-    axes : matplotlib Axes or sequence of them, optional
-        Where to draw (one per panel); a new figure is made otherwise.
+    axes, ax : matplotlib Axes or sequence of them, optional
+        Where to draw (one per panel); a new pyplot figure is made otherwise.
     titles : sequence of str, optional
         Panel titles, in panel order.
 
     Returns
     -------
-    matplotlib.figure.Figure
+    ResultPlot
+        The figure, a ``(1, panels)`` array of axes and the lines on each.
     """
-    from matplotlib.figure import Figure  # lazy: simulating never needs matplotlib
-
     panels = [baseline, result] if baseline is not None else [result]
-    if axes is None:
-        fig = Figure(figsize=(5.5 * len(panels), 4.0), layout="constrained")
-        ax_list = list(np.atleast_1d(fig.subplots(1, len(panels))))
-    else:
-        ax_list = list(np.atleast_1d(np.asarray(axes, dtype=object)))
-        if len(ax_list) != len(panels):
+    where = ax if ax is not None else axes
+    if where is not None:
+        n_given = np.asarray(where, dtype=object).size
+        if n_given != len(panels):
             raise SimulationError(
-                f"needs {len(panels)} axes, got {len(ax_list)}", field="plot.axes"
+                f"needs {len(panels)} axes, got {n_given}", field="plot.axes"
             )
-        fig = ax_list[0].figure
     names = list(titles) if titles is not None else [None] * len(panels)
     if len(names) != len(panels):
         raise SimulationError(f"needs {len(panels)} titles, got {len(names)}", field="plot.titles")
-    for ax, res, title in zip(ax_list, panels, names, strict=True):
-        _draw(ax, res, run, component, title)
-    return fig
+    fig, ax_arr = subplots(1, len(panels), ax=where, figsize=(5.5 * len(panels), 4.0))
+    for a, res, title in zip(ax_arr.flat, panels, names, strict=True):
+        _draw(a, res, run, component, title)
+    return ResultPlot.of(fig, ax_arr)

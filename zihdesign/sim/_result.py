@@ -498,16 +498,20 @@ class LinearSimulation:
 
     # ------------------------------------------------------------------ display
     def plot(self, baseline: LinearSimulation | None = None, **kwargs: Any) -> Any:
-        """Figures 5-6 of the paper: ``delta_i1(k) = x_i1 - mean_j x_j1`` against k.
+        """Figures 5-6 of the paper: ``delta_i1(kT) = x_i1 - mean_j x_j1`` against t = kT.
 
-        Failed attempts are shaded gray. With ``baseline`` (e.g. the Feng-Ishii run on
-        the same DoS pattern) both are drawn side by side. Keyword arguments go to
-        :func:`zihdesign.sim._plot.plot_consensus` (``run``, ``component``,
-        ``axes``, ``titles``). Needs recorded trajectories (``record != "summary"``).
+        Time in seconds, the attempt index k on the top axis; failed attempts shaded with
+        one legend entry ("DoS (failed attempts)"); long runs drawn through their min/max
+        envelope (every peak kept). With ``baseline`` (e.g. the Feng-Ishii run on the same
+        DoS pattern) both are drawn side by side. Keyword arguments go to
+        :func:`zihdesign.sim._plot.plot_consensus` (``run``, ``component``, ``ax``, ``titles``).
+        Needs recorded trajectories (``record != "summary"``).
 
         Returns
         -------
-        matplotlib.figure.Figure
+        ResultPlot
+            A pyplot figure (Jupyter displays it), its axes and lines; ``savefig`` works
+            as on the figure.
         """
         return plot_consensus(self, baseline, **kwargs)
 

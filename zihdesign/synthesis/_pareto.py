@@ -91,7 +91,9 @@ class ParetoTable:
 
         Returns
         -------
-        matplotlib.figure.Figure
+        ResultPlot
+            A pyplot figure (Jupyter displays it) and its ``(1, 2)`` axes; ``savefig``
+            works as on the figure.
         """
         return plot_pareto(self, ax=ax, mark_K=mark_K, paper=paper, chosen=chosen)
 

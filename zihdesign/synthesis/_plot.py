@@ -6,22 +6,10 @@ matplotlib is imported when a figure is drawn, never with the package.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
-import numpy as np
+from zihdesign._core.plot import ResultPlot, subplots
 
 __all__ = ["plot_pareto"]
-
-
-def _axes(ax, ncols: int = 1, figsize=(6.4, 3.6)):
-    """``(figure, axes)``: the given axes' figure, else a new pyplot figure."""
-    import matplotlib.pyplot as plt
-
-    if ax is not None:
-        first = ax[0] if isinstance(ax, (Sequence, np.ndarray)) else ax
-        return first.figure, ax
-    fig, ax = plt.subplots(1, ncols, figsize=figsize, constrained_layout=True)
-    return fig, ax
 
 
 def plot_pareto(table, ax=None, *, mark_K: int | None = None, paper: tuple | None = None,
@@ -32,6 +20,7 @@ def plot_pareto(table, ax=None, *, mark_K: int | None = None, paper: tuple | Non
     ----------
     table : ParetoTable
     ax : pair of matplotlib Axes, optional
+        Draw there; a new pyplot figure otherwise.
     mark_K : int, optional
         The chosen design's K, drawn as a star at that row of the table.
     paper : (bits, one_minus_gamma1, transmissions, label), optional
@@ -40,8 +29,14 @@ def plot_pareto(table, ax=None, *, mark_K: int | None = None, paper: tuple | Non
         The design itself, drawn as a star at its own values (use this instead of
         ``mark_K`` when the design is not the table's optimum for its K, e.g. given
         parameters or a K beyond the table).
+
+    Returns
+    -------
+    ResultPlot
+        The figure and its ``(1, 2)`` axes.
     """
-    fig, axes = _axes(ax, 2, figsize=(9.0, 3.4))
+    fig, grid = subplots(1, 2, ax=ax, figsize=(9.0, 3.4))
+    axes = grid[0]
     bits = [r.bits for r in table.rows]
     d = [r.one_minus_gamma1 for r in table.rows]
     tx = [r.transmissions for r in table.rows]
@@ -78,5 +73,6 @@ def plot_pareto(table, ax=None, *, mark_K: int | None = None, paper: tuple | Non
         if ptx is not None and math.isfinite(ptx) and ptx > 0:
             axes[1].plot(ptx, pb, "s", ms=8, color="C1", mec="k", mew=0.5, zorder=4)
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"Theorem {table.theorem}, N = {table.spectrum.n}")
-    return fig
+    result = ResultPlot.of(fig, grid)
+    result.set_plot_title(f"Theorem {table.theorem}, N = {table.spectrum.n}")
+    return result

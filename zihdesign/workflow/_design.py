@@ -447,7 +447,16 @@ class Design:
         return render_html(self)
 
     def plot(self, **kw):
-        """Plot the verification trajectories if present, else the certificate margins."""
+        """The certificate margins: one bar per condition, relative to its bound.
+
+        Keyword arguments go to :func:`zihdesign.report.plot_design` (``ax``). The
+        trajectories of a verification are ``design.simulation.plot()``.
+
+        Returns
+        -------
+        ResultPlot
+            A pyplot figure (Jupyter displays it), its axes and bars.
+        """
         return plot_design(self, **kw)
 
     def __repr__(self) -> str:

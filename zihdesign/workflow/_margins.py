@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
+from zihdesign._core.plot import ResultPlot, subplots
 from zihdesign.errors import SimulationError
 from zihdesign.theorems import certify
 from zihdesign.workflow._make import synthesized_design
@@ -54,11 +55,20 @@ class MarginStudy:
                 "rate_limit": self.empirical_limit("one_minus_gamma1"),
                 "rows": [asdict(r) for r in self.rows]}
 
-    def plot(self):
-        """Consensus and saturation rates against the two factors."""
-        import matplotlib.pyplot as plt
+    def plot(self, ax=None):
+        """Consensus and saturation rates against the two factors.
 
-        fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.2), constrained_layout=True)
+        Parameters
+        ----------
+        ax : pair of matplotlib Axes, optional
+            Draw there; a new pyplot figure otherwise.
+
+        Returns
+        -------
+        ResultPlot
+        """
+        fig, grid = subplots(1, 2, ax=ax, figsize=(9.0, 3.2))
+        axes = grid[0]
         for ax, knob, lab in ((axes[0], "beta0", "beta0 / certified beta0"),
                               (axes[1], "one_minus_gamma1", "(1 - gamma1) / certified")):
             rs = [r for r in self.rows if r.knob == knob]
@@ -69,7 +79,7 @@ class MarginStudy:
             ax.set_xlabel(lab)
             ax.set_ylim(-0.05, 1.05)
         axes[0].legend(fontsize=8)
-        return fig
+        return ResultPlot.of(fig, grid)
 
 
 def empirical_margins(spec, *, beta0_factors=(1.0, 0.8, 0.6, 0.4, 0.2, 0.1),

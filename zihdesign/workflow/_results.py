@@ -191,9 +191,7 @@ class Verification:
             try:
                 fig.savefig(st.path(CONSENSUS_PNG), dpi=120, format="png")
             finally:
-                import matplotlib.pyplot as plt
-
-                plt.close(fig)
+                fig.close()  # made for the file: no pyplot figure left behind
             paths = st.publish(summary)
         return {"json": paths[SIMULATION_JSON], "npz": paths[TRAJECTORIES_NPZ],
                 "png": paths[CONSENSUS_PNG]}
@@ -246,8 +244,16 @@ class Verification:
         return SavedSimulation(folder, summary, arrays)
 
     def plot(self, **kw: Any) -> Any:
-        """delta_i1(k) (linear) or y_i(t) (nonlinear) with failed attempts shaded; with a
-        baseline both side by side."""
+        """delta_i1(kT) (linear) or y_i(t) (nonlinear) against t in seconds, failed attempts
+        shaded; with a baseline both side by side.
+
+        Keyword arguments go to the trace's ``plot`` (``run``, ``ax``, ...).
+
+        Returns
+        -------
+        ResultPlot
+            A pyplot figure (Jupyter displays it), its axes and lines.
+        """
         if self.baseline_trace is not None:
             return self.trace.plot(baseline=self.baseline_trace, **kw)
         return self.trace.plot(**kw)
@@ -416,7 +422,13 @@ class NonlinearRuns:
         return out
 
     def plot(self, kind: str = "outputs", *, run: int = 0, **kw):
-        """y_i(t) with failed attempts shaded (``kind="eso"``: rho_j and rho_hat_j)."""
+        """y_i(t) of run ``run``, failed attempts shaded (``kind="eso"``: rho_j and rho_hat_j).
+
+        Returns
+        -------
+        ResultPlot
+            See :meth:`zihdesign.sim.NonlinearSimulationResult.plot`.
+        """
         return self.results[run].plot(kind, **kw)
 
     def save_npz(self, path: str | Path) -> Path:

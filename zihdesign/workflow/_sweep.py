@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from zihdesign._core.plot import ResultPlot, subplots
 from zihdesign.dos import Bernoulli
 from zihdesign.errors import SimulationError
 from zihdesign.workflow._make import synthesized_design
@@ -75,11 +76,19 @@ class DosSweep:
         }
 
     def plot(self, ax=None):
-        """Consensus rate of both schemes against the DoS level."""
-        import matplotlib.pyplot as plt
+        """Consensus rate of both schemes against the DoS level.
 
-        if ax is None:
-            _, ax = plt.subplots(figsize=(6.0, 3.4), constrained_layout=True)
+        Parameters
+        ----------
+        ax : matplotlib Axes, optional
+            Draw there; a new pyplot figure otherwise.
+
+        Returns
+        -------
+        ResultPlot
+        """
+        fig, grid = subplots(1, 1, ax=ax, figsize=(6.0, 3.4))
+        ax = grid[0, 0]
         lv = [r.level for r in self.rows]
         ax.plot(lv, [r.zih_consensus_rate for r in self.rows], "o-", label="zooming-in and holding")
         ax.plot(
@@ -96,7 +105,7 @@ class DosSweep:
         ax.set_ylabel("consensus rate")
         ax.set_ylim(-0.05, 1.05)
         ax.legend(fontsize=8)
-        return ax.figure
+        return ResultPlot.of(fig, grid)
 
 
 def dos_level_sweep(

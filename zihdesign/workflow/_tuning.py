@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from zihdesign._core.plot import ResultPlot, subplots
 from zihdesign._core.warnings import ZihWarning
 
 # M_RAISE_TOL and run_envelope moved to the eso layer; the old names stay importable here.
@@ -210,10 +211,19 @@ class EpsTuning:
         }
 
     def plot(self, ax=None):
-        """Success rate against eps (log scale), the chosen eps marked."""
-        import matplotlib.pyplot as plt
+        """Success rate against eps (log scale), the chosen eps marked.
 
-        fig, ax = plt.subplots(figsize=(5.5, 3.2)) if ax is None else (ax.figure, ax)
+        Parameters
+        ----------
+        ax : matplotlib Axes, optional
+            Draw there; a new pyplot figure otherwise.
+
+        Returns
+        -------
+        ResultPlot
+        """
+        fig, grid = subplots(1, 1, ax=ax, figsize=(5.5, 3.2))
+        ax = grid[0, 0]
         eps = [t.eps for t in self.trials]
         rate = [t.rate for t in self.trials]
         ax.plot(eps, rate, "o-", lw=1.2)
@@ -226,8 +236,7 @@ class EpsTuning:
         ax.set_xlabel(r"$\varepsilon$")
         ax.set_ylabel("success rate")
         ax.set_ylim(-0.05, 1.05)
-        fig.tight_layout()
-        return fig
+        return ResultPlot.of(fig, grid)
 
 
 def _trial(eps, results, sigma, M, l, seconds, note="") -> EpsTrial:  # noqa: E741

@@ -133,18 +133,21 @@ def test_random_geometric_is_seeded():
 
 
 def test_graph_plot_draws_the_graph_or_its_degree_histogram():
+    import matplotlib.pyplot as plt
     from matplotlib.figure import Figure
 
     star = family("star", 5)
     fig = star.plot()
-    assert isinstance(fig, Figure)
-    (ax,) = fig.axes
+    assert isinstance(fig.figure, Figure) and fig.figure.number in plt.get_fignums()
+    assert fig.axes.shape == (1, 1)
+    ax = fig.axes[0, 0]
     assert ax.get_title() == "N = 5 agents, 4 edges"
     assert len(ax.collections) == 2  # edges and nodes
+    fig.close()
     # into given axes, and summarized above max_nodes (one bar per distinct degree)
     fig2 = Figure()
     ax2 = fig2.subplots()
-    assert star.plot(ax2, max_nodes=3) is fig2
+    assert star.plot(ax2, max_nodes=3).figure is fig2
     assert ax2.get_title().startswith("degree histogram, N = 5")
     heights = sorted(p.get_height() for p in ax2.patches)
     assert heights == [1.0, 4.0]  # the centre (degree 4) and four leaves (degree 1)

@@ -171,11 +171,9 @@ def test_per_run_figures_and_summary(result):
 def test_plot_draws_a_figure(result):
     fig = result.plot()
     try:
-        assert fig.axes and any(ax.has_data() for ax in fig.axes)
+        assert fig.axes.size and any(ax.has_data() for ax in fig.axes.flat)
     finally:
-        import matplotlib.pyplot as plt
-
-        plt.close(fig)
+        fig.close()
 
 
 def test_verification_summary_prints_what_the_cli_prints(linear, nonlinear):

@@ -559,10 +559,13 @@ def test_plot_fig5_style(tmp_path):
     base = simulate_feng_ishii(A_AUV, B_AUV, star_laplacian(), success=auv_pattern(),
                                x0=X0_AUV, **FI_AUV)  # fmt: skip
     fig = ours.plot(base)
-    assert len(fig.axes) == 2
-    assert "Feng" in fig.axes[0].get_title() and "holding" in fig.axes[1].get_title()
+    assert fig.axes.shape == (1, 2)
+    assert "Feng" in fig.axes[0, 0].get_title() and "holding" in fig.axes[0, 1].get_title()
     fig.savefig(tmp_path / "fig5.png")
-    assert len(auv_zih(record=5).plot().axes) == 1
+    fig.close()
+    decimated = auv_zih(record=5).plot()
+    assert decimated.axes.shape == (1, 1)
+    decimated.close()
     with pytest.raises(SimulationError) as err:
         auv_zih(record="summary").plot()
     assert err.value.field == "simulate.record"

@@ -664,9 +664,9 @@ def test_plots(paper, cache):
     )
     assert res.failed_intervals() == [(0.5, 1.5)]
     fig = res.plot()
-    assert len(fig.axes[0].lines) == 5
+    assert len(fig.lines[0, 0]) == 5
     fig2 = res.plot("eso", agent=1)
-    assert len(fig2.axes) == 4
+    assert fig2.axes.shape == (4, 1)
     import matplotlib.pyplot as plt
 
     plt.close("all")

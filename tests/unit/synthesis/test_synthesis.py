@@ -253,7 +253,8 @@ def test_pareto_table_plot_marks_the_front_and_the_chosen_design():
     axes = list(fig.subplots(1, 2))
     row = t.rows[1]
     chosen = (row.bits, row.one_minus_gamma1, row.transmissions, "design")
-    assert t.plot(ax=axes, chosen=chosen) is fig
+    drawn = t.plot(ax=axes, chosen=chosen)
+    assert drawn.figure is fig and list(drawn.axes[0]) == axes
     left = axes[0].get_lines()
     assert [tuple(ln.get_ydata()) for ln in left[:1]] == [tuple(float(r.bits) for r in t.rows)]
     star = left[-1]

@@ -303,7 +303,8 @@ def test_tuned_eps_properties(tuned):
 
     matplotlib.use("Agg")
     fig = tu.plot()
-    assert fig.axes[0].get_xscale() == "log"
+    assert fig.axes[0, 0].get_xscale() == "log"
+    fig.close()
 
 
 def test_eso_design_uses_given_values(tuned):
