@@ -20,6 +20,7 @@ import numpy as np
 
 from zihdesign._core.fmt import Summary
 from zihdesign._core.io import check_outputs, lock, read_json, read_verified, stage, to_jsonable
+from zihdesign.errors import SimulationError
 from zihdesign.sim._interface import SimulationResult, check_run, check_signal, summary_lines
 from zihdesign.sim._nonlinear_result import RECORDABLE, residual_consensus_error
 
@@ -243,17 +244,29 @@ class Verification:
             arrays = {k: z[k] for k in z.files}
         return SavedSimulation(folder, summary, arrays)
 
-    def plot(self, **kw: Any) -> Any:
+    def plot(self, kind: str | None = None, **kw: Any) -> Any:
         """delta_i1(kT) (linear) or y_i(t) (nonlinear) against t in seconds, failed attempts
         shaded; with a baseline both side by side.
 
-        Keyword arguments go to the trace's ``plot`` (``run``, ``ax``, ...).
+        Parameters
+        ----------
+        kind : {"outputs", "eso"}, optional
+            Nonlinear designs only: the outputs (Figs. 2 and 4, the default) or one
+            agent's ESO estimates (``"eso"``, Fig. 3; ``agent=`` picks the agent).
+        **kw
+            Passed to the trace's ``plot`` (``run``, ``ax``, ``titles``, ``agent``, ...).
 
         Returns
         -------
         ResultPlot
             A pyplot figure (Jupyter displays it), its axes and lines.
         """
+        if kind is not None:
+            if not isinstance(self.trace, NonlinearRuns):
+                raise SimulationError(
+                    f"kind={kind!r} is for nonlinear designs; a linear verification draws "
+                    "delta_i1(kT) only", field="plot.kind")
+            kw["kind"] = kind
         if self.baseline_trace is not None:
             return self.trace.plot(baseline=self.baseline_trace, **kw)
         return self.trace.plot(**kw)
@@ -429,6 +442,7 @@ class NonlinearRuns:
         ResultPlot
             See :meth:`zihdesign.sim.NonlinearSimulationResult.plot`.
         """
+        check_run(run, self.runs)
         return self.results[run].plot(kind, **kw)
 
     def save_npz(self, path: str | Path) -> Path:

@@ -662,13 +662,25 @@ def test_plots(paper, cache):
         cache_dir=cache,
         **dict(PAPER, eps=0.01),
     )
+    import matplotlib.pyplot as plt
+
     assert res.failed_intervals() == [(0.5, 1.5)]
     fig = res.plot()
     assert len(fig.lines[0, 0]) == 5
+    ax = fig.axes[0, 0]
+    assert ax.get_xlim() == (0.0, 40 * PAPER["T"])  # seconds, the whole horizon
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert texts == ["DoS (failed attempts)"] + [f"$y_{{{i}}}$" for i in range(1, 6)]
+    assert fig.figure.number in plt.get_fignums()
     fig2 = res.plot("eso", agent=1)
     assert fig2.axes.shape == (4, 1)
-    import matplotlib.pyplot as plt
-
+    # the true and estimated rho_1j of agent 1, each with the DoS shading once overall
+    np.testing.assert_allclose(fig2.lines[0, 0][0].get_ydata(),
+                               res.rho_hat[:, 0, 0] + res.eso_error[:, 0, 0])
+    dos = [t.get_text() for a in fig2.axes.flat for t in a.get_legend().get_texts()]
+    assert dos.count("DoS (failed attempts)") == 1
+    with pytest.raises(SimulationError):
+        res.plot("phase")
     plt.close("all")
 
 
