@@ -24,7 +24,7 @@ _TITLES = {
 }
 
 
-def _draw(ax: Any, res: Any, run: int, component: int, title: str | None) -> None:
+def _draw(ax: Any, res: Any, run: int, component: int, title: str | None, T: float) -> None:
     # ``res`` is any SimulationResult (zihdesign.sim._interface): only its members are used.
     disagreement = res.signal("disagreement", run)
     if disagreement is None or res.recorded_attempts.size == 0:
@@ -37,7 +37,9 @@ def _draw(ax: Any, res: Any, run: int, component: int, title: str | None) -> Non
         raise SimulationError(
             f"component must be in 0..{order - 1}, got {component}", field="plot.component"
         )
-    T = float(res.dt)
+    # T is the period of the panel's time axis: the baseline engine counts attempts
+    # (dt = 1), so a baseline is drawn on the time axis of the result beside it
+    scale = T / float(res.dt)
     ks = res.recorded_attempts
     delta = disagreement[:, :, component]
     stop = res.stopped_at(run)
@@ -45,7 +47,7 @@ def _draw(ax: Any, res: Any, run: int, component: int, title: str | None) -> Non
         keep = ks <= stop
         ks, delta = ks[keep], delta[keep]
     t = ks * T  # seconds, t = k T; the attempt index is the top axis (the paper's Figs. 5-6)
-    shade_dos(ax, res.failure_spans(run))
+    shade_dos(ax, [(a * scale, w * scale) for a, w in res.failure_spans(run)])
     n = delta.shape[1]
     for i in range(n):
         # min/max envelope: a 40,000-attempt run draws fast and keeps every peak
@@ -113,5 +115,5 @@ def plot_consensus(
         raise SimulationError(f"needs {len(panels)} titles, got {len(names)}", field="plot.titles")
     fig, ax_arr = subplots(1, len(panels), ax=where, figsize=(5.5 * len(panels), 4.0))
     for a, res, title in zip(ax_arr.flat, panels, names, strict=True):
-        _draw(a, res, run, component, title)
+        _draw(a, res, run, component, title, float(result.dt))
     return ResultPlot.of(fig, ax_arr)

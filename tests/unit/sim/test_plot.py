@@ -218,3 +218,23 @@ def test_the_cli_leaves_no_pyplot_figure(tmp_path):
     assert res.exit_code in (0, 3), res.output  # the paper's K = 1600 set is not certified
     assert (tmp_path / "d" / "report.html").stat().st_size > 0
     assert plt.get_fignums() == before
+
+
+def test_the_baseline_panel_is_drawn_in_the_seconds_of_the_result_beside_it():
+    # the Feng-Ishii engine counts attempts (dt = 1); with T = 0.5 both panels are seconds
+    spec = z.load_spec(EXAMPLES / "paper_vb_k1600.toml")
+    spec = spec.model_copy(update={"network": spec.network.model_copy(update={"T": 0.5})})
+    v = z.simulate(spec, baseline="feng-ishii", steps=200)
+    assert v.baseline_trace.dt == 1.0 and v.dt == 0.5
+    p = v.plot()
+    left, right = p.axes[0]
+    assert left.get_xlim() == right.get_xlim() == (0.0, 100.0)
+    np.testing.assert_allclose(p.lines[0, 0][0].get_xdata(), v.baseline_trace.recorded_attempts * 0.5)
+
+    def spans(ax):
+        (coll,) = [c for c in ax.collections if c.get_label() == DOS_LABEL]
+        return sorted((float(q.vertices[:, 0].min()), float(q.vertices[:, 0].max()))
+                      for q in coll.get_paths())
+
+    ours = [(a, a + w) for a, w in v.trace.failure_spans()]
+    assert spans(left) == spans(right) == sorted(ours)
