@@ -184,7 +184,7 @@ class ResultPlot:
         # only reached for names a ResultPlot does not have: the figure's methods, so code
         # written when plot() returned the Figure keeps working (never private names, which
         # copy and pickle probe)
-        if name.startswith("_"):
+        if name.startswith("_") or name in _FIELDS:  # a field not set yet: no recursion
             raise AttributeError(name)
         return getattr(self.figure, name)
 
@@ -193,6 +193,9 @@ class ResultPlot:
         titles = [a.get_title() for a in self.axes.flat if a.get_title()]
         head = f"ResultPlot({self.axes.shape[0]}x{self.axes.shape[1]} axes, {n} lines"
         return head + (f", {titles[0]!r}" if titles else "") + ")"
+
+
+_FIELDS = frozenset(("figure", "axes", "lines", "legend"))
 
 
 def envelope(x: Any, y: Any, bins: int = ENVELOPE_BINS) -> tuple[np.ndarray, np.ndarray]:

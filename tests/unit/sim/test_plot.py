@@ -238,3 +238,24 @@ def test_the_baseline_panel_is_drawn_in_the_seconds_of_the_result_beside_it():
 
     ours = [(a, a + w) for a, w in v.trace.failure_spans()]
     assert spans(left) == spans(right) == sorted(ours)
+
+
+def test_result_plot_copies_pickles_and_refuses_a_bad_title_frame():
+    import copy
+    import pickle
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [2, 3], label="a")
+    ax.legend()
+    p = z.ResultPlot.of(fig, ax)
+    assert p.legend is ax.get_legend() and p.lines[0, 0][0].get_label() == "a"
+    assert copy.copy(p).figure is fig
+    assert pickle.loads(pickle.dumps(p)).axes.shape == (1, 1)
+    # a half-built object (as copy and pickle make) raises AttributeError, not recursion
+    with pytest.raises(AttributeError):
+        z.ResultPlot.__new__(z.ResultPlot).figure  # noqa: B018
+    with pytest.raises(SimulationError) as err:
+        p.set_plot_title("x", frame="page")
+    assert err.value.field == "plot.frame"
+    p.set_plot_title("x", frame="figure")
+    assert fig.get_suptitle() == "x"
