@@ -119,7 +119,7 @@ class SimulationResult(Protocol):
         ...
 
     def plot(self, *args: Any, **kwargs: Any) -> Any:
-        """The consensus figure (a matplotlib Figure)."""
+        """The consensus figure: a :class:`~zihdesign.ResultPlot` on a pyplot figure."""
         ...
 
 
