@@ -259,3 +259,21 @@ def test_result_plot_copies_pickles_and_refuses_a_bad_title_frame():
     assert err.value.field == "plot.frame"
     p.set_plot_title("x", frame="figure")
     assert fig.get_suptitle() == "x"
+
+
+def test_the_studies_plot_on_pyplot_figures_or_given_axes():
+    spec = EXAMPLES / "paper_vb_k1600.toml"
+    sweep = z.dos_level_sweep(spec, [0.0, 0.1], runs=2, steps=200)
+    p = sweep.plot()
+    assert isinstance(p, z.ResultPlot) and p.figure.number in plt.get_fignums()
+    (zih, baseline) = p.lines[0, 0][:2]
+    assert list(zih.get_ydata()) == [r.zih_consensus_rate for r in sweep.rows]
+    assert list(baseline.get_ydata()) == [r.baseline_consensus_rate for r in sweep.rows]
+    study = z.empirical_margins(spec, beta0_factors=(1.0, 0.5), rate_factors=(1.0, 2.0),
+                                runs=2, steps=200)
+    fig, axes = plt.subplots(1, 2)
+    before = plt.get_fignums()
+    m = study.plot(ax=axes)
+    assert plt.get_fignums() == before and m.figure is fig and m.axes.shape == (1, 2)
+    rates = [r.consensus_rate for r in study.rows if r.knob == "beta0"]
+    assert list(m.lines[0, 0][0].get_ydata()) == rates

@@ -190,3 +190,23 @@ def test_batch_signal_of_another_run(linear_batch):
     # every run of a small batch is recorded on the trace's instants
     np.testing.assert_array_equal(v.signal("beta", 2), v.result.beta[:, 2])
     assert v.signal("beta", 0).shape == v.time.shape
+
+
+def test_verification_plot_kinds(linear, nonlinear):
+    # a nonlinear verification draws its outputs or one agent's ESO
+    outputs = nonlinear.plot()
+    y0 = nonlinear.signal("output", 0)
+    for i, line in enumerate(outputs.lines[0, 0]):
+        np.testing.assert_allclose(line.get_ydata(), y0[:, i])
+    eso = nonlinear.plot("eso", agent=2)
+    assert eso.axes.shape == (4, 1)  # rho_1..rho_3 and F
+    # only the trace (run 0) is recorded finely enough to draw: a typed error, not IndexError
+    with pytest.raises(SimulationError) as err:
+        nonlinear.plot(run=1)
+    assert "run must be in 0..0" in str(err.value)
+    # a linear verification has one kind of figure
+    with pytest.raises(SimulationError) as err:
+        linear.plot("eso")
+    assert err.value.field == "plot.kind"
+    outputs.close()
+    eso.close()
