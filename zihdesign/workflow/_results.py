@@ -20,6 +20,7 @@ import numpy as np
 
 from zihdesign._core.fmt import Summary
 from zihdesign._core.io import check_outputs, lock, read_json, read_verified, stage, to_jsonable
+from zihdesign.errors import SimulationError
 from zihdesign.sim._interface import SimulationResult, check_run, check_signal, summary_lines
 from zihdesign.sim._nonlinear_result import RECORDABLE, residual_consensus_error
 
@@ -191,9 +192,7 @@ class Verification:
             try:
                 fig.savefig(st.path(CONSENSUS_PNG), dpi=120, format="png")
             finally:
-                import matplotlib.pyplot as plt
-
-                plt.close(fig)
+                fig.close()  # made for the file: no pyplot figure left behind
             paths = st.publish(summary)
         return {"json": paths[SIMULATION_JSON], "npz": paths[TRAJECTORIES_NPZ],
                 "png": paths[CONSENSUS_PNG]}
@@ -245,9 +244,29 @@ class Verification:
             arrays = {k: z[k] for k in z.files}
         return SavedSimulation(folder, summary, arrays)
 
-    def plot(self, **kw: Any) -> Any:
-        """delta_i1(k) (linear) or y_i(t) (nonlinear) with failed attempts shaded; with a
-        baseline both side by side."""
+    def plot(self, kind: str | None = None, **kw: Any) -> Any:
+        """delta_i1(kT) (linear) or y_i(t) (nonlinear) against t in seconds, failed attempts
+        shaded; with a baseline both side by side.
+
+        Parameters
+        ----------
+        kind : {"outputs", "eso"}, optional
+            Nonlinear designs only: the outputs (Figs. 2 and 4, the default) or one
+            agent's ESO estimates (``"eso"``, Fig. 3; ``agent=`` picks the agent).
+        **kw
+            Passed to the trace's ``plot`` (``run``, ``ax``, ``titles``, ``agent``, ...).
+
+        Returns
+        -------
+        ResultPlot
+            A pyplot figure (Jupyter displays it), its axes and lines.
+        """
+        if kind is not None:
+            if not isinstance(self.trace, NonlinearRuns):
+                raise SimulationError(
+                    f"kind={kind!r} is for nonlinear designs; a linear verification draws "
+                    "delta_i1(kT) only", field="plot.kind")
+            kw["kind"] = kind
         if self.baseline_trace is not None:
             return self.trace.plot(baseline=self.baseline_trace, **kw)
         return self.trace.plot(**kw)
@@ -416,7 +435,14 @@ class NonlinearRuns:
         return out
 
     def plot(self, kind: str = "outputs", *, run: int = 0, **kw):
-        """y_i(t) with failed attempts shaded (``kind="eso"``: rho_j and rho_hat_j)."""
+        """y_i(t) of run ``run``, failed attempts shaded (``kind="eso"``: rho_j and rho_hat_j).
+
+        Returns
+        -------
+        ResultPlot
+            See :meth:`zihdesign.sim.NonlinearSimulationResult.plot`.
+        """
+        check_run(run, self.runs)
         return self.results[run].plot(kind, **kw)
 
     def save_npz(self, path: str | Path) -> Path:
