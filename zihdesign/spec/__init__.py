@@ -9,6 +9,7 @@ from zihdesign.spec._schema import (
     SimulateSection,
     Spec,
 )
+from zihdesign.spec._toml import dump_spec_toml
 
 __all__ = [
     "DesignSection",
@@ -17,6 +18,7 @@ __all__ = [
     "NetworkSection",
     "SimulateSection",
     "Spec",
+    "dump_spec_toml",
     "load_spec",
     "spec_hash",
 ]

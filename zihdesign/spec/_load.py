@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import hashlib
 import re
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import tomllib
 from pydantic import ValidationError
 
@@ -14,7 +16,7 @@ from zihdesign._core.io import decode_utf8
 from zihdesign.errors import SpecError
 from zihdesign.spec._schema import Spec
 
-__all__ = ["load_spec", "spec_hash"]
+__all__ = ["load_spec", "plain_data", "spec_hash"]
 
 _MAX_BYTES = 5_000_000
 _MAX_DEPTH = 64  # spec arrays nest at most 3 deep (matrices in inline tables)
@@ -136,13 +138,56 @@ def _valid_keys(loc: tuple) -> list[str]:
     return list(model.model_fields)
 
 
+def plain_data(value: Any, where: str = "spec", *, _depth: int = 0) -> Any:
+    """``value`` with numpy arrays and scalars as the Python lists and numbers TOML gives.
+
+    Mappings become dicts and tuples lists, recursively; a numpy integer becomes an
+    ``int``, a floating scalar a ``float`` (NaN and inf kept: the fields' own checks
+    refuse them where they are invalid), ``np.bool_`` a ``bool``, an array nested lists
+    of those. Anything else is left for the schema to judge.
+
+    Raises
+    ------
+    SpecError
+        A numpy array or scalar of complex, string, object or datetime type (field
+        ``where``, a dotted path such as ``plant.A``), or data nested deeper than any
+        spec needs.
+    """
+    if _depth > _MAX_DEPTH:
+        raise SpecError(f"nested deeper than {_MAX_DEPTH} levels; a spec needs at most 3",
+                        field=where)
+    if isinstance(value, Mapping):
+        return {
+            k: plain_data(v, f"{where}.{k}" if where else str(k), _depth=_depth + 1)
+            for k, v in value.items()
+        }
+    if isinstance(value, (list, tuple)):
+        return [plain_data(v, f"{where}[{i}]", _depth=_depth + 1) for i, v in enumerate(value)]
+    if isinstance(value, (np.ndarray, np.generic)):
+        kind = value.dtype.kind
+        if kind not in "biuf":
+            what = {"c": "complex", "U": "text", "S": "bytes", "O": "object (ragged or mixed)",
+                    "M": "datetime", "m": "timedelta"}.get(kind, str(value.dtype))
+            raise SpecError(
+                f"must hold real numbers, got a numpy {what} "
+                + ("array" if isinstance(value, np.ndarray) else "scalar")
+                + f" (dtype {value.dtype})",
+                field=where,
+            )
+        # tolist() gives Python ints, floats and bools at every depth
+        return value.tolist()
+    return value
+
+
 def load_spec(source: str | Path | dict) -> Spec:
     """Read and validate a spec.
 
     Parameters
     ----------
     source : path, TOML text or dict
-        A ``.toml`` file, TOML text, or an already-parsed dictionary.
+        A ``.toml`` file, TOML text, or an already-parsed dictionary (numpy arrays and
+        scalars in it are read as the lists and numbers they hold; see
+        :func:`plain_data`).
 
     Raises
     ------
@@ -150,8 +195,8 @@ def load_spec(source: str | Path | dict) -> Spec:
         On unreadable files, TOML syntax errors, unknown keys and wrong types; the
         message names the offending key.
     """
-    if isinstance(source, dict):
-        data = source
+    if isinstance(source, Mapping):
+        data = plain_data(source, "")
     else:
         text = None
         if isinstance(source, Path) or (

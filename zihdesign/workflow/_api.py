@@ -8,11 +8,13 @@ built once (:func:`~zihdesign.build_problem`) and handed on, never rebuilt.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 from zihdesign._core.budget import Budget, check_pareto
 from zihdesign.errors import SpecError
-from zihdesign.spec import Spec, load_spec
+from zihdesign.spec import Spec
 from zihdesign.synthesis import ParetoTable, pareto_table
 from zihdesign.workflow._design import Design
 from zihdesign.workflow._make import (  # noqa: F401  (_fixed, _check_tuning: used by tests)
@@ -22,6 +24,7 @@ from zihdesign.workflow._make import (  # noqa: F401  (_fixed, _check_tuning: us
     checked_design,
     synthesized_design,
 )
+from zihdesign.workflow._native import spec_or_keywords, to_spec
 from zihdesign.workflow._problem import (
     Problem,
     as_problem,
@@ -33,25 +36,40 @@ from zihdesign.workflow._verify import verify_design
 
 __all__ = ["Problem", "build_graph", "build_problem", "check", "design", "normal_form", "pareto"]
 
-SpecLike = Problem | Spec | str | Path | dict
+SpecLike = Problem | Spec | str | Path | Mapping
 
 
 def design(
-    spec: SpecLike,
+    spec: SpecLike | None = None,
     *,
     verify: bool = False,
     objective: str | None = None,
     margin: float | None = None,
     argv: list[str] | None = None,
     max_memory: Budget | str | int | None = None,
+    name: str | None = None,
+    graph: Any = None,
+    network: Mapping | None = None,
+    T: float | None = None,
+    K: int | None = None,
+    levels: int | None = None,
+    bits: int | None = None,
+    plant: Any = None,
+    initial: Any = None,
+    design: Mapping | None = None,
+    dos: Mapping | None = None,
+    simulate: Mapping | None = None,
+    baseline: Mapping | str | None = None,
+    tuning: Mapping | None = None,
     **simulate_options,
 ) -> Design:
     """Synthesize what the spec leaves free, certify it, and optionally verify it.
 
     Parameters
     ----------
-    spec : Problem, Spec, path, TOML text or dict
-        The design problem (a :class:`Problem` is used as it is).
+    spec : Problem, Spec, path, TOML text or dict, optional
+        The design problem (a :class:`Problem` is used as it is; a dict may hold native
+        objects, see below). Leave it out to give the spec as keywords.
     verify : bool
         Also simulate the design under the spec's ``[dos]`` attack and put the result
         in ``Design.verification``.
@@ -66,9 +84,18 @@ def design(
         Memory budget of the request (bytes or e.g. ``"8GiB"``; default 4 GiB, or the
         problem's): graph, eps tuning and verification sizes are checked against it
         before work starts.
+    name, graph, network, T, K, levels, bits, plant, initial, design, dos, simulate, baseline, tuning : optional
+        The spec in keyword form instead of ``spec`` (docs/api.md, "Native inputs"):
+        each top-level table by its name, native objects accepted (a networkx graph, a
+        python-control plant, an (N, n) array of initial states, numpy numbers), and
+        T, K, levels, bits as keys of ``[network]``. Giving both ``spec`` and keywords
+        is a :class:`~zihdesign.errors.SpecError`.
+        ``baseline`` may also be the scheme to verify against (``"feng-ishii"``, as in
+        :func:`~zihdesign.simulate`); a ``[baseline]`` table given here is also run
+        when verifying.
     **simulate_options
-        With ``verify``: ``runs``, ``seed``, ``steps``, ``baseline``, ``tolerance``,
-        ``progress``, ``record`` of :func:`~zihdesign.simulate`.
+        With ``verify``: ``runs``, ``seed``, ``steps``, ``tolerance``, ``progress``,
+        ``record`` of :func:`~zihdesign.simulate`.
 
     Returns
     -------
@@ -78,6 +105,15 @@ def design(
         A strict-feedback design carries its ESO settings (``eso``): eps is tuned here
         when the spec does not give it, so that simulations of the design never tune.
     """
+    if isinstance(baseline, str):
+        simulate_options["baseline"], baseline = baseline, None
+    elif isinstance(baseline, Mapping) and verify:
+        simulate_options.setdefault("baseline", baseline.get("scheme", "feng-ishii"))
+    spec = spec_or_keywords(
+        spec, "design", name=name, graph=graph, network=network, T=T, K=K, levels=levels, bits=bits,
+        plant=plant, initial=initial, design=design, dos=dos, simulate=simulate,
+        baseline=baseline, tuning=tuning,
+    )
     problem = as_problem(spec, max_memory=max_memory)
     out = synthesized_design(
         problem,
@@ -92,60 +128,173 @@ def design(
 
 
 def check(
-    spec: SpecLike,
+    spec: SpecLike | None = None,
     *,
     argv: list[str] | None = None,
     max_memory: Budget | str | int | None = None,
+    name: str | None = None,
+    graph: Any = None,
+    network: Mapping | None = None,
+    T: float | None = None,
+    K: int | None = None,
+    levels: int | None = None,
+    bits: int | None = None,
+    plant: Any = None,
+    initial: Any = None,
+    design: Mapping | None = None,
+    dos: Mapping | None = None,
+    simulate: Mapping | None = None,
+    baseline: Mapping | None = None,
+    tuning: Mapping | None = None,
 ) -> Design:
     """Certify the parameters a spec gives, synthesizing nothing.
 
     Missing parameters are an error (use :func:`design` to synthesize them); for
     Theorems 2/3 eps0 may be left out when c and gamma1 are given (it follows from (98)).
-    ``max_memory`` bounds the graph (default 4 GiB).
+
+    Parameters
+    ----------
+    spec : Problem, Spec, path, TOML text or dict, optional
+        As in :func:`design`; leave it out to give the spec as keywords.
+    argv : list of str, optional
+        The command that made the design (recorded for reproducibility).
+    max_memory : int or str, optional
+        Bounds the graph (default 4 GiB).
+    name, graph, network, T, K, levels, bits, plant, initial, design, dos, simulate, baseline, tuning : optional
+        The spec in keyword form instead of ``spec`` (docs/api.md, "Native inputs"):
+        each top-level table by its name, native objects accepted (a networkx graph, a
+        python-control plant, an (N, n) array of initial states, numpy numbers), and
+        T, K, levels, bits as keys of ``[network]``. Giving both ``spec`` and keywords
+        is a :class:`~zihdesign.errors.SpecError`.
+
+    Returns
+    -------
+    Design
     """
+    spec = spec_or_keywords(
+        spec, "check", name=name, graph=graph, network=network, T=T, K=K, levels=levels, bits=bits,
+        plant=plant, initial=initial, design=design, dos=dos, simulate=simulate,
+        baseline=baseline, tuning=tuning,
+    )
     problem = as_problem(spec, max_memory=max_memory)
     return checked_design(problem, argv=argv)
 
 
-def normal_form(spec: SpecLike) -> dict:
+def normal_form(
+    spec: SpecLike | None = None,
+    *,
+    name: str | None = None,
+    graph: Any = None,
+    network: Mapping | None = None,
+    T: float | None = None,
+    K: int | None = None,
+    levels: int | None = None,
+    bits: int | None = None,
+    plant: Any = None,
+    initial: Any = None,
+    design: Mapping | None = None,
+    dos: Mapping | None = None,
+    simulate: Mapping | None = None,
+    baseline: Mapping | None = None,
+    tuning: Mapping | None = None,
+) -> dict:
     """The normal form (32) of a strict-feedback spec's plant.
 
-    Returns ``{"rho": [...], "F": "...", "F0": [...], "inverse": {...}}`` with
-    expressions in sympy syntax (rho in the original states; F and F0 in rho1..rhor,
-    the zero states, disturbances and parameters).
+    Parameters
+    ----------
+    spec : Problem, Spec, path, TOML text or dict, optional
+        As in :func:`design`; leave it out to give the spec as keywords.
+    name, graph, network, T, K, levels, bits, plant, initial, design, dos, simulate, baseline, tuning : optional
+        The spec in keyword form instead of ``spec`` (docs/api.md, "Native inputs"):
+        each top-level table by its name, native objects accepted (a networkx graph, a
+        python-control plant, an (N, n) array of initial states, numpy numbers), and
+        T, K, levels, bits as keys of ``[network]``. Giving both ``spec`` and keywords
+        is a :class:`~zihdesign.errors.SpecError`.
+
+    Returns
+    -------
+    dict
+        ``{"rho": [...], "F": "...", "F0": [...], "inverse": {...}}`` with expressions
+        in sympy syntax (rho in the original states; F and F0 in rho1..rhor, the zero
+        states, disturbances and parameters).
     """
+    spec = spec_or_keywords(
+        spec, "normal_form", name=name, graph=graph, network=network, T=T, K=K, levels=levels, bits=bits,
+        plant=plant, initial=initial, design=design, dos=dos, simulate=simulate,
+        baseline=baseline, tuning=tuning,
+    )
     if isinstance(spec, Problem):
         if spec.plant_type != "strict-feedback":
             raise SpecError(_NOT_STRICT_FEEDBACK, field="plant.type")
         return spec.normal_form
-    spec = spec if isinstance(spec, Spec) else load_spec(spec)
+    spec = to_spec(spec)
     if spec.plant is None or spec.plant.get("type") != "strict-feedback":
         raise SpecError(_NOT_STRICT_FEEDBACK, field="plant.type")
     # only the plant is needed (no [initial], gains or C_h): the graph gives N
     from zihdesign.plant._strict_feedback import StrictFeedbackPlant
 
     check_chain_sizes(spec)
-    graph = build_graph(spec.graph)
-    plant = StrictFeedbackPlant.from_table(spec.plant, n_agents=graph.n, where="plant")
-    return plant.normal_form_dict()
+    n_agents = build_graph(spec.graph).n
+    return StrictFeedbackPlant.from_table(
+        spec.plant, n_agents=n_agents, where="plant"
+    ).normal_form_dict()
 
 
 _NOT_STRICT_FEEDBACK = 'normal-form needs a [plant] with type = "strict-feedback"'
 
 
 def pareto(
-    spec: SpecLike,
+    spec: SpecLike | None = None,
     *,
     K_max: int | None = None,
     shrink: float = 1e3,
     max_memory: Budget | str | int | None = None,
+    name: str | None = None,
+    graph: Any = None,
+    network: Mapping | None = None,
+    T: float | None = None,
+    K: int | None = None,
+    levels: int | None = None,
+    bits: int | None = None,
+    plant: Any = None,
+    initial: Any = None,
+    design: Mapping | None = None,
+    dos: Mapping | None = None,
+    simulate: Mapping | None = None,
+    baseline: Mapping | None = None,
+    tuning: Mapping | None = None,
 ) -> ParetoTable:
     """The certified Pareto table K = 1..K_max (bits against the fastest gamma1).
 
-    ``K_max`` is bounded by :data:`zihdesign._core.budget.MAX_PARETO_K` (one synthesis per K).
+    Parameters
+    ----------
+    spec : Problem, Spec, path, TOML text or dict, optional
+        As in :func:`design`; leave it out to give the spec as keywords.
+    K_max : int, optional
+        Largest K (default ``[design] K_max``); bounded by
+        :data:`zihdesign._core.budget.MAX_PARETO_K` (one synthesis per K).
+    shrink : float
+        Passed to :func:`~zihdesign.synthesis.pareto_table`.
+    max_memory : int or str, optional
+        Bounds the graph (default 4 GiB).
+    name, graph, network, T, K, levels, bits, plant, initial, design, dos, simulate, baseline, tuning : optional
+        The spec in keyword form instead of ``spec`` (docs/api.md, "Native inputs"):
+        each top-level table by its name, native objects accepted (a networkx graph, a
+        python-control plant, an (N, n) array of initial states, numpy numbers), and
+        T, K, levels, bits as keys of ``[network]``. Giving both ``spec`` and keywords
+        is a :class:`~zihdesign.errors.SpecError`.
+
+    Returns
+    -------
+    ParetoTable
     """
     if K_max is not None:
         check_pareto(K_max)
+    spec = spec_or_keywords(
+        spec, "pareto", name=name, graph=graph, network=network, T=T, K=K, levels=levels, bits=bits,
+        plant=plant, initial=initial, design=design, dos=dos, simulate=simulate,
+        baseline=baseline, tuning=tuning,
+    )
     problem = as_problem(spec, max_memory=max_memory)
     d = problem.spec.design
     return pareto_table(

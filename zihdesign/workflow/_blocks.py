@@ -206,15 +206,27 @@ class Provenance(_Block):
         (None: not installed).
     command : tuple of str
         The command line (or the ``argv`` given to :func:`~zihdesign.design`).
+    spec_toml : str or None
+        The spec as TOML text (:func:`~zihdesign.spec.dump_spec_toml`): a design made
+        from Python objects can be made again with ``zihdesign design`` from it
+        (:meth:`Design.spec_toml <zihdesign.Design.spec_toml>`). None in design.json
+        files written before it was recorded.
     """
 
     spec_sha256: str | None
     python: str | None = None
     packages: Mapping[str, str | None] = field(default_factory=dict)
     command: tuple[str, ...] = ()
+    spec_toml: str | None = None
 
     @classmethod
-    def here(cls, spec_sha256: str, argv: Sequence[str] | None = None) -> Provenance:
+    def here(
+        cls,
+        spec_sha256: str,
+        argv: Sequence[str] | None = None,
+        *,
+        spec_toml: str | None = None,
+    ) -> Provenance:
         """The provenance of a design made now, in this interpreter."""
         versions: dict[str, str | None] = {}
         for pkg in RECORDED_PACKAGES:
@@ -227,16 +239,21 @@ class Provenance(_Block):
             platform.python_version(),
             versions,
             tuple(argv if argv is not None else sys.argv),
+            spec_toml,
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """``{"spec_sha256", "python", "packages", "command"}``."""
-        return {
+        """``{"spec_sha256", "python", "packages", "command"}``, and ``"spec_toml"`` when
+        recorded."""
+        out: dict[str, Any] = {
             "spec_sha256": self.spec_sha256,
             "python": self.python,
             "packages": dict(self.packages),
             "command": list(self.command),
         }
+        if self.spec_toml is not None:
+            out["spec_toml"] = self.spec_toml
+        return out
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Provenance:
@@ -247,11 +264,15 @@ class Provenance(_Block):
             command = d.get("command") or ()
             if not isinstance(packages, Mapping) or isinstance(command, (str, bytes)):
                 raise TypeError("packages must be an object and command a list")
+            text = d.get("spec_toml")
+            if text is not None and not isinstance(text, str):
+                raise TypeError("spec_toml must be a string")
             return cls(
                 _opt_str(d.get("spec_sha256")),
                 _opt_str(d.get("python")),
                 dict(packages),
                 tuple(command),
+                text,
             )
         except (TypeError, ValueError) as exc:
             raise _malformed("reproducibility", exc) from None

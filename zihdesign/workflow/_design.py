@@ -16,7 +16,7 @@ from zihdesign.errors import SpecError
 from zihdesign.graph import Spectrum
 from zihdesign.parameters import ProtocolParameters
 from zihdesign.report import plot_design, render_html, write_report
-from zihdesign.spec import load_spec
+from zihdesign.spec import dump_spec_toml, load_spec
 from zihdesign.theorems import Certificate
 from zihdesign.workflow._blocks import (
     ChBound,
@@ -242,6 +242,35 @@ class Design:
     def status(self) -> str:
         """``"certified"`` or ``"not certified"``."""
         return "certified" if self.certified else "not certified"
+
+    def spec_toml(self) -> str:
+        """The spec of this design as TOML text, to make it again with the CLI.
+
+        Native objects (a networkx graph, a python-control plant, numpy arrays) appear
+        as the tables they were converted to, so ``load_spec(design.spec_toml())`` is the
+        spec the design was made from and ``zihdesign design spec.toml`` remakes it.
+
+        Returns
+        -------
+        str
+            The text recorded in design.json (``reproducibility.spec_toml``), else the
+            spec of this session's problem written out.
+
+        Raises
+        ------
+        SpecError
+            A design.json written before the spec text was recorded, loaded without its
+            spec (field ``design.json:reproducibility``).
+        """
+        if self.provenance is not None and self.provenance.spec_toml is not None:
+            return self.provenance.spec_toml
+        if self.problem is not None:
+            return dump_spec_toml(self.problem.spec)
+        raise SpecError(
+            "this design.json records no spec text (written by an older zihdesign); "
+            "use the spec file it was made from",
+            field="design.json:reproducibility",
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """The design.json content."""

@@ -13,7 +13,7 @@ from dataclasses import replace
 from zihdesign._core.budget import Budget
 from zihdesign.errors import SpecError
 from zihdesign.parameters import ProtocolParameters
-from zihdesign.spec import spec_hash
+from zihdesign.spec import dump_spec_toml, spec_hash
 from zihdesign.synthesis import DEFAULT_MARGIN, synthesize
 from zihdesign.theorems import certify
 from zihdesign.workflow._blocks import ChBound, EsoBlock, GainsBlock, Provenance, SolverInfo
@@ -73,7 +73,9 @@ def _make_design(
         gains=None if k_choice is None else GainsBlock.from_dict(k_choice),
         objective=objective or None,
         normal_form=problem.normal_form,
-        provenance=Provenance.here(spec_hash(problem.spec), argv),
+        provenance=Provenance.here(
+            spec_hash(problem.spec), argv, spec_toml=dump_spec_toml(problem.spec)
+        ),
         problem=problem,
     )
 

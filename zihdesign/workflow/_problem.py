@@ -31,7 +31,8 @@ from zihdesign.gains import (
 from zihdesign.graph import Graph, Spectrum, family
 from zihdesign.plant._initial import InitialSet, sup_abs_linear_over_box
 from zihdesign.plant._linear import LinearPlant, warn_if_trivial
-from zihdesign.spec import Spec, load_spec
+from zihdesign.spec import Spec
+from zihdesign.workflow._native import spec_or_keywords, to_spec
 
 __all__ = [
     "DEFAULT_STEPS",
@@ -167,9 +168,11 @@ class Problem:
 
 
 def as_problem(
-    spec: Problem | Spec | str | Path | dict, *, max_memory: Budget | str | int | None = None
+    spec: Problem | Spec | str | Path | Mapping, *, max_memory: Budget | str | int | None = None
 ) -> Problem:
     """``spec`` itself when it is a :class:`Problem`, else :func:`build_problem` of it.
+
+    A dict may hold native objects (:func:`~zihdesign.workflow._native.native_spec`).
 
     A ready problem keeps the budget it was built with unless ``max_memory`` is given.
     """
@@ -177,7 +180,7 @@ def as_problem(
         if max_memory is not None:
             return replace(spec, budget=Budget.of(max_memory))
         return spec
-    return build_problem(spec, max_memory=max_memory)
+    return _build(to_spec(spec), Budget.of(max_memory))
 
 
 def dos_model(table: Mapping[str, Any] | None, *, where: str = "dos") -> tuple[DosModel, dict]:
@@ -255,17 +258,39 @@ def _linear_plant(table: dict, T: float):
 
 
 def build_problem(
-    spec: Spec | str | Path | dict, *, max_memory: Budget | str | int | None = None
+    spec: Spec | str | Path | Mapping | None = None,
+    *,
+    max_memory: Budget | str | int | None = None,
+    name: str | None = None,
+    graph: Any = None,
+    network: Mapping | None = None,
+    T: float | None = None,
+    K: int | None = None,
+    levels: int | None = None,
+    bits: int | None = None,
+    plant: Any = None,
+    initial: Any = None,
+    design: Mapping | None = None,
+    dos: Mapping | None = None,
+    simulate: Mapping | None = None,
+    baseline: Mapping | None = None,
+    tuning: Mapping | None = None,
 ) -> Problem:
     """Validate a spec and compute everything that does not need an optimizer.
 
     Parameters
     ----------
     spec : Spec, path, TOML text or dict
+        A dict may hold native objects: a networkx graph, a python-control plant, numpy
+        arrays (docs/api.md, "Native inputs").
     max_memory : int or str, optional
         Bytes or a size text such as ``"8GiB"`` (default 4 GiB): bounds the graph here,
         and the eps tuning and simulations of the problem later; the chain length is
         bounded too (see docs/spec.md, "Budgets").
+    name, graph, network, T, K, levels, bits, plant, initial, design, dos, simulate, baseline, tuning : optional
+        The spec in keyword form instead of ``spec``: each top-level table by its name
+        (native objects accepted as in a dict), and T, K, levels, bits as keys of
+        ``[network]``. Giving both ``spec`` and keywords is a :class:`SpecError`.
 
     Returns
     -------
@@ -273,10 +298,18 @@ def build_problem(
         Pass it to :func:`~zihdesign.design`, :func:`~zihdesign.check`,
         :func:`~zihdesign.simulate`, ... instead of the spec to build nothing again.
     """
+    spec = spec_or_keywords(
+        spec, "build_problem", name=name, graph=graph, network=network, T=T, K=K,
+        levels=levels, bits=bits, plant=plant, initial=initial, design=design, dos=dos,
+        simulate=simulate, baseline=baseline, tuning=tuning,
+    )
     if isinstance(spec, Problem):
         return as_problem(spec, max_memory=max_memory)
-    budget = Budget.of(max_memory)
-    spec = spec if isinstance(spec, Spec) else load_spec(spec)
+    return _build(to_spec(spec), Budget.of(max_memory))
+
+
+def _build(spec: Spec, budget: Budget) -> Problem:
+    """The problem of a validated spec (see :func:`build_problem`)."""
     check_chain_sizes(spec)
     # certify and design do not sample the attack, but a [dos] they ignore is a mistake
     # the user should hear about before trusting the certificate: built (and checked) here

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Mapping
 from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,7 @@ from zihdesign.errors import SimulationError, SpecError
 from zihdesign.sim import simulate_feng_ishii, simulate_zih_linear
 from zihdesign.spec import Spec
 from zihdesign.workflow._make import synthesized_design
+from zihdesign.workflow._native import spec_or_keywords
 from zihdesign.workflow._nonlinear import (
     _BATCH_MAX_INSTANTS,
     _TRACE_MAX_INSTANTS,
@@ -42,24 +44,37 @@ def _batch(model, runs: int, steps: int, T: float, rng) -> np.ndarray:
 
 
 def simulate(
-    spec: SpecLike,
+    spec: SpecLike | None = None,
     *,
     runs: int | None = None,
     seed: int | None = None,
     steps: int | None = None,
-    baseline: str | None = None,
+    baseline: str | Any = None,
     design=None,
     tolerance: float | None = None,
     progress: bool = False,
     record: int | str | None = None,
     max_memory: Budget | str | int | None = None,
+    name: str | None = None,
+    graph: Any = None,
+    network: Any = None,
+    T: float | None = None,
+    K: int | None = None,
+    levels: int | None = None,
+    bits: int | None = None,
+    plant: Any = None,
+    initial: Any = None,
+    dos: Any = None,
+    simulate: Any = None,
+    tuning: Any = None,
 ) -> Verification:
     """Simulate a spec's design under its ``[dos]`` attack.
 
     Parameters
     ----------
-    spec : Problem, Spec, path, TOML text or dict
-        A :class:`Problem` is used as it is (nothing is built again).
+    spec : Problem, Spec, path, TOML text or dict, optional
+        A :class:`Problem` is used as it is (nothing is built again); a dict may hold
+        native objects. Leave it out to give the spec as keywords (below).
     runs : int, optional
         Monte-Carlo runs (default ``[simulate] runs``, 1). With more than one run the
         initial states are drawn uniformly from ``[initial] box`` when a box is given.
@@ -68,14 +83,16 @@ def simulate(
         ``[simulate] seed``).
     steps : int, optional
         Transmission attempts (default ``[simulate] steps``, else 400).
-    baseline : {"feng-ishii"}, optional
-        Also run the zooming-in/zooming-out baseline with the spec's ``[baseline]``.
-    design : Design, optional
+    baseline : {"feng-ishii"} or dict, optional
+        Also run the zooming-in/zooming-out baseline with the spec's ``[baseline]``. In
+        the keyword form a dict is the ``[baseline]`` table itself, and it is run.
+    design : Design or dict, optional
         Parameters to simulate; default ``zihdesign.design(spec)`` (which, for
         strict-feedback agents without ``[design] eps``, tunes eps *before* anything is
         simulated here). A strict-feedback simulation uses the design's frozen ESO
         settings (``Design.eso``) and never tunes: a design without them needs
-        ``[design] eps`` or ``[simulate] eps``, else :class:`SpecError`.
+        ``[design] eps`` or ``[simulate] eps``, else :class:`SpecError`. In the keyword
+        form a dict is the ``[design]`` table.
     tolerance : float, optional
         Consensus tolerance (default ``[simulate] tolerance`` or the simulator's).
     progress : bool
@@ -88,6 +105,9 @@ def simulate(
         Memory budget (bytes or e.g. ``"8GiB"``; default 4 GiB, or the problem's). The
         DoS patterns (drawn up front, one per run and attempt) and the recorded
         trajectories are estimated and refused over budget before anything is simulated.
+    name, graph, network, T, K, levels, bits, plant, initial, dos, simulate, tuning : optional
+        The rest of the spec in keyword form, as in :func:`~zihdesign.design` (docs/api.md,
+        "Native inputs"); giving both ``spec`` and keywords is a :class:`SpecError`.
 
     Raises
     ------
@@ -95,6 +115,18 @@ def simulate(
         ``steps x runs x agents x states`` over the memory budget (the message gives
         the estimate), or ``runs`` / ``steps`` / ``record`` out of range.
     """
+    # keyword form: a dict design / baseline is a spec table, not a Design / scheme name
+    design_table = design if isinstance(design, Mapping) else None
+    baseline_table_ = baseline if isinstance(baseline, Mapping) else None
+    if design_table is not None:
+        design = None
+    if baseline_table_ is not None:
+        baseline = baseline_table_.get("scheme", "feng-ishii")
+    spec = spec_or_keywords(
+        spec, "simulate", name=name, graph=graph, network=network, T=T, K=K, levels=levels,
+        bits=bits, plant=plant, initial=initial, design=design_table, dos=dos,
+        simulate=simulate, baseline=baseline_table_, tuning=tuning,
+    )
     problem = as_problem(spec, max_memory=max_memory)
     budget = problem.budget
     spec = problem.spec
