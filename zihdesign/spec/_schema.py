@@ -121,6 +121,13 @@ class InitialSection(_Section):
 
     @model_validator(mode="after")
     def _one_set(self):
+        for key in ("states", "box", "zero_box"):
+            rows = getattr(self, key)
+            if rows is not None and len({len(row) for row in rows}) > 1:
+                raise ValueError(
+                    f"@{key} rows must all have the same length, got lengths "
+                    f"{_clip([len(row) for row in rows])}"
+                )
         if self.states is not None and self.box is not None:
             raise ValueError("give states or box, not both")
         if self.states is None and self.box is None and self.C_h is None:
@@ -160,6 +167,10 @@ class DesignSection(_Section):
             raise ValueError("give k, or poles / k_method to choose it, not both")
         if self.gamma1 is not None and self.one_minus_gamma1 is not None:
             raise ValueError("give gamma1 or one_minus_gamma1, not both")
+        for key in ("k", "poles", "l", "M"):
+            v = getattr(self, key)
+            if v is not None and not all(math.isfinite(x) for x in v):
+                raise ValueError(f"@{key} must hold finite numbers, got {_clip(v)}")
         for key in ("c", "beta0"):  # both divide in the certificate's bounds
             v = getattr(self, key)
             if v is not None and not 0 < v < float("inf"):

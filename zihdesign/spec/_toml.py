@@ -5,7 +5,8 @@ TOML basic strings with every escape TOML requires, floats by ``repr`` (the shor
 text that reads back as the same double, so the round trip is exact), ``inf`` / ``nan``
 as TOML spells them, integers, booleans, arrays (a matrix one row per line), and the
 free-form ``[plant]`` / ``[dos]`` tables with their nested tables as sub-tables
-(``[plant.equations]``) or, inside arrays, inline tables. TOML has no null: a key whose
+(``[plant.equations]``) or inline tables (inside arrays, and where a nested table is
+followed by further keys: the key order is kept, so the spec's SHA-256 is too). TOML has no null: a key whose
 value is None is left out, which means the same as not giving it in every table.
 """
 
@@ -99,9 +100,15 @@ def _assignment(key: str, v: Any, where: str) -> str:
 
 
 def _table(lines: list[str], header: str, table: Mapping[str, Any], where: str) -> None:
-    """``[header]`` with its keys, then its sub-tables as ``[header.key]``."""
-    scalars = [(k, v) for k, v in table.items() if v is not None and not isinstance(v, Mapping)]
-    subs = [(k, v) for k, v in table.items() if isinstance(v, Mapping)]
+    """``[header]`` with its keys, then its trailing sub-tables as ``[header.key]``.
+
+    A sub-table followed by further plain keys is written inline (``key = {...}``), so the
+    keys keep their order: the spec's SHA-256 hashes its JSON, in which order counts.
+    """
+    items = [(k, v) for k, v in table.items() if v is not None]
+    last_plain = max((i for i, (_, v) in enumerate(items) if not isinstance(v, Mapping)),
+                     default=-1)
+    scalars, subs = items[: last_plain + 1], items[last_plain + 1 :]
     if lines:
         lines.append("")
     lines.append(f"[{header}]")

@@ -16,7 +16,7 @@ from zihdesign.errors import SpecError
 from zihdesign.graph import Spectrum
 from zihdesign.parameters import ProtocolParameters
 from zihdesign.report import plot_design, render_html, write_report
-from zihdesign.spec import dump_spec_toml, load_spec
+from zihdesign.spec import dump_spec_toml
 from zihdesign.theorems import Certificate
 from zihdesign.workflow._blocks import (
     ChBound,
@@ -26,6 +26,7 @@ from zihdesign.workflow._blocks import (
     SolverInfo,
     VerificationRecord,
 )
+from zihdesign.workflow._native import to_spec
 from zihdesign.workflow._problem import Problem, build_graph
 from zihdesign.workflow._reporting import report_inputs
 from zihdesign.workflow._trust import Trust, recheck, validate
@@ -335,7 +336,7 @@ class Design:
         if isinstance(spec, Problem):
             fresh_spectrum = spec.spectrum  # solved when the problem was built
         elif graph is None and spec is not None:
-            graph = build_graph(load_spec(spec).graph)
+            graph = build_graph(to_spec(spec).graph)
         if graph is not None and fresh_spectrum is None:
             fresh_spectrum = graph.spectrum()
         trust, cert = recheck(d, params, spectrum, stored, fresh_spectrum=fresh_spectrum)
