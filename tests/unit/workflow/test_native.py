@@ -4,7 +4,6 @@ numpy numbers and arrays in a spec dict or as keywords, and the TOML spec they r
 from __future__ import annotations
 
 import json
-import tomllib
 import warnings
 
 import control
@@ -12,6 +11,7 @@ import networkx as nx
 import numpy as np
 import pytest
 import scipy.sparse as sp
+import tomllib
 from paper_data import A_AUV, A_AUV_COEF, B_AUV, EXAMPLES, K_AUV_GAINS, X0_AUV
 from typer.testing import CliRunner
 

@@ -47,7 +47,7 @@ def _run(code: str) -> tuple[dict, str]:
     scope: dict = {"__name__": "__readme__"}
     with warnings.catch_warnings(), contextlib.redirect_stdout(out):
         warnings.simplefilter("error")  # the snippet runs clean
-        exec(compile(code, "README.md", "exec"), scope)  # noqa: S102 - our own snippet
+        exec(compile(code, "README.md", "exec"), scope)  # our own snippet, not user text
     return scope, out.getvalue()
 
 
