@@ -138,45 +138,92 @@ def _valid_keys(loc: tuple) -> list[str]:
     return list(model.model_fields)
 
 
-def plain_data(value: Any, where: str = "spec", *, _depth: int = 0) -> Any:
+#: Values plain_data leaves as they are (exact types: numpy's float64 subclasses float).
+_SCALARS = frozenset({int, float, str, bool, type(None)})
+_NUMPY_KINDS = {"c": "complex", "U": "text", "S": "bytes", "O": "object (ragged or mixed)",
+                "M": "datetime", "m": "timedelta"}
+
+
+class _Refused(Exception):
+    """A value plain_data refuses; ``path`` collects the keys and indices on the way out."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message)
+        self.message = message
+        self.path: list[str | int] = []
+
+
+def _plain(value: Any, depth: int) -> Any:
+    if depth > _MAX_DEPTH:
+        raise _Refused(f"nested deeper than {_MAX_DEPTH} levels; a spec needs at most 3")
+    t = type(value)
+    if t in _SCALARS:
+        return value
+    if isinstance(value, Mapping):
+        out = {}
+        for k, v in value.items():
+            try:
+                out[k] = v if type(v) in _SCALARS else _plain(v, depth + 1)
+            except _Refused as exc:
+                exc.path.append(str(k))
+                raise
+        return out
+    if t is list or t is tuple:
+        # copy on write: a list of plain rows (a million edges) is walked, not rebuilt
+        new = None
+        for i, v in enumerate(value):
+            tv = type(v)
+            if tv in _SCALARS or (tv is list and _SCALARS.issuperset(map(type, v))):
+                continue  # a plain row (the map runs in C: no call per edge)
+            try:
+                p = _plain(v, depth + 1)
+            except _Refused as exc:
+                exc.path.append(i)
+                raise
+            if p is not v:
+                if new is None:
+                    new = list(value)
+                new[i] = p
+        if new is not None:
+            return new
+        return list(value) if t is tuple else value
+    if isinstance(value, (list, tuple)):  # subclasses (e.g. named tuples)
+        return _plain(list(value), depth)
+    if isinstance(value, (np.ndarray, np.generic)):
+        kind = value.dtype.kind
+        if kind not in "biuf":
+            what = _NUMPY_KINDS.get(kind, str(value.dtype))
+            shape = "array" if isinstance(value, np.ndarray) else "scalar"
+            raise _Refused(f"must hold real numbers, got a numpy {what} {shape} "
+                           f"(dtype {value.dtype})")
+        # tolist() gives Python ints, floats and bools at every depth
+        return value.tolist()
+    return value
+
+
+def plain_data(value: Any, where: str = "spec") -> Any:
     """``value`` with numpy arrays and scalars as the Python lists and numbers TOML gives.
 
     Mappings become dicts and tuples lists, recursively; a numpy integer becomes an
     ``int``, a floating scalar a ``float`` (NaN and inf kept: the fields' own checks
     refuse them where they are invalid), ``np.bool_`` a ``bool``, an array nested lists
-    of those. Anything else is left for the schema to judge.
+    of those. Anything else is left for the schema to judge. Lists that hold nothing to
+    convert are returned as they are (not copied).
 
     Raises
     ------
     SpecError
-        A numpy array or scalar of complex, string, object or datetime type (field
-        ``where``, a dotted path such as ``plant.A``), or data nested deeper than any
-        spec needs.
+        A numpy array or scalar of complex, string, object or datetime type, or data
+        nested deeper than any spec needs; the field is the dotted path below ``where``
+        (e.g. ``plant.A``, ``graph.edges[3]``).
     """
-    if _depth > _MAX_DEPTH:
-        raise SpecError(f"nested deeper than {_MAX_DEPTH} levels; a spec needs at most 3",
-                        field=where)
-    if isinstance(value, Mapping):
-        return {
-            k: plain_data(v, f"{where}.{k}" if where else str(k), _depth=_depth + 1)
-            for k, v in value.items()
-        }
-    if isinstance(value, (list, tuple)):
-        return [plain_data(v, f"{where}[{i}]", _depth=_depth + 1) for i, v in enumerate(value)]
-    if isinstance(value, (np.ndarray, np.generic)):
-        kind = value.dtype.kind
-        if kind not in "biuf":
-            what = {"c": "complex", "U": "text", "S": "bytes", "O": "object (ragged or mixed)",
-                    "M": "datetime", "m": "timedelta"}.get(kind, str(value.dtype))
-            raise SpecError(
-                f"must hold real numbers, got a numpy {what} "
-                + ("array" if isinstance(value, np.ndarray) else "scalar")
-                + f" (dtype {value.dtype})",
-                field=where,
-            )
-        # tolist() gives Python ints, floats and bools at every depth
-        return value.tolist()
-    return value
+    try:
+        return _plain(value, 0)
+    except _Refused as exc:
+        field = where
+        for part in reversed(exc.path):
+            field += f"[{part}]" if isinstance(part, int) else (f".{part}" if field else part)
+        raise SpecError(exc.message, field=field or "spec") from None
 
 
 def load_spec(source: str | Path | dict) -> Spec:

@@ -166,3 +166,20 @@ def test_ragged_initial_rows_are_spec_errors():
         with pytest.raises(SpecError, match="same length") as err:
             load_spec({**SMALL, "initial": {key: [[0.0], [0.0, 1.0]]}})
         assert err.value.field == f"initial.{key}"
+
+
+def test_plain_data_names_the_path_and_does_not_copy_plain_lists():
+    from zihdesign.spec._load import plain_data
+
+    edges = [[i, i + 1] for i in range(1, 1000)]
+    out = plain_data({"graph": {"edges": edges}, "k": (np.float32(0.5), 1)}, "")
+    assert out["graph"]["edges"] is edges  # walked, not rebuilt (10^6-edge dicts)
+    assert out["k"] == [0.5, 1] and type(out["k"][0]) is float
+    with pytest.raises(SpecError) as err:
+        plain_data({"plant": {"A": [[1.0, 2.0], np.array([1j, 0])]}}, "")
+    assert err.value.field == "plant.A[1]"
+    deep: list = [1.0]
+    for _ in range(100):
+        deep = [deep]
+    with pytest.raises(SpecError, match="nested deeper"):
+        plain_data({"k": deep}, "")
