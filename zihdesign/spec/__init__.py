@@ -1,6 +1,6 @@
 """Spec files (TOML, version 1)."""
 
-from zihdesign.spec._load import load_spec, spec_hash
+from zihdesign.spec._load import MAX_SPEC_BYTES, load_spec, spec_hash
 from zihdesign.spec._schema import (
     DesignSection,
     GraphSection,
@@ -12,6 +12,7 @@ from zihdesign.spec._schema import (
 from zihdesign.spec._toml import dump_spec_toml
 
 __all__ = [
+    "MAX_SPEC_BYTES",
     "DesignSection",
     "GraphSection",
     "InitialSection",

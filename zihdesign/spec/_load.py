@@ -16,9 +16,11 @@ from zihdesign._core.io import decode_utf8
 from zihdesign.errors import SpecError
 from zihdesign.spec._schema import Spec
 
-__all__ = ["load_spec", "plain_data", "spec_hash"]
+__all__ = ["MAX_SPEC_BYTES", "load_spec", "plain_data", "spec_hash"]
 
-_MAX_BYTES = 5_000_000
+#: Largest spec file or text :func:`load_spec` reads (bytes; characters for text).
+MAX_SPEC_BYTES = 5_000_000
+_MAX_BYTES = MAX_SPEC_BYTES
 _MAX_DEPTH = 64  # spec arrays nest at most 3 deep (matrices in inline tables)
 _TOKENS = re.compile(r"[\"'#\n\[\]{}\\]")
 

@@ -21,6 +21,7 @@ from typing import Any
 from zihdesign.errors import SpecError, ZihError
 from zihdesign.eso import EsoSettings
 from zihdesign.gains import GainChoice
+from zihdesign.spec import MAX_SPEC_BYTES
 
 __all__ = [
     "ChBound",
@@ -210,7 +211,9 @@ class Provenance(_Block):
         The spec as TOML text (:func:`~zihdesign.spec.dump_spec_toml`): a design made
         from Python objects can be made again with ``zihdesign design`` from it
         (:meth:`Design.spec_toml <zihdesign.Design.spec_toml>`). None in design.json
-        files written before it was recorded.
+        files written before it was recorded, and for a spec whose text is longer than
+        :data:`~zihdesign.spec.MAX_SPEC_BYTES` (no spec file that large can be read back;
+        design.json stays far below its own size limit).
     """
 
     spec_sha256: str | None
@@ -227,7 +230,13 @@ class Provenance(_Block):
         *,
         spec_toml: str | None = None,
     ) -> Provenance:
-        """The provenance of a design made now, in this interpreter."""
+        """The provenance of a design made now, in this interpreter.
+
+        ``spec_toml`` is recorded when it is at most :data:`~zihdesign.spec.MAX_SPEC_BYTES`
+        long (UTF-8).
+        """
+        if spec_toml is not None and len(spec_toml.encode()) > MAX_SPEC_BYTES:
+            spec_toml = None
         versions: dict[str, str | None] = {}
         for pkg in RECORDED_PACKAGES:
             try:

@@ -16,7 +16,7 @@ from zihdesign.errors import SpecError
 from zihdesign.graph import Spectrum
 from zihdesign.parameters import ProtocolParameters
 from zihdesign.report import plot_design, render_html, write_report
-from zihdesign.spec import dump_spec_toml
+from zihdesign.spec import MAX_SPEC_BYTES, dump_spec_toml
 from zihdesign.theorems import Certificate
 from zihdesign.workflow._blocks import (
     ChBound,
@@ -260,16 +260,18 @@ class Design:
         Raises
         ------
         SpecError
-            A design.json written before the spec text was recorded, loaded without its
-            spec (field ``design.json:reproducibility``).
+            A loaded design.json that records no spec text: written before it was
+            recorded, or its spec longer than :data:`~zihdesign.spec.MAX_SPEC_BYTES`
+            (field ``design.json:reproducibility``).
         """
         if self.provenance is not None and self.provenance.spec_toml is not None:
             return self.provenance.spec_toml
         if self.problem is not None:
             return dump_spec_toml(self.problem.spec)
         raise SpecError(
-            "this design.json records no spec text (written by an older zihdesign); "
-            "use the spec file it was made from",
+            "this design.json records no spec text (written by an older zihdesign, or "
+            f"the spec's TOML is longer than {MAX_SPEC_BYTES:,} bytes); use the spec file "
+            "it was made from",
             field="design.json:reproducibility",
         )
 

@@ -271,3 +271,17 @@ def test_old_design_json_loads_and_says_it_has_no_spec_text():
     assert "spec_toml" not in d.to_dict()["reproducibility"]  # written back unchanged
     with pytest.raises(SpecError, match="records no spec text"):
         d.spec_toml()
+
+
+def test_spec_text_longer_than_a_spec_file_is_not_recorded():
+    from zihdesign.spec import MAX_SPEC_BYTES
+    from zihdesign.workflow import Provenance
+
+    assert Provenance.here("h", [], spec_toml="a" * MAX_SPEC_BYTES).spec_toml is not None
+    assert Provenance.here("h", [], spec_toml="a" * (MAX_SPEC_BYTES + 1)).spec_toml is None
+    # the bound is on UTF-8 bytes, as for a spec file: fewer characters than the bound
+    assert Provenance.here("h", [], spec_toml="é" * (MAX_SPEC_BYTES // 2 + 1)).spec_toml is None
+    p = Provenance.here("h", ["x"], spec_toml="version = 1\n")
+    assert Provenance.from_dict(p.to_dict()) == p
+    with pytest.raises(SpecError, match="spec_toml must be a string"):
+        Provenance.from_dict({**p.to_dict(), "spec_toml": 3})
