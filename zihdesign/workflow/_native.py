@@ -26,6 +26,7 @@ networkx, python-control, numpy or pydantic as an exception of theirs.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -65,9 +66,13 @@ SPEC_KEYWORDS = (
 NETWORK_KEYWORDS = ("T", "K", "levels", "bits")
 
 
-def _package(value: Any) -> str:
-    """The top-level package that defines ``value``'s type (``"networkx"``, ``"control"``)."""
-    return (type(value).__module__ or "").split(".")[0]
+def _loaded(package: str) -> Any:
+    """``package`` if it is imported, else None.
+
+    An object of one of its types (or of a subclass) exists only once it is imported, so
+    looking it up here never imports networkx or python-control for a spec without them.
+    """
+    return sys.modules.get(package)
 
 
 def _kind(value: Any) -> str:
@@ -128,11 +133,7 @@ def _weight(data: Mapping, u: Any, v: Any, where: str) -> float:
     return w
 
 
-def _from_networkx(g: Any, where: str) -> dict[str, Any]:
-    import networkx as nx
-
-    if not isinstance(g, nx.Graph):
-        raise SpecError(f"must be {_GRAPH_KINDS}, got {_kind(g)}", field=where)
+def _from_networkx(g: Any, nx: Any, where: str) -> dict[str, Any]:
     if g.is_directed():
         raise SpecError(
             "the networkx graph is directed; directed graphs are outside the theory "
@@ -194,8 +195,9 @@ def graph_table(value: Any, where: str = "graph") -> Any:
                 field=where,
             )
         return _from_matrix(value, where)
-    if _package(value) == "networkx":
-        return _from_networkx(value, where)
+    nx = _loaded("networkx")
+    if nx is not None and isinstance(value, nx.Graph):  # DiGraph and MultiGraph too
+        return _from_networkx(value, nx, where)
     raise SpecError(f"must be {_GRAPH_KINDS}, got {_kind(value)}", field=where)
 
 
@@ -324,9 +326,8 @@ def plant_table(value: Any, T: Any = None, where: str = "plant") -> tuple[Any, f
             _check_linear(table, T, where)
             return table, None
         return value, None
-    if _package(value) == "control":
-        import control
-
+    control = _loaded("control")
+    if control is not None:
         if isinstance(value, control.StateSpace):
             return _from_statespace(value, T, where)
         if isinstance(value, control.TransferFunction):

@@ -285,3 +285,22 @@ def test_spec_text_longer_than_a_spec_file_is_not_recorded():
     assert Provenance.from_dict(p.to_dict()) == p
     with pytest.raises(SpecError, match="spec_toml must be a string"):
         Provenance.from_dict({**p.to_dict(), "spec_toml": 3})
+
+
+def test_numpy_matrices_in_a_plant_table_design_like_lists():
+    # before issue 11 this raised a raw PydanticSerializationError (the spec's hash)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        arrays = z.design(**_keywords(plant={"type": "linear", "A": A_AUV, "B": B_AUV}))
+        lists = z.design(**_keywords(plant={"type": "linear", "A": A_AUV.tolist(),
+                                            "B": B_AUV.tolist()}))
+    assert arrays.provenance.spec_sha256 == lists.provenance.spec_sha256
+    assert arrays.parameters.to_dict() == lists.parameters.to_dict()
+
+
+def test_subclasses_of_networkx_graphs_are_graphs():
+    class Network(nx.Graph):
+        pass
+
+    g = Network(nx.star_graph(4))
+    assert _spec(graph=g).graph == _spec().graph
