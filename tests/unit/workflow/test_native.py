@@ -308,7 +308,7 @@ def test_subclasses_of_networkx_graphs_are_graphs():
 
 @pytest.mark.parametrize("size", [{"K": 1}, {"levels": 3}, {"bits": 2}])
 def test_quantizer_size_keywords_are_network_keys(size):
-    spec = _spec(K=None, name="AUV", **size)
+    spec = _spec(**{"K": None, "name": "AUV", **size})
     assert spec.network.quantizer_K == 1
     assert spec.name == "AUV"
     assert {k: getattr(spec.network, k) for k in size} == size
