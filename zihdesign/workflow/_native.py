@@ -117,20 +117,17 @@ def _message(exc: ZihError) -> str:
     return text[len(prefix):] if prefix and text.startswith(prefix) else text
 
 
-def _weight(data: Mapping, u: Any, v: Any, where: str) -> float:
-    w = data.get("weight", 1)
-    if isinstance(w, (bool, np.bool_)) or not isinstance(w, (int, float, np.integer, np.floating)):
-        raise SpecError(
-            f"edge ({u!r}, {v!r}) has weight {w!r}; weights must be real numbers", field=where
-        )
-    w = float(w)
+_REAL_TYPES = (int, float, np.integer, np.floating)
+
+
+def _bad_weight(w: Any) -> str | None:
+    """Why ``w`` is not an edge weight (None when it is one)."""
+    if isinstance(w, (bool, np.bool_)) or not isinstance(w, _REAL_TYPES):
+        return "weights must be real numbers"
     if not (math.isfinite(w) and w > 0):
-        raise SpecError(
-            f"edge ({u!r}, {v!r}) has weight {w!r}; weights must be finite and > 0 "
-            "(Assumption A1: a nonnegative adjacency; leave out an edge of weight 0)",
-            field=where,
-        )
-    return w
+        return ("weights must be finite and > 0 (Assumption A1: a nonnegative adjacency; "
+                "leave out an edge of weight 0)")
+    return None
 
 
 def _from_networkx(g: Any, nx: Any, where: str) -> dict[str, Any]:
@@ -155,17 +152,32 @@ def _from_networkx(g: Any, nx: Any, where: str) -> dict[str, Any]:
         raise SpecError(
             f"a consensus problem needs at least 2 agents, got {len(index)}", field=where
         )
-    edges = [
-        [*sorted((index[u], index[v])), _weight(data, u, v, where)]
-        for u, v, data in g.edges(data=True)
-    ]
-    if not edges:
+    triples = list(g.edges(data="weight", default=1))
+    if not triples:
         raise SpecError("the networkx graph has no edges", field=where)
+    weights = [w for _, _, w in triples]
+    # exact-type fast path: a 10^6-edge graph is checked without a call per edge
+    if not {float, int}.issuperset(map(type, weights)) or not all(
+        math.isfinite(w) and w > 0 for w in weights
+    ):
+        for u, v, w in triples:
+            why = _bad_weight(w)
+            if why is not None:
+                raise SpecError(f"edge ({u!r}, {v!r}) has weight {w!r}; {why}", field=where)
+    i = np.fromiter((index[u] for u, _, _ in triples), dtype=np.int64, count=len(triples))
+    j = np.fromiter((index[v] for _, v, _ in triples), dtype=np.int64, count=len(triples))
+    w = np.asarray(weights, dtype=np.float64)
+    lo, hi = np.minimum(i, j), np.maximum(i, j)
+    n = len(index)
+    adj = sp.csr_array(
+        (np.concatenate([w, w]), (np.concatenate([lo, hi]) - 1, np.concatenate([hi, lo]) - 1)),
+        shape=(n, n),
+    )
     try:
-        Graph.from_edges(edges, len(index), where=where)
+        Graph(adj, "networkx", where)  # Assumption A1 (connected, weights bounded), vectorized
     except ZihError as exc:
         raise SpecError(_message(exc), field=where) from None
-    return {"edges": edges}
+    return {"edges": list(map(list, zip(lo.tolist(), hi.tolist(), w.tolist(), strict=True)))}
 
 
 def graph_table(value: Any, where: str = "graph") -> Any:
