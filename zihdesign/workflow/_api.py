@@ -37,6 +37,8 @@ from zihdesign.workflow._verify import verify_design
 __all__ = ["Problem", "build_graph", "build_problem", "check", "design", "normal_form", "pareto"]
 
 SpecLike = Problem | Spec | str | Path | Mapping
+#: The keywords design() hands to the verification (:func:`~zihdesign.simulate`).
+_SIMULATE_OPTIONS = frozenset({"runs", "seed", "steps", "tolerance", "progress", "record"})
 
 
 def design(
@@ -105,6 +107,14 @@ def design(
         A strict-feedback design carries its ESO settings (``eso``): eps is tuned here
         when the spec does not give it, so that simulations of the design never tune.
     """
+    unknown = sorted(set(simulate_options) - _SIMULATE_OPTIONS)
+    if unknown:
+        # as Python does for any other function: a misspelled spec keyword (doss=) must
+        # not vanish into the verification options
+        raise TypeError(
+            f"design() got unexpected keyword argument(s) {', '.join(map(repr, unknown))}; "
+            f"simulation options: {', '.join(sorted(_SIMULATE_OPTIONS))}"
+        )
     if isinstance(baseline, str):
         simulate_options["baseline"], baseline = baseline, None
     elif isinstance(baseline, Mapping) and verify:

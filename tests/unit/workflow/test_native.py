@@ -312,3 +312,8 @@ def test_quantizer_size_keywords_are_network_keys(size):
     assert spec.network.quantizer_K == 1
     assert spec.name == "AUV"
     assert {k: getattr(spec.network, k) for k in size} == size
+
+
+def test_a_misspelled_spec_keyword_is_not_swallowed_by_the_simulation_options():
+    with pytest.raises(TypeError, match="'doss'"):
+        z.design(**_keywords(), doss=DOS)
