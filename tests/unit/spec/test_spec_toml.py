@@ -183,3 +183,27 @@ def test_plain_data_names_the_path_and_does_not_copy_plain_lists():
         deep = [deep]
     with pytest.raises(SpecError, match="nested deeper"):
         plain_data({"k": deep}, "")
+
+
+_LEAF = st.one_of(
+    st.booleans(),
+    st.integers(min_value=-(2**63), max_value=2**63 - 1),
+    st.floats(allow_nan=False),
+    st.text(max_size=8),
+)
+_VALUE = st.recursive(
+    _LEAF,
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner,
+                                                                 max_size=3),
+    max_leaves=12,
+)
+
+
+@given(st.dictionaries(st.text(max_size=6), _VALUE, max_size=5))
+def test_any_free_form_table_round_trips_with_its_hash(table):
+    # [dos] and [plant] are free-form: nested tables, arrays of tables, odd keys
+    spec = load_spec({**SMALL, "dos": {"model": "none", **table}})
+    text = dump_spec_toml(spec)
+    again = load_spec(text)
+    assert again == spec
+    assert spec_hash(again) == spec_hash(spec)
