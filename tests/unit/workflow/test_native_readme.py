@@ -31,14 +31,14 @@ auv = control.ss(A, B, np.eye(3), np.zeros((3, 1)), dt=1.0)  # the outputs play 
 x0 = np.array([[57.55, 181.56, 113.06], [96.21, 32.08, 180.69], [26.76, 75.41, 197.66],
                [71.21, 118.11, 79.59], [108.91, 50.44, 19.41]])
 
-design = zihdesign.design(
+d = zihdesign.design(
     graph=nx.star_graph(4),  # 5 agents; node 0, the centre, is agent 1
     plant=auv, T=1.0, K=1, initial=x0,
     design={"theorem": "3", "k": [-0.25, 0.0]},
     dos={"model": "sustained", "attack": [0, 95], "free": [0, 5], "seed": 1},
 )
-print(design.summary())
-print(design.spec_toml())  # the same spec as TOML: `zihdesign design` makes it again
+print(d.summary())
+print(d.spec_toml())  # the same spec as TOML: `zihdesign design` makes it again
 '''
 
 
@@ -53,7 +53,7 @@ def _run(code: str) -> tuple[dict, str]:
 
 def test_snippet_prints_a_certified_design_equal_to_the_example():
     scope, printed = _run(SNIPPET)
-    d = scope["design"]
+    d = scope["d"]
     assert d.certified
     assert "Theorem 3: CERTIFIED" in printed
     # the same design as the TOML example (a different path: file -> tables)
