@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import hashlib
 import re
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import tomllib
 from pydantic import ValidationError
 
@@ -14,9 +16,11 @@ from zihdesign._core.io import decode_utf8
 from zihdesign.errors import SpecError
 from zihdesign.spec._schema import Spec
 
-__all__ = ["load_spec", "spec_hash"]
+__all__ = ["MAX_SPEC_BYTES", "load_spec", "plain_data", "spec_hash"]
 
-_MAX_BYTES = 5_000_000
+#: Largest spec file or text :func:`load_spec` reads (bytes; characters for text).
+MAX_SPEC_BYTES = 5_000_000
+_MAX_BYTES = MAX_SPEC_BYTES
 _MAX_DEPTH = 64  # spec arrays nest at most 3 deep (matrices in inline tables)
 _TOKENS = re.compile(r"[\"'#\n\[\]{}\\]")
 
@@ -136,13 +140,103 @@ def _valid_keys(loc: tuple) -> list[str]:
     return list(model.model_fields)
 
 
+#: Values plain_data leaves as they are (exact types: numpy's float64 subclasses float).
+_SCALARS = frozenset({int, float, str, bool, type(None)})
+_NUMPY_KINDS = {"c": "complex", "U": "text", "S": "bytes", "O": "object (ragged or mixed)",
+                "M": "datetime", "m": "timedelta"}
+
+
+class _Refused(Exception):
+    """A value plain_data refuses; ``path`` collects the keys and indices on the way out."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message)
+        self.message = message
+        self.path: list[str | int] = []
+
+
+def _plain(value: Any, depth: int) -> Any:
+    if depth > _MAX_DEPTH:
+        raise _Refused(f"nested deeper than {_MAX_DEPTH} levels; a spec needs at most 3")
+    t = type(value)
+    if t in _SCALARS:
+        return value
+    if isinstance(value, Mapping):
+        out = {}
+        for k, v in value.items():
+            try:
+                out[k] = v if type(v) in _SCALARS else _plain(v, depth + 1)
+            except _Refused as exc:
+                exc.path.append(str(k))
+                raise
+        return out
+    if t is list or t is tuple:
+        # copy on write: a list of plain rows (a million edges) is walked, not rebuilt
+        new = None
+        for i, v in enumerate(value):
+            tv = type(v)
+            if tv in _SCALARS or (tv is list and _SCALARS.issuperset(map(type, v))):
+                continue  # a plain row (the map runs in C: no call per edge)
+            try:
+                p = _plain(v, depth + 1)
+            except _Refused as exc:
+                exc.path.append(i)
+                raise
+            if p is not v:
+                if new is None:
+                    new = list(value)
+                new[i] = p
+        if new is not None:
+            return new
+        return list(value) if t is tuple else value
+    if isinstance(value, (list, tuple)):  # subclasses (e.g. named tuples)
+        return _plain(list(value), depth)
+    if isinstance(value, (np.ndarray, np.generic)):
+        kind = value.dtype.kind
+        if kind not in "biuf":
+            what = _NUMPY_KINDS.get(kind, str(value.dtype))
+            shape = "array" if isinstance(value, np.ndarray) else "scalar"
+            raise _Refused(f"must hold real numbers, got a numpy {what} {shape} "
+                           f"(dtype {value.dtype})")
+        # tolist() gives Python ints, floats and bools at every depth
+        return value.tolist()
+    return value
+
+
+def plain_data(value: Any, where: str = "spec") -> Any:
+    """``value`` with numpy arrays and scalars as the Python lists and numbers TOML gives.
+
+    Mappings become dicts and tuples lists, recursively; a numpy integer becomes an
+    ``int``, a floating scalar a ``float`` (NaN and inf kept: the fields' own checks
+    refuse them where they are invalid), ``np.bool_`` a ``bool``, an array nested lists
+    of those. Anything else is left for the schema to judge. Lists that hold nothing to
+    convert are returned as they are (not copied).
+
+    Raises
+    ------
+    SpecError
+        A numpy array or scalar of complex, string, object or datetime type, or data
+        nested deeper than any spec needs; the field is the dotted path below ``where``
+        (e.g. ``plant.A``, ``graph.edges[3]``).
+    """
+    try:
+        return _plain(value, 0)
+    except _Refused as exc:
+        field = where
+        for part in reversed(exc.path):
+            field += f"[{part}]" if isinstance(part, int) else (f".{part}" if field else part)
+        raise SpecError(exc.message, field=field or "spec") from None
+
+
 def load_spec(source: str | Path | dict) -> Spec:
     """Read and validate a spec.
 
     Parameters
     ----------
     source : path, TOML text or dict
-        A ``.toml`` file, TOML text, or an already-parsed dictionary.
+        A ``.toml`` file, TOML text, or an already-parsed dictionary (numpy arrays and
+        scalars in it are read as the lists and numbers they hold; see
+        :func:`plain_data`).
 
     Raises
     ------
@@ -150,8 +244,8 @@ def load_spec(source: str | Path | dict) -> Spec:
         On unreadable files, TOML syntax errors, unknown keys and wrong types; the
         message names the offending key.
     """
-    if isinstance(source, dict):
-        data = source
+    if isinstance(source, Mapping):
+        data = plain_data(source, "")
     else:
         text = None
         if isinstance(source, Path) or (

@@ -16,7 +16,7 @@ from zihdesign.errors import SpecError
 from zihdesign.graph import Spectrum
 from zihdesign.parameters import ProtocolParameters
 from zihdesign.report import plot_design, render_html, write_report
-from zihdesign.spec import load_spec
+from zihdesign.spec import MAX_SPEC_BYTES, dump_spec_toml
 from zihdesign.theorems import Certificate
 from zihdesign.workflow._blocks import (
     ChBound,
@@ -26,6 +26,7 @@ from zihdesign.workflow._blocks import (
     SolverInfo,
     VerificationRecord,
 )
+from zihdesign.workflow._native import to_spec
 from zihdesign.workflow._problem import Problem, build_graph
 from zihdesign.workflow._reporting import report_inputs
 from zihdesign.workflow._trust import Trust, recheck, validate
@@ -243,6 +244,37 @@ class Design:
         """``"certified"`` or ``"not certified"``."""
         return "certified" if self.certified else "not certified"
 
+    def spec_toml(self) -> str:
+        """The spec of this design as TOML text, to make it again with the CLI.
+
+        Native objects (a networkx graph, a python-control plant, numpy arrays) appear
+        as the tables they were converted to, so ``load_spec(design.spec_toml())`` is the
+        spec the design was made from and ``zihdesign design spec.toml`` remakes it.
+
+        Returns
+        -------
+        str
+            The text recorded in design.json (``reproducibility.spec_toml``), else the
+            spec of this session's problem written out.
+
+        Raises
+        ------
+        SpecError
+            A loaded design.json that records no spec text: written before it was
+            recorded, or its spec longer than :data:`~zihdesign.spec.MAX_SPEC_BYTES`
+            (field ``design.json:reproducibility``).
+        """
+        if self.provenance is not None and self.provenance.spec_toml is not None:
+            return self.provenance.spec_toml
+        if self.problem is not None:
+            return dump_spec_toml(self.problem.spec)
+        raise SpecError(
+            "this design.json records no spec text (written by an older zihdesign, or "
+            f"the spec's TOML is longer than {MAX_SPEC_BYTES:,} bytes); use the spec file "
+            "it was made from",
+            field="design.json:reproducibility",
+        )
+
     def to_dict(self) -> dict[str, Any]:
         """The design.json content."""
         out = {
@@ -306,7 +338,7 @@ class Design:
         if isinstance(spec, Problem):
             fresh_spectrum = spec.spectrum  # solved when the problem was built
         elif graph is None and spec is not None:
-            graph = build_graph(load_spec(spec).graph)
+            graph = build_graph(to_spec(spec).graph)
         if graph is not None and fresh_spectrum is None:
             fresh_spectrum = graph.spectrum()
         trust, cert = recheck(d, params, spectrum, stored, fresh_spectrum=fresh_spectrum)
