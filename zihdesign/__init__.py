@@ -23,6 +23,7 @@ _LAZY = {
     "normal_form": ".workflow._api",
     "pareto": ".workflow._api",
     "Design": ".workflow._design",
+    "Horizon": ".workflow._horizon",
     "Graph": ".graph",
     "Spectrum": ".graph",
     "family": ".graph",
@@ -53,6 +54,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from zihdesign.theorems import Certificate, Condition, certify
     from zihdesign.workflow._api import check, design, normal_form, pareto
     from zihdesign.workflow._design import Design
+    from zihdesign.workflow._horizon import Horizon
     from zihdesign.workflow._margins import MarginStudy, empirical_margins
     from zihdesign.workflow._problem import Problem, build_problem
     from zihdesign.workflow._results import Verification
@@ -85,6 +87,7 @@ __all__ = [
     "Design",
     "DosSweep",
     "Graph",
+    "Horizon",
     "InfeasibleError",
     "MarginStudy",
     "ParetoTable",

@@ -197,6 +197,15 @@ class DosModel:
         """
         raise NotImplementedError  # pragma: no cover - abstract
 
+    def success_fraction(self, T: float) -> float | None:
+        """Expected long-run fraction of the attempts that succeed, or None.
+
+        What a horizon prediction divides the needed successful transmissions by to get
+        the expected attempts. Models with a closed form override this; the default
+        (a model without one, e.g. a user's own) is None.
+        """
+        return None
+
     # ----------------------------------------------------------------- JSON
     def params(self) -> dict[str, Any]:
         """The model's parameters, JSON-ready (no ``model`` key)."""

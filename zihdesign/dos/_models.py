@@ -87,6 +87,10 @@ class NoDos(DosModel):
     def omega(self, T: float) -> int:
         return 0
 
+    def success_fraction(self, T: float) -> float:
+        """1: every attempt succeeds."""
+        return 1.0
+
 
 # --------------------------------------------------------------------------- instants
 @dataclass(frozen=True)
@@ -144,6 +148,10 @@ class FailedInstants(DosModel):
         row = np.ones(self.fail[-1] + 2, dtype=bool)
         row[list(self.fail)] = False
         return int(failure_runs(row)[1].max())
+
+    def success_fraction(self, T: float) -> float:
+        """1 in the long run: finitely many attempts fail."""
+        return 1.0
 
 
 # --------------------------------------------------------------------------- sustained
@@ -233,6 +241,15 @@ class SustainedAttack(DosModel):
         ma, mf = sum(self.attack) / 2, sum(self.free) / 2
         return ma / (ma + mf)
 
+    def success_fraction(self, T: float) -> float:
+        """mean(free) / (mean(attack) + mean(free)), the ranges' means (renewal theory).
+
+        The time fraction free of attack; the attempts sample time uniformly in the long
+        run, so it is also their success fraction (up to the stretch of
+        ``free_covers_attempt``, which only adds successes).
+        """
+        return 1.0 - self.attacked_fraction()
+
 
 # --------------------------------------------------------------------------- bounded
 @dataclass(frozen=True)
@@ -284,6 +301,20 @@ class BoundedLosses(DosModel):
     def omega(self, T: float) -> int:
         return self.max_consecutive
 
+    def success_fraction(self, T: float) -> float:
+        """``1 / (Omega + 1)`` (worst) or ``(1 - p) / (1 - p^(Omega+1))`` (random).
+
+        In random mode the length j of the current run of losses is a Markov chain on
+        0..Omega (j -> j + 1 with probability p, -> 0 otherwise, Omega -> 0 surely);
+        its stationary law is proportional to ``p^j``, and an attempt succeeds exactly
+        when the chain is at 0.
+        """
+        om = self.max_consecutive
+        if self.mode == "worst" or self.p == 1.0:
+            return 1.0 / (om + 1)
+        p = self.p
+        return (1.0 - p) / (1.0 - p ** (om + 1))
+
 
 # --------------------------------------------------------------------------- bernoulli
 @dataclass(frozen=True)
@@ -302,6 +333,10 @@ class Bernoulli(DosModel):
 
     def omega(self, T: float) -> int | None:
         return 0 if self.p == 0 else None
+
+    def success_fraction(self, T: float) -> float:
+        """``1 - p``."""
+        return 1.0 - self.p
 
 
 # --------------------------------------------------------------------------- gilbert-elliott
@@ -390,6 +425,12 @@ class GilbertElliott(DosModel):
             return 0
         return None
 
+    def success_fraction(self, T: float) -> float:
+        """``(1 - pi_b)(1 - loss_good) + pi_b (1 - loss_bad)``, pi_b the stationary
+        probability of the bad state (the start state when the chain never moves)."""
+        b = self.stationary_bad()
+        return (1.0 - b) * (1.0 - self.loss_good) + b * (1.0 - self.loss_bad)
+
 
 # --------------------------------------------------------------------------- periodic
 @dataclass(frozen=True)
@@ -452,3 +493,20 @@ class Periodic(DosModel):
     def attacked_fraction(self) -> float:
         """Long-run fraction of time under attack, duration / period."""
         return self.duration / self.period
+
+    def success_fraction(self, T: float) -> float:
+        """The fraction of the attempts of one period that fall outside the attack.
+
+        Exact when the period is a whole number of sampling periods (the pattern then
+        repeats every period); otherwise ``1 - duration / period``, the time fraction
+        that the attempts sample in the long run.
+        """
+        T = check_T(T)
+        per = self.period / T
+        m = round(per)
+        if m >= 1 and abs(per - m) <= GRID_EPS * max(1.0, per):
+            offset = self.offset / T
+            start = math.ceil(offset - GRID_EPS)
+            row = self._batch(1, start + m, T, None)[0, start:]
+            return float(np.count_nonzero(row)) / m
+        return 1.0 - self.attacked_fraction()

@@ -19,13 +19,12 @@ keeps both per run, so each attack is placed in O(1) without rescanning the hist
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
 
-from zihdesign._core.warnings import ZihWarning
+from zihdesign._core.warnings import warn
 from zihdesign.dos._base import DosModel
 from zihdesign.dos._models import _fill_intervals
 from zihdesign.dos._pattern import DosPattern, failure_runs
@@ -117,13 +116,9 @@ class PersisTesi(DosModel):
         td = self.T_D
         grow = 1.0 - 1.0 / td
         if self.eta < 1 or kap < grow - GRID_EPS:
-            warnings.warn(
-                f"persis-tesi budgets allow no attack (needs eta >= 1 and kappa >= "
-                f"T (1 - 1/T_D) = {T * grow:g} s; got eta = {self.eta:g}, kappa = "
-                f"{self.kappa:g} s): the pattern has no failures",
-                ZihWarning,
-                stacklevel=3,
-            )
+            warn(f"persis-tesi budgets allow no attack (needs eta >= 1 and kappa >= "
+                 f"T (1 - 1/T_D) = {T * grow:g} s; got eta = {self.eta:g}, kappa = "
+                 f"{self.kappa:g} s): the pattern has no failures")
             return np.ones((runs, n), dtype=bool)
         # Greedy is deterministic: build one run and copy it.
         m = runs if self.mode == "random" else 1
@@ -167,6 +162,15 @@ class PersisTesi(DosModel):
         """
         T = check_T(T)
         return max(0, math.floor(self.kappa * self.T_D / ((self.T_D - 1.0) * T) + GRID_EPS))
+
+    def success_fraction(self, T: float) -> None:
+        """None: the model has no closed-form success fraction.
+
+        The duration bound only guarantees that at least ``1 - 1/T_D`` of a long window
+        is free of attack (a lower bound, which the generator's frequency budget and
+        random delays can exceed by any amount).
+        """
+        return None
 
 
 def persis_tesi_omega(eta: float, tau_D: float, kappa: float, T_D: float, T: float) -> int | None:

@@ -38,13 +38,11 @@ either supremum.
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
-from zihdesign._core.warnings import ZihWarning
 from zihdesign.errors import SpecError
 
 __all__ = [
@@ -568,7 +566,7 @@ def eso_bounds(
         out = out.with_envelope(envelope)
     if warn:
         for msg in out.messages():
-            warnings.warn(msg, ZihWarning, stacklevel=2)
+            warn(msg)
     return out
 
 

@@ -12,14 +12,13 @@ outside the theory).
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 import scipy.sparse as sp
 
-from zihdesign._core.warnings import ZihWarning
+from zihdesign._core.warnings import warn
 from zihdesign.errors import GraphError, ZihError
 from zihdesign.graph._graph import Graph
 
@@ -157,10 +156,6 @@ def validate_laplacian(
             f"rows must sum to 0 (L = D - A); row {i + 1} sums to {rowsum[i]:.3g}", field=field
         )
     if asymmetric:
-        warnings.warn(
-            f"{field} is not symmetric (max |L - L^T| = {asym_max:.3g}): the graph is directed, "
-            "outside Assumption A1",
-            ZihWarning,
-            stacklevel=3,
-        )
+        warn(f"{field} is not symmetric (max |L - L^T| = {asym_max:.3g}): the graph is directed, "
+             "outside Assumption A1")
     return LaplacianMatrix(lap, n, links)

@@ -12,14 +12,13 @@ be evaluated in the coordinates the theory is written in.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from zihdesign._core.warnings import ZihWarning
+from zihdesign._core.warnings import warn
 from zihdesign.errors import GainError, PlantError
 from zihdesign.gains._common import as_k as _as_k
 from zihdesign.gains._common import companion as _companion
@@ -439,12 +438,8 @@ def warn_if_trivial(plant: LinearPlant, *, stacklevel: int = 2) -> bool:
         ``plant.is_schur``.
     """
     if plant.is_schur:
-        warnings.warn(
-            f"A is Schur stable (spectral radius {plant.spectral_radius:.4g} < 1): "
-            "consensus is trivial with u = 0 (Section IV of the paper)",
-            ZihWarning,
-            stacklevel=stacklevel,
-        )
+        warn(f"A is Schur stable (spectral radius {plant.spectral_radius:.4g} < 1): "
+             "consensus is trivial with u = 0 (Section IV of the paper)")
         return True
     return False
 

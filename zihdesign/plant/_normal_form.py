@@ -11,7 +11,6 @@ See ``docs/equations.md``.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -20,7 +19,7 @@ import numpy as np
 import sympy
 
 from zihdesign._core.budget import check_derivative
-from zihdesign._core.warnings import ZihWarning
+from zihdesign._core.warnings import warn
 from zihdesign.errors import EquationError, GainError, PlantError
 from zihdesign.plant._equations import expression_to_text
 from zihdesign.plant._lowering import numpy_eval
@@ -271,12 +270,8 @@ def check_strict_feedback(
                     field=here,
                 )
         elif f_j.atoms(sympy.sign):
-            warnings.warn(
-                f"{here}: sign() makes f_{r} discontinuous; the paper assumes locally "
-                "Lipschitz dynamics",
-                ZihWarning,
-                stacklevel=5,
-            )
+            warn(f"{here}: sign() makes f_{r} discontinuous; the paper assumes locally "
+                 "Lipschitz dynamics")
         parts.append(f_j)
     allowed0 = set(x) | set(z) | set(dist) | params
     for name in zero_states:
@@ -290,12 +285,8 @@ def check_strict_feedback(
                 field=here,
             )
         if e.atoms(sympy.sign):
-            warnings.warn(
-                f"{here}: sign() makes f_0 discontinuous; the paper assumes locally "
-                "Lipschitz dynamics",
-                ZihWarning,
-                stacklevel=5,
-            )
+            warn(f"{here}: sign() makes f_0 discontinuous; the paper assumes locally "
+                 "Lipschitz dynamics")
     return tuple(parts)
 
 

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from zihdesign._core.warnings import ZihWarning
+from zihdesign._core.warnings import warn
 from zihdesign._version import __version__
 from zihdesign.report._latex import _REL, _gamma1_text, _Math, fmt
 from zihdesign.report._model import (
@@ -80,7 +80,7 @@ class _Builder(_PlantSections):
         except Exception as exc:  # one figure failing must not lose the report
             msg = f"figure '{name}' could not be drawn: {type(exc).__name__}: {exc}"
             self.notes.append(msg)
-            warnings.warn(msg, ZihWarning, stacklevel=4)
+            warn(msg)
             return None
         _detach(fig)
         f = ReportFigure(name, caption, png, fig)

@@ -27,12 +27,11 @@ loose arguments, build those objects and call it.
 
 from __future__ import annotations
 
-import warnings
 from typing import Any
 
 import numpy as np
 
-from zihdesign._core.warnings import ZihWarning
+from zihdesign._core.warnings import warn
 from zihdesign.dos import longest_failure_run
 from zihdesign.errors import SimulationError
 from zihdesign.graph import LaplacianMatrix
@@ -116,12 +115,8 @@ def zih_engine(
 
     v = limit_direction(kg)
     if v is None:
-        warnings.warn(
-            "A~ of (132) built from k is not Schur stable: x does not converge even when h "
-            "does, and there is no predicted consensus state (127)",
-            ZihWarning,
-            stacklevel=4,
-        )
+        warn("A~ of (132) built from k is not Schur stable: x does not converge even when h "
+             "does, and there is no predicted consensus state (127)")
     h0_guess = (X0c @ np.r_[kg, 1.0]).T  # (N, runs), only for the resolution floor
     nmax = _resolution_nmax(h0_guess, params.beta0, lg, params.K, ideal)
     out = _zih_loop(

@@ -14,13 +14,12 @@ import shutil
 import subprocess
 import tempfile
 import time
-import warnings
 from pathlib import Path
 from typing import Any
 
 import casadi as ca
 
-from zihdesign._core.warnings import ZihWarning
+from zihdesign._core.warnings import warn
 from zihdesign.errors import SimulationError
 
 __all__ = ["default_cache_dir"]
@@ -75,12 +74,8 @@ def _compile_functions(
     def fallback(reason: str) -> dict[str, Any]:
         if backend == "c":
             raise SimulationError(f"C backend unavailable: {reason}", field="backend")
-        warnings.warn(
-            f"zihdesign nonlinear simulator: {reason}; falling back to the CasADi virtual "
-            "machine (much slower)",
-            ZihWarning,
-            stacklevel=4,
-        )
+        warn(f"zihdesign nonlinear simulator: {reason}; falling back to the CasADi virtual "
+             "machine (much slower)")
         info.update(backend="casadi-vm", reason=reason)
         info["funcs"] = dict(zip(names, funcs, strict=True))
         return info

@@ -60,13 +60,12 @@ compiler the CasADi virtual machine runs the same Functions, with a
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from zihdesign._core.warnings import ZihWarning
+from zihdesign._core.warnings import warn
 from zihdesign.errors import SimulationError
 from zihdesign.gains import eso_matrix
 from zihdesign.gains._common import companion
@@ -367,7 +366,7 @@ def _simulate(
                 field="one_minus_gamma1",
             )
     if omg <= 0:
-        warnings.warn(f"gamma1 = {gamma1} >= 1: no zooming in", ZihWarning, stacklevel=3)
+        warn(f"gamma1 = {gamma1} >= 1: no zooming in")
     if int(K) != K or K < 1:
         raise SimulationError(f"must be an integer >= 1, got {K}", field="K")
     K = int(K)
@@ -377,14 +376,10 @@ def _simulate(
     if Mv.size != n or np.any(~(Mv > 0)):
         raise SimulationError(f"must have {n} positive entries", field="M")
     if np.max(np.linalg.eigvals(eso_matrix(lv)).real) >= 0:
-        warnings.warn("the ESO matrix E of (34) is not Hurwitz", ZihWarning, stacklevel=3)
+        warn("the ESO matrix E of (34) is not Hurwitz")
     if r > 1 and np.max(np.linalg.eigvals(companion(kv)).real) >= 0:
-        warnings.warn(
-            "the polynomial of Lemma 1 (k) is not Hurwitz: output consensus is not "
-            "implied by consensus of h",
-            ZihWarning,
-            stacklevel=3,
-        )
+        warn("the polynomial of Lemma 1 (k) is not Hurwitz: output consensus is not "
+             "implied by consensus of h")
     lap = validate_laplacian(
         laplacian, field="laplacian", symmetry="warn", error=SimulationError
     )

@@ -15,6 +15,7 @@ from zihdesign.workflow._blocks import (
     VerificationRecord,
 )
 from zihdesign.workflow._design import Design
+from zihdesign.workflow._horizon import Horizon
 from zihdesign.workflow._margins import MarginStudy, empirical_margins
 from zihdesign.workflow._report_file import report_design_json
 from zihdesign.workflow._reporting import report_inputs
@@ -28,6 +29,7 @@ __all__ = [
     "DosSweep",
     "EsoBlock",
     "GainsBlock",
+    "Horizon",
     "MarginStudy",
     "Problem",
     "Provenance",

@@ -12,6 +12,7 @@ from zihdesign._core.budget import MAX_DESIGN_JSON_BYTES
 from zihdesign._core.fmt import Summary
 from zihdesign._core.io import check_outputs, parse_json, read_json, write_atomic
 from zihdesign._version import __version__
+from zihdesign.dos import make_dos_model
 from zihdesign.errors import SpecError
 from zihdesign.graph import Spectrum
 from zihdesign.parameters import ProtocolParameters
@@ -26,6 +27,7 @@ from zihdesign.workflow._blocks import (
     SolverInfo,
     VerificationRecord,
 )
+from zihdesign.workflow._horizon import Horizon, horizon_of
 from zihdesign.workflow._problem import Problem, build_graph
 from zihdesign.workflow._reporting import report_inputs
 from zihdesign.workflow._trust import Trust, recheck, validate
@@ -258,7 +260,40 @@ class Design:
             "verification": None if self.verification is None else self.verification.to_dict(),
         }
         out.update(self.extras)
+        horizon = self.horizon()
+        if horizon is not None:
+            out["horizon"] = horizon.to_dict()
         return out
+
+    def horizon(self, dos=None, *, tolerance: float | None = None) -> Horizon | None:
+        """The predicted successful transmissions (and attempts) to reach the consensus
+        tolerance (see :mod:`zihdesign.workflow._horizon`; a conservative bound).
+
+        Parameters
+        ----------
+        dos : DosModel or dict, optional
+            The attack whose expected attempts to give (a :class:`~zihdesign.dos.DosModel`
+            or a ``[dos]`` table); default the spec's.
+        tolerance : float, optional
+            Default ``[simulate] tolerance`` or the simulator's.
+
+        Returns
+        -------
+        Horizon or None
+            None for a loaded design.json that stored no horizon (made before 0.2).
+        """
+        if isinstance(dos, Mapping):
+            dos = make_dos_model(dos)
+        if self.problem is not None:
+            return horizon_of(self.problem, self, tolerance=tolerance, dos=dos)
+        stored = self.other.get("horizon")
+        if not isinstance(stored, Mapping) or tolerance is not None:
+            return None
+        try:
+            h = Horizon.from_dict(stored)
+        except (KeyError, TypeError, ValueError):
+            return None
+        return h.with_dos(dos, self.parameters.T) if dos is not None else h
 
     def to_json(self, path: str | Path | None = None, *, indent: int = 2) -> str:
         """JSON text of :meth:`to_dict`; also written to ``path`` if given."""
@@ -382,6 +417,9 @@ class Design:
             f"k = {list(p.k)}; synthesized: {', '.join(self.synthesized) or 'nothing'}",
             f"successful transmissions to shrink beta by 10^3: {p.transmissions_to_shrink():.6g}",
         ]
+        horizon = self.horizon()
+        if horizon is not None:
+            lines.append(horizon.line())
         obj = self.objective
         if obj:
             line = f"objective: {obj['objective']}, margin {obj['margin']:g}"

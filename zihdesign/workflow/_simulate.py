@@ -19,9 +19,11 @@ from typing import Any
 import numpy as np
 
 from zihdesign._core.budget import Budget
+from zihdesign._core.warnings import warn
 from zihdesign.errors import SimulationError, SpecError
 from zihdesign.sim import simulate_feng_ishii, simulate_zih_linear
 from zihdesign.spec import Spec
+from zihdesign.workflow._horizon import AUTO_SAFETY, auto_steps, short_horizon_message
 from zihdesign.workflow._make import synthesized_design
 from zihdesign.workflow._nonlinear import (
     _BATCH_MAX_INSTANTS,
@@ -66,8 +68,12 @@ def simulate(
     seed : int, optional
         Seed of the DoS patterns and initial states (default ``[dos] seed`` /
         ``[simulate] seed``).
-    steps : int, optional
-        Transmission attempts (default ``[simulate] steps``, else 400).
+    steps : int or "auto", optional
+        Transmission attempts (default ``[simulate] steps``, else 400). ``"auto"``: the
+        expected attempts for the consensus error to reach the tolerance, from the
+        design's bound and the DoS model's success fraction, times 1.25
+        (:meth:`Design.horizon <zihdesign.Design.horizon>`); a linear simulation whose
+        ``steps`` fall short of that prediction warns (one line).
     baseline : {"feng-ishii"}, optional
         Also run the zooming-in/zooming-out baseline with the spec's ``[baseline]``.
     design : Design, optional
@@ -100,6 +106,13 @@ def simulate(
     spec = problem.spec
     sim = spec.simulate
     runs = int(runs if runs is not None else sim.runs)
+    auto = isinstance(steps, str) and steps.strip().lower() == "auto"
+    if auto:  # the horizon the design's bound predicts (workflow/_horizon.py)
+        design = design if design is not None else synthesized_design(problem)
+        steps = auto_steps(problem, design, tolerance=tolerance)
+    elif isinstance(steps, str):
+        raise SimulationError(f"must be a positive integer or 'auto', got {steps!r}",
+                              field="simulate.steps")
     steps = problem.steps(steps)
     if runs < 1:
         raise SimulationError(f"must be >= 1, got {runs}", field="simulate.runs")
@@ -108,9 +121,22 @@ def simulate(
     if seed is not None and (isinstance(seed, bool) or int(seed) != seed or seed < 0):
         raise SimulationError(f"must be an integer >= 0, got {seed!r}", field="simulate.seed")
     record = _record_option(record)
-    _check_budget(problem, budget, steps=steps, runs=runs, record=record)
+    try:
+        _check_budget(problem, budget, steps=steps, runs=runs, record=record)
+    except SimulationError as exc:
+        if not auto:
+            raise
+        raise SimulationError(
+            f"steps 'auto' chose {steps:,} attempts (the predicted horizon x "
+            f"{AUTO_SAFETY:g}), over the budget: {str(exc).removeprefix(f'{exc.field}: ')}",
+            field="simulate.steps",
+        ) from None
     if design is None:
         design = synthesized_design(problem)
+    if not auto and problem.plant_type == "linear":
+        short = short_horizon_message(problem, design, steps, tolerance=tolerance)
+        if short is not None:
+            warn(short)
     base_seed = int(seed if seed is not None else sim.seed)
     dos_seed = int(spec.dos.get("seed", base_seed)) if (spec.dos and seed is None) else base_seed
     T = problem.T

@@ -35,13 +35,12 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from zihdesign._core.warnings import ZihWarning
+from zihdesign._core.warnings import warn
 
 # M_RAISE_TOL and run_envelope moved to the eso layer; the old names stay importable here.
 from zihdesign.eso import M_RAISE_TOL, EsoBounds, raise_M, run_envelope  # noqa: F401
@@ -489,12 +488,8 @@ def eso_design(problem, params=None, *, progress: bool = False, **tune_kw) -> di
         else:
             best = max(tuning.trials, key=lambda t: (t.rate, -t.eps))
             eps = best.eps
-            warnings.warn(
-                f"no eps on the grid succeeded in every run; using eps = {eps:g} "
-                f"({best.successes}/{best.runs} runs)",
-                ZihWarning,
-                stacklevel=2,
-            )
+            warn(f"no eps on the grid succeeded in every run; using eps = {eps:g} "
+                 f"({best.successes}/{best.runs} runs)")
         M = list(tuning.M) if d.M is None else [float(v) for v in d.M]
         if d.M is None:
             bounds = replace(bounds, M=tuple(M))
