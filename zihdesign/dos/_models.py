@@ -245,8 +245,11 @@ class SustainedAttack(DosModel):
         """mean(free) / (mean(attack) + mean(free)), the ranges' means (renewal theory).
 
         The time fraction free of attack; the attempts sample time uniformly in the long
-        run, so it is also their success fraction (up to the stretch of
-        ``free_covers_attempt``, which only adds successes).
+        run, so it is also their success fraction when free periods are not stretched.
+        ``free_covers_attempt`` stretches a free period that holds no attempt until it
+        holds one, which only adds successes: the figure is then a lower bound (close
+        when free periods are long against T), so the attempts predicted from it are an
+        upper bound.
         """
         return 1.0 - self.attacked_fraction()
 

@@ -214,8 +214,6 @@ def _filter_gain(kg: np.ndarray, gamma1: float) -> float:
     for _ in range(_SERIES_MAX_TERMS):
         term = float(np.max(np.abs(v))) * scale
         total += term
-        if term <= 1e-17 * total and not np.any(v):
-            break
         if term <= 1e-17 * total:
             break
         v = At @ v
@@ -233,9 +231,7 @@ def disagreement_constant(params, spectrum, canonical=None) -> float:
     ch = math.sqrt(2.0) * alpha_bar(params, spectrum) / params.gamma1
     if canonical is None:
         return ch
-    kg = np.asarray(params.k, dtype=float).reshape(-1)
-    if kg.size == 0:  # r = 1: the state is h
-        return ch * float(np.max(np.sum(np.abs(canonical.P_inv), axis=1)))
+    kg = np.asarray(params.k, dtype=float).reshape(-1)  # r >= 2 (the plant layer checks)
     G = _filter_gain(kg, params.gamma1)
     cx = max(G, 1.0 + float(np.sum(np.abs(kg))) * G) * ch
     return cx * float(np.max(np.sum(np.abs(canonical.P_inv), axis=1)))
