@@ -170,8 +170,8 @@ def summary_lines(s: Mapping[str, Any], *, T: float, steps: int | None) -> list[
         )
         if s.get("predicted_consensus_state") is not None:
             lines.append(
-                f"final mean state {s['final_mean_state']}, predicted (127) "
-                f"{s['predicted_consensus_state']}"
+                f"final mean state {number(s['final_mean_state'])}, predicted (127) "
+                f"{number(s['predicted_consensus_state'])}"
             )
     b = s.get("baseline")
     if b is not None:

@@ -14,6 +14,7 @@ import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 
+from zihdesign._core.fmt import number
 from zihdesign.errors import SpecError
 from zihdesign.graph import Spectrum
 from zihdesign.parameters import ProtocolParameters
@@ -212,20 +213,35 @@ class Certificate:
         )
 
     def table(self) -> str:
-        """A plain-text table of every condition."""
+        """A plain-text table of every condition, its columns as wide as their longest
+        cell (so it stays aligned whatever the names and values); notes go last."""
         head = f"Theorem {self.theorem}: {'CERTIFIED' if self.certified else 'NOT CERTIFIED'}"
         if self.required_margin > 0:
-            head += f" (required relative margin {self.required_margin:.3g})"
-        rows = [head]
+            head += f" (required relative margin {number(self.required_margin, 3)})"
+        cells = []
         for c in self.conditions:
-            mark = "ok  " if c.meets(self.required_margin) else ("thin" if c.holds else "FAIL")
-            own = "" if c.origin == "paper" else "  *"
-            rel = f"rel {c.rel_margin:.3g}" if c.strict else ""
-            rows.append(
-                f"  {mark} {c.equation:>12}  {c.name:<44} {c.value:>14.8g} {c.relation:>2} "
-                f"{c.bound:<14.8g} margin {c.margin:.3g} {rel}{own}"
-                + (f"  [{c.note}]" if c.note else "")
+            mark = "ok" if c.meets(self.required_margin) else ("thin" if c.holds else "FAIL")
+            cells.append((
+                mark,
+                c.equation,
+                c.name,
+                number(c.value, 8),
+                c.relation,
+                number(c.bound, 8),
+                f"margin {number(c.margin, 3)}",
+                f"rel {number(c.rel_margin, 3)}" if c.strict else "",
+                "" if c.origin == "paper" else "*",
+            ))
+        # left-aligned text, right-aligned numbers and equation numbers
+        right = (False, True, False, True, True, False, False, False, False)
+        widths = [max((len(row[i]) for row in cells), default=0) for i in range(len(right))]
+        rows = [head]
+        for c, row in zip(self.conditions, cells, strict=True):
+            line = "  ".join(
+                cell.rjust(w) if r else cell.ljust(w)
+                for cell, w, r in zip(row, widths, right, strict=True)
             )
+            rows.append(("  " + line + (f"  [{c.note}]" if c.note else "")).rstrip())
         if any(c.origin != "paper" for c in self.conditions):
             rows.append("  * zihdesign's own condition (docs/proofs.md), not among the paper's")
         if self.eso_headroom is not None:

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from zihdesign._core.budget import MAX_DESIGN_JSON_BYTES
-from zihdesign._core.fmt import Summary
+from zihdesign._core.fmt import Summary, number
 from zihdesign._core.io import check_outputs, parse_json, read_json, write_atomic
 from zihdesign._version import __version__
 from zihdesign.dos import make_dos_model
@@ -440,8 +440,8 @@ class Design:
         eso = None if self.eso is None else self.eso.to_dict()
         if eso:
             lines.append(
-                f"ESO: eps = {eso.get('eps')}, l = {eso.get('l')}, M = "
-                f"{[round(float(m), 4) for m in eso.get('M') or []]} (given: "
+                f"ESO: eps = {number(eso.get('eps'))}, l = {number(eso.get('l'))}, M = "
+                f"{number([float(m) for m in eso.get('M') or []], 4)} (given: "
                 f"{', '.join(eso.get('given') or []) or 'none'})"
             )
             for msg in (eso.get("bounds") or {}).get("messages") or []:
@@ -453,14 +453,14 @@ class Design:
                         f"  eps = {t.get('eps'):<8g} success rate {t.get('success_rate', 0):.2f}"
                         + (f"  ({t.get('failures')})" if t.get("failures") else "")
                     )
-                lines.append(f"  chosen eps: {tuning.get('chosen')}")
+                lines.append(f"  chosen eps: {number(tuning.get('chosen'))}")
         if self.verification:
             v = self.verification.summary()
             lines.append(
                 f"verification: consensus_reached = {v.get('consensus_reached')}, "
-                f"final consensus error = {v.get('final_consensus_error')}, "
-                f"quantizer saturations = {v.get('quantizer_saturations')}, "
-                f"DoS fraction = {v.get('dos_fraction')}"
+                f"final consensus error = {number(v.get('final_consensus_error'))}, "
+                f"quantizer saturations = {number(v.get('quantizer_saturations'))}, "
+                f"DoS fraction = {number(v.get('dos_fraction'))}"
             )
         return Summary(self.to_dict(), lines[1:], title=lines[0])
 

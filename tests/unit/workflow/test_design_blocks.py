@@ -7,13 +7,14 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
 import tomllib
 
 import zihdesign as z
-from zihdesign._core.fmt import Summary
+from zihdesign._core.fmt import Summary, number
 from zihdesign.eso import EsoSettings
 from zihdesign.workflow import (
     ChBound,
@@ -39,6 +40,29 @@ def _old(kind: str) -> tuple[dict, str]:
     return d, Path(base + ".txt").read_text().rstrip("\n")
 
 
+def _as_issue_11_prints(printed: str, d: Design) -> str:
+    """The 0.1.0 text with what issue 11 changed and nothing else: the certificate table
+    with columns as wide as their cells, floats through ``number()`` and the horizon line."""
+    lines = printed.split("\n")
+    i = next(j for j, line in enumerate(lines) if line.startswith("Theorem "))
+    j = i + 1
+    while j < len(lines) and lines[j].startswith("  "):
+        j += 1
+    lines[i:j] = d.certificate.table().split("\n")
+    out = []
+    for line in lines:
+        if line.startswith("verification:"):
+            line = re.sub(r"final consensus error = ([^,]+)",
+                          lambda m: f"final consensus error = {number(float(m.group(1)))}", line)
+        if line.startswith("ESO:"):
+            line = re.sub(r"\[([^\]]*)\]",
+                          lambda m: number([float(x) for x in m.group(1).split(",")]), line)
+        out.append(line)
+        if line.startswith("successful transmissions to shrink") and d.horizon() is not None:
+            out.append(d.horizon().line())
+    return "\n".join(out)
+
+
 def _json(d: dict) -> str:
     return json.dumps(d, indent=2, allow_nan=True)
 
@@ -57,8 +81,8 @@ def test_a_0_1_0_design_json_loads_typed_and_writes_back_the_same_text(kind):
     # published set's digest block, rewritten on every save)
     expected = {k: v for k, v in raw.items() if k != "outputs"}
     assert _json(d.to_dict()) == _json(expected)
-    # what `zihdesign design` printed in 0.1.0, from the loaded file
-    assert str(d.summary()) == printed
+    # what `zihdesign design` printed in 0.1.0, from the loaded file (issue 11's changes)
+    assert str(d.summary()) == _as_issue_11_prints(printed, d)
 
 
 def test_the_strict_feedback_design_carries_frozen_eso_settings():
@@ -79,7 +103,8 @@ def test_a_fresh_design_prints_the_0_1_0_text():
     d = z.design(ROOT / "examples" / "auv_k1.toml", verify=True)
     s = d.summary()
     assert isinstance(s, Summary)
-    assert str(s) == printed
+    assert str(s) == _as_issue_11_prints(printed, d)
+    assert d.horizon().line() in str(s)
     assert s["C_h"] == d.C_h.to_dict() and s["parameters"] == d.parameters.to_dict()
 
 
@@ -165,7 +190,10 @@ def test_the_0_1_0_constructor_forms_still_build_typed_designs():
     )
     assert isinstance(old_style.C_h, ChBound) and isinstance(old_style.provenance, Provenance)
     assert old_style.other == {"custom": {"a": 1}}
-    assert old_style.to_dict() == {**d.to_dict(), "custom": {"a": 1}}
+    # the horizon is computed from the session's problem, which old_style was not given
+    fresh = {k: v for k, v in d.to_dict().items() if k != "horizon"}
+    assert old_style.to_dict() == {**fresh, "custom": {"a": 1}}
+    assert old_style.horizon() is None and d.horizon() is not None
     # dataclasses.replace with the 0.1.0 ``extras`` keyword replaces the typed block
     import dataclasses
 
