@@ -7,6 +7,7 @@ import io
 import math
 from dataclasses import asdict, dataclass
 
+from zihdesign._core.progress import track
 from zihdesign.graph import Spectrum
 from zihdesign.synthesis._plot import plot_pareto
 from zihdesign.synthesis._synthesize import DEFAULT_BETA0_MARGIN, DEFAULT_MARGIN, synthesize
@@ -110,10 +111,14 @@ def pareto_table(
     shrink: float = 1e3,
     beta0_margin: float = DEFAULT_BETA0_MARGIN,
     margin: float = DEFAULT_MARGIN,
+    progress: bool = False,
 ) -> ParetoTable:
-    """Synthesize the fastest certified design (with ``margin``) for every K = 1..K_max."""
+    """Synthesize the fastest certified design (with ``margin``) for every K = 1..K_max.
+
+    ``progress`` shows a bar (one step per K) on a terminal.
+    """
     rows = []
-    for K in range(1, K_max + 1):
+    for K in track(range(1, K_max + 1), f"Pareto table, K = 1..{K_max}", progress=progress):
         s = synthesize(
             spectrum,
             theorem=theorem,

@@ -139,10 +139,12 @@ def pareto(
     K_max: int | None = None,
     shrink: float = 1e3,
     max_memory: Budget | str | int | None = None,
+    progress: bool = False,
 ) -> ParetoTable:
     """The certified Pareto table K = 1..K_max (bits against the fastest gamma1).
 
     ``K_max`` is bounded by :data:`zihdesign._core.budget.MAX_PARETO_K` (one synthesis per K).
+    ``progress`` shows a bar on a terminal.
     """
     if K_max is not None:
         check_pareto(K_max)
@@ -158,4 +160,5 @@ def pareto(
         shrink=shrink,
         beta0_margin=float(d.beta0_margin),
         margin=_design_margin(d, None),
+        progress=progress,
     )

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
+from zihdesign._core.progress import track
+from zihdesign._core.warnings import ZihWarning
 from zihdesign.errors import SimulationError
 from zihdesign.theorems import certify
 from zihdesign.workflow._make import synthesized_design
@@ -74,7 +77,8 @@ class MarginStudy:
 
 def empirical_margins(spec, *, beta0_factors=(1.0, 0.8, 0.6, 0.4, 0.2, 0.1),
                       rate_factors=(1.0, 1.5, 2.0, 4.0, 8.0, 16.0), runs: int = 20,
-                      steps: int | None = None, seed: int = 0) -> MarginStudy:
+                      steps: int | None = None, seed: int = 0,
+                      progress: bool = False) -> MarginStudy:
     """Shrink beta0 and speed up the zooming of a certified design, then simulate.
 
     The synthesized design of ``spec`` is perturbed one knob at a time: beta0 times
@@ -82,7 +86,10 @@ def empirical_margins(spec, *, beta0_factors=(1.0, 0.8, 0.6, 0.4, 0.2, 0.1),
     of ``rate_factors`` (above 1 zooms in faster than certified; c is kept). Each variant
     is re-certified and simulated over ``runs`` seeded runs (initial states from the
     initial box when there is one, DoS patterns from the spec). ``spec`` may be a
-    ready :class:`~zihdesign.Problem`.
+    ready :class:`~zihdesign.Problem`. ``progress`` shows a bar (one step per variant)
+    on a terminal. The variants run the spec's ``steps`` whatever the horizon the design
+    needs: the study compares them on one horizon, so the short-horizon warning of
+    :func:`~zihdesign.simulate` is not repeated for each.
     """
     problem = as_problem(spec)
     if problem.plant_type != "linear":
@@ -90,20 +97,25 @@ def empirical_margins(spec, *, beta0_factors=(1.0, 0.8, 0.6, 0.4, 0.2, 0.1),
     base = synthesized_design(problem)
     steps = int(steps or problem.spec.simulate.steps or 400)
     rows = []
-    for knob, factors in (("beta0", beta0_factors), ("one_minus_gamma1", rate_factors)):
-        for f in factors:
-            p = base.parameters
-            if knob == "beta0":
-                p = p.replace(beta0=p.beta0 * f)
-            else:
-                p = p.replace(one_minus_gamma1=min(p.one_minus_gamma1 * f, 0.999), eps0=None)
-            cert = certify(p, problem.spectrum, theorem=problem.theorem,
-                           C_h_true=problem.C_h_true, C_h_source=problem.C_h_source)
-            d = replace(base, parameters=p, certificate=cert)
+    variants = [(knob, f) for knob, factors in (("beta0", beta0_factors),
+                                                ("one_minus_gamma1", rate_factors))
+                for f in factors]
+    for knob, f in track(variants, "margin study", progress=progress):
+        p = base.parameters
+        if knob == "beta0":
+            p = p.replace(beta0=p.beta0 * f)
+        else:
+            p = p.replace(one_minus_gamma1=min(p.one_minus_gamma1 * f, 0.999), eps0=None)
+        cert = certify(p, problem.spectrum, theorem=problem.theorem,
+                       C_h_true=problem.C_h_true, C_h_source=problem.C_h_source)
+        d = replace(base, parameters=p, certificate=cert)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=r"steps = [\d,]+ gives",
+                                    category=ZihWarning)
             v = simulate(problem, design=d, runs=runs, steps=steps, seed=seed)
-            r = v.result
-            rows.append(MarginRow(knob, float(f), p.beta0, p.one_minus_gamma1, cert.certified,
-                                  float(np.mean(r.consensus_reached)),
-                                  float(np.mean(r.quantizer_saturations > 0)),
-                                  float(np.max(r.final_consensus_error))))
+        r = v.result
+        rows.append(MarginRow(knob, float(f), p.beta0, p.one_minus_gamma1, cert.certified,
+                              float(np.mean(r.consensus_reached)),
+                              float(np.mean(r.quantizer_saturations > 0)),
+                              float(np.max(r.final_consensus_error))))
     return MarginStudy(problem.spec.name, tuple(rows), runs, steps, seed)

@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from zihdesign._core.progress import track
 from zihdesign.errors import SpecError
 from zihdesign.eso import EsoSettings
 from zihdesign.gains import choose_eso_gains
@@ -200,10 +201,8 @@ def simulate_runs(
     a0 = 1 if trace_record is not None else 0
     spans = [(0, 1)] if a0 else []
     spans += [(a, min(R, a + size)) for a in range(a0, R, size)]
-    if progress and len(spans) > 1:
-        from rich.progress import track
-
-        spans = track(spans, description="simulating", transient=True)
+    if len(spans) > 1:
+        spans = track(spans, f"simulating {R} runs", progress=progress)
     for a, b in spans:
         first = a == 0 and trace_record is not None
         res = simulate_zih_nonlinear_batch(

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from zihdesign._core.budget import Budget
+from zihdesign._core.progress import track
 from zihdesign._core.warnings import warn
 from zihdesign.errors import SimulationError, SpecError
 from zihdesign.sim import simulate_feng_ishii, simulate_zih_linear
@@ -214,10 +215,8 @@ def _chunks(runs: int, progress: bool):
     size = max(1, min(runs, 100))
     edges = [*range(0, runs, size), runs]
     spans = list(itertools.pairwise(edges))
-    if progress and len(spans) > 1:
-        from rich.progress import track
-
-        return track(spans, description="simulating", transient=True)
+    if len(spans) > 1:
+        return track(spans, f"simulating {runs} runs", progress=progress)
     return spans
 
 

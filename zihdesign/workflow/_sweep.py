@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from zihdesign._core.progress import track
 from zihdesign.dos import Bernoulli
 from zihdesign.errors import SimulationError
 from zihdesign.workflow._make import synthesized_design
@@ -108,6 +109,7 @@ def dos_level_sweep(
     seed: int = 0,
     model: str = "bernoulli",
     relative_tolerance: float = 1e-6,
+    progress: bool = False,
 ) -> DosSweep:
     """Run our design and the Feng-Ishii baseline on the same random attacks per level.
 
@@ -119,6 +121,8 @@ def dos_level_sweep(
         Loss probabilities (``bernoulli``) in [0, 1).
     runs, steps, seed : int
         Monte-Carlo runs per level, attempts per run and the seed of the patterns.
+    progress : bool
+        Show a bar (one step per level) on a terminal.
     """
     if model != "bernoulli":
         raise SimulationError(f"unknown sweep model {model!r}; valid: bernoulli", field="model")
@@ -132,7 +136,7 @@ def dos_level_sweep(
     steps = int(steps or problem.spec.simulate.steps or 200)
     x0 = problem.initial.draw(problem.graph.n, runs, np.random.default_rng([seed, 1]))
     rows = []
-    for i, lev in enumerate(levels):
+    for i, lev in enumerate(track(list(levels), "DoS sweep", progress=progress)):
         if not 0 <= lev < 1:
             raise SimulationError(f"levels must lie in [0, 1), got {lev}", field="levels")
         success = Bernoulli(lev).sample_batch(

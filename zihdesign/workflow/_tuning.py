@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from zihdesign._core.progress import bar
 from zihdesign._core.warnings import warn
 
 # M_RAISE_TOL and run_envelope moved to the eso layer; the old names stay importable here.
@@ -377,30 +378,33 @@ def tune_eps(
     reason = ""
     refinements = 0
     idx = 0
-    while idx < len(grid):
-        eps = grid[idx]
-        res, sec = simulate(eps, M_cur)
-        note = (
-            "re-check with M refined from the envelope"
-            if (trials and trials[-1].eps == eps)
-            else ""
-        )
-        trial = _trial(eps, res, sigma, M_cur, l, sec, note)
-        trials.append(trial)
-        if trial.successes < trial.runs:
-            idx += 1
-            continue
-        env = run_envelope(res, tau0)
-        envelope = env
-        if fixed_M or not refine_M or env is None or refinements >= _MAX_REFINEMENTS:
-            chosen = eps
-            break
-        M_new = raise_M(M_cur, env, margin)
-        if M_new == M_cur:
-            chosen = eps
-            break
-        M_cur = M_new
-        refinements += 1  # re-run the same eps with the refined M
+    with bar("tuning eps", len(grid), progress=progress) as tick:
+        while idx < len(grid):
+            eps = grid[idx]
+            tick.advance(0, description=f"tuning eps: {eps:g} ({runs} runs)")
+            res, sec = simulate(eps, M_cur)
+            note = (
+                "re-check with M refined from the envelope"
+                if (trials and trials[-1].eps == eps)
+                else ""
+            )
+            trial = _trial(eps, res, sigma, M_cur, l, sec, note)
+            trials.append(trial)
+            if trial.successes < trial.runs:
+                idx += 1
+                tick.advance()
+                continue
+            env = run_envelope(res, tau0)
+            envelope = env
+            if fixed_M or not refine_M or env is None or refinements >= _MAX_REFINEMENTS:
+                chosen = eps
+                break
+            M_new = raise_M(M_cur, env, margin)
+            if M_new == M_cur:
+                chosen = eps
+                break
+            M_cur = M_new
+            refinements += 1  # re-run the same eps with the refined M
     larger = [t for t in trials if chosen is None or t.eps > chosen]
     if chosen is not None:
         if larger:

@@ -108,12 +108,12 @@ def test_a_short_horizon_warns_once_at_the_callers_line():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         z.simulate(EXAMPLES / "auv_k1.toml", steps=2000)
-    ours = [w for w in caught if "expected successful transmissions" in str(w.message)]
+    ours = [w for w in caught if "expected successes" in str(w.message)]
     assert len(ours) == 1
     w = ours[0]
     assert w.filename == __file__
     assert "\n" not in str(w.message)
-    assert "steps = 2,000 gives ~100 expected" in str(w.message)
+    assert "steps = 2,000 gives ~100 expected successes; the design needs ~2,161" in str(w.message)
     assert "--steps auto" in str(w.message)
 
 
@@ -121,7 +121,7 @@ def test_a_long_enough_horizon_does_not_warn():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         z.simulate(EXAMPLES / "design_vb_k1600.toml", steps=400)
-    assert not [w for w in caught if "expected successful" in str(w.message)]
+    assert not [w for w in caught if "expected successes" in str(w.message)]
 
 
 def test_steps_auto_errors():
