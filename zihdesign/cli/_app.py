@@ -9,6 +9,13 @@ Every outcome is one line on standard error and a typed exit status:
 * 130 / 143 interrupted by SIGINT / SIGTERM (nothing half-written is left).
 
 ``--debug`` (before the command) shows tracebacks and every warning instead.
+
+Every command takes ``--quiet`` (print nothing but errors: no summary, no "wrote" lines,
+no warnings, no progress bars) and ``--json`` (one JSON document on standard output:
+what was computed and, for the commands that write files, the files written). Without
+them a command prints its summary and then one ``wrote PATH`` line per file it wrote;
+floats are printed by :func:`zihdesign._core.fmt.number`. Progress bars appear on a
+terminal only (standard error a TTY).
 """
 
 from __future__ import annotations
@@ -35,9 +42,10 @@ except ImportError:  # pragma: no cover - depends on the installed typer
     from click.core import ParameterSource
 
 import zihdesign as z
+from zihdesign._core.fmt import number
 from zihdesign._core.io import LOCK_NAME, lock, stage
 from zihdesign._core.warnings import ZihWarning
-from zihdesign.errors import OutputError, ZihError
+from zihdesign.errors import OutputError, SimulationError, ZihError
 
 app = typer.Typer(
     name="zihdesign",
@@ -66,6 +74,17 @@ Record = Annotated[
 WaitOpt = Annotated[
     bool,
     typer.Option("--wait", help="If another run writes into OUT, wait for it instead of failing."),
+]
+QuietOpt = Annotated[
+    bool,
+    typer.Option("--quiet", "-q", help="Print nothing but errors (no summary, no warnings)."),
+]
+JsonOpt = Annotated[
+    bool,
+    typer.Option(
+        "--json",
+        help="Print one JSON document on stdout: what was computed and the files written.",
+    ),
 ]
 
 EXIT_BAD_INPUT = 2
@@ -98,8 +117,39 @@ def _say(line: str) -> None:
     typer.echo(line.replace("\n", " "), err=True)
 
 
+def _flag(name: str) -> bool:
+    """The current command's boolean option ``name`` (False outside a command)."""
+    ctx = get_current_context(silent=True)
+    return bool(ctx is not None and ctx.params.get(name))
+
+
+def _echo(text: str) -> None:
+    """A line of the human-readable output (nothing with --quiet or --json)."""
+    if not (_flag("quiet") or _flag("as_json")):
+        typer.echo(text)
+
+
+def _wrote(paths) -> list[str]:
+    """Print ``wrote PATH`` for every file written (in the order given, once each)."""
+    seen: list[str] = []
+    for p in paths:
+        if str(p) not in seen:
+            seen.append(str(p))
+            _echo(f"wrote {p}")
+    return seen
+
+
+def _print_json(doc) -> None:
+    from zihdesign._core.io import to_jsonable
+
+    typer.echo(json.dumps(to_jsonable(doc), indent=2, allow_nan=True))
+
+
 def _show_warnings(caught) -> None:
-    """The toolbox's own warnings one line each; third-party ones as one summary line."""
+    """The toolbox's own warnings one line each; third-party ones as one summary line
+    (nothing with --quiet)."""
+    if _flag("quiet"):
+        return
     ours = [w for w in caught if issubclass(w.category, ZihWarning)]
     theirs = [w for w in caught if not issubclass(w.category, ZihWarning)]
     seen = set()
@@ -259,13 +309,19 @@ def _quiet() -> Iterator[None]:
     except OSError:  # no usable stderr descriptor (e.g. some embedded runners)
         yield
         return
+    from zihdesign._core.progress import terminal
+
     with tempfile.TemporaryFile() as sink:  # unnamed: nothing is left on disk
+        # progress bars still go to the real terminal (a second handle on it)
+        term = os.fdopen(os.dup(saved), "w", buffering=1, encoding="utf-8", errors="replace")
         os.dup2(sink.fileno(), 2)
         failed = True
         try:
-            yield
+            with terminal(term):
+                yield
             failed = False
         finally:
+            term.close()
             sys.stderr.flush()
             os.dup2(saved, 2)
             os.close(saved)
@@ -285,10 +341,15 @@ def design(
         Path | None, typer.Option("-o", "--out", help="Output folder for design.json.")
     ] = None,
     verify: Annotated[
-        bool, typer.Option("--verify", help="Simulate the design under the spec's [dos].")
+        bool, typer.Option("--verify", help="Simulate the design under the spec's [dos] attack.")
     ] = False,
     report: Annotated[
-        bool, typer.Option("--report", help="Also write report.html / report.md / report.pdf.")
+        bool,
+        typer.Option(
+            "--report",
+            help="With -o: also write the report set into OUT: report.html (one "
+            "self-contained page), report.md with its PNG figures, and report.pdf.",
+        ),
     ] = False,
     baseline: Annotated[
         str | None, typer.Option("--baseline", help="With --verify: also run 'feng-ishii'.")
@@ -299,6 +360,14 @@ def design(
     seed: Annotated[
         int | None,
         typer.Option("--seed", help="With --verify: seed of patterns and initial states."),
+    ] = None,
+    steps: Annotated[
+        str | None,
+        typer.Option(
+            "--steps",
+            help="With --verify: transmission attempts, or 'auto' (the horizon the design "
+            "predicts for the tolerance, x 1.25).",
+        ),
     ] = None,
     objective: Annotated[
         str | None,
@@ -319,12 +388,17 @@ def design(
     record: Record = None,
     max_memory: MaxMemory = None,
     wait: WaitOpt = False,
+    quiet: QuietOpt = False,
+    as_json: JsonOpt = False,
 ) -> None:
     """Synthesize what the spec leaves free, certify it and write OUT/design.json.
 
     With --report, design.json and the report files are published as one set.
     """
     with _guard(spec):
+        verify_kw = {"baseline": baseline, "runs": runs, "seed": seed, "record": record,
+                     "steps": _steps(steps)} if verify else {}
+        written: list = []
         with _out_lock(out, wait) if out is not None else contextlib.nullcontext():
             with _quiet():
                 d = z.design(
@@ -334,28 +408,51 @@ def design(
                     margin=margin,
                     argv=["zihdesign", *sys.argv[1:]],
                     max_memory=max_memory,
-                    **({"baseline": baseline, "runs": runs, "seed": seed, "record": record,
-                        "progress": True} if verify else {}),
+                    progress=not quiet,
+                    **verify_kw,
                 )
             if out is not None:
                 if report:
                     import matplotlib
 
                     matplotlib.use("Agg")
-                    d.report(out, spec=spec)
+                    written = _report_files(d.report(out, spec=spec))
                 else:
                     with stage(out, "design.json") as st:
                         st.publish(d.to_dict())
-        typer.echo(str(d.summary()))
-        if out is not None:
-            typer.echo(f"wrote {out / 'design.json'}")
+                    written = [out / "design.json"]
+        if as_json:
+            _print_json({"design": d.to_dict(), "files": [str(p) for p in written]})
+        else:
+            _echo(str(d.summary()))
+            _wrote(written)
         if not d.certified:
             raise typer.Exit(EXIT_NOT_CERTIFIED)
+
+
+def _steps(value: str | None) -> int | str | None:
+    """``--steps``: a whole number of attempts or ``auto``."""
+    if value is None or value.strip().lower() == "auto":
+        return None if value is None else "auto"
+    text = value.strip().replace("_", "")
+    if text.isdigit():
+        return int(text)
+    raise SimulationError(f"must be a whole number of attempts or 'auto', got {value!r}",
+                   field="simulate.steps")
+
+
+def _report_files(paths: dict) -> list:
+    """The files of a published report set, design.json first, then the report pages and
+    the figures (every file the set wrote)."""
+    order = ["design", "html", "md", "pdf"]
+    keys = [k for k in order if k in paths] + sorted(k for k in paths if k not in order)
+    return [paths[k] for k in keys]
 
 
 def certify(
     spec: SpecArg,
     as_json: Annotated[bool, typer.Option("--json", help="Print the certificate as JSON.")] = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Check the parameters the spec gives; exit 0 if certified, 3 if a condition fails.
 
@@ -365,9 +462,9 @@ def certify(
         with _quiet():
             d = z.check(spec, argv=["zihdesign", *sys.argv[1:]])
         if as_json:
-            typer.echo(json.dumps(d.to_dict()["certificate"], indent=2))
+            _print_json(d.to_dict()["certificate"])
         else:
-            typer.echo(d.certificate.table())
+            _echo(d.certificate.table())
         raise typer.Exit(0 if d.certified else EXIT_NOT_CERTIFIED)
 
 
@@ -385,37 +482,41 @@ def pareto(
     k_max: Annotated[
         int | None, typer.Option("--k-max", help="Largest K (default design.K_max = 16).")
     ] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the table as JSON.")] = False,
     as_csv: Annotated[bool, typer.Option("--csv", help="Print CSV.")] = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """The certified Pareto table: K, levels, bits, gamma1*, c*, beta0, transmissions."""
     with _guard(spec):
         with _quiet():
-            table = z.pareto(spec, K_max=k_max)
+            table = z.pareto(spec, K_max=k_max, progress=not quiet)
         _print_pareto(table, as_json, as_csv)
 
 
 def _print_pareto(table, as_json: bool, as_csv: bool) -> None:
     if as_json:
-        typer.echo(json.dumps(table.to_dict(), indent=2))
-    elif as_csv:
-        typer.echo(table.to_csv(), nl=False)
-    else:
-        typer.echo(
-            f"Theorem {table.theorem}, N = {table.spectrum.n}; transmissions = successful "
-            f"transmissions for beta to shrink by {table.shrink:g}"
-        )
-        typer.echo(
-            f"{'K':>4} {'levels':>6} {'bits':>4} {'1 - gamma1*':>14} {'c*':>12} "
-            f"{'eps0':>8} {'beta0':>10} {'transmissions':>14} pareto"
-        )
-        for r in table.rows:
-            eps = f"{r.eps0:.4f}" if r.eps0 is not None else "-"
-            typer.echo(
-                f"{r.K:>4} {r.levels:>6} {r.bits:>4} {r.one_minus_gamma1:>14.6e} "
-                f"{r.c:>12.6g} {eps:>8} {r.beta0:>10.4g} {r.transmissions:>14.6g} "
-                f"{'*' if r.pareto else ''}"
-            )
+        _print_json(table.to_dict())
+        return
+    if as_csv:
+        if not _flag("quiet"):
+            typer.echo(table.to_csv(), nl=False)
+        return
+    _echo(
+        f"Theorem {table.theorem}, N = {table.spectrum.n}; transmissions = successful "
+        f"transmissions for beta to shrink by {number(table.shrink)}"
+    )
+    head = ("K", "levels", "bits", "1 - gamma1*", "c*", "eps0", "beta0", "transmissions")
+    rows = [
+        (str(r.K), str(r.levels), str(r.bits), number(r.one_minus_gamma1),
+         number(r.c), number(r.eps0, 4), number(r.beta0, 4), number(r.transmissions),
+         "*" if r.pareto else "")
+        for r in table.rows
+    ]
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(head)]
+    _echo("  ".join(h.rjust(w) for h, w in zip(head, widths, strict=True)) + "  pareto")
+    for r in rows:
+        _echo(("  ".join(c.rjust(w) for c, w in zip(r, widths, strict=False)) + "  " + r[-1])
+              .rstrip())
 
 
 @app.command()
@@ -427,15 +528,24 @@ def simulate(
     ] = None,
     runs: Annotated[
         int | None,
-        typer.Option("--runs", help="Monte-Carlo runs (initial states from [initial] box)."),
+        typer.Option("--runs", help="Monte-Carlo runs (initial states from the [initial] box)."),
     ] = None,
     seed: Annotated[
         int | None, typer.Option("--seed", help="Seed of the DoS patterns and initial states.")
     ] = None,
-    steps: Annotated[int | None, typer.Option("--steps", help="Transmission attempts.")] = None,
+    steps: Annotated[
+        str | None,
+        typer.Option(
+            "--steps",
+            help="Transmission attempts, or 'auto': the horizon the design predicts for "
+            "the consensus tolerance under the [dos] attack, x 1.25.",
+        ),
+    ] = None,
     record: Record = None,
     max_memory: MaxMemory = None,
     wait: WaitOpt = False,
+    quiet: QuietOpt = False,
+    as_json: JsonOpt = False,
 ) -> None:
     """Verify the spec's design by simulation under its [dos] attack.
 
@@ -452,16 +562,19 @@ def simulate(
                     spec,
                     runs=runs,
                     seed=seed,
-                    steps=steps,
+                    steps=_steps(steps),
                     baseline=baseline,
-                    progress=True,
+                    progress=not quiet,
                     record=record,
                     max_memory=max_memory,
                 )
             paths = v.save(out)
-        typer.echo(str(v.summary()))
-        for p in paths.values():
-            typer.echo(f"wrote {p}")
+        if as_json:
+            _print_json({"simulation": v.summary().to_dict(),
+                         "files": [str(p) for p in paths.values()]})
+        else:
+            _echo(str(v.summary()))
+            _wrote(paths.values())
 
 
 @app.command()
@@ -470,11 +583,16 @@ def report(
     out: Annotated[Path | None, typer.Option("-o", "--out", help="Output folder (default: beside design.json).")] = None,
     spec: Annotated[Path | None, typer.Option("--spec", help="The spec (draws the graph; needed for --verify).")] = None,
     verify: Annotated[bool, typer.Option("--verify", help="Simulate again (needs --spec) for the trajectory plots.")] = False,
-    fmt: Annotated[list[str] | None, typer.Option("--format", help="html, md, pdf (repeatable; default all).")] = None,
+    fmt: Annotated[list[str] | None, typer.Option("--format", help="html, md or pdf: report.html, report.md (+ PNG figures), report.pdf (repeatable; default all three).")] = None,
     as_stored: Annotated[bool, typer.Option("--as-stored", help="Render a design.json whose stored certificate does not match its parameters, marked FORGED/UNVERIFIED.")] = False,
     wait: WaitOpt = False,
+    quiet: QuietOpt = False,
+    as_json: JsonOpt = False,
 ) -> None:
-    """Write report.html, report.md and report.pdf for a design.json."""
+    """Write report.html, report.md (with its PNG figures) and report.pdf for a design.json.
+
+    design.json is published again with them, as one set.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -490,15 +608,19 @@ def report(
             # exit 3 like an uncertified design: the file claims what its parameters do not
             _say(f"error: {d.trust.line()}")
             raise typer.Exit(EXIT_NOT_CERTIFIED)
-        for key, p in paths.items():
-            if not key.startswith("figure:") and key != "design":
-                typer.echo(f"wrote {p}")
+        files = _report_files(paths)
+        if as_json:
+            _print_json({"design": d.name, "certified": d.certified, "trust": d.trust.status,
+                         "files": [str(p) for p in files]})
+        else:
+            _wrote(files)
 
 
 @app.command("normal-form")
 def normal_form(
     spec: SpecArg,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """The normal form (32) of a strict-feedback plant: rho_j, F, F0 and the inverse map."""
     with _guard(spec):
@@ -509,15 +631,15 @@ def normal_form(
 
 def _print_normal_form(nf: dict, as_json: bool) -> None:
     if as_json:
-        typer.echo(json.dumps(nf, indent=2))
+        _print_json(nf)
         return
     for j, e in enumerate(nf["rho"], start=1):
-        typer.echo(f"rho{j} = {e}")
-    typer.echo(f"rho{len(nf['rho']) + 1} = F = {nf['F']}")
+        _echo(f"rho{j} = {e}")
+    _echo(f"rho{len(nf['rho']) + 1} = F = {nf['F']}")
     for j, e in enumerate(nf["F0"], start=1):
-        typer.echo(f"F0[{j}] = {e}")
+        _echo(f"F0[{j}] = {e}")
     for name, e in nf["inverse"].items():
-        typer.echo(f"{name} = {e}")
+        _echo(f"{name} = {e}")
 
 
 def _on_sigterm(signum, frame) -> None:

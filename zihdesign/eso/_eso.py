@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from zihdesign._core.warnings import warn as _warn
 from zihdesign.errors import SpecError
 
 __all__ = [
@@ -566,7 +567,7 @@ def eso_bounds(
         out = out.with_envelope(envelope)
     if warn:
         for msg in out.messages():
-            warn(msg)
+            _warn(msg)
     return out
 
 

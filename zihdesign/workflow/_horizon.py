@@ -393,7 +393,7 @@ def short_horizon_message(problem, design, steps: int, *, tolerance: float | Non
         return None
     about = "~" if frac is not None else "at most "
     auto = h.auto_steps()
-    hint = f"; try --steps auto / steps='auto' (~{auto:,})" if auto is not None else ""
+    hint = f"; try --steps auto (~{auto:,}; steps='auto' in Python)" if auto is not None else ""
     return (
         f"steps = {steps:,} gives {about}{math.floor(expected):,} expected successes; the "
         f"design needs ~{_count(h.successes)} (a conservative bound) to reach the tolerance "
