@@ -65,7 +65,7 @@ _SERIES_MAX_TERMS = 1_000_000
 
 @dataclass(frozen=True)
 class Horizon:
-    """The predicted horizon of a design (see :mod:`zihdesign.workflow._horizon`).
+    """The predicted horizon of a design (docs/verification.md, "How long to simulate").
 
     Attributes
     ----------
@@ -289,7 +289,7 @@ def predict_horizon(
     floor: float | None = None,
     dos=None,
 ) -> Horizon:
-    """The predicted horizon of a design (see :mod:`zihdesign.workflow._horizon`).
+    """The predicted horizon of a design (docs/verification.md, "How long to simulate").
 
     Parameters
     ----------
