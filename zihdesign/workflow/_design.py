@@ -285,7 +285,10 @@ class Design:
         if isinstance(dos, Mapping):
             dos = make_dos_model(dos)
         if self.problem is not None:
-            return horizon_of(self.problem, self, tolerance=tolerance, dos=dos)
+            try:
+                return horizon_of(self.problem, self, tolerance=tolerance, dos=dos)
+            except (ArithmeticError, ValueError):  # e.g. an uncertified gamma1 >= 1: none
+                return None
         stored = self.other.get("horizon")
         if not isinstance(stored, Mapping) or tolerance is not None:
             return None

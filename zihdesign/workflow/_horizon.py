@@ -134,7 +134,10 @@ class Horizon:
     def line(self) -> str:
         """One summary line."""
         if not self.reachable:
-            return f"horizon: the bound does not reach the tolerance {number(self.tolerance, 3)}"
+            return (
+                f"horizon: no prediction, the design's bound stays above the tolerance "
+                f"{number(self.tolerance, 3)} (beta stops at sqrt(eps), or rho(A~) >= gamma1)"
+            )
         text = (
             f"horizon: {_count(self.successes)} successful transmissions to reach the "
             f"consensus tolerance {number(self.tolerance, 3)} (bound, conservative)"
@@ -384,7 +387,10 @@ def auto_steps(problem, design, *, tolerance: float | None = None) -> int:
 def short_horizon_message(problem, design, steps: int, *, tolerance: float | None = None) -> str | None:
     """The one-line warning when ``steps`` attempts are expected to fall short of the
     tolerance (None when they are not, or when nothing can be predicted)."""
-    h = horizon_of(problem, design, tolerance=tolerance)
+    try:
+        h = horizon_of(problem, design, tolerance=tolerance)
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError):  # a hint is never fatal
+        return None
     if not h.reachable:
         return None
     frac = h.success_fraction
@@ -396,6 +402,6 @@ def short_horizon_message(problem, design, steps: int, *, tolerance: float | Non
     hint = f"; try --steps auto (~{auto:,}; steps='auto' in Python)" if auto is not None else ""
     return (
         f"steps = {steps:,} gives {about}{math.floor(expected):,} expected successes; the "
-        f"design needs ~{_count(h.successes)} (a conservative bound) to reach the tolerance "
-        f"{number(h.tolerance, 3)}{hint}"
+        f"design needs ~{_count(h.successes)} to be sure to reach the tolerance "
+        f"{number(h.tolerance, 3)} (a conservative bound){hint}"
     )

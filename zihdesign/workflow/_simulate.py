@@ -49,7 +49,7 @@ def simulate(
     *,
     runs: int | None = None,
     seed: int | None = None,
-    steps: int | None = None,
+    steps: int | str | None = None,
     baseline: str | None = None,
     design=None,
     tolerance: float | None = None,

@@ -135,3 +135,15 @@ def test_steps_auto_errors():
     with pytest.raises(SimulationError, match="steps 'auto' chose") as e:
         z.simulate(EXAMPLES / "auv_k1.toml", steps="auto", max_memory="200KB")
     assert e.value.field == "simulate.steps"
+
+
+def test_an_unreachable_bound_is_said_and_round_trips_as_strict_json():
+    # strict-feedback: beta stops at sqrt(eps), and C sqrt(eps) exceeds [tuning] sigma
+    d = z.check(EXAMPLES / "paper_va_nonlinear_k1.toml")
+    h = d.horizon()
+    assert not h.reachable and h.auto_steps() is None
+    assert "no prediction" in h.line() and "the disagreement of h" in h.basis
+    eps = d.eso.to_dict()["eps"]
+    assert h.constant * math.sqrt(eps) > h.tolerance / 2  # why: the floor of beta
+    text = json.dumps(h.to_dict(), allow_nan=False)
+    assert z.Horizon.from_dict(json.loads(text)) == h
