@@ -147,3 +147,29 @@ def test_an_unreachable_bound_is_said_and_round_trips_as_strict_json():
     assert h.constant * math.sqrt(eps) > h.tolerance / 2  # why: the floor of beta
     text = json.dumps(h.to_dict(), allow_nan=False)
     assert z.Horizon.from_dict(json.loads(text)) == h
+
+
+NOTEBOOK_01 = {
+    "name": "12-agent ring, 2 bits",
+    "graph": {"family": "ring", "n": 12},
+    "network": {"T": 0.5, "bits": 2},
+    "plant": {"type": "linear", "A": [[1.0, 0.5], [0.0, 1.0]], "B": [0.125, 0.5]},
+    "initial": {"box": [[-10, 10], [-2, 2]]},
+    "design": {"theorem": "3"},
+    "dos": {"model": "bounded", "max_consecutive": 20, "mode": "random", "p": 0.9, "seed": 7},
+    "simulate": {"steps": 6000, "seed": 0},
+}
+
+
+@pytest.mark.slow
+def test_notebook_01s_case_reaches_the_tolerance_within_the_prediction():
+    d = z.design(NOTEBOOK_01)
+    h = d.horizon()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        z.simulate(NOTEBOOK_01, design=d)  # the notebook's 6000 attempts: far too short
+    assert any("steps = 6,000 gives ~673 expected" in str(w.message) for w in caught)
+    v = z.simulate(NOTEBOOK_01, design=d, steps="auto", record=1)
+    needed, _ = _successes_to_tolerance(v)
+    assert needed <= h.successes
+    assert bool(np.all(v.result.consensus_reached))
