@@ -43,7 +43,8 @@ except ImportError:  # pragma: no cover - depends on the installed typer
 
 import zihdesign as z
 from zihdesign._core.fmt import number
-from zihdesign._core.io import LOCK_NAME, lock, stage
+from zihdesign._core.io import LOCK_NAME, lock, stage, to_jsonable
+from zihdesign._core.progress import terminal
 from zihdesign._core.warnings import ZihWarning
 from zihdesign.errors import OutputError, SimulationError, ZihError
 
@@ -140,8 +141,6 @@ def _wrote(paths) -> list[str]:
 
 
 def _print_json(doc) -> None:
-    from zihdesign._core.io import to_jsonable
-
     typer.echo(json.dumps(to_jsonable(doc), indent=2, allow_nan=True))
 
 
@@ -309,8 +308,6 @@ def _quiet() -> Iterator[None]:
     except OSError:  # no usable stderr descriptor (e.g. some embedded runners)
         yield
         return
-    from zihdesign._core.progress import terminal
-
     with tempfile.TemporaryFile() as sink:  # unnamed: nothing is left on disk
         # progress bars still go to the real terminal (a second handle on it)
         term = os.fdopen(os.dup(saved), "w", buffering=1, encoding="utf-8", errors="replace")
