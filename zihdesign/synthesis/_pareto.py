@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import io
-import math
 from dataclasses import asdict, dataclass
 
 from zihdesign._core.progress import track
@@ -130,7 +129,7 @@ def pareto_table(
             margin=margin,
         )
         p = s.parameters
-        tx = math.ceil(math.log(shrink) / -math.log1p(-p.one_minus_gamma1))
+        tx = p.transmissions_to_shrink(shrink)  # the one home of this count
         rows.append(
             [K, p.levels, p.bits, p.gamma1, p.one_minus_gamma1, p.c, p.eps0, p.beta0, float(tx)]
         )
