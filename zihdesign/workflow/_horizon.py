@@ -245,7 +245,7 @@ def _transient(params, canonical, spread: np.ndarray | None, half_tol: float) ->
     kg = np.asarray(params.k, dtype=float).reshape(-1)
     if canonical is None or spread is None or kg.size == 0:
         return 0
-    d0 = float(np.max(np.abs(canonical.P @ spread)[: kg.size]))
+    d0 = float(np.max((np.abs(canonical.P) @ spread)[: kg.size]))  # |P (x_i - x_j)| <= |P| spread
     if d0 == 0:
         return 0
     c = float(np.max(np.sum(np.abs(canonical.P_inv), axis=1))) * (1 + float(np.sum(np.abs(kg))))

@@ -173,3 +173,27 @@ def test_notebook_01s_case_reaches_the_tolerance_within_the_prediction():
     needed, _ = _successes_to_tolerance(v)
     assert needed <= h.successes
     assert bool(np.all(v.result.consensus_reached))
+
+
+@pytest.mark.parametrize("example", ["auv_k1", "design_vb_k1600"])
+def test_the_bound_holds_at_every_attempt_of_a_simulation(example):
+    # consensus error <= C beta(t) + ||P_inv|| (1 + |k|_1) ||A~^t|| d0, attempt by attempt
+    d = z.design(EXAMPLES / f"{example}.toml")
+    h, can, p = d.horizon(), d.problem.canonical, d.parameters
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        v = z.simulate(EXAMPLES / f"{example}.toml", design=d, steps=30_000, record=1)
+    tr = v.trace
+    e = _consensus_error(tr.x[:, 0])
+    beta = tr.beta[:, 0]
+    k = np.asarray(p.k)
+    r1 = k.size
+    At = np.diag(np.ones(r1 - 1), 1)
+    At[-1, :] = -k  # A~ of (128): last row -k
+    x0 = d.problem.initial.states
+    d0 = np.max((np.abs(can.P) @ (x0.max(axis=0) - x0.min(axis=0)))[:r1])
+    c0 = np.abs(can.P_inv).sum(axis=1).max() * (1 + np.abs(k).sum()) * d0
+    M = np.eye(r1)
+    for t in range(e.size):
+        assert e[t] <= h.constant * beta[t] + c0 * np.abs(M).sum(axis=1).max() + 1e-9, t
+        M = At @ M
