@@ -154,7 +154,7 @@ class Horizon:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready fields (``inf`` as the string ``"inf"``)."""
         d = asdict(self)
-        for key in ("successes", "expected_attempts"):
+        for key in ("successes", "expected_attempts", "constant"):
             v = d[key]
             if v is not None and not math.isfinite(v):
                 d[key] = "inf"
