@@ -29,7 +29,7 @@ from zihdesign.errors import SimulationError
 from zihdesign.protocol import bits_per_sample, quantize_into
 from zihdesign.protocol._quantizer import _check_levels
 from zihdesign.sim._linear import _DENSE_MAX_N
-from zihdesign.sim._options import DIVERGENCE_THRESHOLD, SimOptions
+from zihdesign.sim._options import CONSENSUS_TOLERANCE_SCALE, DIVERGENCE_THRESHOLD, SimOptions
 from zihdesign.sim._result import LinearSimulation, consensus_error
 from zihdesign.sim._validate import (
     _broadcast_runs,
@@ -137,7 +137,7 @@ def simulate_feng_ishii(
     if rec is not None:
         _check_record_size(rec.shape[0], runs, N, r * (8 * 3 + 4))
     if options.consensus_tolerance is None:
-        tol = 1e-6 * max(1.0, float(np.max(np.abs(X0))))
+        tol = CONSENSUS_TOLERANCE_SCALE * max(1.0, float(np.max(np.abs(X0))))
     else:
         tol = options.consensus_tolerance
 

@@ -39,7 +39,7 @@ from zihdesign.parameters import ProtocolParameters
 from zihdesign.protocol import bits_per_sample, limit_direction, log_zoom_rate
 from zihdesign.protocol._quantizer import _check_levels
 from zihdesign.sim._linear_loop import RESOLUTION_ULPS, _resolution_nmax, _zih_loop
-from zihdesign.sim._options import DIVERGENCE_THRESHOLD, SimOptions
+from zihdesign.sim._options import CONSENSUS_TOLERANCE_SCALE, DIVERGENCE_THRESHOLD, SimOptions
 from zihdesign.sim._result import LinearSimulation, consensus_error
 from zihdesign.sim._validate import (
     _broadcast_runs,
@@ -109,7 +109,7 @@ def zih_engine(
         _check_record_size(rec.shape[0], runs, laplacian.n, 8 * r + 8 * 3 + 4)
     X0c = x0 if to_user is None else x0 @ to_user[1].T  # to_user = (P_inv, P)
     if options.consensus_tolerance is None:
-        tol = 1e-6 * max(1.0, float(np.max(np.abs(x0))))
+        tol = CONSENSUS_TOLERANCE_SCALE * max(1.0, float(np.max(np.abs(x0))))
     else:
         tol = options.consensus_tolerance
 

@@ -23,6 +23,7 @@ from zihdesign.errors import SimulationError
 from zihdesign.sim._nonlinear_result import RECORDABLE
 
 __all__ = [
+    "CONSENSUS_TOLERANCE_SCALE",
     "DIVERGENCE_THRESHOLD",
     "NONLINEAR_CHUNK",
     "NONLINEAR_DIVERGENCE_THRESHOLD",
@@ -33,6 +34,8 @@ __all__ = [
 
 #: A linear run whose state exceeds this magnitude is stopped and marked diverged.
 DIVERGENCE_THRESHOLD = 1e150
+#: The default consensus tolerance of the linear engines is this times max(1, max |x0|).
+CONSENSUS_TOLERANCE_SCALE = 1e-6
 #: Largest divergence threshold accepted by the linear engines (room for one more step).
 _MAX_THRESHOLD = 1e300
 #: A nonlinear run diverges when a plant state or chi exceeds this in absolute value.

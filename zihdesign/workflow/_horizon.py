@@ -40,11 +40,11 @@ import numpy as np
 from zihdesign._core.fmt import number
 from zihdesign.errors import SimulationError
 from zihdesign.gains._common import companion
+from zihdesign.sim._options import CONSENSUS_TOLERANCE_SCALE
 from zihdesign.synthesis import transmissions_to_precision
 
 __all__ = [
     "AUTO_SAFETY",
-    "DEFAULT_TOLERANCE_SCALE",
     "Horizon",
     "alpha_bar",
     "auto_steps",
@@ -55,8 +55,6 @@ __all__ = [
     "tolerance_floor",
 ]
 
-#: The linear simulator's default tolerance is this times ``max(1, max |x(0)|)``.
-DEFAULT_TOLERANCE_SCALE = 1e-6
 #: ``steps="auto"`` runs this many times the expected attempts: the expected success
 #: fraction is a long-run mean, and one run's pattern can fall short of it.
 AUTO_SAFETY = 1.25
@@ -263,13 +261,13 @@ def tolerance_floor(initial) -> float:
     ``m`` the largest ``|x(0)|`` every draw is sure to reach (exact for explicit states;
     for a box the largest distance of a state's interval from 0)."""
     if initial is None or initial.empty:
-        return DEFAULT_TOLERANCE_SCALE
+        return CONSENSUS_TOLERANCE_SCALE
     if initial.states is not None:
         m = float(np.max(np.abs(initial.states)))
     else:
         lo, hi = initial.box[:, 0], initial.box[:, 1]
         m = float(np.max(np.where((lo <= 0) & (hi >= 0), 0.0, np.minimum(abs(lo), abs(hi)))))
-    return DEFAULT_TOLERANCE_SCALE * max(1.0, m)
+    return CONSENSUS_TOLERANCE_SCALE * max(1.0, m)
 
 
 def _spread(initial) -> np.ndarray | None:
