@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import csv
 import io
-import math
 from dataclasses import asdict, dataclass
 
+from zihdesign._core.progress import track
 from zihdesign.graph import Spectrum
 from zihdesign.synthesis._plot import plot_pareto
 from zihdesign.synthesis._synthesize import DEFAULT_BETA0_MARGIN, DEFAULT_MARGIN, synthesize
@@ -112,10 +112,14 @@ def pareto_table(
     shrink: float = 1e3,
     beta0_margin: float = DEFAULT_BETA0_MARGIN,
     margin: float = DEFAULT_MARGIN,
+    progress: bool = False,
 ) -> ParetoTable:
-    """Synthesize the fastest certified design (with ``margin``) for every K = 1..K_max."""
+    """Synthesize the fastest certified design (with ``margin``) for every K = 1..K_max.
+
+    ``progress`` shows a bar (one step per K) on a terminal.
+    """
     rows = []
-    for K in range(1, K_max + 1):
+    for K in track(range(1, K_max + 1), f"Pareto table, K = 1..{K_max}", progress=progress):
         s = synthesize(
             spectrum,
             theorem=theorem,
@@ -127,7 +131,7 @@ def pareto_table(
             margin=margin,
         )
         p = s.parameters
-        tx = math.ceil(math.log(shrink) / -math.log1p(-p.one_minus_gamma1))
+        tx = p.transmissions_to_shrink(shrink)  # the one home of this count
         rows.append(
             [K, p.levels, p.bits, p.gamma1, p.one_minus_gamma1, p.c, p.eps0, p.beta0, float(tx)]
         )

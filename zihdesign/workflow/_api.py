@@ -273,6 +273,7 @@ def pareto(
     simulate: Mapping | None = None,
     baseline: Mapping | None = None,
     tuning: Mapping | None = None,
+    progress: bool = False,
 ) -> ParetoTable:
     """The certified Pareto table K = 1..K_max (bits against the fastest gamma1).
 
@@ -287,6 +288,8 @@ def pareto(
         Passed to :func:`~zihdesign.synthesis.pareto_table`.
     max_memory : int or str, optional
         Bounds the graph (default 4 GiB).
+    progress : bool
+        Show a bar on a terminal (one synthesis per K).
     name, graph, network, T, K, levels, bits, plant, initial, design, dos, simulate, baseline, tuning : optional
         The spec in keyword form instead of ``spec`` (docs/api.md, "Native inputs"):
         each top-level table by its name, native objects accepted (a networkx graph, a
@@ -317,4 +320,5 @@ def pareto(
         shrink=shrink,
         beta0_margin=float(d.beta0_margin),
         margin=_design_margin(d, None),
+        progress=progress,
     )

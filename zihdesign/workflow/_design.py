@@ -9,9 +9,10 @@ from pathlib import Path
 from typing import Any
 
 from zihdesign._core.budget import MAX_DESIGN_JSON_BYTES
-from zihdesign._core.fmt import Summary
+from zihdesign._core.fmt import Summary, number
 from zihdesign._core.io import check_outputs, parse_json, read_json, write_atomic
 from zihdesign._version import __version__
+from zihdesign.dos import make_dos_model
 from zihdesign.errors import SpecError
 from zihdesign.graph import Spectrum
 from zihdesign.parameters import ProtocolParameters
@@ -27,6 +28,7 @@ from zihdesign.workflow._blocks import (
     VerificationRecord,
 )
 from zihdesign.workflow._native import to_spec
+from zihdesign.workflow._horizon import Horizon, horizon_of
 from zihdesign.workflow._problem import Problem, build_graph
 from zihdesign.workflow._reporting import report_inputs
 from zihdesign.workflow._trust import Trust, recheck, validate
@@ -290,7 +292,43 @@ class Design:
             "verification": None if self.verification is None else self.verification.to_dict(),
         }
         out.update(self.extras)
+        horizon = self.horizon()
+        if horizon is not None:
+            out["horizon"] = horizon.to_dict()
         return out
+
+    def horizon(self, dos=None, *, tolerance: float | None = None) -> Horizon | None:
+        """The predicted successful transmissions (and attempts) to reach the consensus
+        tolerance (see :mod:`zihdesign.workflow._horizon`; a conservative bound).
+
+        Parameters
+        ----------
+        dos : DosModel or dict, optional
+            The attack whose expected attempts to give (a :class:`~zihdesign.dos.DosModel`
+            or a ``[dos]`` table); default the spec's.
+        tolerance : float, optional
+            Default ``[simulate] tolerance`` or the simulator's.
+
+        Returns
+        -------
+        Horizon or None
+            None for a loaded design.json that stored no horizon (made before 0.2).
+        """
+        if isinstance(dos, Mapping):
+            dos = make_dos_model(dos)
+        if self.problem is not None:
+            try:
+                return horizon_of(self.problem, self, tolerance=tolerance, dos=dos)
+            except (ArithmeticError, ValueError):  # e.g. an uncertified gamma1 >= 1: none
+                return None
+        stored = self.other.get("horizon")
+        if not isinstance(stored, Mapping) or tolerance is not None:
+            return None
+        try:
+            h = Horizon.from_dict(stored)
+        except (KeyError, TypeError, ValueError):
+            return None
+        return h.with_dos(dos, self.parameters.T) if dos is not None else h
 
     def to_json(self, path: str | Path | None = None, *, indent: int = 2) -> str:
         """JSON text of :meth:`to_dict`; also written to ``path`` if given."""
@@ -414,6 +452,9 @@ class Design:
             f"k = {list(p.k)}; synthesized: {', '.join(self.synthesized) or 'nothing'}",
             f"successful transmissions to shrink beta by 10^3: {p.transmissions_to_shrink():.6g}",
         ]
+        horizon = self.horizon()
+        if horizon is not None:
+            lines.append(horizon.line())
         obj = self.objective
         if obj:
             line = f"objective: {obj['objective']}, margin {obj['margin']:g}"
@@ -434,8 +475,8 @@ class Design:
         eso = None if self.eso is None else self.eso.to_dict()
         if eso:
             lines.append(
-                f"ESO: eps = {eso.get('eps')}, l = {eso.get('l')}, M = "
-                f"{[round(float(m), 4) for m in eso.get('M') or []]} (given: "
+                f"ESO: eps = {number(eso.get('eps'))}, l = {number(eso.get('l'))}, M = "
+                f"{number([float(m) for m in eso.get('M') or []], 4)} (given: "
                 f"{', '.join(eso.get('given') or []) or 'none'})"
             )
             for msg in (eso.get("bounds") or {}).get("messages") or []:
@@ -447,14 +488,14 @@ class Design:
                         f"  eps = {t.get('eps'):<8g} success rate {t.get('success_rate', 0):.2f}"
                         + (f"  ({t.get('failures')})" if t.get("failures") else "")
                     )
-                lines.append(f"  chosen eps: {tuning.get('chosen')}")
+                lines.append(f"  chosen eps: {number(tuning.get('chosen'))}")
         if self.verification:
             v = self.verification.summary()
             lines.append(
                 f"verification: consensus_reached = {v.get('consensus_reached')}, "
-                f"final consensus error = {v.get('final_consensus_error')}, "
-                f"quantizer saturations = {v.get('quantizer_saturations')}, "
-                f"DoS fraction = {v.get('dos_fraction')}"
+                f"final consensus error = {number(v.get('final_consensus_error'))}, "
+                f"quantizer saturations = {number(v.get('quantizer_saturations'))}, "
+                f"DoS fraction = {number(v.get('dos_fraction'))}"
             )
         return Summary(self.to_dict(), lines[1:], title=lines[0])
 
