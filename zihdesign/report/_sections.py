@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from zihdesign._core.fmt import plus_minus
-from zihdesign._core.warnings import ZihWarning, warn
+from zihdesign._core.warnings import warn
 from zihdesign._version import __version__
 from zihdesign.report._latex import _REL, _gamma1_text, _Math, fmt
 from zihdesign.report._model import (

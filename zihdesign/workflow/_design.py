@@ -27,8 +27,8 @@ from zihdesign.workflow._blocks import (
     SolverInfo,
     VerificationRecord,
 )
-from zihdesign.workflow._native import to_spec
 from zihdesign.workflow._horizon import Horizon, horizon_of
+from zihdesign.workflow._native import to_spec
 from zihdesign.workflow._problem import Problem, build_graph
 from zihdesign.workflow._reporting import report_inputs
 from zihdesign.workflow._trust import Trust, recheck, validate
