@@ -38,7 +38,11 @@ d = zihdesign.design(
     dos={"model": "sustained", "attack": [0, 95], "free": [0, 5], "seed": 1},
 )
 print(d.summary())
-print(d.spec_toml())  # the same spec as TOML: `zihdesign design` makes it again
+
+# verify under the attack, from the same spec as TOML (`zihdesign design` makes it again)
+v = zihdesign.simulate(d.spec_toml(), design=d, steps="auto")
+print(v.summary())
+v.plot()  # shows in Jupyter; a script adds matplotlib.pyplot.show()
 '''
 
 
@@ -62,8 +66,15 @@ def test_snippet_prints_a_certified_design_equal_to_the_example():
         ref = z.design(EXAMPLES / "auv_k1.toml")
     assert d.parameters.to_dict() == ref.parameters.to_dict()
     assert d.certificate.to_dict() == ref.certificate.to_dict()
-    # the printed TOML is the example's spec for every table the snippet gave
-    text = printed[printed.index("version = 1") :]
+    # the simulation ran long enough to reach consensus and drew a pyplot figure
+    v = scope["v"]
+    assert bool(v.consensus_reached.all())
+    import matplotlib.pyplot as plt
+
+    assert plt.get_fignums(), "v.plot() left no pyplot figure to show"
+    plt.close("all")
+    # the TOML is the example's spec for every table the snippet gave
+    text = d.spec_toml()
     spec, example = load_spec(text), load_spec(EXAMPLES / "auv_k1.toml")
     for table in ("network", "plant", "initial", "design", "dos"):
         assert getattr(spec, table) == getattr(example, table), table
