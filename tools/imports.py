@@ -166,6 +166,7 @@ HEAVY = (
     "networkx",
     "pandas",
     "rich",
+    "scipy.io",
     "scipy.optimize",
     "scipy.stats",
     "sympy",

@@ -190,7 +190,7 @@ def simulate_feng_ishii(
         x=out.get("x"),
         xhat=out.get("xhat"),
         disagreement=out.get("disagreement"),
-        beta=out.get("beta"),
+        beta_record=out.get("beta"),
         argument=out.get("argument"),
         codes=out.get("codes"),
         max_argument_per_attempt=out.get("max_argument_per_attempt"),

@@ -28,6 +28,32 @@ Conventions
 
   ``signal`` returns ``None`` for a signal the result did not record (or has not: a linear
   run has no ESO).
+* **Time responses, time last** (python-control's convention: time on the last axis,
+  ``.time`` in seconds, ``dt`` the sample period). ``.states``, ``.outputs``,
+  ``.beta`` and ``.success`` are views of the recorded signals:
+
+  ================== ================================ ==========================
+  member             result of one or more runs       ``NonlinearSimulationResult``
+  ================== ================================ ==========================
+  ``states``         ``(runs, N, r, n_rec)``          ``(N, r, n_rec)``
+  ``outputs``        ``(runs, N, n_rec)``             ``(N, n_rec)``
+  ``beta``           ``(runs, n_rec)``                ``(n_rec,)``
+  ``success``        ``(runs, steps + 1)``            ``(steps + 1,)``
+  ================== ================================ ==========================
+
+  A result that can hold a batch (``LinearSimulation``, ``NonlinearRuns``,
+  ``Verification``) keeps the run axis also for one run, as ``final_consensus_error``
+  does; the one-run nonlinear result has none. The order is run, agent, component,
+  time rather than python-control's ``(nstates, ntraces, ntimes)``: the runs are
+  independent Monte-Carlo replicas (``states[i]`` is run ``i``, as ``result.run(i)``),
+  and one agent's state ``x_i`` is a vector of the paper's ``(N, r)`` state array, not
+  a row of a flat state vector; time last lets ``plt.plot(r.time, r.outputs[i, j])``
+  draw agent ``j`` of run ``i``. ``success`` has every attempt ``k = 0..steps`` (the
+  DoS pattern, ``True`` = attempt in ``H_v``), not only the recorded ones. A signal not
+  recorded is None. The time-first arrays stay reachable by :meth:`SimulationResult.signal`
+  (and the engines' own fields, e.g. ``LinearSimulation.x`` / ``beta_record``).
+* ``to_xarray()``, ``to_pandas()`` and ``to_mat(path)`` export the same arrays (see
+  :func:`to_xarray`, :func:`to_pandas`, :func:`to_mat`).
 * ``failure_spans(run)`` are ``(start, width)`` pairs in seconds, from
   :func:`zihdesign.dos.failure_spans` (the one owner of runs of failed attempts): a failed
   attempt k covers ``[kT, (k+1)T)``.
@@ -35,15 +61,28 @@ Conventions
 
 from __future__ import annotations
 
+import io
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from zihdesign._core.fmt import Summary, number
+from zihdesign._core.io import write_atomic
 from zihdesign.errors import SimulationError
 
-__all__ = ["SIGNALS", "SimulationResult", "check_run", "check_signal", "summary_lines"]
+__all__ = [
+    "SIGNALS",
+    "SimulationResult",
+    "check_run",
+    "check_signal",
+    "netcdf_attrs",
+    "summary_lines",
+    "to_mat",
+    "to_pandas",
+    "to_xarray",
+]
 
 #: The names :meth:`SimulationResult.signal` knows (see the module docstring).
 SIGNALS = ("beta", "quantizer_argument", "state", "disagreement", "output", "eso_error")
@@ -108,6 +147,42 @@ class SimulationResult(Protocol):
 
     def signal(self, name: str, run: int = 0) -> np.ndarray | None:
         """The recorded signal ``name`` of run ``run`` (time first), or None."""
+        ...
+
+    @property
+    def states(self) -> np.ndarray | None:
+        """Agent states, time last: ``(runs, N, r, n_rec)`` (one nonlinear run: no run axis)."""
+        ...
+
+    @property
+    def outputs(self) -> np.ndarray | None:
+        """Outputs ``y_i = x_i1``, time last: ``(runs, N, n_rec)``."""
+        ...
+
+    @property
+    def beta(self) -> np.ndarray | None:
+        """The scaling function at the recorded instants: ``(runs, n_rec)``."""
+        ...
+
+    @property
+    def success(self) -> np.ndarray:
+        """The DoS pattern, every attempt ``k = 0..steps``: ``(runs, steps + 1)`` bool."""
+        ...
+
+    def run(self, i: int) -> Any:
+        """Run ``i`` as a result of its own (same class, one run)."""
+        ...
+
+    def to_xarray(self) -> Any:
+        """An ``xarray.Dataset`` with dims run, agent, state, time (see :func:`to_xarray`)."""
+        ...
+
+    def to_pandas(self) -> Any:
+        """A tidy long ``pandas.DataFrame`` (see :func:`to_pandas`)."""
+        ...
+
+    def to_mat(self, path: str | Path) -> Path:
+        """A MATLAB ``.mat`` file (see :func:`to_mat`)."""
         ...
 
     def summary(self) -> Summary:
@@ -184,3 +259,163 @@ def summary_lines(s: Mapping[str, Any], *, T: float, steps: int | None) -> list[
             f"bits per link per attempt {b.get('bits_per_link_per_attempt')}"
         )
     return lines
+
+
+# ---------------------------------------------------------------------------- exports
+def _lift(a: Any, one: bool) -> np.ndarray | None:
+    if a is None:
+        return None
+    a = np.asarray(a)
+    return a[None] if one else a
+
+
+def _batch_arrays(res: Any) -> dict[str, Any]:
+    """The time-last arrays of ``res``, with a run axis also for a one-run result."""
+    one = np.ndim(res.success) == 1
+    out = {name: _lift(getattr(res, name), one) for name in ("states", "outputs", "beta", "success")}
+    if out["states"] is None:
+        raise SimulationError(
+            "no recorded states to export; simulate with record='full', a decimation N or "
+            "'final'",
+            field="simulate.record",
+        )
+    runs = out["success"].shape[0]
+    dis = [res.signal("disagreement", i) for i in range(runs)]
+    out["disagreement"] = (
+        None if any(d is None for d in dis) else np.stack([np.moveaxis(d, 0, -1) for d in dis])
+    )
+    out["time"] = np.asarray(res.time, dtype=float)
+    out["attempt"] = np.asarray(res.recorded_attempts, dtype=np.int64)
+    return out
+
+
+def netcdf_attrs(attrs: Mapping[str, Any]) -> dict[str, Any]:
+    """``attrs`` as netCDF-safe values: str, int and float kept, bool as 0/1, numpy
+    scalars as Python ones, sequences and mappings as JSON text, None left out."""
+    import json
+
+    out: dict[str, Any] = {}
+    for key, v in attrs.items():
+        if v is None:
+            continue
+        if isinstance(v, (bool, np.bool_)):
+            out[key] = int(bool(v))
+        elif isinstance(v, (int, np.integer)):
+            out[key] = int(v)
+        elif isinstance(v, (float, np.floating)):
+            out[key] = float(v)
+        elif isinstance(v, str):
+            out[key] = v
+        else:
+            from zihdesign._core.io import to_jsonable
+
+            out[key] = json.dumps(to_jsonable(v, nan="keep"), allow_nan=True)
+    return out
+
+
+def to_xarray(res: Any, attrs: Mapping[str, Any] | None = None) -> Any:
+    """The recorded time response of ``res`` as an :class:`xarray.Dataset`.
+
+    Dimensions ``run`` (0-based, as :meth:`SimulationResult.run`), ``agent`` (1..N, the
+    paper's labels), ``state`` (1..r), ``time`` (coordinate in seconds, with the
+    attempt index ``k`` as the non-dimension coordinate ``attempt``) and ``k`` (every
+    attempt ``0..steps``, for the DoS pattern). Variables: ``states`` and
+    ``disagreement`` (run, agent, state, time), ``outputs`` (run, agent, time), ``beta``
+    (run, time) and ``success`` (run, k). ``attrs`` (the design: scheme, T, K, c, gamma1,
+    beta0, the spec's sha256 when known) are made netCDF-safe by :func:`netcdf_attrs`.
+
+    Raises
+    ------
+    SimulationError
+        Nothing was recorded (``record="summary"``).
+    """
+    import xarray as xr
+
+    a = _batch_arrays(res)
+    R, N, r, _ = a["states"].shape
+    steps = a["success"].shape[1] - 1
+    coords = {
+        "run": np.arange(R),
+        "agent": np.arange(1, N + 1),
+        "state": np.arange(1, r + 1),
+        "time": ("time", a["time"], {"units": "s"}),
+        "attempt": ("time", a["attempt"]),
+        "k": np.arange(steps + 1),
+    }
+    data: dict[str, Any] = {"states": (("run", "agent", "state", "time"), a["states"])}
+    if a["disagreement"] is not None:
+        data["disagreement"] = (("run", "agent", "state", "time"), a["disagreement"])
+    if a["outputs"] is not None:
+        data["outputs"] = (("run", "agent", "time"), a["outputs"])
+    if a["beta"] is not None:
+        data["beta"] = (("run", "time"), a["beta"])
+    data["success"] = (("run", "k"), a["success"].astype(bool))
+    base = {"scheme": res.scheme, "T": res.dt, "steps": res.steps}
+    return xr.Dataset(data, coords=coords, attrs=netcdf_attrs({**base, **dict(attrs or {})}))
+
+
+def to_pandas(res: Any) -> Any:
+    """The recorded states of ``res`` as one tidy long :class:`pandas.DataFrame`.
+
+    One row per run, agent, state component and recorded instant (``runs x N x r x
+    n_rec`` rows), columns ``run`` (0-based), ``agent`` (1..N), ``state`` (1..r),
+    ``time`` (s), ``attempt`` (k), ``value`` (the state ``x_i,state``), then one column
+    per other signal on the same row: ``disagreement`` (``x_i - mean_j x_j``, that
+    component), ``beta`` (of the run at that instant) and ``success`` (attempt k
+    delivered). The output ``y_i`` is the ``state == 1`` rows.
+    """
+    import pandas as pd
+
+    a = _batch_arrays(res)
+    states = a["states"]
+    R, N, r, n = states.shape
+    run, agent, comp, t = (ix.ravel() for ix in np.indices((R, N, r, n), dtype=np.int64))
+    k = a["attempt"][t]
+    cols: dict[str, Any] = {
+        "run": run,
+        "agent": agent + 1,
+        "state": comp + 1,
+        "time": a["time"][t],
+        "attempt": k,
+        "value": states.ravel(),
+    }
+    if a["disagreement"] is not None:
+        cols["disagreement"] = a["disagreement"].ravel()
+    if a["beta"] is not None:
+        cols["beta"] = a["beta"][run, t]
+    cols["success"] = a["success"][run, k]
+    return pd.DataFrame(cols)
+
+
+def to_mat(res: Any, path: str | Path, attrs: Mapping[str, Any] | None = None) -> Path:
+    """Write the recorded time response of ``res`` to a MATLAB ``.mat`` file, atomically.
+
+    Variables (MATLAB names): ``time`` and ``attempt`` (row vectors ``1 x n_rec``),
+    ``x`` and ``delta`` (``runs x N x r x n_rec``: states and disagreement), ``y``
+    (``runs x N x n_rec``), ``beta`` (``runs x n_rec``), ``success`` (``runs x (steps +
+    1)`` logical), ``T``, ``scheme`` and the design figures of ``attrs`` (numbers and
+    text; lists as JSON text). Indices are MATLAB's ``x(run, agent, component, instant)``.
+    """
+    from scipy.io import savemat
+
+    a = _batch_arrays(res)
+    mdict: dict[str, Any] = {
+        "time": a["time"].reshape(1, -1),
+        "attempt": a["attempt"].astype(float).reshape(1, -1),
+        "x": a["states"],
+        "success": a["success"].astype(bool),
+    }
+    if a["disagreement"] is not None:
+        mdict["delta"] = a["disagreement"]
+    if a["outputs"] is not None:
+        mdict["y"] = a["outputs"]
+    if a["beta"] is not None:
+        mdict["beta"] = a["beta"]
+    base = {"scheme": res.scheme, "T": res.dt, "steps": res.steps}
+    for key, v in netcdf_attrs({**base, **dict(attrs or {})}).items():
+        name = "".join(c if c.isalnum() else "_" for c in key)  # a valid MATLAB name
+        if name not in mdict:
+            mdict[name] = v
+    buf = io.BytesIO()
+    savemat(buf, mdict, do_compression=True, oned_as="row")
+    return write_atomic(Path(path), buf.getvalue())

@@ -188,7 +188,7 @@ def zih_engine(
         x=x_rec,
         h=out.get("h"),
         chi=out.get("chi"),
-        beta=out.get("beta"),
+        beta_record=out.get("beta"),
         argument=None if ideal else out.get("argument"),
         codes=None if ideal else out.get("codes"),
         max_argument_per_attempt=None if ideal else out.get("max_argument_per_attempt"),

@@ -7,7 +7,7 @@ Everything here is post-processing and bookkeeping; the time stepping lives in
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +17,14 @@ from zihdesign._core.fmt import Summary, number
 from zihdesign._core.io import to_jsonable
 from zihdesign.dos import failure_spans
 from zihdesign.errors import SimulationError
-from zihdesign.sim._interface import check_run, check_signal, summary_lines
+from zihdesign.sim._interface import (
+    check_run,
+    check_signal,
+    summary_lines,
+    to_mat,
+    to_pandas,
+    to_xarray,
+)
 from zihdesign.sim._plot import plot_consensus
 
 __all__ = ["LinearSimulation"]
@@ -64,7 +71,7 @@ _ARRAY_DTYPES: dict[str, Any] = {
     "chi": np.float64,
     "xhat": np.float64,
     "disagreement": np.float64,
-    "beta": np.float64,
+    "beta_record": np.float64,
     "argument": np.float64,
     "codes": np.int64,
     "max_argument_per_attempt": np.float64,
@@ -77,7 +84,7 @@ _TRAJECTORY_FIELDS = (
     "chi",
     "xhat",
     "disagreement",
-    "beta",
+    "beta_record",
     "argument",
     "codes",
     "max_argument_per_attempt",
@@ -93,6 +100,14 @@ def _from_jsonable(value: Any, dtype: Any) -> np.ndarray | None:
         arr[arr == None] = np.nan  # noqa: E711 -- elementwise test on an object array
         return arr.astype(np.float64)
     return np.asarray(value, dtype=dtype)
+
+
+def _renamed(d: Any) -> dict[str, Any]:
+    """Files written before the time-last members name ``beta_record`` ``beta``."""
+    d = dict(d)
+    if "beta" in d and "beta_record" not in d:
+        d["beta_record"] = d.pop("beta")
+    return d
 
 
 def consensus_error(states: np.ndarray) -> np.ndarray:
@@ -179,8 +194,9 @@ class LinearSimulation:
         ``(n_rec, runs, N, r)``, ``x_i - mean_j x_j`` computed without the common mode
         (baseline only: there the common mode grows like ``A^k`` and subtracting the
         mean from ``x`` would lose all digits; use :meth:`delta`).
-    beta : numpy.ndarray or None
-        ``(n_rec, runs)`` scaling function.
+    beta_record : numpy.ndarray or None
+        ``(n_rec, runs)`` scaling function, time first (:attr:`beta` is time last; files
+        of earlier versions call this array ``beta``).
     argument : numpy.ndarray or None
         ``(n_rec, runs, N)`` (or ``(..., N, r)`` for the baseline) quantizer arguments
         at delivered attempts; NaN where nothing was delivered.
@@ -222,7 +238,7 @@ class LinearSimulation:
     chi: np.ndarray | None = None
     xhat: np.ndarray | None = None
     disagreement: np.ndarray | None = None
-    beta: np.ndarray | None = None
+    beta_record: np.ndarray | None = None
     argument: np.ndarray | None = None
     codes: np.ndarray | None = None
     max_argument_per_attempt: np.ndarray | None = None
@@ -346,7 +362,7 @@ class LinearSimulation:
         :mod:`zihdesign.sim._interface`); None if not recorded (``eso_error`` never is)."""
         check_signal(name, run, self.runs)
         if name == "beta":
-            return None if self.beta is None else self.beta[:, run]
+            return None if self.beta_record is None else self.beta_record[:, run]
         if name == "quantizer_argument":
             return None if self.argument is None else self.argument[:, run]
         if name == "eso_error":
@@ -358,6 +374,58 @@ class LinearSimulation:
         if name == "output":
             return self.x[:, run, :, 0]
         return self.delta()[:, run]  # "disagreement"
+
+    # ------------------------------------------------------------------ time last
+    @property
+    def states(self) -> np.ndarray | None:
+        """``(runs, N, r, n_rec)`` states at the recorded instants, time last (None if
+        not recorded); the time-first array is :attr:`x`."""
+        return None if self.x is None else np.moveaxis(self.x, 0, -1)
+
+    @property
+    def outputs(self) -> np.ndarray | None:
+        """``(runs, N, n_rec)`` outputs ``y_i = x_i1``, time last."""
+        return None if self.x is None else np.moveaxis(self.x[..., 0], 0, -1)
+
+    @property
+    def beta(self) -> np.ndarray | None:
+        """``(runs, n_rec)`` scaling function, time last (time first: :attr:`beta_record`)."""
+        return None if self.beta_record is None else self.beta_record.T
+
+    def run(self, i: int) -> LinearSimulation:
+        """Run ``i`` alone: a one-run LinearSimulation (``batched=False``) with the same
+        recorded instants."""
+        check_run(i, self.runs)
+        changes: dict[str, Any] = {"batched": False}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not isinstance(v, np.ndarray) or f.name == "record_steps":
+                continue
+            if f.name in _TRAJECTORY_FIELDS:
+                changes[f.name] = v[:, i : i + 1]  # time-first arrays: runs on axis 1
+            else:
+                changes[f.name] = v[i : i + 1]  # every other array leads with runs
+        return replace(self, **changes)
+
+    def _export_attrs(self) -> dict[str, Any]:
+        p = self.params
+        keys = ("T", "K", "c", "gamma1", "one_minus_gamma1", "beta0", "gamma2", "k", "spec_sha256")
+        out = {key: p[key] for key in keys if p.get(key) is not None}
+        out["coordinates"] = self.coordinates
+        return out
+
+    def to_xarray(self) -> Any:
+        """The recorded response as an :class:`xarray.Dataset` (dims run, agent, state,
+        time; see :func:`zihdesign.sim.to_xarray`), the run's parameters as attrs."""
+        return to_xarray(self, self._export_attrs())
+
+    def to_pandas(self) -> Any:
+        """The recorded states as a tidy long DataFrame (see :func:`zihdesign.sim.to_pandas`)."""
+        return to_pandas(self)
+
+    def to_mat(self, path: str | Path) -> Path:
+        """Write the recorded response to a MATLAB file (see :func:`zihdesign.sim.to_mat`)."""
+        return to_mat(self, path, self._export_attrs())
 
     # ------------------------------------------------------------------ summary
     def _run_summary(self, i: int) -> dict[str, Any]:
@@ -378,8 +446,14 @@ class LinearSimulation:
             "diverged_at_attempt": int(self.diverged_at[i]) if self.diverged_at[i] >= 0 else None,
         }
 
-    def summary(self) -> Summary:
+    def summary(self, *, batched: bool | None = None) -> Summary:
         """The figures of the CLI's ``simulation.json`` (JSON-ready), printable.
+
+        Parameters
+        ----------
+        batched : bool, optional
+            Report the batch form (per-run lists, ``runs``, ``aggregate``) also for one
+            run; default :attr:`batched`. simulation.json always uses the batch form.
 
         Returns
         -------
@@ -393,12 +467,12 @@ class LinearSimulation:
             and ``consensus_tolerance`` stay scalars) and ``runs`` and ``aggregate`` are
             added.
         """
-        data = self._summary_data()
+        data = self._summary_data(self.batched if batched is None else bool(batched))
         return Summary(data, summary_lines(data, T=self.dt, steps=self.steps),
                        title=f"{self.scheme} simulation, N = {self.n_agents}")
 
-    def _summary_data(self) -> dict[str, Any]:
-        if not self.batched:
+    def _summary_data(self, batched: bool) -> dict[str, Any]:
+        if not batched:
             return self._run_summary(0)
         per_run = [self._run_summary(i) for i in range(self.runs)]
         shared = ("attempts", "bits_per_link_per_attempt", "consensus_tolerance")
@@ -455,6 +529,7 @@ class LinearSimulation:
     def from_dict(cls, d: dict[str, Any]) -> LinearSimulation:
         """Inverse of :meth:`to_dict` (derived figures are recomputed, not read)."""
         kwargs: dict[str, Any] = {}
+        d = _renamed(d)
         for f in fields(cls):
             if f.name not in d:
                 continue  # trajectories left out by to_dict(trajectories=False)
@@ -492,8 +567,9 @@ class LinearSimulation:
         """Read a file written by :meth:`save_npz`."""
         with np.load(Path(path), allow_pickle=False) as data:
             kwargs: dict[str, Any] = json.loads(str(data["meta"]))
+            stored = _renamed({name: data[name] for name in data.files})
             for name in _ARRAY_DTYPES:
-                kwargs[name] = data[name] if name in data.files else None
+                kwargs[name] = stored.get(name)
         return cls(**kwargs)
 
     # ------------------------------------------------------------------ display

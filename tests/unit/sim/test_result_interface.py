@@ -190,5 +190,5 @@ def test_verification_summary_prints_what_the_cli_prints(linear, nonlinear):
 def test_batch_signal_of_another_run(linear_batch):
     v = linear_batch
     # every run of a small batch is recorded on the trace's instants
-    np.testing.assert_array_equal(v.signal("beta", 2), v.result.beta[:, 2])
+    np.testing.assert_array_equal(v.signal("beta", 2), v.result.beta_record[:, 2])
     assert v.signal("beta", 0).shape == v.time.shape

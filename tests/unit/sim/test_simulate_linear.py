@@ -250,10 +250,10 @@ def test_failed_attempts_hold_h_chi_beta_exactly(flags, ideal):
         for k in range(1, succ.shape[1]):
             if not succ[run, k]:  # attempt k failed: encoder, decoders and beta hold
                 assert np.array_equal(res.chi[k, run], res.chi[k - 1, run])
-                assert res.beta[k, run] == res.beta[k - 1, run]
+                assert res.beta_record[k, run] == res.beta_record[k - 1, run]
                 assert np.all(np.isnan(res.argument[k, run])) if not ideal else True
             else:
-                assert res.beta[k, run] == pytest.approx(res.beta[k - 1, run] * 0.9, rel=1e-13)
+                assert res.beta_record[k, run] == pytest.approx(res.beta_record[k - 1, run] * 0.9, rel=1e-13)
                 if ideal:  # unquantized reference: chi = h exactly at successful attempts
                     assert np.array_equal(res.chi[k, run], res.h[k, run])
             if k < succ.shape[1] - 1 and not succ[run, k]:  # no consensus term in u(k)
@@ -419,7 +419,7 @@ def test_tiny_one_minus_gamma1_is_kept_exact():
     omg = 1e-12
     res = auv_zih(gamma1=1.0 - omg, one_minus_gamma1=omg, success=succ)
     n = np.arange(301)
-    np.testing.assert_array_equal(res.beta[:, 0], 100.0 * np.exp(n * np.log1p(-omg)))
+    np.testing.assert_array_equal(res.beta_record[:, 0], 100.0 * np.exp(n * np.log1p(-omg)))
     with pytest.raises(SimulationError) as err:
         auv_zih(gamma1=0.9, one_minus_gamma1=1e-3)
     assert err.value.field == "simulate.one_minus_gamma1"
@@ -451,8 +451,8 @@ def test_record_modes_and_decimation():
     assert dec.record_steps.tolist() == [*range(0, 400, 7), 400]
     assert dec.x.shape == (59, 1, 5, 3) and dec.h.shape == (59, 1, 5)
     np.testing.assert_array_equal(dec.x, full.x[dec.record_steps])
-    np.testing.assert_array_equal(dec.beta, full.beta[dec.record_steps])
-    assert full.x.shape == (401, 1, 5, 3) and full.beta.shape == (401, 1)
+    np.testing.assert_array_equal(dec.beta_record, full.beta_record[dec.record_steps])
+    assert full.x.shape == (401, 1, 5, 3) and full.beta_record.shape == (401, 1)
     assert full.max_argument_per_attempt.shape == (401, 1)
 
 
@@ -508,7 +508,7 @@ def test_divergence_is_flagged_without_inf_or_nan():
     # (with it, chi can move by at most beta K per attempt and the growth is tame).
     res = auv_zih(c=3.0, ideal=True, record="full")
     assert res.diverged[0] and 0 < res.diverged_at[0] < 200
-    for arr in (res.final_state, res.x, res.h, res.chi, res.beta):
+    for arr in (res.final_state, res.x, res.h, res.chi, res.beta_record):
         assert np.all(np.isfinite(arr))
     assert not res.consensus_reached[0]
     json.dumps(res.summary().to_dict())
@@ -517,7 +517,7 @@ def test_divergence_is_flagged_without_inf_or_nan():
     base = simulate_feng_ishii(A_AUV, B_AUV, star_laplacian(), success=long_dos, x0=X0_AUV,
                                **FI_AUV)  # fmt: skip
     assert base.diverged[0] and base.diverged_at[0] < 300
-    assert np.all(np.isfinite(base.x)) and np.all(np.isfinite(base.beta))
+    assert np.all(np.isfinite(base.x)) and np.all(np.isfinite(base.beta_record))
     assert np.all(base.x[base.record_steps >= base.diverged_at[0], 0] == base.final_state[0])
 
 
