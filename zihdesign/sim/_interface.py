@@ -62,6 +62,7 @@ Conventions
 from __future__ import annotations
 
 import io
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -73,8 +74,13 @@ from zihdesign._core.io import write_atomic
 from zihdesign.errors import SimulationError
 
 __all__ = [
+    "LINEAR_SHARED",
+    "NONLINEAR_SHARED",
     "SIGNALS",
+    "SIMULATION_FORMAT",
     "SimulationResult",
+    "aggregate",
+    "batch_form",
     "check_run",
     "check_signal",
     "netcdf_attrs",
@@ -82,6 +88,7 @@ __all__ = [
     "to_mat",
     "to_pandas",
     "to_xarray",
+    "upgrade_summary",
 ]
 
 #: The names :meth:`SimulationResult.signal` knows (see the module docstring).
@@ -213,13 +220,115 @@ def check_signal(name: str, run: int, runs: int) -> None:
     check_run(run, runs)
 
 
+#: simulation.json format: 2 has per-run lists and an ``aggregate`` whatever ``runs`` is.
+SIMULATION_FORMAT = 2
+#: Run-independent summary keys that stay scalars in the batch form (linear engines).
+LINEAR_SHARED = ("attempts", "bits_per_link_per_attempt", "consensus_tolerance")
+#: The same for the nonlinear engine (its ``attempts`` stop where a run diverged).
+NONLINEAR_SHARED = (
+    "horizon",
+    "bits_per_link_per_attempt",
+    "consensus_tolerance",
+    "eso_transient_tau0",
+    "predicted_consensus_state",
+)
+#: Keys of a simulation.json (or a design.json ``verification``) that are not per run.
+TOP_LEVEL = ("runs", "aggregate", "scheme", "certified", "dos", "baseline", "eso", "outputs",
+             "format_version")
+
+
+def _finite(values: Any) -> list[float]:
+    out = []
+    for v in values:
+        if v is not None and math.isfinite(float(v)):
+            out.append(float(v))
+    return out
+
+
+def aggregate(per: list[Mapping[str, Any]]) -> dict[str, Any]:
+    """The ``aggregate`` block of simulation.json from the runs' own summaries.
+
+    ``consensus_rate`` and ``runs_reaching_consensus``, the worst and median final
+    consensus error, ``runs_with_saturation``, the largest finite quantizer argument,
+    ``diverged_runs``, ``mean_dos_fraction`` and the longest loss run; for nonlinear runs
+    also the worst residual error (None when a run diverged), the runs with ESO
+    saturation after the transient and the largest ESO error after it.
+    """
+    reached = [bool(d["consensus_reached"]) for d in per]
+    final = np.array([np.inf if d["final_consensus_error"] is None
+                      else float(d["final_consensus_error"]) for d in per])
+    qarg = _finite(d.get("max_quantizer_argument") for d in per)
+    out: dict[str, Any] = {
+        "consensus_rate": float(np.mean(reached)),
+        "runs_reaching_consensus": int(sum(reached)),
+        "worst_final_consensus_error": float(np.max(final)),
+        "median_final_consensus_error": float(np.median(final)),
+        "runs_with_saturation": int(sum(int(d["quantizer_saturations"]) > 0 for d in per)),
+        "max_quantizer_argument": max(qarg) if qarg else None,
+        "diverged_runs": int(sum(d.get("diverged_at_attempt") is not None
+                                 or d.get("status", "ok") != "ok" for d in per)),
+        "mean_dos_fraction": float(np.mean([float(d["dos_fraction"]) for d in per])),
+        "max_consecutive_losses": int(max(int(d["max_consecutive_losses"]) for d in per)),
+    }
+    if "residual_consensus_error" in per[0]:
+        resid = [d["residual_consensus_error"] for d in per]
+        out["worst_residual_consensus_error"] = (
+            None if any(v is None for v in resid) else float(max(resid)))
+    if "eso_saturation_after_transient" in per[0]:
+        out["runs_with_eso_saturation_after_transient"] = int(
+            sum(bool(d["eso_saturation_after_transient"]) for d in per))
+        out["worst_eso_error_after_transient"] = float(
+            max(float(d["eso_error_after_transient"]) for d in per))
+    return out
+
+
+def batch_form(per: list[Mapping[str, Any]], shared: tuple[str, ...]) -> dict[str, Any]:
+    """The runs' summaries as one: per-run lists (``shared`` keys once), ``runs`` and
+    :func:`aggregate` (the simulation.json shape whatever the number of runs)."""
+    out: dict[str, Any] = {
+        key: per[0][key] if key in shared else [d[key] for d in per] for key in per[0]
+    }
+    out["runs"] = len(per)
+    out["aggregate"] = aggregate(per)
+    return out
+
+
+def upgrade_summary(s: Mapping[str, Any]) -> dict[str, Any]:
+    """A simulation.json (or design.json ``verification``) in the current shape.
+
+    Files before format 2 kept one run's figures as scalars (lists only for a batch);
+    they come back with per-run lists of one, ``runs = 1`` and an ``aggregate``, the
+    baseline block too. A current file is returned as it is (a fresh dict).
+    """
+    out = dict(s)
+    if "aggregate" not in out:
+        shared = NONLINEAR_SHARED if "horizon" in out else LINEAR_SHARED
+        per = {k: v for k, v in out.items() if k not in TOP_LEVEL}
+        rest = {k: v for k, v in out.items() if k in TOP_LEVEL}
+        out = {**batch_form([per], shared), **rest}
+    b = out.get("baseline")
+    if isinstance(b, Mapping) and "aggregate" not in b:
+        scheme = b.get("scheme")
+        per = {k: v for k, v in b.items() if k not in TOP_LEVEL}
+        out["baseline"] = {**batch_form([per], LINEAR_SHARED),
+                           **({"scheme": scheme} if scheme is not None else {})}
+    out.setdefault("format_version", 1)
+    return out
+
+
+def _first(v: Any) -> Any:
+    return v[0] if isinstance(v, list) and v else v
+
+
 def summary_lines(s: Mapping[str, Any], *, T: float, steps: int | None) -> list[str]:
     """The readable lines of a run's (or a batch's) figures: what ``zihdesign simulate``
-    prints. ``s`` holds the simulation.json keys; ``T`` is the sampling period and
-    ``steps`` the attempts simulated (for the divergence line)."""
+    prints. ``s`` holds the simulation.json keys (either shape: per-run lists with
+    ``aggregate``, or one run's scalars); ``T`` is the sampling period and ``steps`` the
+    attempts simulated (for the divergence line). A batch gets its aggregate line; one
+    run (also in the list form) its own figures."""
     lines: list[str] = []
     agg = s.get("aggregate")
-    if agg:
+    if agg and s.get("runs", 1) != 1:
         lines.append(
             f"runs: {s['runs']}, consensus rate {agg['consensus_rate']:.3f}, worst final "
             f"consensus error {agg['worst_final_consensus_error']:.3g}, runs with "
@@ -227,26 +336,27 @@ def summary_lines(s: Mapping[str, Any], *, T: float, steps: int | None) -> list[
             + (f", DIVERGED runs {agg['diverged_runs']}" if agg.get("diverged_runs") else "")
         )
     else:
-        k = s.get("diverged_at_attempt")
-        if k is not None or s.get("status") == "diverged":
-            k = k if k is not None else round(float(s.get("diverged_at") or 0.0) / float(T))
+        one = {k: _first(v) if k not in TOP_LEVEL else v for k, v in s.items()}
+        k = one.get("diverged_at_attempt")
+        if k is not None or one.get("status") == "diverged":
+            k = k if k is not None else round(float(one.get("diverged_at") or 0.0) / float(T))
             lines.append(
                 f"DIVERGED at attempt {k} (t = {k * float(T):g} s) of {steps}: the "
                 "states left the representable range; the figures below are at divergence"
             )
         lines.append(
-            f"attempts {s['attempts']}, successful {s['successful_transmissions']}, DoS "
-            f"fraction {s['dos_fraction']:.3f}, longest loss run {s['max_consecutive_losses']}"
+            f"attempts {one['attempts']}, successful {one['successful_transmissions']}, DoS "
+            f"fraction {one['dos_fraction']:.3f}, longest loss run {one['max_consecutive_losses']}"
         )
         lines.append(
-            f"final consensus error {s['final_consensus_error']:.6g} "
-            f"(consensus reached: {s['consensus_reached']}, tolerance "
-            f"{s['consensus_tolerance']:g}); quantizer saturations {s['quantizer_saturations']}"
+            f"final consensus error {one['final_consensus_error']:.6g} "
+            f"(consensus reached: {one['consensus_reached']}, tolerance "
+            f"{one['consensus_tolerance']:g}); quantizer saturations {one['quantizer_saturations']}"
         )
-        if s.get("predicted_consensus_state") is not None:
+        if one.get("predicted_consensus_state") is not None:
             lines.append(
-                f"final mean state {s['final_mean_state']}, predicted (127) "
-                f"{s['predicted_consensus_state']}"
+                f"final mean state {one['final_mean_state']}, predicted (127) "
+                f"{one['predicted_consensus_state']}"
             )
     b = s.get("baseline")
     if b is not None:

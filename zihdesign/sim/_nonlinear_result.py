@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -12,7 +13,14 @@ from zihdesign._core.fmt import Summary
 from zihdesign._core.io import to_jsonable
 from zihdesign.dos import failure_spans, longest_failure_run
 from zihdesign.protocol import bits_per_sample
-from zihdesign.sim._interface import check_run, check_signal, summary_lines
+from zihdesign.sim._interface import (
+    check_run,
+    check_signal,
+    summary_lines,
+    to_mat,
+    to_pandas,
+    to_xarray,
+)
 
 __all__ = [
     "RECORDABLE",
@@ -217,6 +225,43 @@ class NonlinearSimulationResult:
         if name == "state":
             return self.x
         return self.x - self.x.mean(axis=1, keepdims=True)  # "disagreement"
+
+    # time last (python-control's convention; see zihdesign.sim._interface) -----------------
+    @property
+    def states(self) -> np.ndarray | None:
+        """``(N, r, n)`` plant states ``x`` (user coordinates), time last (None if ``x`` was
+        not recorded); time first: :attr:`x`."""
+        return None if self.x is None else np.moveaxis(self.x, 0, -1)
+
+    @property
+    def outputs(self) -> np.ndarray:
+        """``(N, n)`` outputs ``y_i = x_i1``, time last; time first: :attr:`y`."""
+        return self.y.T
+
+    def run(self, i: int = 0) -> NonlinearSimulationResult:
+        """This result (it is one run; ``i`` must be 0)."""
+        check_run(i, 1)
+        return self
+
+    def _export_attrs(self) -> dict[str, Any]:
+        p = self.params
+        keys = ("T", "K", "c", "gamma1", "beta0", "eps", "k", "l", "M", "spec_sha256")
+        out = {key: p[key] for key in keys if p.get(key) is not None}
+        out["status"] = self.status
+        return out
+
+    def to_xarray(self) -> Any:
+        """The recorded response as an :class:`xarray.Dataset` with a run axis of one
+        (see :func:`zihdesign.sim.to_xarray`)."""
+        return to_xarray(self, self._export_attrs())
+
+    def to_pandas(self) -> Any:
+        """The recorded states as a tidy long DataFrame (see :func:`zihdesign.sim.to_pandas`)."""
+        return to_pandas(self)
+
+    def to_mat(self, path: str | Path) -> Path:
+        """Write the recorded response to a MATLAB file (see :func:`zihdesign.sim.to_mat`)."""
+        return to_mat(self, path, self._export_attrs())
 
     def summary(self) -> Summary:
         """Scalar summary, keys compatible with the linear simulator's simulation.json."""

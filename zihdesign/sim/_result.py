@@ -18,6 +18,8 @@ from zihdesign._core.io import to_jsonable
 from zihdesign.dos import failure_spans
 from zihdesign.errors import SimulationError
 from zihdesign.sim._interface import (
+    LINEAR_SHARED,
+    batch_form,
     check_run,
     check_signal,
     summary_lines,
@@ -407,6 +409,28 @@ class LinearSimulation:
                 changes[f.name] = v[i : i + 1]  # every other array leads with runs
         return replace(self, **changes)
 
+    @classmethod
+    def concat(cls, parts: list[LinearSimulation], *, batched: bool) -> LinearSimulation:
+        """Runs simulated in chunks, joined into one result (in order).
+
+        Every part must be recorded on the same instants (one ``record``); time-first
+        trajectories are joined on their run axis (1), every other array on axis 0.
+        """
+        first = parts[0]
+        if len(parts) == 1:
+            return replace(first, batched=batched) if first.batched != batched else first
+        ks = [p.recorded_attempts for p in parts]
+        if any(not np.array_equal(k, ks[0]) for k in ks[1:]):
+            raise SimulationError("parts recorded on different instants", field="simulate.record")
+        changes: dict[str, Any] = {"batched": batched}
+        for f in fields(first):
+            v = getattr(first, f.name)
+            if not isinstance(v, np.ndarray) or f.name == "record_steps":
+                continue
+            axis = 1 if f.name in _TRAJECTORY_FIELDS else 0
+            changes[f.name] = np.concatenate([getattr(p, f.name) for p in parts], axis=axis)
+        return replace(first, **changes)
+
     def _export_attrs(self) -> dict[str, Any]:
         p = self.params
         keys = ("T", "K", "c", "gamma1", "one_minus_gamma1", "beta0", "gamma2", "k", "spec_sha256")
@@ -465,7 +489,7 @@ class LinearSimulation:
             consensus_tolerance, diverged_at_attempt``. For a batch the per-run figures
             become lists (the run-independent ``attempts``, ``bits_per_link_per_attempt``
             and ``consensus_tolerance`` stay scalars) and ``runs`` and ``aggregate`` are
-            added.
+            added (:func:`zihdesign.sim._interface.batch_form`).
         """
         data = self._summary_data(self.batched if batched is None else bool(batched))
         return Summary(data, summary_lines(data, T=self.dt, steps=self.steps),
@@ -474,27 +498,7 @@ class LinearSimulation:
     def _summary_data(self, batched: bool) -> dict[str, Any]:
         if not batched:
             return self._run_summary(0)
-        per_run = [self._run_summary(i) for i in range(self.runs)]
-        shared = ("attempts", "bits_per_link_per_attempt", "consensus_tolerance")
-        out: dict[str, Any] = {
-            key: per_run[0][key] if key in shared else [d[key] for d in per_run]
-            for key in SUMMARY_KEYS
-        }
-        reached = self.consensus_reached
-        finite_arg = self.max_quantizer_argument[np.isfinite(self.max_quantizer_argument)]
-        out["runs"] = self.runs
-        out["aggregate"] = {
-            "consensus_rate": float(np.mean(reached)),
-            "runs_reaching_consensus": int(np.count_nonzero(reached)),
-            "worst_final_consensus_error": float(np.max(self.final_consensus_error)),
-            "median_final_consensus_error": float(np.median(self.final_consensus_error)),
-            "runs_with_saturation": int(np.count_nonzero(self.quantizer_saturations)),
-            "max_quantizer_argument": float(finite_arg.max()) if finite_arg.size else None,
-            "diverged_runs": int(np.count_nonzero(self.diverged)),
-            "mean_dos_fraction": float(np.mean(self.dos_fraction)),
-            "max_consecutive_losses": int(np.max(self.max_consecutive_losses)),
-        }
-        return out
+        return batch_form([self._run_summary(i) for i in range(self.runs)], LINEAR_SHARED)
 
     # ------------------------------------------------------------------ (de)serialise
     def to_dict(self, *, trajectories: bool = True) -> dict[str, Any]:

@@ -60,7 +60,6 @@ __all__ = [
 ]
 
 _TRACE_MAX_INSTANTS = 20_000
-_BATCH_MAX_INSTANTS = 2_000
 
 _MODELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
@@ -225,7 +224,7 @@ def _decimation(steps: int, limit: int) -> int:
 
 
 def simulate_nonlinear_problem(
-    problem, design, success, runs, rng, tol, progress, trace_decimate: int | None = None
+    problem, design, success, runs, rng, tol, progress, decimate: int | None = None
 ):
     """Simulate ``design`` on ``problem``'s strict-feedback agents under the DoS ``success``.
 
@@ -244,13 +243,15 @@ def simulate_nonlinear_problem(
     tol : float or None
         Consensus tolerance (default ``[tuning] sigma``).
     progress : bool
-    trace_decimate : int, optional
-        Record run 0 every this many attempts (default: at most 20,000 instants).
+    decimate : int, optional
+        Record every run (all of :data:`~zihdesign.sim.RECORDABLE`) every this many
+        attempts and the last (default: at most 20,000 instants per run).
 
     Returns
     -------
     (NonlinearRuns, None, NonlinearRuns, None)
-        All runs, no baseline, run 0 with full trajectories, no baseline trace.
+        All runs (recorded on the same instants), no baseline, run 0 alone, no
+        baseline trace.
     """
     if problem.plant is None or not hasattr(problem.plant, "relative_degree"):
         raise SpecError("the nonlinear simulation needs a strict-feedback [plant]", field="plant")
@@ -276,12 +277,10 @@ def simulate_nonlinear_problem(
         success=success,
         sigma=sigma,
         tau0=tau0,
-        record=(),
-        decimate=_decimation(steps, _BATCH_MAX_INSTANTS),
-        trace_record="all",
-        trace_decimate=max(trace_decimate or 1, _decimation(steps, _TRACE_MAX_INSTANTS)),
+        record="all",
+        decimate=decimate or _decimation(steps, _TRACE_MAX_INSTANTS),
         progress=progress,
     )
     result = NonlinearRuns(results, runs > 1, eso.to_dict())
-    trace = NonlinearRuns(results[:1], False, eso.to_dict())
+    trace = result.run(0)
     return result, None, trace, None

@@ -20,8 +20,20 @@ import numpy as np
 
 from zihdesign._core.fmt import Summary
 from zihdesign._core.io import check_outputs, lock, read_json, read_verified, stage, to_jsonable
-from zihdesign.sim._interface import SimulationResult, check_run, check_signal, summary_lines
-from zihdesign.sim._nonlinear_result import RECORDABLE, residual_consensus_error
+from zihdesign.sim._interface import (
+    NONLINEAR_SHARED,
+    SIMULATION_FORMAT,
+    SimulationResult,
+    batch_form,
+    check_run,
+    check_signal,
+    summary_lines,
+    to_mat,
+    to_pandas,
+    to_xarray,
+    upgrade_summary,
+)
+from zihdesign.sim._nonlinear_result import residual_consensus_error
 
 if TYPE_CHECKING:
     from zihdesign.workflow._design import Design
@@ -29,10 +41,13 @@ if TYPE_CHECKING:
 __all__ = [
     "CONSENSUS_PNG",
     "SIMULATION_JSON",
+    "TRAJECTORIES_FORMAT",
     "TRAJECTORIES_NPZ",
     "NonlinearRuns",
     "SavedSimulation",
     "Verification",
+    "upgrade_arrays",
+    "write_trajectories",
 ]
 
 SIMULATION_JSON = "simulation.json"
@@ -40,15 +55,139 @@ TRAJECTORIES_NPZ = "trajectories.npz"
 CONSENSUS_PNG = "consensus.png"
 
 
+#: trajectories.npz format: 2 holds every recorded run, time last (docs/simulation-json.md).
+TRAJECTORIES_FORMAT = 2
+#: trajectories.npz names of the interface's signals (zihdesign.sim._interface.SIGNALS).
+_NPZ_NAMES = {
+    "state": "states",
+    "output": "outputs",
+    "beta": "beta",
+    "disagreement": "disagreement",
+    "quantizer_argument": "quantizer_argument",
+    "eso_error": "eso_error",
+}
+
+
+def _time_last(res: Any, name: str) -> np.ndarray | None:
+    """Signal ``name`` of every run of ``res``: run axis first, time last."""
+    per = [res.signal(name, i) for i in range(res.runs)]
+    if any(a is None for a in per):
+        return None
+    return np.stack([np.moveaxis(np.asarray(a), 0, -1) for a in per])
+
+
+def write_trajectories(target: Path, result: Any, baseline: Any = None, *,
+                       meta: dict | None = None) -> Path:
+    """Write trajectories.npz (format 2): every recorded run of ``result``, time last.
+
+    Arrays: ``format_version``, ``T``, ``time`` and ``attempt`` ``(n_rec,)``, ``success``
+    ``(runs, steps + 1)``, and each recorded signal with the run axis first and time
+    last: ``states`` ``(runs, N, r, n_rec)``, ``outputs`` ``(runs, N, n_rec)``, ``beta``
+    ``(runs, n_rec)``, ``disagreement``, ``quantizer_argument``, ``eso_error``
+    (nonlinear); the baseline's as ``baseline_<name>`` (with ``baseline_attempt``);
+    ``meta``: JSON text (the summary and the design's attributes).
+    """
+    arrays: dict[str, np.ndarray] = {
+        "format_version": np.array(TRAJECTORIES_FORMAT),
+        "T": np.array(float(result.dt)),
+        "time": np.asarray(result.time, dtype=float),
+        "attempt": np.asarray(result.recorded_attempts, dtype=np.int64),
+        "success": np.asarray(result.success, dtype=bool).reshape(result.runs, -1),
+    }
+    for sig, key in _NPZ_NAMES.items():
+        arr = _time_last(result, sig)
+        if arr is not None:
+            arrays[key] = arr
+    if baseline is not None:
+        arrays["baseline_attempt"] = np.asarray(baseline.recorded_attempts, dtype=np.int64)
+        for sig, key in _NPZ_NAMES.items():
+            arr = _time_last(baseline, sig)
+            if arr is not None:
+                arrays[f"baseline_{key}"] = arr
+    text = json.dumps(meta or {}, allow_nan=True)
+    np.savez(target, meta=np.array(text), **arrays)
+    return target
+
+
+def _upgrade_part(arrays: dict, prefix: str, T: float | None) -> None:
+    """Add the format-2 names of one scheme's format-1 arrays (``prefix`` "" or
+    "baseline_"); the old time-first ``beta`` is kept as ``beta_record``."""
+    g = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+    if prefix == "" and any(k.startswith("baseline_") for k in g):
+        g = {k: v for k, v in g.items() if not k.startswith("baseline_")}
+    put = {}
+    if "record_steps" in g:  # a LinearSimulation.save_npz file: (n_rec, runs, ...)
+        k = np.asarray(g["record_steps"], dtype=np.int64)
+        put["attempt"] = k
+        if "x" in g:
+            x = np.asarray(g["x"], dtype=float)
+            put["states"] = np.moveaxis(x, 0, -1)
+            put["outputs"] = np.moveaxis(x[..., 0], 0, -1)
+            dis = g.get("disagreement")
+            dis = x - x.mean(axis=2, keepdims=True) if dis is None else np.asarray(dis)
+            put["disagreement"] = np.moveaxis(dis, 0, -1)
+        if "beta" in g:
+            put["beta_record"] = g["beta"]
+            put["beta"] = np.asarray(g["beta"], dtype=float).T
+        if "argument" in g:
+            put["quantizer_argument"] = np.moveaxis(np.asarray(g["argument"]), 0, -1)
+    elif "k" in g and "t" in g:  # a nonlinear run: (n, N, ...), no run axis
+        put["attempt"] = np.asarray(g["k"], dtype=np.int64)
+        put["time"] = np.asarray(g["t"], dtype=float)
+        put["outputs"] = np.asarray(g["y"], dtype=float).T[None]
+        put["beta_record"] = g["beta"]
+        put["beta"] = np.asarray(g["beta"], dtype=float)[None]
+        if "x" in g:
+            x = np.asarray(g["x"], dtype=float)
+            put["states"] = np.moveaxis(x, 0, -1)[None]
+            put["disagreement"] = np.moveaxis(x - x.mean(axis=1, keepdims=True), 0, -1)[None]
+        if "eso_error" in g:
+            put["eso_error"] = np.moveaxis(np.asarray(g["eso_error"]), 0, -1)[None]
+        if "success" in g:
+            put["success"] = np.atleast_2d(np.asarray(g["success"], dtype=bool))
+    if prefix == "" and T is not None and "attempt" in put:
+        put.setdefault("time", put["attempt"] * T)
+        put["T"] = np.array(T)
+    arrays.update({f"{prefix}{k}": v for k, v in put.items()})
+
+
+def upgrade_arrays(arrays: dict) -> dict:
+    """trajectories.npz arrays in format 2 (a format-1 file, run 0 only and time first,
+    gets the format-2 names beside its own)."""
+    out = dict(arrays)
+    if "format_version" in out:
+        return out
+    meta = {}
+    if "meta" in out:
+        try:
+            meta = json.loads(str(out["meta"]))
+        except ValueError:
+            meta = {}
+    params = meta.get("params") or {}
+    T = params.get("T")
+    _upgrade_part(out, "", None if T is None else float(T))
+    if any(k.startswith("baseline_") for k in out):
+        _upgrade_part(out, "baseline_", None)
+    out["format_version"] = np.array(1)
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class SavedSimulation:
     """A simulation set read back by :meth:`Verification.load` (hashes checked).
+
+    Its time response is that of the file: :attr:`time`, :attr:`states` ``(runs, N, r,
+    n_rec)``, :attr:`outputs`, :attr:`beta`, :attr:`success`, :meth:`signal` (time
+    first), :meth:`to_xarray`, :meth:`to_pandas` and :meth:`to_mat`. Sets written before
+    format 2 hold run 0 only, and their simulation.json one run's scalars: both are
+    upgraded on reading (:func:`zihdesign.sim._interface.upgrade_summary`,
+    :func:`upgrade_arrays`).
 
     Attributes
     ----------
     folder : Path
     summary : dict
-        simulation.json (with its ``outputs`` block).
+        simulation.json (with its ``outputs`` block), in the current shape.
     arrays : dict of numpy.ndarray
         trajectories.npz (the baseline's arrays are prefixed ``baseline_``).
     """
@@ -57,13 +196,93 @@ class SavedSimulation:
     summary: dict
     arrays: dict = field(repr=False)
 
+    @property
+    def scheme(self) -> str:
+        """``"zih"``: simulation sets hold the zooming-in-and-holding runs."""
+        return "zih"
+
+    @property
+    def dt(self) -> float:
+        """Sampling period T in seconds."""
+        if "T" in self.arrays:
+            return float(self.arrays["T"])
+        return float(self.time[1] / self.recorded_attempts[1]) if self.time.size > 1 else 1.0
+
+    @property
+    def time(self) -> np.ndarray:
+        """``(n_rec,)`` seconds of the recorded instants."""
+        return np.asarray(self.arrays["time"], dtype=float)
+
+    @property
+    def recorded_attempts(self) -> np.ndarray:
+        """``(n_rec,)`` recorded attempt indices."""
+        return np.asarray(self.arrays["attempt"], dtype=np.int64)
+
+    @property
+    def success(self) -> np.ndarray:
+        """``(runs, steps + 1)`` the DoS patterns of the recorded runs."""
+        return np.atleast_2d(np.asarray(self.arrays["success"], dtype=bool))
+
+    @property
+    def runs(self) -> int:
+        """Recorded runs (all runs of the set; run 0 only for a format-1 file)."""
+        return int(self.success.shape[0])
+
+    @property
+    def steps(self) -> int:
+        """Attempts after the initial instant."""
+        return int(self.success.shape[1]) - 1
+
+    @property
+    def states(self) -> np.ndarray | None:
+        """``(runs, N, r, n_rec)`` agent states, time last."""
+        return self.arrays.get("states")
+
+    @property
+    def outputs(self) -> np.ndarray | None:
+        """``(runs, N, n_rec)`` outputs, time last."""
+        return self.arrays.get("outputs")
+
+    @property
+    def beta(self) -> np.ndarray | None:
+        """``(runs, n_rec)`` scaling function, time last."""
+        return self.arrays.get("beta")
+
+    def signal(self, name: str, run: int = 0) -> np.ndarray | None:
+        """Recorded signal ``name`` of run ``run``, time first, or None."""
+        check_signal(name, run, self.runs)
+        arr = self.arrays.get(_NPZ_NAMES[name])
+        return None if arr is None else np.moveaxis(np.asarray(arr)[run], -1, 0)
+
+    def _export_attrs(self) -> dict[str, Any]:
+        meta = self.arrays.get("meta")
+        try:
+            attrs = json.loads(str(meta)).get("attrs") if meta is not None else None
+        except ValueError:
+            attrs = None
+        return dict(attrs or {"T": self.dt})
+
+    def to_xarray(self) -> Any:
+        """The stored runs as an :class:`xarray.Dataset` (see :func:`zihdesign.sim.to_xarray`)."""
+        return to_xarray(self, self._export_attrs())
+
+    def to_pandas(self) -> Any:
+        """The stored states as a tidy long DataFrame (see :func:`zihdesign.sim.to_pandas`)."""
+        return to_pandas(self)
+
+    def to_mat(self, path: str | Path) -> Path:
+        """Write the stored runs to a MATLAB file (see :func:`zihdesign.sim.to_mat`)."""
+        return to_mat(self, path, self._export_attrs())
+
 
 @dataclass(frozen=True, eq=False)
 class Verification:
     """A design simulated under attack; itself a :class:`SimulationResult`.
 
     The interface's figures (``runs``, ``final_consensus_error``, ``failure_spans``, ...)
-    are those of ``result`` (all runs); ``time`` and run 0's signals come from ``trace``.
+    and the recorded signals (``time``, ``states``, ``signal(name, run)``, ...) are those
+    of ``result``, which :func:`zihdesign.simulate` records for every run on one set of
+    instants (its ``record``); ``trace`` is run 0 of it, drawn by :meth:`plot`.
 
     Attributes
     ----------
@@ -74,7 +293,7 @@ class Verification:
     baseline : SimulationResult or None
         The Feng-Ishii baseline on the same patterns and initial states.
     trace : SimulationResult
-        Run 0 with full trajectories (for the figure and trajectories.npz).
+        Run 0 (``result.run(0)``), for the figure.
     baseline_trace : SimulationResult or None
     dos : dict
         The attack model's table and the seeds used.
@@ -96,17 +315,77 @@ class Verification:
     @property
     def dt(self) -> float:
         """Sampling period T in seconds."""
-        return self.trace.dt
+        return self.result.dt
 
     @property
     def time(self) -> np.ndarray:
-        """The trace's recorded instants in seconds."""
-        return self.trace.time
+        """``(n_rec,)`` seconds of the recorded instants of every run."""
+        return self.result.time
 
     @property
     def recorded_attempts(self) -> np.ndarray:
-        """The trace's recorded attempt indices."""
-        return self.trace.recorded_attempts
+        """``(n_rec,)`` recorded attempt indices."""
+        return self.result.recorded_attempts
+
+    @property
+    def states(self) -> np.ndarray | None:
+        """``(runs, N, r, n_rec)`` agent states, time last (see :mod:`zihdesign.sim._interface`)."""
+        return self.result.states
+
+    @property
+    def outputs(self) -> np.ndarray | None:
+        """``(runs, N, n_rec)`` outputs ``y_i = x_i1``, time last."""
+        return self.result.outputs
+
+    @property
+    def beta(self) -> np.ndarray | None:
+        """``(runs, n_rec)`` scaling function, time last."""
+        return self.result.beta
+
+    @property
+    def success(self) -> np.ndarray:
+        """``(runs, steps + 1)`` the DoS patterns (True = attempt delivered)."""
+        return self.result.success
+
+    def run(self, i: int) -> Verification:
+        """Run ``i`` alone (with the baseline's run ``i``), as a one-run Verification."""
+        check_run(i, self.runs)
+        one = self.result.run(i)
+        bl = None if self.baseline is None else self.baseline.run(i)
+        return Verification(self.design, one, bl, one, bl, {**self.dos, "run": i, "runs": 1})
+
+    def _export_attrs(self) -> dict[str, Any]:
+        """The design essentials for the exports' attributes (netCDF-safe later)."""
+        p = self.design.parameters
+        prov = getattr(self.design, "provenance", None)
+        return {
+            "T": float(p.T),
+            "K": int(p.K),
+            "c": float(p.c),
+            "gamma1": float(p.gamma1),
+            "one_minus_gamma1": float(p.one_minus_gamma1),
+            "beta0": float(p.beta0),
+            "k": [float(v) for v in p.k],
+            "certified": bool(self.design.certified),
+            "spec_sha256": None if prov is None else prov.spec_sha256,
+            "dos_seed": self.dos.get("seed"),
+            "initial_states_seed": self.dos.get("initial_states_seed"),
+        }
+
+    def to_xarray(self) -> Any:
+        """Every recorded run as an :class:`xarray.Dataset` (dims run, agent, state,
+        time), the design's parameters and the spec's sha256 as attrs (see
+        :func:`zihdesign.sim.to_xarray`)."""
+        return to_xarray(self, self._export_attrs())
+
+    def to_pandas(self) -> Any:
+        """Every recorded run's states as a tidy long DataFrame (see
+        :func:`zihdesign.sim.to_pandas`)."""
+        return to_pandas(self)
+
+    def to_mat(self, path: str | Path) -> Path:
+        """Write every recorded run to a MATLAB file (see :func:`zihdesign.sim.to_mat`)."""
+        return to_mat(self, path, self._export_attrs())
 
     @property
     def runs(self) -> int:
@@ -142,23 +421,25 @@ class Verification:
         return self.result.stopped_at(run)
 
     def signal(self, name: str, run: int = 0) -> np.ndarray | None:
-        """Recorded signal ``name`` of run ``run`` on :attr:`time` (run 0 from ``trace``;
-        another run only if ``result`` recorded it on the same instants), or None."""
+        """Recorded signal ``name`` of run ``run`` on :attr:`time` (time first), or None."""
         check_signal(name, run, self.runs)
-        if run == 0:
-            return self.trace.signal(name, 0)
-        if not np.array_equal(self.result.recorded_attempts, self.recorded_attempts):
-            return None
         return self.result.signal(name, run)
 
     def summary(self) -> Summary:
-        """The simulation.json content; prints as ``zihdesign simulate`` reports it."""
-        out = self.result.summary().to_dict()
+        """The simulation.json content; prints as ``zihdesign simulate`` reports it.
+
+        One shape whatever the number of runs (docs/simulation-json.md): the per-run
+        figures as lists of ``runs`` entries (run-independent ones once), ``runs``,
+        ``aggregate``, ``format_version`` (2), ``scheme``, ``certified``, ``dos`` and,
+        when run, ``baseline`` in the same form.
+        """
+        out = self.result.summary(batched=True).to_dict()
+        out["format_version"] = SIMULATION_FORMAT
         out["scheme"] = "zooming-in-and-holding"
         out["certified"] = bool(self.design.certified)
         out["dos"] = dict(self.dos)
         if self.baseline is not None:
-            b = self.baseline.summary().to_dict()
+            b = self.baseline.summary(batched=True).to_dict()
             b["scheme"] = "feng-ishii"
             out["baseline"] = b
         lines = [f"design: {self.design!r}",
@@ -199,20 +480,11 @@ class Verification:
                 "png": paths[CONSENSUS_PNG]}
 
     def _write_npz(self, target: Path, scratch: Path) -> None:
-        if self.baseline_trace is None:
-            self.trace.save_npz(target)
-            return
-        # both traces go into one file; the baseline's arrays get a "baseline_" prefix
-        ours, theirs = scratch / "ours-part.npz", scratch / "baseline-part.npz"
-        self.trace.save_npz(ours)
-        self.baseline_trace.save_npz(theirs)
-        with np.load(ours, allow_pickle=False) as z:
-            data = dict(z)
-        with np.load(theirs, allow_pickle=False) as z:
-            data.update({f"baseline_{k}": v for k, v in z.items()})
-        ours.unlink()
-        theirs.unlink()
-        np.savez(target, **data)
+        del scratch  # one file written directly (the set is staged by the caller)
+        write_trajectories(target, self.result, self.baseline, meta={
+            "summary": to_jsonable(self.summary().to_dict(), nan="keep"),
+            "attrs": to_jsonable(self._export_attrs(), nan="keep"),
+        })
 
     @staticmethod
     def load(out: str | Path) -> SavedSimulation:
@@ -243,7 +515,7 @@ class Verification:
         raw = read_verified(folder, summary, SIMULATION_JSON, TRAJECTORIES_NPZ)
         with np.load(io.BytesIO(raw), allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-        return SavedSimulation(folder, summary, arrays)
+        return SavedSimulation(folder, upgrade_summary(summary), upgrade_arrays(arrays))
 
     def plot(self, **kw: Any) -> Any:
         """delta_i1(k) (linear) or y_i(t) (nonlinear) with failed attempts shaded; with a
@@ -258,8 +530,11 @@ class Verification:
 class NonlinearRuns:
     """One or more nonlinear closed-loop runs, as one :class:`SimulationResult`.
 
-    ``time`` and ``recorded_attempts`` are run 0's (the trace, recorded finely); another
-    run's :meth:`signal` is given only when it was recorded on the same instants.
+    ``time`` and ``recorded_attempts`` are the union of the runs' recorded instants (the
+    same for every run that did not diverge: :func:`zihdesign.simulate` records every
+    run on one decimation); a run's signals (:meth:`signal`, time first, and the
+    time-last :attr:`states`, :attr:`outputs`, :attr:`beta`) are NaN on the instants it
+    did not record (after it diverged).
 
     Attributes
     ----------
@@ -292,13 +567,83 @@ class NonlinearRuns:
 
     @property
     def time(self) -> np.ndarray:
-        """Run 0's recorded instants in seconds."""
-        return self.results[0].time
+        """``(n_rec,)`` seconds of the recorded instants (``recorded_attempts * dt``)."""
+        return self.recorded_attempts * self.dt
 
     @property
     def recorded_attempts(self) -> np.ndarray:
-        """Run 0's recorded attempt indices."""
-        return self.results[0].recorded_attempts
+        """``(n_rec,)`` attempt indices recorded by any run (sorted union)."""
+        ks = [np.asarray(r.recorded_attempts, dtype=np.int64) for r in self.results]
+        if all(np.array_equal(k, ks[0]) for k in ks[1:]):
+            return ks[0]
+        return np.unique(np.concatenate(ks))
+
+    def _on_grid(self, arr: np.ndarray | None, run: int) -> np.ndarray | None:
+        """Run ``run``'s time-first ``arr`` on :attr:`recorded_attempts`, NaN where the run
+        recorded nothing."""
+        if arr is None:
+            return None
+        grid = self.recorded_attempts
+        k = np.asarray(self.results[run].recorded_attempts, dtype=np.int64)
+        if np.array_equal(k, grid):
+            return arr
+        out = np.full((grid.size, *arr.shape[1:]), np.nan)
+        out[np.searchsorted(grid, k)] = arr
+        return out
+
+    def _stack(self, name: str) -> np.ndarray | None:
+        """Signal ``name`` of every run, time last, with the run axis first."""
+        per = [self.signal(name, i) for i in range(self.runs)]
+        if any(a is None for a in per):
+            return None
+        return np.stack([np.moveaxis(np.asarray(a, dtype=float), 0, -1) for a in per])
+
+    @property
+    def states(self) -> np.ndarray | None:
+        """``(runs, N, r, n_rec)`` plant states, time last (None unless every run recorded
+        ``x``)."""
+        return self._stack("state")
+
+    @property
+    def outputs(self) -> np.ndarray:
+        """``(runs, N, n_rec)`` outputs ``y_i``, time last."""
+        return self._stack("output")
+
+    @property
+    def beta(self) -> np.ndarray:
+        """``(runs, n_rec)`` scaling function, time last."""
+        return self._stack("beta")
+
+    @property
+    def success(self) -> np.ndarray:
+        """``(runs, steps + 1)`` the DoS patterns (True = attempt delivered)."""
+        return np.stack([np.asarray(r.success, dtype=bool) for r in self.results])
+
+    def run(self, i: int) -> NonlinearRuns:
+        """Run ``i`` alone, as a one-run NonlinearRuns (``batched=False``)."""
+        check_run(i, self.runs)
+        return NonlinearRuns((self.results[i],), False, dict(self.eso))
+
+    def _export_attrs(self) -> dict[str, Any]:
+        out = self.results[0]._export_attrs()
+        out.pop("status", None)
+        out.update({f"eso_{k}": v for k, v in self.eso.items() if k in ("eps", "l", "M", "source")})
+        return out
+
+    def to_xarray(self) -> Any:
+        """The recorded response of every run as an :class:`xarray.Dataset` (see
+        :func:`zihdesign.sim.to_xarray`)."""
+        return to_xarray(self, self._export_attrs())
+
+    def to_pandas(self) -> Any:
+        """Every run's recorded states as a tidy long DataFrame (see
+        :func:`zihdesign.sim.to_pandas`)."""
+        return to_pandas(self)
+
+    def to_mat(self, path: str | Path) -> Path:
+        """Write every run's recorded response to a MATLAB file (see
+        :func:`zihdesign.sim.to_mat`)."""
+        return to_mat(self, path, self._export_attrs())
 
     @property
     def n_agents(self) -> int:
@@ -331,12 +676,10 @@ class NonlinearRuns:
         return self.results[run].stopped_at()
 
     def signal(self, name: str, run: int = 0) -> np.ndarray | None:
-        """Recorded signal ``name`` of run ``run`` on :attr:`time`, or None."""
+        """Recorded signal ``name`` of run ``run`` on :attr:`time` (time first; NaN where the
+        run recorded nothing), or None."""
         check_signal(name, run, self.runs)
-        res = self.results[run]
-        if run and not np.array_equal(res.recorded_attempts, self.recorded_attempts):
-            return None  # recorded on other instants than run 0's
-        return res.signal(name)
+        return self._on_grid(self.results[run].signal(name), run)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: every run's :meth:`NonlinearSimulationResult.to_dict`, the ESO
@@ -357,62 +700,24 @@ class NonlinearRuns:
         s["consensus_held_final_window"] = bool(resid <= s["consensus_tolerance"])
         return s
 
-    def summary(self) -> Summary:
+    def summary(self, *, batched: bool | None = None) -> Summary:
         """simulation.json figures: the simulator's summary keys (which include the linear
         ones), ``residual_consensus_error`` (max spread of y over the last 10 % of the
-        horizon) and ``eso``; for a batch per-run lists plus ``runs`` and ``aggregate``."""
-        data = self._summary_data()
+        horizon) and ``eso``; in the batch form (``batched``, default :attr:`batched`;
+        simulation.json always) per-run lists plus ``runs`` and ``aggregate``."""
+        data = self._summary_data(self.batched if batched is None else bool(batched))
         return Summary(data, summary_lines(data, T=self.dt, steps=self.steps),
                        title=f"nonlinear zih simulation, {self.runs} run(s), N = {self.n_agents}")
 
-    def _summary_data(self) -> dict[str, Any]:
+    def _summary_data(self, batched: bool | None = None) -> dict[str, Any]:
+        batched = self.batched if batched is None else batched
         per = [self._run_summary(i) for i in range(self.runs)]
-        if not self.batched:
+        if not batched:
             out = per[0]
             out["eso"] = dict(self.eso)
             return out
-        shared = (
-            "horizon",
-            "bits_per_link_per_attempt",
-            "consensus_tolerance",
-            "eso_transient_tau0",
-            "predicted_consensus_state",
-        )
-        out: dict[str, Any] = {
-            key: per[0][key] if key in shared else [d[key] for d in per] for key in per[0]
-        }
-        reached = np.array([d["consensus_reached"] for d in per])
-        final = np.array([d["final_consensus_error"] for d in per], dtype=float)
-        resid = np.array(
-            [
-                np.inf if d["residual_consensus_error"] is None else d["residual_consensus_error"]
-                for d in per
-            ],
-            dtype=float,
-        )
-        qmax = np.array([d["max_quantizer_argument"] for d in per], dtype=float)
-        out["runs"] = self.runs
+        out = batch_form(per, NONLINEAR_SHARED)
         out["eso"] = dict(self.eso)
-        out["aggregate"] = {
-            "consensus_rate": float(np.mean(reached)),
-            "runs_reaching_consensus": int(np.count_nonzero(reached)),
-            "worst_final_consensus_error": float(np.max(final)),
-            "median_final_consensus_error": float(np.median(final)),
-            "worst_residual_consensus_error": (
-                float(np.max(resid)) if np.all(np.isfinite(resid)) else None
-            ),
-            "runs_with_saturation": int(sum(d["quantizer_saturations"] > 0 for d in per)),
-            "max_quantizer_argument": float(np.max(qmax)) if qmax.size else None,
-            "diverged_runs": int(sum(d["status"] != "ok" for d in per)),
-            "mean_dos_fraction": float(np.mean([d["dos_fraction"] for d in per])),
-            "max_consecutive_losses": int(max(d["max_consecutive_losses"] for d in per)),
-            "runs_with_eso_saturation_after_transient": int(
-                sum(d["eso_saturation_after_transient"] for d in per)
-            ),
-            "worst_eso_error_after_transient": float(
-                max(d["eso_error_after_transient"] for d in per)
-            ),
-        }
         return out
 
     def plot(self, kind: str = "outputs", *, run: int = 0, **kw):
@@ -420,34 +725,14 @@ class NonlinearRuns:
         return self.results[run].plot(kind, **kw)
 
     def save_npz(self, path: str | Path) -> Path:
-        """Write run 0's recorded arrays, per-run figures and a JSON ``meta`` to ``path``."""
+        """Write every run's recorded signals (trajectories.npz format 2, see
+        :func:`write_trajectories`), the summary, params and ESO settings in ``meta``."""
         path = Path(path)
-        first = self.results[0]
-        arrays: dict[str, np.ndarray] = {}
-        for name in ("t", "k", "y", "beta", "dos", *RECORDABLE):
-            arr = getattr(first, name, None)
-            if arr is not None:
-                arrays[name] = np.asarray(arr)
-        arrays["success"] = np.asarray(first.success)
-        if self.runs > 1:
-            per = [self._run_summary(i) for i in range(self.runs)]
-            arrays["runs_final_consensus_error"] = np.array(
-                [d["final_consensus_error"] for d in per], dtype=float
-            )
-            arrays["runs_residual_consensus_error"] = np.array(
-                [
-                    np.inf
-                    if d["residual_consensus_error"] is None
-                    else d["residual_consensus_error"]
-                    for d in per
-                ],
-                dtype=float,
-            )
-            arrays["runs_diverged"] = np.array([d["status"] != "ok" for d in per])
+        path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
         meta = {
             "summary": to_jsonable(self._summary_data(), nan="keep"),
-            "params": to_jsonable(first.params, nan="keep"),
+            "params": to_jsonable(self.results[0].params, nan="keep"),
             "eso": to_jsonable(self.eso, nan="keep"),
+            "attrs": to_jsonable(self._export_attrs(), nan="keep"),
         }
-        np.savez(path, meta=np.array(json.dumps(meta, allow_nan=True)), **arrays)
-        return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+        return write_trajectories(path, self, meta=meta)

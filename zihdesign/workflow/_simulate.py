@@ -12,29 +12,33 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import fields, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from zihdesign._core.budget import Budget
 from zihdesign.errors import SimulationError, SpecError
-from zihdesign.sim import simulate_feng_ishii, simulate_zih_linear
+from zihdesign.sim import LinearSimulation, simulate_feng_ishii, simulate_zih_linear
 from zihdesign.spec import Spec
 from zihdesign.workflow._make import synthesized_design
-from zihdesign.workflow._nonlinear import (
-    _BATCH_MAX_INSTANTS,
-    _TRACE_MAX_INSTANTS,
-    simulate_nonlinear_problem,
-)
+from zihdesign.workflow._nonlinear import _TRACE_MAX_INSTANTS, simulate_nonlinear_problem
 from zihdesign.workflow._problem import Problem, as_problem
 from zihdesign.workflow._results import Verification
 
-__all__ = ["baseline_table", "run_feng_ishii", "run_zih_linear", "simulate"]
+__all__ = [
+    "AUTO_RECORD_BYTES",
+    "baseline_table",
+    "recorded_instants",
+    "run_feng_ishii",
+    "run_zih_linear",
+    "simulate",
+]
 
 SpecLike = Problem | Spec | str | Path | dict
-_FULL_RECORD_LIMIT = 20_000_000  # floats of x kept for the trajectories file
+#: At most this many bytes of recorded trajectories by default (``record=None``): every
+#: run on every d-th attempt with the smallest d that fits (the 20,000,000 floats of x
+#: the full record of run 0 was allowed before every run was recorded).
+AUTO_RECORD_BYTES = 160_000_000
 
 
 def _batch(model, runs: int, steps: int, T: float, rng) -> np.ndarray:
@@ -80,10 +84,18 @@ def simulate(
         Consensus tolerance (default ``[simulate] tolerance`` or the simulator's).
     progress : bool
         Show a progress bar for long Monte-Carlo batches.
-    record : int or "final", optional
-        What run 0 keeps for trajectories.npz and the figure: every N-th attempt (and
-        the last), or only the first and final states. Default: every attempt when it
-        fits (linear agents), at most 20,000 instants (strict-feedback agents).
+    record : "auto", "full", int or "final", optional
+        What every run keeps for trajectories.npz, the time responses (``states``,
+        ``to_xarray()``, ...) and the figure: ``"full"`` every attempt, an int N every
+        N-th attempt (and the last), ``"final"`` the initial and final states only.
+        Default (None or ``"auto"``): every attempt when the record fits in 160 MB
+        (:data:`AUTO_RECORD_BYTES`), else the smallest decimation that fits (strict-
+        feedback agents: also at most 20,000 instants per run). The record takes about
+        ``runs x N x states x recorded instants x 8`` bytes (strict-feedback agents
+        record ``4 r + n_z + 7`` numbers per agent and instant: x, z, rho, the ESO
+        estimates and errors, h, h_bar, chi, the quantizer argument, y) and is refused
+        over ``max_memory`` before anything is simulated. The summary figures
+        (simulation.json) are accumulated over every attempt whatever is recorded.
     max_memory : int or str, optional
         Memory budget (bytes or e.g. ``"8GiB"``; default 4 GiB, or the problem's). The
         DoS patterns (drawn up front, one per run and attempt) and the recorded
@@ -107,8 +119,8 @@ def simulate(
         raise SimulationError(f"must be >= 1, got {steps}", field="simulate.steps")
     if seed is not None and (isinstance(seed, bool) or int(seed) != seed or seed < 0):
         raise SimulationError(f"must be an integer >= 0, got {seed!r}", field="simulate.seed")
-    record = _record_option(record)
-    _check_budget(problem, budget, steps=steps, runs=runs, record=record)
+    every = _decimation(problem, steps=steps, runs=runs, record=_record_option(record))
+    _check_budget(problem, budget, steps=steps, runs=runs, every=every)
     if design is None:
         design = synthesized_design(problem)
     base_seed = int(seed if seed is not None else sim.seed)
@@ -125,18 +137,16 @@ def simulate(
         "steps": steps,
         "initial_states_seed": base_seed,
     }
-    trace_every = None if record is None else (steps if record == "final" else record)
     if ptype == "linear":
-        out = _simulate_linear(
-            problem, design, success, runs, x_rng, tol, baseline, progress, trace_every
-        )
+        out = _simulate_linear(problem, design, success, runs, x_rng, tol, baseline, progress,
+                               every)
     elif ptype == "strict-feedback":
         if baseline:
             raise SpecError(
                 "the Feng-Ishii baseline is for known linear agents", field="baseline"
             )
         out = simulate_nonlinear_problem(
-            problem, design, success, runs, x_rng, tol, progress, trace_decimate=trace_every
+            problem, design, success, runs, x_rng, tol, progress, decimate=every
         )
     else:
         raise SpecError("simulation needs a [plant] (linear or strict-feedback)", field="plant")
@@ -145,41 +155,64 @@ def simulate(
 
 
 def _record_option(record) -> int | str | None:
-    """``None``, a decimation N >= 1, or ``"final"`` (first and last state only)."""
-    if record is None or record == "final":
+    """``None`` (auto), a decimation N >= 1 (``"full"``: 1), or ``"final"``."""
+    if record is None or record == "auto":
+        return None
+    if record == "full":
+        return 1
+    if record == "final":
         return record
     if isinstance(record, str) and record.strip().isdigit():
         record = int(record)
     if isinstance(record, (int, np.integer)) and not isinstance(record, bool) and record >= 1:
         return int(record)
     raise SimulationError(
-        f"must be a positive integer N (record every N-th attempt) or 'final', got {record!r}",
+        "must be 'auto', 'full', a positive integer N (record every N-th attempt) or "
+        f"'final', got {record!r}",
         field="simulate.record",
     )
 
 
-def _check_budget(problem, budget: Budget, *, steps: int, runs: int, record) -> int:
-    """Estimate the simulation's memory from its sizes and refuse it over budget."""
-    n = problem.graph.n
-    ptype = problem.plant_type
-    states = problem.states_per_agent
+def _record_states(problem) -> int:
+    """Numbers recorded per agent and instant (the budget's ``states``)."""
+    if problem.plant_type == "strict-feedback":
+        r = problem.plant.relative_degree
+        return 4 * r + (problem.states_per_agent - r) + 7
+    return problem.states_per_agent
+
+
+def recorded_instants(steps: int, every: int) -> int:
+    """Instants kept when every ``every``-th attempt of ``0..steps`` and the last are."""
+    return math.ceil((steps + 1) / every) + (1 if steps % every else 0)
+
+
+def _decimation(problem, *, steps: int, runs: int, record) -> int:
+    """The recording decimation of every run (see :func:`simulate`, ``record``)."""
     if record == "final":
-        instants, rec_runs = 2, 1
-    elif record is not None:
-        instants, rec_runs = math.ceil((steps + 1) / record) + 1, 1
-    elif ptype == "strict-feedback":
-        instants = min(steps + 1, _TRACE_MAX_INSTANTS) + min(steps + 1, _BATCH_MAX_INSTANTS)
-        rec_runs = runs
-    else:
-        small = runs * (steps + 1) * n * states <= _FULL_RECORD_LIMIT
-        instants, rec_runs = steps + 1, (runs if small else 1)
+        return steps
+    if record is not None:
+        return int(record)
+    per_instant = runs * problem.graph.n * (8 * _record_states(problem) + 28)
+    fit = max(2, AUTO_RECORD_BYTES // per_instant)
+    if problem.plant_type == "strict-feedback":
+        fit = min(fit, _TRACE_MAX_INSTANTS)
+    every = max(1, math.ceil((steps + 1) / (fit - 1)))
+    return min(every, steps)
+
+
+def _check_budget(problem, budget: Budget, *, steps: int, runs: int, every: int) -> int:
+    """Estimate the simulation's memory from its sizes and refuse it over budget."""
+    states = problem.states_per_agent
+    # the budget's record term is instants x runs x agents x (8 states + 28) bytes; a
+    # strict-feedback run records more per agent than its states: scale the runs
+    scale = math.ceil(_record_states(problem) / states)
     return budget.simulation(
         steps=steps,
         runs=runs,
-        agents=n,
+        agents=problem.graph.n,
         states=states,
-        recorded_instants=instants,
-        recorded_runs=rec_runs,
+        recorded_instants=recorded_instants(steps, every),
+        recorded_runs=runs * scale,
         field="simulate.runs" if runs > steps else "simulate.steps",
     )
 
@@ -248,59 +281,26 @@ def baseline_table(problem, r: int):
     return bcfg
 
 
-def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progress, every=None):
+def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progress, every):
     p = design.parameters
     x0 = problem.initial.draw(problem.graph.n, runs, rng)
-    n, r = x0.shape[1], x0.shape[2]
-    # with an explicit --record the batch keeps summaries only and run 0 the decimation
-    small = every is None and runs * (success.shape[1]) * n * r <= _FULL_RECORD_LIMIT
-    trace_record = "full" if every is None else every
-
-    def ours(sl, record):
-        return run_zih_linear(problem, p, x0[sl], success[sl], record=record, tol=tol)
-
+    r = x0.shape[2]
+    # every run is recorded on the same instants (every ``every``-th attempt)
+    record = "full" if every == 1 else every
     bcfg = None
     if baseline:
         if baseline != "feng-ishii":
             raise SpecError(f"unknown baseline {baseline!r}; valid: feng-ishii", field="baseline")
         bcfg = baseline_table(problem, r)
-
-    def theirs(sl, record):
-        return run_feng_ishii(problem, bcfg, x0[sl], success[sl], record=record, tol=tol)
-
-    first = slice(0, 1)
-    if every is not None and runs == 1:
-        # one run: its decimated recording is also the result (the summary figures are
-        # accumulated over every attempt whatever is recorded)
-        result = trace = _concat([ours(first, trace_record)], False)
-        bl = bl_trace = _concat([theirs(first, trace_record)], False) if bcfg is not None else None
-        return result, bl, trace, bl_trace
     results, bres = [], []
-    spans = [(0, runs)] if small else _chunks(runs, progress)
-    for a, b in spans:
+    for a, b in _chunks(runs, progress):
         sl = slice(a, b)
-        results.append(ours(sl, "full" if small else "summary"))
+        results.append(run_zih_linear(problem, p, x0[sl], success[sl], record=record, tol=tol))
         if bcfg is not None:
-            bres.append(theirs(sl, "full" if small else "summary"))
-    result = _concat(results, runs > 1)
-    bl = _concat(bres, runs > 1) if bres else None
-    trace = ours(first, trace_record) if not (small and runs == 1) else result
-    bl_trace = None
-    if bcfg is not None:
-        bl_trace = theirs(first, trace_record) if not (small and runs == 1) else bl
+            bres.append(run_feng_ishii(problem, bcfg, x0[sl], success[sl], record=record,
+                                       tol=tol))
+    result = LinearSimulation.concat(results, batched=runs > 1)
+    bl = LinearSimulation.concat(bres, batched=runs > 1) if bres else None
+    trace = result.run(0) if runs > 1 else result
+    bl_trace = None if bl is None else (bl.run(0) if runs > 1 else bl)
     return result, bl, trace, bl_trace
-
-
-def _concat(parts, batched: bool):
-    """Join summary-recorded chunks along the run axis (their arrays lead with runs)."""
-    if len(parts) == 1:
-        out = parts[0]
-        return replace(out, batched=batched) if out.batched != batched else out
-    first = parts[0]
-    n0 = first.success.shape[0]
-    changes: dict[str, Any] = {"batched": batched}
-    for f in fields(first):
-        v = getattr(first, f.name)
-        if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == n0:
-            changes[f.name] = np.concatenate([getattr(p, f.name) for p in parts], axis=0)
-    return replace(first, **changes)
