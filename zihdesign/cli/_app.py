@@ -60,7 +60,8 @@ Record = Annotated[
     str | None,
     typer.Option(
         "--record",
-        help="Trajectories kept for run 0: N (every N-th attempt) or 'final'.",
+        help="Trajectories kept for every run: 'full', N (every N-th attempt), 'final' or "
+        "'auto' (default: every attempt while it fits in 160 MB).",
     ),
 ]
 WaitOpt = Annotated[

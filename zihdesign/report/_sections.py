@@ -333,7 +333,7 @@ class _Builder(_PlantSections):
             notes.append("design.json keeps the simulation summary only: pass the Verification "
                          "(zihdesign.simulate(...)) to draw the trajectories.")
         tables = [_outcome_table(summary)]
-        if summary.get("aggregate"):
+        if summary.get("aggregate") and summary.get("runs", 1) > 1:
             agg = summary["aggregate"]
             tables.append(Table.kv([(_label(k), fmt(val, 6)) for k, val in agg.items()],
                                    f"Monte-Carlo summary over {summary.get('runs', '?')} runs."))
@@ -439,8 +439,21 @@ def _summary_value(v: Any) -> str:
     return fmt(v, 8)
 
 
+def _one_run(s: Any) -> Any:
+    """simulation.json 2 keeps one run's figures as lists of one: show the figures."""
+    if not isinstance(s, dict) or s.get("runs") != 1:
+        return s
+    return {k: v[0] if isinstance(v, list) and len(v) == 1 and k not in _SHARED else v
+            for k, v in s.items()}
+
+
+#: Run-independent keys (lists of their own: a state vector, not one entry per run).
+_SHARED = ("predicted_consensus_state",)
+
+
 def _outcome_table(summary: dict) -> Table:
-    base = summary.get("baseline")
+    summary = _one_run(summary)
+    base = _one_run(summary.get("baseline"))
     keys = [k for k in _LABELS if k in summary or (base and k in base)]
     keys += [k for k in summary if k not in _LABELS and k not in _SKIP]
     keys = [k for k in keys if k not in _SKIP]

@@ -62,6 +62,7 @@ Conventions
 from __future__ import annotations
 
 import io
+import json
 import math
 from collections.abc import Mapping
 from pathlib import Path
@@ -70,7 +71,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from zihdesign._core.fmt import Summary, number
-from zihdesign._core.io import write_atomic
+from zihdesign._core.io import to_jsonable, write_atomic
 from zihdesign.errors import SimulationError
 
 __all__ = [
@@ -402,8 +403,6 @@ def _batch_arrays(res: Any) -> dict[str, Any]:
 def netcdf_attrs(attrs: Mapping[str, Any]) -> dict[str, Any]:
     """``attrs`` as netCDF-safe values: str, int and float kept, bool as 0/1, numpy
     scalars as Python ones, sequences and mappings as JSON text, None left out."""
-    import json
-
     out: dict[str, Any] = {}
     for key, v in attrs.items():
         if v is None:
@@ -417,8 +416,6 @@ def netcdf_attrs(attrs: Mapping[str, Any]) -> dict[str, Any]:
         elif isinstance(v, str):
             out[key] = v
         else:
-            from zihdesign._core.io import to_jsonable
-
             out[key] = json.dumps(to_jsonable(v, nan="keep"), allow_nan=True)
     return out
 

@@ -418,6 +418,8 @@ class Design:
                 lines.append(f"  chosen eps: {tuning.get('chosen')}")
         if self.verification:
             v = self.verification.summary()
+            if v.get("runs") == 1:  # one run's figures, not lists of one (simulation.json 2)
+                v = {k: x[0] if isinstance(x, list) and len(x) == 1 else x for k, x in v.items()}
             lines.append(
                 f"verification: consensus_reached = {v.get('consensus_reached')}, "
                 f"final consensus error = {v.get('final_consensus_error')}, "

@@ -167,8 +167,8 @@ def _record_option(record) -> int | str | None:
     if isinstance(record, (int, np.integer)) and not isinstance(record, bool) and record >= 1:
         return int(record)
     raise SimulationError(
-        "must be 'auto', 'full', a positive integer N (record every N-th attempt) or "
-        f"'final', got {record!r}",
+        "must be a positive integer N (record every N-th attempt), 'full', 'final' or "
+        f"'auto', got {record!r}",
         field="simulate.record",
     )
 

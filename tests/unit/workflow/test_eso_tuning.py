@@ -387,7 +387,8 @@ def test_glue_takes_eso_settings_from_the_design_then_simulate_eps(tuned):
     spec = dict(TUNE_SPEC, simulate={"steps": 40, "runs": 1, "seed": 2})
     s = simulate(spec, design=d).summary()
     assert s["eso"]["source"] == "design.extras.eso" and s["eso"]["eps"] == tu.chosen
-    assert "runs" not in s  # a single run is not a batch
+    # simulation.json has one shape: a single run is a batch of one
+    assert s["runs"] == 1 and len(s["final_consensus_error"]) == 1
     spec2 = dict(spec, simulate={**spec["simulate"], "eps": 0.005})
     s2 = simulate(spec2, design=d).summary()
     assert s2["eso"]["eps"] == 0.005 and "[simulate] eps" in s2["eso"]["source"]
