@@ -35,6 +35,7 @@ from zihdesign.report._plots import (
     plot_monte_carlo,
     plot_quantizer,
 )
+from zihdesign.sim._interface import run_figures
 
 __all__: list[str] = []
 
@@ -443,12 +444,7 @@ def _one_run(s: Any) -> Any:
     """simulation.json 2 keeps one run's figures as lists of one: show the figures."""
     if not isinstance(s, dict) or s.get("runs") != 1:
         return s
-    return {k: v[0] if isinstance(v, list) and len(v) == 1 and k not in _SHARED else v
-            for k, v in s.items()}
-
-
-#: Run-independent keys (lists of their own: a state vector, not one entry per run).
-_SHARED = ("predicted_consensus_state",)
+    return run_figures(s)
 
 
 def _outcome_table(summary: dict) -> Table:

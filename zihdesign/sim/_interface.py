@@ -85,6 +85,7 @@ __all__ = [
     "check_run",
     "check_signal",
     "netcdf_attrs",
+    "run_figures",
     "summary_lines",
     "to_mat",
     "to_pandas",
@@ -317,8 +318,14 @@ def upgrade_summary(s: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _first(v: Any) -> Any:
-    return v[0] if isinstance(v, list) and v else v
+def run_figures(s: Mapping[str, Any], run: int = 0) -> dict[str, Any]:
+    """One run's figures of a simulation.json in either shape: the per-run lists of the
+    batch form indexed at ``run`` (shared keys and blocks as they are); a one-run
+    summary of format 1 is returned as it is."""
+    if "aggregate" not in s:
+        return dict(s)
+    keep = {*TOP_LEVEL, *(NONLINEAR_SHARED if "horizon" in s else LINEAR_SHARED)}
+    return {k: v if k in keep or not isinstance(v, list) else v[run] for k, v in s.items()}
 
 
 def summary_lines(s: Mapping[str, Any], *, T: float, steps: int | None) -> list[str]:
@@ -337,7 +344,7 @@ def summary_lines(s: Mapping[str, Any], *, T: float, steps: int | None) -> list[
             + (f", DIVERGED runs {agg['diverged_runs']}" if agg.get("diverged_runs") else "")
         )
     else:
-        one = {k: _first(v) if k not in TOP_LEVEL else v for k, v in s.items()}
+        one = run_figures(s)
         k = one.get("diverged_at_attempt")
         if k is not None or one.get("status") == "diverged":
             k = k if k is not None else round(float(one.get("diverged_at") or 0.0) / float(T))

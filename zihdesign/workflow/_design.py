@@ -16,6 +16,7 @@ from zihdesign.errors import SpecError
 from zihdesign.graph import Spectrum
 from zihdesign.parameters import ProtocolParameters
 from zihdesign.report import plot_design, render_html, write_report
+from zihdesign.sim._interface import run_figures
 from zihdesign.spec import load_spec
 from zihdesign.theorems import Certificate
 from zihdesign.workflow._blocks import (
@@ -419,7 +420,7 @@ class Design:
         if self.verification:
             v = self.verification.summary()
             if v.get("runs") == 1:  # one run's figures, not lists of one (simulation.json 2)
-                v = {k: x[0] if isinstance(x, list) and len(x) == 1 else x for k, x in v.items()}
+                v = run_figures(v)
             lines.append(
                 f"verification: consensus_reached = {v.get('consensus_reached')}, "
                 f"final consensus error = {v.get('final_consensus_error')}, "
