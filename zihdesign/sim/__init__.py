@@ -5,7 +5,10 @@ the success pattern and the initial states (no Spec is seen here).
   protocol (101) for known linear agents, vectorized over agents and Monte-Carlo runs.
 - :func:`simulate_feng_ishii` -- the zooming-in/zooming-out baseline (124), (125), (130).
 - :class:`LinearSimulation` -- the linear result (summary, trajectories, ``plot()``).
-- :class:`SimulationResult` -- the interface every simulation result implements.
+- :class:`SimulationResult` -- the interface every simulation result implements, with its
+  time responses (``.time``, ``.states``, time last) and their exports :func:`to_xarray`,
+  :func:`to_pandas`, :func:`to_mat`; :func:`upgrade_summary` and :func:`run_figures` read
+  simulation.json in either shape.
 - :func:`simulate_zih_nonlinear`, :func:`simulate_zih_nonlinear_batch`,
   :class:`NonlinearModel`, :class:`NonlinearSimulationResult` -- the compiled simulator of
   Section III (imported on first use: they need casadi).
@@ -21,7 +24,15 @@ from typing import TYPE_CHECKING
 
 from zihdesign.protocol import bits_per_sample, consensus_limit, quantize
 from zihdesign.sim._baseline import simulate_feng_ishii
-from zihdesign.sim._interface import SIGNALS, SimulationResult
+from zihdesign.sim._interface import (
+    SIGNALS,
+    SimulationResult,
+    run_figures,
+    to_mat,
+    to_pandas,
+    to_xarray,
+    upgrade_summary,
+)
 from zihdesign.sim._linear import simulate_zih_canonical, simulate_zih_linear
 from zihdesign.sim._options import DIVERGENCE_THRESHOLD, NonlinearSimOptions, SimOptions
 from zihdesign.sim._result import SUMMARY_KEYS, LinearSimulation
@@ -67,9 +78,14 @@ __all__ = [
     "bits_per_sample",
     "consensus_limit",
     "quantize",
+    "run_figures",
     "simulate_feng_ishii",
     "simulate_zih_canonical",
     "simulate_zih_linear",
     "simulate_zih_nonlinear",
     "simulate_zih_nonlinear_batch",
+    "to_mat",
+    "to_pandas",
+    "to_xarray",
+    "upgrade_summary",
 ]

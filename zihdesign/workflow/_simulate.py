@@ -35,9 +35,9 @@ __all__ = [
 ]
 
 SpecLike = Problem | Spec | str | Path | dict
-#: At most this many bytes of recorded trajectories by default (``record=None``): every
-#: run on every d-th attempt with the smallest d that fits (the 20,000,000 floats of x
-#: the full record of run 0 was allowed before every run was recorded).
+#: At most this many bytes of recorded states (``runs x N x states x instants x 8``) by
+#: default (``record=None``): every run on every d-th attempt with the smallest d that
+#: fits (the 20,000,000 floats of x a full record was allowed before every run was).
 AUTO_RECORD_BYTES = 160_000_000
 
 
@@ -192,7 +192,8 @@ def _decimation(problem, *, steps: int, runs: int, record) -> int:
         return steps
     if record is not None:
         return int(record)
-    per_instant = runs * problem.graph.n * (8 * _record_states(problem) + 28)
+    # the documented size of the record: runs x agents x states x instants x 8 bytes
+    per_instant = runs * problem.graph.n * _record_states(problem) * 8
     fit = max(2, AUTO_RECORD_BYTES // per_instant)
     if problem.plant_type == "strict-feedback":
         fit = min(fit, _TRACE_MAX_INSTANTS)

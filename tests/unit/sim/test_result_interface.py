@@ -192,3 +192,30 @@ def test_batch_signal_of_another_run(linear_batch):
     # every run of a small batch is recorded on the trace's instants
     np.testing.assert_array_equal(v.signal("beta", 2), v.result.beta_record[:, 2])
     assert v.signal("beta", 0).shape == v.time.shape
+
+
+def test_time_last_members_are_the_time_first_signals(result):
+    """``states`` / ``outputs`` / ``beta`` (time last) hold at index j what ``signal``
+    (time first) holds at instant j, run by run; ``success`` is the engine's pattern."""
+    one = isinstance(result, NonlinearSimulationResult)
+    lift = (lambda a: a[None]) if one else (lambda a: a)
+    states, outputs, beta = lift(result.states), lift(result.outputs), lift(result.beta)
+    n, R = result.time.size, result.runs
+    assert states.shape == (R, result.n_agents, states.shape[2], n)
+    assert outputs.shape == (R, result.n_agents, n) and beta.shape == (R, n)
+    success = lift(result.success)
+    assert success.shape == (R, result.steps + 1) and success.dtype == bool
+    np.testing.assert_array_equal(success[0], _success(result))
+    for run in range(R):
+        sig, b = result.signal("state", run), result.signal("beta", run)
+        for j in range(n):
+            np.testing.assert_array_equal(states[run, ..., j], sig[j])
+            np.testing.assert_array_equal(outputs[run, :, j], sig[j][:, 0])
+            assert beta[run, j] == b[j]
+    last = result.run(R - 1)
+    assert last.runs == 1
+    np.testing.assert_array_equal(lift(last.states)[0], states[R - 1])
+    with pytest.raises(SimulationError, match="run must be in"):
+        result.run(R)
+    for name in ("to_xarray", "to_pandas", "to_mat"):
+        assert callable(getattr(result, name))
