@@ -61,7 +61,7 @@ Record = Annotated[
     typer.Option(
         "--record",
         help="Trajectories kept for every run: 'full', N (every N-th attempt), 'final' or "
-        "'auto' (default: every attempt while it fits in 160 MB).",
+        "'auto' (default: every attempt while it fits in 256 MB).",
     ),
 ]
 WaitOpt = Annotated[

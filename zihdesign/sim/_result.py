@@ -415,6 +415,7 @@ class LinearSimulation:
 
         Every part must be recorded on the same instants (one ``record``); time-first
         trajectories are joined on their run axis (1), every other array on axis 0.
+        ``parts`` is emptied (its arrays are released as they are joined).
         """
         first = parts[0]
         if len(parts) == 1:
@@ -422,14 +423,20 @@ class LinearSimulation:
         ks = [p.recorded_attempts for p in parts]
         if any(not np.array_equal(k, ks[0]) for k in ks[1:]):
             raise SimulationError("parts recorded on different instants", field="simulate.record")
+        names = [f.name for f in fields(first)
+                 if isinstance(getattr(first, f.name), np.ndarray) and f.name != "record_steps"]
+        # join field by field, each part's array let go once joined, so that the peak is
+        # about one record (not the parts and the result at once) when the caller drops
+        # its own references (as zihdesign.simulate does)
+        pieces = {name: [getattr(p, name) for p in parts] for name in names}
+        keep = replace(first, **{name: None for name in names if name in _TRAJECTORY_FIELDS})
+        parts.clear()
+        del first
         changes: dict[str, Any] = {"batched": batched}
-        for f in fields(first):
-            v = getattr(first, f.name)
-            if not isinstance(v, np.ndarray) or f.name == "record_steps":
-                continue
-            axis = 1 if f.name in _TRAJECTORY_FIELDS else 0
-            changes[f.name] = np.concatenate([getattr(p, f.name) for p in parts], axis=axis)
-        return replace(first, **changes)
+        for name in names:
+            axis = 1 if name in _TRAJECTORY_FIELDS else 0
+            changes[name] = np.concatenate(pieces.pop(name), axis=axis)
+        return replace(keep, **changes)
 
     def _export_attrs(self) -> dict[str, Any]:
         p = self.params

@@ -35,10 +35,11 @@ __all__ = [
 ]
 
 SpecLike = Problem | Spec | str | Path | dict
-#: At most this many bytes of recorded states (``runs x N x states x instants x 8``) by
-#: default (``record=None``): every run on every d-th attempt with the smallest d that
-#: fits (the 20,000,000 floats of x a full record was allowed before every run was).
-AUTO_RECORD_BYTES = 160_000_000
+#: At most this many bytes of record by default (``record=None``), counted as the budget
+#: does (``runs x N x (8 states + 28) x instants``): every run on every d-th attempt with
+#: the smallest d that fits. 256 MB keeps every attempt of 20 AUV runs of 40,000 attempts
+#: (the paper's Monte-Carlo size), as before every run was recorded.
+AUTO_RECORD_BYTES = 256_000_000
 
 
 def _batch(model, runs: int, steps: int, T: float, rng) -> np.ndarray:
@@ -88,13 +89,15 @@ def simulate(
         What every run keeps for trajectories.npz, the time responses (``states``,
         ``to_xarray()``, ...) and the figure: ``"full"`` every attempt, an int N every
         N-th attempt (and the last), ``"final"`` the initial and final states only.
-        Default (None or ``"auto"``): every attempt when the record fits in 160 MB
+        Default (None or ``"auto"``): every attempt when the record fits in 256 MB
         (:data:`AUTO_RECORD_BYTES`), else the smallest decimation that fits (strict-
-        feedback agents: also at most 20,000 instants per run). The record takes about
-        ``runs x N x states x recorded instants x 8`` bytes (strict-feedback agents
-        record ``4 r + n_z + 7`` numbers per agent and instant: x, z, rho, the ESO
-        estimates and errors, h, h_bar, chi, the quantizer argument, y) and is refused
-        over ``max_memory`` before anything is simulated. The summary figures
+        feedback agents: also at most 20,000 instants per run). The states take
+        ``runs x N x states x recorded instants x 8`` bytes, the whole record about
+        ``runs x N x (8 states + 28) x recorded instants`` (h, chi, the quantizer
+        arguments and codes besides; strict-feedback agents record ``4 r + n_z + 7``
+        numbers per agent and instant: x, z, rho, the ESO estimates and errors, h,
+        h_bar, chi, the quantizer argument, y); it is refused over ``max_memory``
+        before anything is simulated. The summary figures
         (simulation.json) are accumulated over every attempt whatever is recorded.
     max_memory : int or str, optional
         Memory budget (bytes or e.g. ``"8GiB"``; default 4 GiB, or the problem's). The
@@ -192,8 +195,9 @@ def _decimation(problem, *, steps: int, runs: int, record) -> int:
         return steps
     if record is not None:
         return int(record)
-    # the documented size of the record: runs x agents x states x instants x 8 bytes
-    per_instant = runs * problem.graph.n * _record_states(problem) * 8
+    # the record as the budget counts it: 8 bytes per state plus ~28 of the engine's
+    # per-agent bookkeeping (h, chi, quantizer argument and code) per agent and instant
+    per_instant = runs * problem.graph.n * (8 * _record_states(problem) + 28)
     fit = max(2, AUTO_RECORD_BYTES // per_instant)
     if problem.plant_type == "strict-feedback":
         fit = min(fit, _TRACE_MAX_INSTANTS)

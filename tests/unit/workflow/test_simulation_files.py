@@ -165,12 +165,13 @@ def test_record_full_over_budget_is_refused_before_work():
 def test_auto_record_decimates_to_fit(monkeypatch):
     full = z.simulate(AUV, steps=300, runs=2, seed=1)
     assert full.recorded_attempts.tolist() == list(range(301))  # fits: every attempt
-    limit = 2 * 5 * 3 * 8 * 40  # room for 40 instants of 2 runs x 5 agents x 3 states
+    limit = 2 * 5 * (8 * 3 + 28) * 40  # room for 40 instants of 2 runs x 5 agents
     monkeypatch.setattr(simulate_module, "AUTO_RECORD_BYTES", limit)
     dec = z.simulate(AUV, steps=300, runs=2, seed=1)
     n = dec.time.size
     assert 2 < n <= 40 and dec.recorded_attempts[-1] == 300
-    assert dec.states.nbytes == 2 * 5 * 3 * 8 * n <= limit
+    assert 2 * 5 * (8 * 3 + 28) * n <= limit
+    assert dec.states.nbytes == 2 * 5 * 3 * 8 * n
     np.testing.assert_array_equal(dec.states, full.states[..., dec.recorded_attempts])
     # decimating what is kept does not change what is simulated
     assert dec.to_dict()["final_consensus_error"] == full.to_dict()["final_consensus_error"]
