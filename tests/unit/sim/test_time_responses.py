@@ -155,6 +155,7 @@ def test_to_xarray_dims_coords_attrs_and_dict_round_trip(verification, nonlinear
     assert ds.attrs["K"] == p.K and ds.attrs["c"] == float(p.c)
     assert ds.attrs["gamma1"] == float(p.gamma1) and ds.attrs["beta0"] == float(p.beta0)
     assert ds.attrs["certified"] == int(v.design.certified)
+    assert ds.attrs["spec_sha256"] == v.design.provenance.spec_sha256
     back = xr.Dataset.from_dict(ds.to_dict())
     xr.testing.assert_identical(back, ds)
     one = nonlinear.result.results[1]
@@ -235,3 +236,17 @@ def test_memory_of_a_record_is_documented_product(verification):
     assert v.time.size == recorded_instants(120, 5) == len(range(0, 121, 5))
     assert recorded_instants(121, 5) == len(range(0, 122, 5)) + 1  # the last one kept
     assert recorded_instants(10, 10) == 2 == math.ceil(11 / 10)  # record="final"
+
+
+def test_to_xarray_writes_netcdf_with_scipy(tmp_path, verification):
+    """The attributes are netCDF-safe: scipy's netCDF-3 writer takes the dataset and the
+    file reads back equal (values and attributes)."""
+    import xarray as xr
+
+    ds = verification.to_xarray()
+    ds.to_netcdf(tmp_path / "v.nc", engine="scipy")
+    with xr.open_dataset(tmp_path / "v.nc", engine="scipy") as back:
+        back = back.load()
+    np.testing.assert_array_equal(back["states"].values, verification.states)
+    np.testing.assert_array_equal(back["success"].values, verification.success)
+    assert back.attrs == ds.attrs
