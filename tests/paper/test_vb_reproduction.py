@@ -23,7 +23,7 @@ def ex(examples_dir, name):
 
 def test_vb_k1600_ten_failures_reaches_eq127(examples_dir):
     v = z.simulate(ex(examples_dir, "paper_vb_k1600.toml"))
-    s = v.summary()
+    s = z.sim.run_figures(v.summary())  # run 0 of simulation.json's per-run lists
     assert s["dos_fraction"] == pytest.approx(10 / 200)
     assert np.allclose(s["final_mean_state"], PAPER_FINAL, atol=5e-3)
     assert np.allclose(s["predicted_consensus_state"], PAPER_FINAL, atol=5e-3)
@@ -36,7 +36,7 @@ def test_vb_k1600_under_95_percent_dos(examples_dir):
         update={"dos": {"model": "sustained", "attack": [0, 95], "free": [0, 5], "seed": 2}}
     )
     v = z.simulate(spec, steps=4000)
-    s = v.summary()
+    s = z.sim.run_figures(v.summary())  # run 0 of simulation.json's per-run lists
     assert s["dos_fraction"] > 0.9
     assert np.allclose(s["final_mean_state"], PAPER_FINAL, atol=5e-3)
     assert s["consensus_reached"]
@@ -44,7 +44,7 @@ def test_vb_k1600_under_95_percent_dos(examples_dir):
 
 def test_vb_k1_certified_design_under_95_percent_dos_never_saturates(examples_dir):
     v = z.simulate(ex(examples_dir, "auv_k1.toml"), steps=40_000)
-    s = v.summary()
+    s = z.sim.run_figures(v.summary())  # run 0 of simulation.json's per-run lists
     assert v.design.certified
     assert s["dos_fraction"] > 0.9
     assert s["quantizer_saturations"] == 0
@@ -159,8 +159,9 @@ def test_design_verify_puts_summary_in_design_json(tmp_path, examples_dir):
     )
     assert res.exit_code == 0, res.output
     d = json.loads((tmp_path / "design.json").read_text())
-    assert d["verification"]["consensus_reached"] is True
-    assert d["verification"]["quantizer_saturations"] == 0
+    assert d["verification"]["runs"] == 1  # simulation.json's one shape: lists of one run
+    assert d["verification"]["consensus_reached"] == [True]
+    assert d["verification"]["quantizer_saturations"] == [0]
 
 
 BAD = [
