@@ -320,12 +320,16 @@ def upgrade_summary(s: Mapping[str, Any]) -> dict[str, Any]:
 
 def run_figures(s: Mapping[str, Any], run: int = 0) -> dict[str, Any]:
     """One run's figures of a simulation.json in either shape: the per-run lists of the
-    batch form indexed at ``run`` (shared keys and blocks as they are); a one-run
-    summary of format 1 is returned as it is."""
+    batch form indexed at ``run``, the baseline block's too (shared keys and the other
+    blocks as they are); a one-run summary of format 1 is returned as it is."""
     if "aggregate" not in s:
         return dict(s)
     keep = {*TOP_LEVEL, *(NONLINEAR_SHARED if "horizon" in s else LINEAR_SHARED)}
-    return {k: v if k in keep or not isinstance(v, list) else v[run] for k, v in s.items()}
+    out = {k: v if k in keep or not isinstance(v, list) else v[run] for k, v in s.items()}
+    b = s.get("baseline")
+    if isinstance(b, Mapping):
+        out["baseline"] = run_figures(b, run)  # the baseline on the same run
+    return out
 
 
 def summary_lines(s: Mapping[str, Any], *, T: float, steps: int | None) -> list[str]:
