@@ -21,12 +21,15 @@ import numpy as np
 from zihdesign._core.fmt import Summary
 from zihdesign._core.io import check_outputs, lock, read_json, read_verified, stage, to_jsonable
 from zihdesign.sim._interface import (
+    LINEAR_SHARED,
     NONLINEAR_SHARED,
     SIMULATION_FORMAT,
+    TOP_LEVEL,
     SimulationResult,
     batch_form,
     check_run,
     check_signal,
+    run_figures,
     summary_lines,
     to_mat,
     to_pandas,
@@ -172,6 +175,23 @@ def upgrade_arrays(arrays: dict) -> dict:
     return out
 
 
+def _one_run_summary(s: dict, i: int) -> dict:
+    """Run ``i`` of a simulation.json (format 2) as a one-run simulation.json."""
+    shared = NONLINEAR_SHARED if "horizon" in s else LINEAR_SHARED
+    figures = run_figures(s, i)
+    out = batch_form([{k: v for k, v in figures.items() if k not in TOP_LEVEL}], shared)
+    out.update({k: s[k] for k in TOP_LEVEL if k in s and k not in ("runs", "aggregate",
+                                                                     "baseline")})
+    if isinstance(s.get("baseline"), dict):
+        b = s["baseline"]
+        bf = run_figures(b, i)
+        out["baseline"] = {
+            **batch_form([{k: v for k, v in bf.items() if k not in TOP_LEVEL}], LINEAR_SHARED),
+            **({"scheme": b["scheme"]} if "scheme" in b else {}),
+        }
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class SavedSimulation:
     """A simulation set read back by :meth:`Verification.load` (hashes checked).
@@ -253,6 +273,17 @@ class SavedSimulation:
         check_signal(name, run, self.runs)
         arr = self.arrays.get(_NPZ_NAMES[name])
         return None if arr is None else np.moveaxis(np.asarray(arr)[run], -1, 0)
+
+    def run(self, i: int) -> SavedSimulation:
+        """Run ``i`` alone: its arrays (run axis kept, of length one) and its figures as a
+        one-run simulation.json (``aggregate`` of that run)."""
+        check_run(i, self.runs)
+        R = self.runs
+        arrays = {}
+        for key, arr in self.arrays.items():
+            per_run = key.removeprefix("baseline_") in (*_NPZ_NAMES.values(), "success")
+            arrays[key] = arr[i : i + 1] if per_run and np.ndim(arr) and len(arr) == R else arr
+        return SavedSimulation(self.folder, _one_run_summary(self.summary, i), arrays)
 
     def _export_attrs(self) -> dict[str, Any]:
         meta = self.arrays.get("meta")

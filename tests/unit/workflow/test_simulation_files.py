@@ -63,6 +63,15 @@ def test_trajectories_hold_every_run_as_in_memory(three):
     np.testing.assert_array_equal(saved.signal("beta", 2), v.signal("beta", 2))
     assert saved.runs == 3 and saved.dt == v.dt
     np.testing.assert_array_equal(saved.to_xarray()["states"].values, v.to_xarray()["states"].values)
+    one = saved.run(2)
+    assert one.runs == 1 and one.summary["runs"] == 1
+    np.testing.assert_array_equal(one.states[0], v.states[2])
+    np.testing.assert_array_equal(one.arrays["baseline_states"][0], v.baseline.states[2])
+    assert one.summary["final_consensus_error"] == [s3 := float(v.final_consensus_error[2])]
+    assert one.summary["aggregate"]["worst_final_consensus_error"] == s3
+    assert one.summary["baseline"]["final_consensus_error"] == [
+        float(v.baseline.final_consensus_error[2])]
+    assert one.summary["dos"] == saved.summary["dos"]
 
 
 def test_nonlinear_trajectories_hold_every_run(tmp_path):
