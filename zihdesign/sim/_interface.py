@@ -14,17 +14,17 @@ Conventions
   ``t = k dt``) and ``recorded_attempts`` (the attempt index ``k``) have; one run is
   selected by ``run``. :func:`SimulationResult.signal` names and shapes:
 
-  ===================== =============================== =====================================
-  name                  shape                           meaning
-  ===================== =============================== =====================================
-  ``beta``              ``(n_rec,)``                    the scaling function beta(kT)
-  ``quantizer_argument`` ``(n_rec, N)`` (baseline:       argument of the quantizer (20) at
-                        ``(n_rec, N, r)``)              delivered attempts, NaN elsewhere
-  ``state``             ``(n_rec, N, r)``               agent states (user coordinates)
-  ``disagreement``      ``(n_rec, N, r)``               ``x_i - (1/N) sum_j x_j``
-  ``output``            ``(n_rec, N)``                  ``y_i = x_i1``
-  ``eso_error``         ``(n_rec, N, r + 1)``           signed ESO error ``[rho; F] - rho_hat``
-  ===================== =============================== =====================================
+  ======================= =============================== =====================================
+  name                    shape                           meaning
+  ======================= =============================== =====================================
+  ``beta``                ``(n_rec,)``                    the scaling function beta(kT)
+  ``quantizer_argument``  ``(n_rec, N)`` (baseline:       argument of the quantizer (20) at
+                          ``(n_rec, N, r)``)              delivered attempts, NaN elsewhere
+  ``state``               ``(n_rec, N, r)``               agent states (user coordinates)
+  ``disagreement``        ``(n_rec, N, r)``               ``x_i - (1/N) sum_j x_j``
+  ``output``              ``(n_rec, N)``                  ``y_i = x_i1``
+  ``eso_error``           ``(n_rec, N, r + 1)``           signed ESO error ``[rho; F] - rho_hat``
+  ======================= =============================== =====================================
 
   ``signal`` returns ``None`` for a signal the result did not record (or has not: a linear
   run has no ESO).
@@ -46,8 +46,8 @@ Conventions
   does; the one-run nonlinear result has none. The order is run, agent, component,
   time rather than python-control's ``(nstates, ntraces, ntimes)``: the runs are
   independent Monte-Carlo replicas (``states[i]`` is run ``i``, as ``result.run(i)``),
-  and one agent's state ``x_i`` is a vector of the paper's ``(N, r)`` state array, not
-  a row of a flat state vector; time last lets ``plt.plot(r.time, r.outputs[i, j])``
+  and one agent's state ``x_i`` is a row of the paper's ``(N, r)`` state array, not a
+  slice of one flat state vector; time last lets ``plt.plot(r.time, r.outputs[i, j])``
   draw agent ``j`` of run ``i``. ``success`` has every attempt ``k = 0..steps`` (the
   DoS pattern, ``True`` = attempt in ``H_v``), not only the recorded ones. A signal not
   recorded is None. The time-first arrays stay reachable by :meth:`SimulationResult.signal`
