@@ -198,3 +198,37 @@ def test_cli_record_option_and_every_run_on_disk(tmp_path):
     r = subprocess.run([*cmd[:-4], "--record", "0", "-o", str(out)], capture_output=True,
                        text=True, timeout=600)
     assert r.returncode == 2 and "must be a positive integer N" in r.stderr
+
+
+def _run(k, N=2, r=2, steps=10, seed=0):
+    """A synthetic one-run nonlinear result recorded at the attempts ``k``."""
+    from zihdesign.sim import NonlinearSimulationResult
+
+    rng = np.random.default_rng(seed)
+    k = np.asarray(k)
+    x = rng.normal(size=(k.size, N, r))
+    arrays = {"t": 0.5 * k, "k": k, "y": x[..., 0], "beta": np.exp(-0.1 * k),
+              "dos": np.zeros(k.size, bool), "x": x}
+    return NonlinearSimulationResult.from_arrays(
+        arrays=arrays, success=np.ones(steps + 1, bool), stats={}, params={"T": 0.5},
+        status="ok", diverged_at=None, metadata={})
+
+
+def test_nonlinear_runs_on_different_instants_are_nan_where_not_recorded():
+    from zihdesign.workflow._results import NonlinearRuns
+
+    ok, stopped = _run([0, 2, 4, 6, 8, 10]), _run([0, 2, 4, 5], seed=1)  # diverged after 5
+    runs = NonlinearRuns((ok, stopped), True)
+    assert runs.recorded_attempts.tolist() == [0, 2, 4, 5, 6, 8, 10]
+    np.testing.assert_allclose(runs.time, 0.5 * runs.recorded_attempts)
+    st = runs.states
+    assert st.shape == (2, 2, 2, 7)
+    grid = runs.recorded_attempts.tolist()
+    for j, k in enumerate(grid):  # literal loop: each run's value where it recorded k
+        for i, res in enumerate((ok, stopped)):
+            ks = res.k.tolist()
+            if k in ks:
+                np.testing.assert_array_equal(st[i, ..., j], res.x[ks.index(k)])
+            else:
+                assert np.all(np.isnan(st[i, ..., j]))
+    assert np.isnan(runs.beta[0, grid.index(5)]) and runs.beta[1, grid.index(5)] == np.exp(-0.5)
