@@ -389,7 +389,9 @@ class Verification:
         """The design essentials for the exports' attributes (netCDF-safe later)."""
         p = self.design.parameters
         prov = getattr(self.design, "provenance", None)
+        engine = getattr(self.result, "_export_attrs", dict)()  # eps, l, M; coordinates
         return {
+            **engine,
             "T": float(p.T),
             "K": int(p.K),
             "c": float(p.c),
@@ -658,7 +660,8 @@ class NonlinearRuns:
     def _export_attrs(self) -> dict[str, Any]:
         out = self.results[0]._export_attrs()
         out.pop("status", None)
-        out.update({f"eso_{k}": v for k, v in self.eso.items() if k in ("eps", "l", "M", "source")})
+        if self.eso.get("source"):
+            out["eso_source"] = self.eso["source"]
         return out
 
     def to_xarray(self) -> Any:
