@@ -20,6 +20,7 @@ import numpy as np
 
 from zihdesign._core.fmt import Summary
 from zihdesign._core.io import check_outputs, lock, read_json, read_verified, stage, to_jsonable
+from zihdesign.errors import OutputError
 from zihdesign.sim._interface import (
     LINEAR_SHARED,
     NONLINEAR_SHARED,
@@ -538,7 +539,8 @@ class Verification:
         ------
         OutputError
             simulation.json is missing or unreadable, or trajectories.npz /
-            consensus.png do not match the sha256 it records (files of two runs).
+            consensus.png do not match the sha256 it records (files of two runs), or
+            the figures or arrays are not those of a simulation set.
         """
         out = Path(out)
         folder = out.parent if out.name == SIMULATION_JSON else out
@@ -548,7 +550,15 @@ class Verification:
         raw = read_verified(folder, summary, SIMULATION_JSON, TRAJECTORIES_NPZ)
         with np.load(io.BytesIO(raw), allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-        return SavedSimulation(folder, upgrade_summary(summary), upgrade_arrays(arrays))
+        try:
+            return SavedSimulation(folder, upgrade_summary(summary), upgrade_arrays(arrays))
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            # a hand-edited or foreign file: name it, never a raw KeyError
+            raise OutputError(
+                f"{folder / SIMULATION_JSON}: not a simulation set zihdesign can read "
+                f"({type(exc).__name__}: {exc})",
+                field=SIMULATION_JSON,
+            ) from None
 
     def plot(self, **kw: Any) -> Any:
         """delta_i1(k) (linear) or y_i(t) (nonlinear) with failed attempts shaded; with a

@@ -232,3 +232,19 @@ def test_nonlinear_runs_on_different_instants_are_nan_where_not_recorded():
             else:
                 assert np.all(np.isnan(st[i, ..., j]))
     assert np.isnan(runs.beta[0, grid.index(5)]) and runs.beta[1, grid.index(5)] == np.exp(-0.5)
+
+
+def test_a_foreign_simulation_json_is_a_typed_error(tmp_path):
+    import shutil
+
+    from zihdesign._core.io import file_digest
+    from zihdesign.errors import OutputError
+
+    folder = tmp_path / "set"
+    shutil.copytree(OLD_LINEAR, folder)
+    raw = json.loads((folder / "simulation.json").read_text())
+    del raw["final_consensus_error"]  # an old one-run file missing a figure
+    raw["outputs"] = {n: file_digest(folder / n) for n in ("trajectories.npz", "consensus.png")}
+    (folder / "simulation.json").write_text(json.dumps(raw))
+    with pytest.raises(OutputError, match="not a simulation set zihdesign can read"):
+        z.Verification.load(folder)
