@@ -442,7 +442,8 @@ class LinearSimulation:
         p = self.params
         keys = ("T", "K", "c", "gamma1", "one_minus_gamma1", "beta0", "gamma2", "k", "spec_sha256")
         out = {key: p[key] for key in keys if p.get(key) is not None}
-        out["coordinates"] = self.coordinates
+        # "coordinates" is a CF attribute name netCDF readers reinterpret
+        out["state_coordinates"] = self.coordinates
         return out
 
     def to_xarray(self) -> Any:
