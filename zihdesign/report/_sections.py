@@ -36,6 +36,7 @@ from zihdesign.report._plots import (
     plot_monte_carlo,
     plot_quantizer,
 )
+from zihdesign.sim._interface import run_figures
 
 __all__: list[str] = []
 
@@ -358,7 +359,7 @@ class _Builder(_PlantSections):
             notes.append("design.json keeps the simulation summary only: pass the Verification "
                          "(zihdesign.simulate(...)) to draw the trajectories.")
         tables = [_outcome_table(summary)]
-        if summary.get("aggregate"):
+        if summary.get("aggregate") and summary.get("runs", 1) > 1:
             agg = summary["aggregate"]
             tables.append(Table.kv([(_label(k), fmt(val, 6)) for k, val in agg.items()],
                                    f"Monte-Carlo summary over {summary.get('runs', '?')} runs."))
@@ -466,8 +467,16 @@ def _summary_value(v: Any) -> str:
     return fmt(v, 8)
 
 
+def _one_run(s: Any) -> Any:
+    """simulation.json 2 keeps one run's figures as lists of one: show the figures."""
+    if not isinstance(s, dict) or s.get("runs") != 1:
+        return s
+    return run_figures(s)
+
+
 def _outcome_table(summary: dict) -> Table:
-    base = summary.get("baseline")
+    summary = _one_run(summary)
+    base = _one_run(summary.get("baseline"))
     keys = [k for k in _LABELS if k in summary or (base and k in base)]
     keys += [k for k in summary if k not in _LABELS and k not in _SKIP]
     keys = [k for k in keys if k not in _SKIP]

@@ -17,6 +17,7 @@ from zihdesign.errors import SpecError
 from zihdesign.graph import Spectrum
 from zihdesign.parameters import ProtocolParameters
 from zihdesign.report import plot_design, render_html, write_report
+from zihdesign.sim._interface import run_figures
 from zihdesign.spec import MAX_SPEC_BYTES, dump_spec_toml
 from zihdesign.theorems import Certificate
 from zihdesign.workflow._blocks import (
@@ -491,6 +492,8 @@ class Design:
                 lines.append(f"  chosen eps: {number(tuning.get('chosen'))}")
         if self.verification:
             v = self.verification.summary()
+            if v.get("runs") == 1:  # one run's figures, not lists of one (simulation.json 2)
+                v = run_figures(v)
             lines.append(
                 f"verification: consensus_reached = {v.get('consensus_reached')}, "
                 f"final consensus error = {number(v.get('final_consensus_error'))}, "
