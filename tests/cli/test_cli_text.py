@@ -105,7 +105,7 @@ def test_json_is_one_document_with_what_was_computed_and_the_files(tmp_path, cap
     code, stdout, _ = _run(capsys, "simulate", EX / "design_vb_k1600.toml", "-o",
                            tmp_path / "s", "--json")
     doc = json.loads(stdout)
-    assert doc["simulation"]["consensus_reached"] is True
+    assert doc["simulation"]["consensus_reached"] == [True]  # simulation.json: per-run lists
     assert set(doc["files"]) == _files(tmp_path / "s")
     for args in (("certify", EX / "paper_va_k10.toml"), ("pareto", EX / "auv_k1.toml",
                  "--k-max", "2"), ("normal-form", EX / "paper_va_nonlinear_k1.toml")):

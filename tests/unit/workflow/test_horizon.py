@@ -185,7 +185,7 @@ def test_the_bound_holds_at_every_attempt_of_a_simulation(example):
         v = z.simulate(EXAMPLES / f"{example}.toml", design=d, steps=30_000, record=1)
     tr = v.trace
     e = _consensus_error(tr.x[:, 0])
-    beta = tr.beta[:, 0]
+    beta = tr.beta[0]  # time last: (runs, n_time)
     k = np.asarray(p.k)
     r1 = k.size
     At = np.diag(np.ones(r1 - 1), 1)
