@@ -1,12 +1,12 @@
 """The notebooks display their figures: no forced backend, figure cells end with the plot.
 
-Nothing is executed here (nbmake executes the notebooks, and the docs build does). The
-checks read each notebook's cells: no ``matplotlib.use``, no private zihdesign module,
-no figure bound to a name (``fig = v.plot()`` swallows the figure in a script and hides
-it from the reader), every cell that draws ends with the drawing call (or
-``plt.show()``). A notebook that holds outputs (executed with ``pytest --nbmake
---overwrite``, or by the docs build into a copy: set ``ZIH_EXECUTED_NOTEBOOKS`` to that
-folder) must hold a PNG image in every figure cell.
+The static checks read each notebook's cells: no ``matplotlib.use``, no private zihdesign
+module, no figure bound to a name (``fig = v.plot()`` swallows the figure in a script and
+hides it from the reader), every cell that draws ends with the drawing call (or
+``plt.show()``). Then each notebook is EXECUTED here (nbclient, the kernel Jupyter uses,
+in the notebook's folder; a cell that raises fails the test, as nbmake would) and every
+figure cell of the executed copy must hold a PNG image: what a reader sees in Jupyter.
+``ZIH_EXECUTED_NOTEBOOKS`` may point at a folder of already executed copies instead.
 """
 
 from __future__ import annotations
@@ -110,19 +110,30 @@ def test_the_paper_notebooks_draw_figs_2_to_6():
     assert "z.simulate(spec10" in text["02"] and "z.simulate(spec1" in text["02"]
 
 
-def _executed() -> list[Path]:
+def _executed_copy(path: Path, tmp: Path) -> Path:
+    """``path`` executed in its own folder (as Jupyter would), written to ``tmp``."""
     folder = os.environ.get("ZIH_EXECUTED_NOTEBOOKS")
-    paths = sorted(Path(folder).glob("*.ipynb")) if folder else NOTEBOOKS
-    return [p for p in paths if any(out for _, _, out in _code_cells(p))]
+    if folder:
+        return Path(folder) / path.name
+    import nbformat
+    from nbclient import NotebookClient
+
+    nb = nbformat.read(path, as_version=4)
+    client = NotebookClient(nb, timeout=600, kernel_name="python3",
+                            resources={"metadata": {"path": str(path.parent)}})
+    client.execute()  # CellExecutionError (the failing cell and its traceback) fails the test
+    out = tmp / path.name
+    nbformat.write(nb, out)
+    return out
 
 
-@pytest.mark.parametrize("path", _executed() or [None],
-                         ids=lambda p: p.stem if p else "none-executed")
-def test_executed_notebooks_hold_an_image_in_every_figure_cell(path):
-    if path is None:
-        pytest.skip("no executed notebook (run pytest --nbmake --overwrite on a copy and "
-                    "set ZIH_EXECUTED_NOTEBOOKS)")
-    for i, _src, outputs in _figure_cells(path):
+@pytest.mark.slow
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_executed_notebooks_hold_an_image_in_every_figure_cell(path, tmp_path):
+    executed = _executed_copy(path, tmp_path)
+    cells = _figure_cells(executed)
+    assert cells, f"{path.name} draws nothing"
+    for i, _src, outputs in cells:
         images = [o for o in outputs if o.get("output_type") in ("display_data", "execute_result")
                   and "image/png" in o.get("data", {})]
         assert images, f"{path.name} cell {i} displays no figure"
