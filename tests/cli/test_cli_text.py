@@ -118,7 +118,7 @@ def test_quiet_prints_nothing_but_errors(tmp_path, capsys):
     # 2000 attempts are too short for auv_k1: without --quiet that is a warning line
     code, stdout, stderr = _run(capsys, "simulate", EX / "auv_k1.toml", "-o", tmp_path / "a",
                                 "--steps", "2000")
-    assert code == 0 and stdout and stderr.startswith("warning: steps = 2,000 gives")
+    assert code == 0 and stdout and stderr.startswith("warning: consensus not reached in 1 of 1 runs: steps = 2,000 gives")
     code, stdout, stderr = _run(capsys, "simulate", EX / "auv_k1.toml", "-o", tmp_path / "b",
                                 "--steps", "2000", "--quiet")
     assert (code, stdout, stderr) == (0, "", "")

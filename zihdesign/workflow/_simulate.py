@@ -95,7 +95,8 @@ def simulate(
         expected attempts for the consensus error to reach the tolerance, from the
         design's bound and the DoS model's success fraction, times 1.25
         (:meth:`Design.horizon <zihdesign.Design.horizon>`); a linear simulation whose
-        ``steps`` fall short of that prediction warns (one line).
+        ``steps`` fall short of that prediction and that does not reach consensus in every
+        run warns (one line).
     baseline : {"feng-ishii"} or dict, optional
         Also run the zooming-in/zooming-out baseline with the spec's ``[baseline]``. In
         the keyword form a dict is the ``[baseline]`` table itself, and it is run.
@@ -183,10 +184,9 @@ def simulate(
         ) from None
     if design is None:
         design = synthesized_design(problem)
+    short = None
     if not auto and problem.plant_type == "linear":
         short = short_horizon_message(problem, design, steps, tolerance=tolerance)
-        if short is not None:
-            warn(short)
     base_seed = int(seed if seed is not None else sim.seed)
     dos_seed = int(spec.dos.get("seed", base_seed)) if (spec.dos and seed is None) else base_seed
     T = problem.T
@@ -215,6 +215,11 @@ def simulate(
     else:
         raise SpecError("simulation needs a [plant] (linear or strict-feedback)", field="plant")
     result, bl, trace, bl_trace = out
+    missed = int(np.size(result.consensus_reached) - np.count_nonzero(result.consensus_reached))
+    if short is not None and missed:
+        # only when it explains something: the conservative bound often predicts more
+        # than a run needs, and a run that reached consensus needs no hint
+        warn(f"consensus not reached in {missed:,} of {runs:,} runs: {short}")
     return Verification(design, result, bl, trace, bl_trace, dos_info)
 
 
