@@ -11,7 +11,7 @@ from __future__ import annotations
 import io
 import shlex
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -445,7 +445,7 @@ _LABELS = {
     "diverged_runs": "diverged runs",
     "mean_dos_fraction": "mean DoS fraction",
 }
-_SKIP = {"dos", "baseline", "aggregate", "scheme", "certified", "runs"}
+_SKIP = {"dos", "baseline", "aggregate", "scheme", "certified", "runs", "format_version"}
 
 
 def _label(key: str) -> str:
@@ -469,7 +469,8 @@ def _summary_value(v: Any) -> str:
 
 def _one_run(s: Any) -> Any:
     """simulation.json 2 keeps one run's figures as lists of one: show the figures."""
-    if not isinstance(s, dict) or s.get("runs") != 1:
+    # a Verification's summary() is a read-only Mapping (not a dict), design.json's a dict
+    if not isinstance(s, Mapping) or s.get("runs") != 1:
         return s
     return run_figures(s)
 

@@ -331,6 +331,14 @@ def test_verification_report(verified):
     assert outcome and len(outcome[0]["rows"][0]) == 3  # figure, ours, baseline
     seeds = [r for t in doc.tables for r in t["rows"] if r and r[0] == "DoS pattern seed"]
     assert seeds
+    # one run: its figures, not simulation.json's lists of one (a Verification's summary()
+    # is a read-only Mapping, design.json's a dict: both are shown as figures)
+    figures = {r[0]: r[1:] for r in outcome[0]["rows"]}
+    s = z.sim.run_figures(_v.summary())
+    assert figures["transmission attempts"][0] == str(s["attempts"])
+    assert figures["successful transmissions"][0] == str(s["successful_transmissions"])
+    assert not any(c.startswith("[") and "," not in c for cells in figures.values() for c in cells)
+    assert "format version" not in figures
 
 
 def test_summary_only_verification(tmp_path, verified):
