@@ -80,6 +80,7 @@ __all__ = [
     "SIGNALS",
     "SIMULATION_FORMAT",
     "SimulationResult",
+    "TimeResponseExports",
     "aggregate",
     "batch_form",
     "check_run",
@@ -205,6 +206,31 @@ class SimulationResult(Protocol):
     def plot(self, *args: Any, **kwargs: Any) -> Any:
         """The consensus figure: a :class:`~zihdesign.ResultPlot` on a pyplot figure."""
         ...
+
+
+class TimeResponseExports:
+    """``to_xarray`` / ``to_pandas`` / ``to_mat`` for a result that gives its design
+    attributes as ``_export_attrs()`` (the one implementation every result shares)."""
+
+    __slots__ = ()
+
+    def _export_attrs(self) -> dict[str, Any]:  # pragma: no cover - every result overrides
+        return {}
+
+    def to_xarray(self) -> Any:
+        """Every recorded run as an :class:`xarray.Dataset` (dims run, agent, state, time),
+        the design's figures as attrs (see :func:`zihdesign.sim.to_xarray`)."""
+        return to_xarray(self, self._export_attrs())
+
+    def to_pandas(self) -> Any:
+        """Every recorded run's states as a tidy long DataFrame (see
+        :func:`zihdesign.sim.to_pandas`)."""
+        return to_pandas(self)
+
+    def to_mat(self, path: str | Path) -> Path:
+        """Write every recorded run to a MATLAB file, atomically (see
+        :func:`zihdesign.sim.to_mat`)."""
+        return to_mat(self, path, self._export_attrs())
 
 
 def check_run(run: int, runs: int) -> None:

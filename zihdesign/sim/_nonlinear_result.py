@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -16,12 +15,10 @@ from zihdesign.dos import failure_spans, longest_failure_run
 from zihdesign.errors import SimulationError
 from zihdesign.protocol import bits_per_sample
 from zihdesign.sim._interface import (
+    TimeResponseExports,
     check_run,
     check_signal,
     summary_lines,
-    to_mat,
-    to_pandas,
-    to_xarray,
 )
 
 __all__ = [
@@ -56,7 +53,7 @@ DEFAULT_SIGMA = 0.1
 
 
 @dataclass(frozen=True, eq=False)
-class NonlinearSimulationResult:
+class NonlinearSimulationResult(TimeResponseExports):
     """Sampled trajectories and statistics of one closed-loop run.
 
     Arrays are indexed ``[instant, agent, component]``; instants are the recorded sampling
@@ -251,19 +248,6 @@ class NonlinearSimulationResult:
         out = {key: p[key] for key in keys if p.get(key) is not None}
         out["status"] = self.status
         return out
-
-    def to_xarray(self) -> Any:
-        """The recorded response as an :class:`xarray.Dataset` with a run axis of one
-        (see :func:`zihdesign.sim.to_xarray`)."""
-        return to_xarray(self, self._export_attrs())
-
-    def to_pandas(self) -> Any:
-        """The recorded states as a tidy long DataFrame (see :func:`zihdesign.sim.to_pandas`)."""
-        return to_pandas(self)
-
-    def to_mat(self, path: str | Path) -> Path:
-        """Write the recorded response to a MATLAB file (see :func:`zihdesign.sim.to_mat`)."""
-        return to_mat(self, path, self._export_attrs())
 
     def summary(self) -> Summary:
         """Scalar summary, keys compatible with the linear simulator's simulation.json."""

@@ -19,13 +19,11 @@ from zihdesign.dos import failure_spans
 from zihdesign.errors import SimulationError
 from zihdesign.sim._interface import (
     LINEAR_SHARED,
+    TimeResponseExports,
     batch_form,
     check_run,
     check_signal,
     summary_lines,
-    to_mat,
-    to_pandas,
-    to_xarray,
 )
 from zihdesign.sim._plot import plot_consensus
 
@@ -122,7 +120,7 @@ def consensus_error(states: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False, repr=False)
-class LinearSimulation:
+class LinearSimulation(TimeResponseExports):
     """Outcome of :func:`simulate_zih_canonical`, :func:`simulate_zih_linear` or
     :func:`simulate_feng_ishii` for one run or a Monte-Carlo batch.
 
@@ -445,19 +443,6 @@ class LinearSimulation:
         # "coordinates" is a CF attribute name netCDF readers reinterpret
         out["state_coordinates"] = self.coordinates
         return out
-
-    def to_xarray(self) -> Any:
-        """The recorded response as an :class:`xarray.Dataset` (dims run, agent, state,
-        time; see :func:`zihdesign.sim.to_xarray`), the run's parameters as attrs."""
-        return to_xarray(self, self._export_attrs())
-
-    def to_pandas(self) -> Any:
-        """The recorded states as a tidy long DataFrame (see :func:`zihdesign.sim.to_pandas`)."""
-        return to_pandas(self)
-
-    def to_mat(self, path: str | Path) -> Path:
-        """Write the recorded response to a MATLAB file (see :func:`zihdesign.sim.to_mat`)."""
-        return to_mat(self, path, self._export_attrs())
 
     # ------------------------------------------------------------------ summary
     def _run_summary(self, i: int) -> dict[str, Any]:

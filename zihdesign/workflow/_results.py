@@ -27,14 +27,12 @@ from zihdesign.sim._interface import (
     SIMULATION_FORMAT,
     TOP_LEVEL,
     SimulationResult,
+    TimeResponseExports,
     batch_form,
     check_run,
     check_signal,
     run_figures,
     summary_lines,
-    to_mat,
-    to_pandas,
-    to_xarray,
     upgrade_summary,
 )
 from zihdesign.sim._nonlinear_result import residual_consensus_error
@@ -194,7 +192,7 @@ def _one_run_summary(s: dict, i: int) -> dict:
 
 
 @dataclass(frozen=True, eq=False)
-class SavedSimulation:
+class SavedSimulation(TimeResponseExports):
     """A simulation set read back by :meth:`Verification.load` (hashes checked).
 
     Its time response is that of the file: :attr:`time`, :attr:`states` ``(runs, N, r,
@@ -294,21 +292,8 @@ class SavedSimulation:
             attrs = None
         return dict(attrs or {"T": self.dt})
 
-    def to_xarray(self) -> Any:
-        """The stored runs as an :class:`xarray.Dataset` (see :func:`zihdesign.sim.to_xarray`)."""
-        return to_xarray(self, self._export_attrs())
-
-    def to_pandas(self) -> Any:
-        """The stored states as a tidy long DataFrame (see :func:`zihdesign.sim.to_pandas`)."""
-        return to_pandas(self)
-
-    def to_mat(self, path: str | Path) -> Path:
-        """Write the stored runs to a MATLAB file (see :func:`zihdesign.sim.to_mat`)."""
-        return to_mat(self, path, self._export_attrs())
-
-
 @dataclass(frozen=True, eq=False)
-class Verification:
+class Verification(TimeResponseExports):
     """A design simulated under attack; itself a :class:`SimulationResult`.
 
     The interface's figures (``runs``, ``final_consensus_error``, ``failure_spans``, ...)
@@ -405,21 +390,6 @@ class Verification:
             "dos_seed": self.dos.get("seed"),
             "initial_states_seed": self.dos.get("initial_states_seed"),
         }
-
-    def to_xarray(self) -> Any:
-        """Every recorded run as an :class:`xarray.Dataset` (dims run, agent, state,
-        time), the design's parameters and the spec's sha256 as attrs (see
-        :func:`zihdesign.sim.to_xarray`)."""
-        return to_xarray(self, self._export_attrs())
-
-    def to_pandas(self) -> Any:
-        """Every recorded run's states as a tidy long DataFrame (see
-        :func:`zihdesign.sim.to_pandas`)."""
-        return to_pandas(self)
-
-    def to_mat(self, path: str | Path) -> Path:
-        """Write every recorded run to a MATLAB file (see :func:`zihdesign.sim.to_mat`)."""
-        return to_mat(self, path, self._export_attrs())
 
     @property
     def runs(self) -> int:
@@ -588,7 +558,7 @@ class Verification:
 
 
 @dataclass(frozen=True, eq=False)
-class NonlinearRuns:
+class NonlinearRuns(TimeResponseExports):
     """One or more nonlinear closed-loop runs, as one :class:`SimulationResult`.
 
     ``time`` and ``recorded_attempts`` are the union of the runs' recorded instants (the
@@ -691,21 +661,6 @@ class NonlinearRuns:
         if self.eso.get("source"):
             out["eso_source"] = self.eso["source"]
         return out
-
-    def to_xarray(self) -> Any:
-        """The recorded response of every run as an :class:`xarray.Dataset` (see
-        :func:`zihdesign.sim.to_xarray`)."""
-        return to_xarray(self, self._export_attrs())
-
-    def to_pandas(self) -> Any:
-        """Every run's recorded states as a tidy long DataFrame (see
-        :func:`zihdesign.sim.to_pandas`)."""
-        return to_pandas(self)
-
-    def to_mat(self, path: str | Path) -> Path:
-        """Write every run's recorded response to a MATLAB file (see
-        :func:`zihdesign.sim.to_mat`)."""
-        return to_mat(self, path, self._export_attrs())
 
     @property
     def n_agents(self) -> int:
