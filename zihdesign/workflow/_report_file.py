@@ -86,6 +86,8 @@ def report_design_json(
         return d, None
     v = simulate(problem, design=d) if problem is not None else None
     target = Path(out) if out is not None else design_json.parent
+    # without a spec the graph's source is what report_inputs found (a spec file named in
+    # the recorded command, or the spec TOML recorded in design.json)
+    given = {"graph_source": "the spec given"} if graph is not None else {}
     return d, d.report(target, verification=v, graph=graph, problem=problem, index=raw,
-                       formats=formats,
-                       graph_source="the spec given" if graph is not None else None)
+                       formats=formats, **given)

@@ -2,8 +2,8 @@
 
 The report layer renders only what it is given (it never sees a spec, builds a graph or
 synthesizes). :func:`report_inputs` collects those objects for a :class:`Design`: the
-communication graph (given, from the Problem, from the spec, or from the spec recorded
-in design.json when its SHA-256 still matches), the certified Pareto table, and the
+communication graph (given, from the Problem, from the spec, or from the spec file named
+in design.json's command or the spec TOML recorded there, when its SHA-256 still matches), the certified Pareto table, and the
 strict-feedback equations rendered as LaTeX with the project's whitelist parser
 (:class:`~zihdesign.plant._strict_feedback.StrictFeedbackPlant`, which never calls
 ``eval``/``sympify``/``parse_expr``) and :func:`sympy.latex`.
@@ -90,6 +90,9 @@ def _graph_from_spec(design, spec) -> tuple[Graph | None, str | None]:
     for arg in repro.get("command") or []:
         if isinstance(arg, str) and arg.endswith(".toml") and Path(arg).is_file() and want:
             candidates.append(("command", arg, want))
+    recorded = repro.get("spec_toml")  # a design made from Python objects has no spec file
+    if isinstance(recorded, str) and want:
+        candidates.append(("recorded", recorded, want))
     for how, candidate, want_hash in candidates:
         try:
             with warnings.catch_warnings():
@@ -102,8 +105,9 @@ def _graph_from_spec(design, spec) -> tuple[Graph | None, str | None]:
             continue
         if graph.n != design.spectrum.n:
             continue
-        src = ("the spec given" if how == "given"
-               else f"the spec {candidate} (same SHA-256 as when designed)")
+        src = {"given": "the spec given",
+               "recorded": "the spec recorded in design.json (same SHA-256 as when designed)",
+               }.get(how, f"the spec {candidate} (same SHA-256 as when designed)")
         return graph, src
     return None, None
 

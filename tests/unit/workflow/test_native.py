@@ -261,6 +261,27 @@ def test_spec_toml_round_trip_and_same_design(tmp_path):
     assert cli["reproducibility"]["spec_sha256"] == raw["reproducibility"]["spec_sha256"]
 
 
+def test_report_of_a_python_made_design_json_draws_its_graph(tmp_path):
+    # no spec file exists: `zihdesign report design.json` takes the graph from the spec
+    # TOML recorded in design.json (its SHA-256 checked), and refuses a tampered one
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        d = z.design(**_keywords())
+    d.to_json(tmp_path / "design.json")
+    res = CliRunner().invoke(app, ["report", str(tmp_path / "design.json"), "--format", "html"])
+    assert res.exit_code == 0, res.output
+    html = (tmp_path / "report.html").read_text(encoding="utf-8")
+    assert 'id="fig-graph"' in html and "the spec recorded in design.json" in html
+    raw = json.loads((tmp_path / "design.json").read_text())
+    raw["reproducibility"]["spec_toml"] = raw["reproducibility"]["spec_toml"].replace(
+        "[1, 2, 1.0]", "[1, 2, 2.0]")  # another graph: the hash no longer matches
+    assert raw["reproducibility"]["spec_toml"] != d.spec_toml()
+    from zihdesign.workflow import report_inputs
+
+    forged = z.Design.from_dict(raw)
+    assert report_inputs(forged, pareto=object())["graph"] is None
+
+
 def test_old_design_json_loads_and_says_it_has_no_spec_text():
     old = json.loads(
         (EXAMPLES.parent / "tests/unit/workflow/data/design-0.1.0-auv_k1-verified.json").read_text()
