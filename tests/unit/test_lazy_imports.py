@@ -7,7 +7,7 @@ import sys
 
 from paper_data import EXAMPLES
 
-HEAVY = ("cvxpy", "casadi", "sympy", "scipy.stats", "matplotlib", "pandas", "xarray", "weasyprint")
+HEAVY = ("cvxpy", "casadi", "sympy", "scipy.stats", "matplotlib", "pandas", "xarray", "weasyprint", "numba", "dask", "distributed", "pyarrow")
 
 
 def _loaded_after(code: str) -> set[str]:
