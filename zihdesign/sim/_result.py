@@ -373,7 +373,12 @@ class LinearSimulation(TimeResponseExports):
             return self.x[:, run]
         if name == "output":
             return self.x[:, run, :, 0]
-        return self.delta()[:, run]  # "disagreement"
+        if self.disagreement is not None:
+            return self.disagreement[:, run]
+        # one run's disagreement only: delta() of the whole batch per run made writing R
+        # runs O(R^2) in time and memory
+        xr = self.x[:, run]
+        return xr - xr.mean(axis=1, keepdims=True)  # "disagreement"
 
     # ------------------------------------------------------------------ time last
     @property

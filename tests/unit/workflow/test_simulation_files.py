@@ -74,6 +74,27 @@ def test_trajectories_hold_every_run_as_in_memory(three):
     assert one.summary["dos"] == saved.summary["dos"]
 
 
+def test_writing_r_runs_never_builds_the_whole_batch_disagreement_per_run(tmp_path,
+                                                                         monkeypatch):
+    # delta() of the whole batch once per run made `simulate --runs 200` take 2 min and
+    # 19 GB (O(R^2)); each run's disagreement is its own x minus its own agent mean
+    from zihdesign.sim import LinearSimulation
+
+    v = z.simulate(AUV, runs=4, seed=3, steps=300)
+    expected = [v.result.x[:, i] - v.result.x[:, i].mean(axis=1, keepdims=True)
+                for i in range(4)]
+
+    def whole_batch(self):  # pragma: no cover - the test fails if it is called
+        raise AssertionError("the whole batch's disagreement was built")
+
+    monkeypatch.setattr(LinearSimulation, "delta", whole_batch)
+    v.save(tmp_path)
+    with np.load(tmp_path / "trajectories.npz", allow_pickle=False) as f:
+        got = f["disagreement"]
+    for i in range(4):
+        np.testing.assert_array_equal(got[i], np.moveaxis(expected[i], 0, -1))
+
+
 def test_nonlinear_trajectories_hold_every_run(tmp_path):
     v = z.simulate(SMALL_SF, runs=3, seed=2)
     v.save(tmp_path)
