@@ -119,21 +119,38 @@ def zih_engine(
              "does, and there is no predicted consensus state (127)")
     h0_guess = (X0c @ np.r_[kg, 1.0]).T  # (N, runs), only for the resolution floor
     nmax = _resolution_nmax(h0_guess, params.beta0, lg, params.K, ideal)
-    out = _zih_loop(
-        kg,
-        laplacian.operator(_DENSE_MAX_N),
-        params.c * params.T,
-        lg,
-        params.beta0,
-        params.K,
-        np.ascontiguousarray(success.T),
-        X0c,
-        rec,
-        ideal,
-        nmax,
-        options.divergence_threshold,
-        keep_attempt_stats=rec is not None,
-    )
+    if options.use_kernel():
+        from zihdesign.sim._kernel import zih_kernel_final  # deferred: loads numba
+
+        out = zih_kernel_final(
+            kg,
+            laplacian.operator(0),  # CSR, as the numpy loop uses
+            params.c * params.T,
+            lg,
+            params.beta0,
+            params.K,
+            success,
+            X0c,
+            ideal,
+            nmax,
+            options.divergence_threshold,
+        )
+    else:
+        out = _zih_loop(
+            kg,
+            laplacian.operator(_DENSE_MAX_N),
+            params.c * params.T,
+            lg,
+            params.beta0,
+            params.K,
+            np.ascontiguousarray(success.T),
+            X0c,
+            rec,
+            ideal,
+            nmax,
+            options.divergence_threshold,
+            keep_attempt_stats=rec is not None,
+        )
 
     final = out["final_x"]
     pred = None
@@ -211,6 +228,7 @@ def _simulate_zih(
     consensus_tolerance: Any,
     divergence_threshold: Any,
     extra_params: dict[str, Any],
+    backend: Any = "numpy",
 ) -> LinearSimulation:
     """Check the loose arguments of the public entry points and call :func:`zih_engine`."""
     av = _vector(a, "a")
@@ -229,6 +247,7 @@ def _simulate_zih(
         ideal=ideal,
         consensus_tolerance=consensus_tolerance,
         divergence_threshold=divergence_threshold,
+        backend=backend,
     )
     S, batched_s = _success(success)
     X0u, batched_x = _states(x0, x0_name, lap.n, r)
@@ -280,6 +299,7 @@ def simulate_zih_canonical(
     ideal: bool = False,
     consensus_tolerance: float | None = None,
     divergence_threshold: float = DIVERGENCE_THRESHOLD,
+    backend: str = "numpy",
 ) -> LinearSimulation:
     """Simulate the zooming-in-and-holding protocol (101) in canonical coordinates.
 
@@ -291,7 +311,7 @@ def simulate_zih_canonical(
         ``(k_1, ..., k_{r-1})`` of (16) (``k_r = 1``).
     laplacian : array_like, scipy.sparse matrix or Graph-like
         ``N x N`` Laplacian ``L = D - A`` of an undirected graph (an object with a
-        ``laplacian`` attribute is accepted). Kept dense for ``N <= 256``, CSR above.
+        ``laplacian`` attribute is accepted). Stored as CSR for the products.
     T, c : float
         Sampling interval and coupling gain (``c > 0``).
     gamma1 : float
@@ -318,6 +338,10 @@ def simulate_zih_canonical(
         ``1e-6 * max(1, max |x0|)``.
     divergence_threshold : float
         A run whose state magnitude exceeds this is stopped and marked diverged.
+    backend : {"numpy", "numba", "auto"}
+        The numpy reference (default), the compiled kernel (``record="summary"``
+        only), or the kernel whenever it applies; bit-identical results
+        (:class:`~zihdesign.sim.SimOptions`, ``docs/kernel.md``).
 
     Returns
     -------
@@ -355,6 +379,7 @@ def simulate_zih_canonical(
         consensus_tolerance=consensus_tolerance,
         divergence_threshold=divergence_threshold,
         extra_params={},
+        backend=backend,
     )
 
 
@@ -396,6 +421,7 @@ def simulate_zih_linear(
     ideal: bool = False,
     consensus_tolerance: float | None = None,
     divergence_threshold: float = DIVERGENCE_THRESHOLD,
+    backend: str = "numpy",
 ) -> LinearSimulation:
     """Simulate the protocol for agents given in the user's coordinates.
 
@@ -412,7 +438,7 @@ def simulate_zih_linear(
         Initial states in the user's coordinates.
     T, c, gamma1, beta0, K, success
         As in :func:`simulate_zih_canonical`.
-    one_minus_gamma1, record, ideal, consensus_tolerance, divergence_threshold
+    one_minus_gamma1, record, ideal, consensus_tolerance, divergence_threshold, backend
         As in :func:`simulate_zih_canonical`.
 
     Returns
@@ -441,4 +467,5 @@ def simulate_zih_linear(
         consensus_tolerance=consensus_tolerance,
         divergence_threshold=divergence_threshold,
         extra_params={"P": P.tolist(), "P_inv": P_inv.tolist()},
+        backend=backend,
     )

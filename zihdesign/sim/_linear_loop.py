@@ -93,9 +93,12 @@ def _zih_loop(
     steps = n_att - 1
     _, N, r = X0.shape
     f64 = np.float64
-    sparse_op = sp.issparse(lop)
-    # cT folded into the operator: h -= (cT L) chi is one product and one subtraction.
-    M = coupling_operator(lop, cT)
+    # Always CSR, whatever the graph's size: scipy's CSR kernels sum each row in index
+    # order from 0.0 (no BLAS blocking, no FMA), so the product does not depend on how
+    # many runs share the call, and the compiled kernel (sim._kernel) reproduces it bit
+    # for bit. cT folded into the operator: h -= (cT L) chi is one product, one subtraction.
+    M = coupling_operator(lop if sp.issparse(lop) else sp.csr_array(lop), cT)
+    sparse_op = True
 
     # Ring buffer: component l (0-based) at the current time is xb[(p + l) % r].
     xb = np.array(X0.transpose(2, 1, 0), dtype=f64, order="C")  # a copy: X0 may be read-only
@@ -275,7 +278,9 @@ def _zih_loop(
         final_h[dead] = snap["h"][dead]
         final_chi[dead] = snap["chi"][dead]
         final_beta[dead] = snap["beta"][dead]
-        late = (halted_at > diverged_at) & (diverged_at >= 0)
+        # Attempt diverged_at is never processed for that run: a success suppressed
+        # there (found only when another run kept the block going) did not happen.
+        late = (halted_at >= diverged_at) & (diverged_at >= 0)
         halted_at[late] = -1
     out: dict[str, Any] = {
         "final_x": final_x,

@@ -25,6 +25,7 @@ from zihdesign.sim._nonlinear_result import RECORDABLE
 __all__ = [
     "CONSENSUS_TOLERANCE_SCALE",
     "DIVERGENCE_THRESHOLD",
+    "LINEAR_BACKENDS",
     "NONLINEAR_CHUNK",
     "NONLINEAR_DIVERGENCE_THRESHOLD",
     "NONLINEAR_SIGMA",
@@ -46,6 +47,9 @@ NONLINEAR_CHUNK = 250
 NONLINEAR_SIGMA = 0.1
 
 _METHODS = ("etd", "direct")
+#: Engines of the linear loops: the numpy reference, the compiled kernel, or the kernel
+#: whenever it applies (final-only record, numba importable).
+LINEAR_BACKENDS = ("numpy", "numba", "auto")
 _BACKENDS = ("auto", "c", "vm")
 
 
@@ -78,12 +82,18 @@ class SimOptions:
         ``1e-6 * max(1, max |x0|)``.
     divergence_threshold : float
         A run whose state magnitude exceeds this is stopped and marked diverged.
+    backend : {"numpy", "numba", "auto"}
+        ``"numpy"`` (default) steps all runs at once with numpy, the reference;
+        ``"numba"`` runs the compiled per-run kernel (:mod:`zihdesign.sim._kernel`),
+        bit-identical to it, for ``record="summary"`` only; ``"auto"`` uses the kernel
+        when the record is ``"summary"`` and numba imports, numpy otherwise.
     """
 
     record: str | int = "full"
     ideal: bool = False
     consensus_tolerance: float | None = None
     divergence_threshold: float = DIVERGENCE_THRESHOLD
+    backend: str = "numpy"
 
     def __post_init__(self) -> None:
         rec = self.record
@@ -107,6 +117,38 @@ class SimOptions:
             self.divergence_threshold, "simulate.divergence_threshold", high=_MAX_THRESHOLD
         )
         object.__setattr__(self, "divergence_threshold", thr)
+        if not isinstance(self.backend, str) or self.backend not in LINEAR_BACKENDS:
+            raise SimulationError(
+                f"must be one of {', '.join(repr(b) for b in LINEAR_BACKENDS)}, "
+                f"got {self.backend!r}",
+                field="simulate.backend",
+            )
+        if self.backend == "numba" and self.record != "summary":
+            raise SimulationError(
+                "the compiled kernel records final values only: use record='summary' "
+                f"with backend='numba' (got record={self.record!r}), or backend='auto'",
+                field="simulate.backend",
+            )
+
+    def use_kernel(self) -> bool:
+        """Whether the engines run the compiled kernel for these options.
+
+        ``"auto"`` falls back to numpy when numba cannot be imported (or the record is
+        not final-only); ``"numba"`` raises :class:`~zihdesign.errors.SimulationError`
+        then.
+        """
+        if self.backend == "numpy" or self.record != "summary":
+            return False
+        try:
+            import numba  # noqa: F401  deferred: heavy, and only the kernel needs it
+        except ImportError as exc:
+            if self.backend == "numba":
+                raise SimulationError(
+                    f"numba cannot be imported ({exc}); use backend='numpy'",
+                    field="simulate.backend",
+                ) from None
+            return False
+        return True
 
 
 @dataclass(frozen=True)
