@@ -47,6 +47,31 @@ PAPER_VB_FAILED: tuple[int, ...] = (10, 30, 45, 70, 85, 105, 125, 145, 165, 185)
 
 
 
+#: Bytes of one block of rows of a (runs x attempts) intermediate (random numbers, counts,
+#: cumulative sums): patterns are assembled a block of rows at a time, so the only
+#: O(runs x attempts) array is the bool result (10,000 x 40,000 used to peak at 7.2 GB
+#: of float64 draws and int64 counts).
+_BLOCK_BYTES = 1 << 26
+
+
+def _row_blocks(runs: int, n: int, itemsize: int = 8) -> list[tuple[int, int]]:
+    """Consecutive row ranges ``[r0, r1)`` whose ``(r1 - r0, n)`` blocks fit ``_BLOCK_BYTES``."""
+    step = max(1, _BLOCK_BYTES // (itemsize * max(n, 1)))
+    return [(r0, min(runs, r0 + step)) for r0 in range(0, runs, step)]
+
+
+def _draw_success(rng: np.random.Generator, runs: int, n: int, p: float) -> np.ndarray:
+    """``rng.random((runs, n)) >= p`` drawn a block of rows at a time.
+
+    The generator's doubles come out in the same (row-major) order as one big draw, so
+    the pattern is the same for a given seed; only a block of float64 is ever alive.
+    """
+    out = np.empty((runs, n), dtype=bool)
+    for r0, r1 in _row_blocks(runs, n):
+        np.greater_equal(rng.random((r1 - r0, n)), p, out=out[r0:r1])
+    return out
+
+
 def _fill_intervals(
     runs: int, n: int, rows: list[np.ndarray], first: list[np.ndarray], stop: list[np.ndarray]
 ) -> np.ndarray:
@@ -58,14 +83,21 @@ def _fill_intervals(
     b = np.clip(np.concatenate(stop), 0, n).astype(np.int64)
     keep = a < b
     r, a, b = r[keep], a[keep], b[keep]
-    size = runs * (n + 1)
-    # A difference array turns each range into +1 at its start and -1 past its end, so one
-    # cumulative sum marks every covered attempt without a loop over ranges.
-    diff = np.bincount(r * (n + 1) + a, minlength=size) - np.bincount(
-        r * (n + 1) + b, minlength=size
-    )
-    covered = np.cumsum(diff.reshape(runs, n + 1)[:, :n], axis=1)
-    return covered <= 0
+    order = np.argsort(r, kind="stable")
+    r, a, b = r[order], a[order], b[order]
+    out = np.empty((runs, n), dtype=bool)
+    for r0, r1 in _row_blocks(runs, n + 1):
+        lo, hi = np.searchsorted(r, [r0, r1])
+        base = (r[lo:hi] - r0) * (n + 1)
+        size = (r1 - r0) * (n + 1)
+        # A difference array turns each range into +1 at its start and -1 past its end, so
+        # one cumulative sum marks every covered attempt without a loop over ranges.
+        diff = np.bincount(base + a[lo:hi], minlength=size) - np.bincount(
+            base + b[lo:hi], minlength=size
+        )
+        covered = np.cumsum(diff.reshape(r1 - r0, n + 1)[:, :n], axis=1)
+        np.less_equal(covered, 0, out=out[r0:r1])
+    return out
 
 
 def _tile(row: np.ndarray, runs: int) -> np.ndarray:
@@ -294,11 +326,14 @@ class BoundedLosses(DosModel):
         period = self.max_consecutive + 1
         if self.mode == "worst":
             return _tile(np.arange(n) % period == 0, runs)
-        success = rng.random((runs, n)) >= self.p
-        success[:, 0] = True
-        # Cutting a run after Omega losses restarts the count, so within each raw run of
-        # failures exactly the positions Omega+1, 2(Omega+1), ... are forced to succeed.
-        success |= _run_position(success) % period == 0
+        success = np.empty((runs, n), dtype=bool)
+        for r0, r1 in _row_blocks(runs, n):  # rows are independent; draws in row order
+            s = rng.random((r1 - r0, n)) >= self.p
+            s[:, 0] = True
+            # Cutting a run after Omega losses restarts the count, so within each raw run
+            # of failures exactly the positions Omega+1, 2(Omega+1), ... are forced to succeed.
+            s |= _run_position(s) % period == 0
+            success[r0:r1] = s
         return success
 
     def omega(self, T: float) -> int:
@@ -332,7 +367,7 @@ class Bernoulli(DosModel):
         object.__setattr__(self, "p", probability(self.p, f"{self._where}.p"))
 
     def _batch(self, runs, n, T, rng):
-        return rng.random((runs, n)) >= self.p
+        return _draw_success(rng, runs, n, self.p)
 
     def omega(self, T: float) -> int | None:
         return 0 if self.p == 0 else None
@@ -413,14 +448,22 @@ class GilbertElliott(DosModel):
             flips.append(cum)
             pos = cum[:, -1]
         at = np.minimum(np.concatenate(flips, axis=1), n)
-        rows = np.broadcast_to(np.arange(runs)[:, None], at.shape)
-        counts = np.bincount((rows * (n + 1) + at).ravel(), minlength=runs * (n + 1))
-        parity = np.cumsum(counts.reshape(runs, n + 1)[:, :n], axis=1) % 2 == 1
-        bad = bad0[:, None] ^ parity
+        bad = np.empty((runs, n), dtype=bool)
+        for r0, r1 in _row_blocks(runs, n + 1):  # per row: a block's counts at a time
+            rows = np.arange(r1 - r0)[:, None] * (n + 1)
+            size = (r1 - r0) * (n + 1)
+            counts = np.bincount((rows + at[r0:r1]).ravel(), minlength=size)
+            parity = np.cumsum(counts.reshape(r1 - r0, n + 1)[:, :n], axis=1) % 2 == 1
+            np.logical_xor(bad0[r0:r1, None], parity, out=bad[r0:r1])
         lg, lb = self.loss_good, self.loss_bad
         if lg in (0.0, 1.0) and lb in (0.0, 1.0):
             return np.where(bad, lb == 0.0, lg == 0.0)
-        return rng.random((runs, n)) >= np.where(bad, lb, lg)
+        out = np.empty((runs, n), dtype=bool)
+        for r0, r1 in _row_blocks(runs, n):  # the same doubles, in the same order
+            np.greater_equal(
+                rng.random((r1 - r0, n)), np.where(bad[r0:r1], lb, lg), out=out[r0:r1]
+            )
+        return out
 
     def omega(self, T: float) -> int | None:
         bad_reachable = self.p_gb > 0 or self.start != "good"
