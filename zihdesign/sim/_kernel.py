@@ -31,7 +31,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from zihdesign.protocol import scaling
+from zihdesign.protocol import coupling_operator, scaling
 from zihdesign.protocol._quantizer import _HALF_DOWN
 
 __all__ = ["zih_kernel_final"]
@@ -194,8 +194,6 @@ def zih_kernel_final(
     run's pattern contiguous), and ``lop``, which must be a scipy CSR matrix/array (the
     numpy loop's storage). Returns the same keys with the same values, bit for bit.
     """
-    from zihdesign.protocol import coupling_operator
-
     M = coupling_operator(lop, cT)
     runs, n_att = success.shape
     _, N, r = X0.shape
