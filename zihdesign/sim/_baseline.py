@@ -23,6 +23,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from zihdesign.dos import longest_failure_run
 from zihdesign.errors import SimulationError
@@ -65,6 +66,7 @@ def simulate_feng_ishii(
     record: str | int = "full",
     consensus_tolerance: float | None = None,
     divergence_threshold: float = DIVERGENCE_THRESHOLD,
+    backend: str = "numpy",
 ) -> LinearSimulation:
     """Simulate the zooming-in/zooming-out protocol (124), (125), (130).
 
@@ -98,6 +100,10 @@ def simulate_feng_ishii(
     divergence_threshold : float
         A run is stopped and marked diverged at the first attempt where ``|x|``,
         ``|xhat|`` or ``beta`` exceeds this (default 1e150): no inf/NaN is produced.
+    backend : {"numpy", "numba", "auto"}
+        The numpy reference (default), the compiled kernel (``record="summary"``
+        only), or the kernel whenever it applies; bit-identical results
+        (:class:`~zihdesign.sim.SimOptions`).
 
     Returns
     -------
@@ -126,6 +132,7 @@ def simulate_feng_ishii(
         record=record,
         consensus_tolerance=consensus_tolerance,
         divergence_threshold=divergence_threshold,
+        backend=backend,
     )
     thr = options.divergence_threshold
     S, batched_s = _success(success)
@@ -141,10 +148,18 @@ def simulate_feng_ishii(
     else:
         tol = options.consensus_tolerance
 
-    out = _feng_ishii_loop(
-        Am, Bv, kc, lap.operator(_DENSE_MAX_N), np.log(g1), np.log(g2), b0, k_lev, np.ascontiguousarray(S.T), X0,
-        rec, thr,
-    )  # fmt: skip
+    if options.use_kernel():
+        from zihdesign.sim._kernel import feng_ishii_kernel_final  # deferred: loads numba
+
+        out = feng_ishii_kernel_final(
+            Am, Bv, kc, lap.operator(0), np.log(g1), np.log(g2), b0, k_lev, S, X0, thr,
+            _BETA_UNDERFLOW,
+        )  # fmt: skip
+    else:
+        out = _feng_ishii_loop(
+            Am, Bv, kc, lap.operator(_DENSE_MAX_N), np.log(g1), np.log(g2), b0, k_lev,
+            np.ascontiguousarray(S.T), X0, rec, thr,
+        )  # fmt: skip
     final = out["final_x"]
     run_max = out["run_max"]
     # The disagreement is computed from the common-mode-free states: exact even when
@@ -198,6 +213,17 @@ def simulate_feng_ishii(
     )
 
 
+def _rows_times(v: np.ndarray, A: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``out[..., c] = sum_m v[..., m] A[c, m]`` (``v @ A.T``), summed in the order m = 0..r-1."""
+    r = A.shape[1]
+    for c in range(A.shape[0]):
+        o = out[..., c]
+        np.multiply(v[..., 0], A[c, 0], out=o)
+        for m in range(1, r):
+            o += v[..., m] * A[c, m]
+    return out
+
+
 def _feng_ishii_loop(
     A: np.ndarray,
     B: np.ndarray,
@@ -227,7 +253,6 @@ def _feng_ishii_loop(
     n_att, runs = St.shape
     steps = n_att - 1
     _, N, r = X0.shape
-    At = np.ascontiguousarray(A.T)
     xbar = X0.mean(axis=1)  # (runs, r)
     x = np.array(X0.transpose(1, 0, 2), dtype=np.float64, order="C")  # (N, runs, r), a copy
     x -= xbar
@@ -269,15 +294,25 @@ def _feng_ishii_loop(
         j_next = 1
         next_rec = int(rec[1]) if n_rec > 1 else -1
 
+    # CSR for every graph size and the small products term by term (_rows_times): sums
+    # in a fixed order, as the compiled kernel (sim._kernel) repeats them bit for bit.
+    # BLAS would block and fuse them differently by library, CPU and batch size.
+    lop = lop if sp.issparse(lop) else sp.csr_array(lop)
+    xbar_n = np.empty_like(xbar)
+    ones_row = sp.csr_array(np.ones((1, N)))
     for k in range(steps):
         # (130) and (99): u(k) = -L (xhat(k) K_c), x(k+1) = A x(k) + B u(k).
-        u = lop @ (xhat @ kc)
-        np.matmul(x, At, out=xn)
+        w = xhat[..., 0] * kc[0]
+        for m in range(1, r):
+            w += xhat[..., m] * kc[m]
+        u = lop @ w
+        _rows_times(x, A, xn)
         xn -= u[:, :, None] * B
         x, xn = xn, x
-        xbar = xbar @ At
+        _rows_times(xbar, A, xbar_n)
+        xbar, xbar_n = xbar_n, xbar
         # (124): A xhat(k) is the open-loop prediction, corrected only on success.
-        np.matmul(xhat, At, out=pred)
+        _rows_times(xhat, A, pred)
         np.subtract(x, pred, out=nu)
         nu /= beta[None, :, None]
         s = St[k + 1] & alive
@@ -300,7 +335,9 @@ def _feng_ishii_loop(
         cod *= np.where(s, beta, 0.0)[None, :, None]
         np.add(pred, cod, out=xhat)
         # Re-centre: rounding in sum_i u_i would otherwise grow with A^k inside x_rel.
-        shift = x.mean(axis=0)
+        # The mean over agents as a CSR row of ones: summed in agent order from 0.0 for
+        # every shape (numpy's mean may switch to pairwise sums when runs = r = 1).
+        shift = (ones_row @ x.reshape(N, runs * r)).reshape(runs, r) / N
         x -= shift
         xhat -= shift
         xbar += shift

@@ -30,11 +30,12 @@ from typing import Any
 
 import numba
 import numpy as np
+import scipy.sparse as sp
 
 from zihdesign.protocol import coupling_operator, scaling
 from zihdesign.protocol._quantizer import _HALF_DOWN
 
-__all__ = ["zih_kernel_final"]
+__all__ = ["feng_ishii_kernel_final", "zih_kernel_final"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -241,6 +242,237 @@ def zih_kernel_final(
         "final_chi": final_chi,
         "final_beta": final_beta,
         "h0": h0,
+        "run_max": run_max,
+        "sat_count": sat_count,
+        "first_sat": first_sat,
+        "diverged_at": diverged_at,
+        "halted_at": halted_at,
+    }
+
+
+@numba.njit(cache=True, nogil=True)
+def _fi_final(
+    success: np.ndarray,
+    xrel0: np.ndarray,
+    xbar0: np.ndarray,
+    A: np.ndarray,
+    B: np.ndarray,
+    kc: np.ndarray,
+    indptr: np.ndarray,
+    indices: np.ndarray,
+    data: np.ndarray,
+    beta_tab: np.ndarray,
+    kf: float,
+    edge: float,
+    half_down: float,
+    threshold: float,
+    underflow: float,
+    final_rel: np.ndarray,
+    final_xhat: np.ndarray,
+    final_xbar: np.ndarray,
+    final_beta: np.ndarray,
+    run_max: np.ndarray,
+    sat_count: np.ndarray,
+    first_sat: np.ndarray,
+    diverged_at: np.ndarray,
+    halted_at: np.ndarray,
+) -> None:  # pragma: no cover - compiled; covered through simulate_feng_ishii
+    runs, n_att = success.shape
+    steps = n_att - 1
+    n_ag = xrel0.shape[1]
+    r = xrel0.shape[2]
+    x = np.empty((n_ag, r))
+    xn = np.empty((n_ag, r))
+    xhat = np.empty((n_ag, r))
+    pred = np.empty((n_ag, r))
+    xbar = np.empty(r)
+    xbn = np.empty(r)
+    w = np.empty(n_ag)
+    shift = np.empty(r)
+    for run in range(runs):
+        for c in range(r):
+            xbar[c] = xbar0[run, c]
+        for i in range(n_ag):
+            for c in range(r):
+                x[i, c] = xrel0[run, i, c]
+                xhat[i, c] = -xbar[c]
+        rmax = -np.inf
+        sats = 0
+        fsat = -1
+        div = -1
+        halt = -1
+        beta = beta_tab[run, 0]
+        for k in range(steps):
+            # u = -L (xhat K_c): w = xhat K_c term by term, then the CSR row sums.
+            for i in range(n_ag):
+                v = xhat[i, 0] * kc[0]
+                for m in range(1, r):
+                    v += xhat[i, m] * kc[m]
+                w[i] = v
+            for i in range(n_ag):
+                acc = 0.0
+                for jj in range(indptr[i], indptr[i + 1]):
+                    acc += data[jj] * w[indices[jj]]
+                for c in range(r):
+                    v = x[i, 0] * A[c, 0]
+                    for m in range(1, r):
+                        v += x[i, m] * A[c, m]
+                    xn[i, c] = v - acc * B[c]
+            for i in range(n_ag):
+                for c in range(r):
+                    x[i, c] = xn[i, c]
+            for c in range(r):
+                v = xbar[0] * A[c, 0]
+                for m in range(1, r):
+                    v += xbar[m] * A[c, m]
+                xbn[c] = v
+            for c in range(r):
+                xbar[c] = xbn[c]
+            s = success[run, k + 1]
+            bq = beta if s else 0.0
+            mx = 0.0
+            cnt = 0
+            for i in range(n_ag):
+                for c in range(r):  # A xhat_i(k), before xhat_i is overwritten below
+                    v = xhat[i, 0] * A[c, 0]
+                    for m in range(1, r):
+                        v += xhat[i, m] * A[c, m]
+                    pred[i, c] = v
+                for c in range(r):
+                    v = pred[i, c]
+                    nu = (x[i, c] - v) / beta
+                    a = abs(nu)
+                    if (i == 0 and c == 0) or (mx == mx and (a != a or a > mx)):
+                        mx = a
+                    if a > edge:
+                        cnt += 1
+                    q = np.floor(a + half_down)
+                    if q > kf:
+                        q = kf
+                    q = np.copysign(q, nu)
+                    xhat[i, c] = v + q * bq
+            if s:
+                if rmax == rmax and (mx != mx or mx > rmax):
+                    rmax = mx
+                if cnt > 0:
+                    sats += cnt
+                    if fsat < 0:
+                        fsat = k + 1
+            # Re-centre: the mean over agents, summed in agent order from 0.0.
+            for c in range(r):
+                acc = 0.0
+                for i in range(n_ag):
+                    acc += 1.0 * x[i, c]
+                shift[c] = acc / n_ag
+            for i in range(n_ag):
+                for c in range(r):
+                    x[i, c] -= shift[c]
+            for i in range(n_ag):
+                for c in range(r):
+                    xhat[i, c] -= shift[c]
+            for c in range(r):
+                xbar[c] += shift[c]
+            beta = beta_tab[run, k + 1]
+            xbm = 0.0
+            for c in range(r):
+                if c == 0 or abs(xbar[c]) > xbm:
+                    xbm = abs(xbar[c])
+            xm = 0.0
+            xhm = 0.0
+            for i in range(n_ag):
+                for c in range(r):
+                    if (i == 0 and c == 0) or abs(x[i, c]) > xm:
+                        xm = abs(x[i, c])
+                    if (i == 0 and c == 0) or abs(xhat[i, c]) > xhm:
+                        xhm = abs(xhat[i, c])
+            over = xm + xbm > threshold or xhm + xbm > threshold or beta > threshold
+            if over:
+                div = k + 1
+                break
+            if beta < underflow:
+                halt = k + 1
+                break
+        for i in range(n_ag):
+            for c in range(r):
+                final_rel[run, i, c] = x[i, c]
+                final_xhat[run, i, c] = xhat[i, c]
+        for c in range(r):
+            final_xbar[run, c] = xbar[c]
+        final_beta[run] = beta
+        run_max[run] = rmax
+        sat_count[run] = sats
+        first_sat[run] = fsat
+        diverged_at[run] = div
+        halted_at[run] = halt
+
+
+def feng_ishii_kernel_final(
+    A: np.ndarray,
+    B: np.ndarray,
+    kc: np.ndarray,
+    lop: Any,
+    lg1: float,
+    lg2: float,
+    beta0: float,
+    K: int,
+    success: np.ndarray,
+    X0: np.ndarray,
+    threshold: float,
+    underflow: float,
+) -> dict[str, Any]:
+    """The final-only output of ``_feng_ishii_loop`` (``rec is None``), bit for bit.
+
+    ``success`` is ``(runs, steps+1)``. The scaling ``beta(k) = exp(log beta(k))`` is
+    tabulated by numpy a block of runs at a time (``log beta`` summed in attempt order
+    as the loop does, then numpy's ``exp``), so the kernel never calls libm's ``exp``.
+    """
+    L = lop if sp.issparse(lop) else sp.csr_array(lop)
+    runs, n_att = success.shape
+    _, N, r = X0.shape
+    xbar0 = X0.mean(axis=1)  # as the loop computes it, on the whole batch
+    xrel0 = X0.copy()
+    xrel0 -= xbar0[:, None, :]
+    final_rel = np.empty((runs, N, r))
+    final_xhat = np.empty((runs, N, r))
+    final_xbar = np.empty((runs, r))
+    final_beta = np.empty(runs)
+    run_max = np.empty(runs)
+    sat_count = np.empty(runs, dtype=np.int64)
+    first_sat = np.empty(runs, dtype=np.int64)
+    diverged_at = np.empty(runs, dtype=np.int64)
+    halted_at = np.empty(runs, dtype=np.int64)
+    S = np.ascontiguousarray(success, dtype=np.bool_)
+    args = (
+        np.ascontiguousarray(A, dtype=np.float64),
+        np.ascontiguousarray(B, dtype=np.float64),
+        np.ascontiguousarray(kc, dtype=np.float64),
+        np.ascontiguousarray(L.indptr, dtype=np.int64),
+        np.ascontiguousarray(L.indices, dtype=np.int64),
+        np.ascontiguousarray(L.data, dtype=np.float64),
+    )
+    log_b0 = np.log(beta0)
+    block = max(1, (1 << 22) // n_att)  # bounds the (block x attempts) beta table
+    for r0 in range(0, runs, block):
+        r1 = min(runs, r0 + block)
+        logb = np.empty((r1 - r0, n_att))
+        logb[:, 0] = log_b0
+        logb[:, 1:] = np.where(S[r0:r1, 1:], lg1, lg2)
+        np.cumsum(logb, axis=1, out=logb)
+        with np.errstate(over="ignore"):  # past a run's divergence: never read
+            beta_tab = np.exp(logb)
+        beta_tab[:, 0] = beta0
+        _fi_final(
+            S[r0:r1], xrel0[r0:r1], xbar0[r0:r1], *args, beta_tab, float(K), K + 0.5,
+            _HALF_DOWN, float(threshold), float(underflow), final_rel[r0:r1],
+            final_xhat[r0:r1], final_xbar[r0:r1], final_beta[r0:r1], run_max[r0:r1],
+            sat_count[r0:r1], first_sat[r0:r1], diverged_at[r0:r1], halted_at[r0:r1],
+        )  # fmt: skip
+    return {
+        "final_rel": final_rel,
+        "final_xbar": final_xbar,
+        "final_x": final_rel + final_xbar[:, None, :],
+        "final_xhat": final_xhat + final_xbar[:, None, :],
+        "final_beta": final_beta,
         "run_max": run_max,
         "sat_count": sat_count,
         "first_sat": first_sat,

@@ -13,11 +13,20 @@ import dataclasses
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from paper_data import A_AUV_COEF, FAILURES_V_B, K_AUV_GAINS, X0_AUV, ZIH_AUV
+from paper_data import (
+    A_AUV,
+    A_AUV_COEF,
+    B_AUV,
+    FAILURES_V_B,
+    FI_AUV,
+    K_AUV_GAINS,
+    X0_AUV,
+    ZIH_AUV,
+)
 
 from zihdesign.dos import BoundedLosses, SustainedAttack
 from zihdesign.errors import SimulationError
-from zihdesign.sim import LinearSimulation, SimOptions, simulate_zih_canonical
+from zihdesign.sim import LinearSimulation, SimOptions, simulate_feng_ishii, simulate_zih_canonical
 
 pytest.importorskip("numba")
 
@@ -180,3 +189,58 @@ def test_backend_option_is_validated():
     assert err.value.field == "simulate.backend"
     assert not SimOptions(record="full", backend="auto").use_kernel()
     assert SimOptions(record="summary", backend="auto").use_kernel()
+
+
+# ----------------------------------------------------------------------------- baseline
+def both_fi(**kw) -> tuple[LinearSimulation, LinearSimulation]:
+    ref = simulate_feng_ishii(record="summary", backend="numpy", **kw)
+    ker = simulate_feng_ishii(record="summary", backend="numba", **kw)
+    return ref, ker
+
+
+@pytest.mark.parametrize("K", [1, 1600])
+def test_baseline_auv_paper_failures(K):
+    kw = dict(FI_AUV, K=K)
+    for x0, succ in ((X0_AUV, auv_pattern(400)[0]), (auv_states(12, 1), auv_pattern(400, 12))):
+        ref, ker = both_fi(A=A_AUV, B=B_AUV, laplacian=star(), success=succ, x0=x0, **kw)
+        assert_same(ref, ker)
+    if K == 1:
+        assert ref.quantizer_saturations.sum() > 0
+
+
+@pytest.mark.parametrize(
+    "model",
+    [BoundedLosses(max_consecutive=6, p=0.6), SustainedAttack(attack=(0.0, 9.0), free=(0.0, 1.0))],
+    ids=["bounded", "sustained"],
+)
+def test_baseline_random_dos_diverges(model):
+    """Under this much DoS the baseline's zoom-out diverges: the stop snapshot must agree."""
+    succ = model.sample_batch(20, 800, T=0.5, rng=7)
+    ref, ker = both_fi(A=A_AUV, B=B_AUV, laplacian=star(), success=succ, x0=auv_states(20, 2),
+                       **FI_AUV)  # fmt: skip
+    assert (ref.diverged_at > 0).all()
+    assert_same(ref, ker)
+
+
+def test_baseline_higher_order_on_a_sparse_ring():
+    rng = np.random.default_rng(8)
+    n, r = 300, 4
+    A = np.eye(r, k=1)
+    A[-1] = [0.02, -0.1, 0.3, 0.9]
+    B = np.r_[np.zeros(r - 1), 1.0]
+    succ = BoundedLosses(max_consecutive=2, p=0.2).sample_batch(3, 300, T=0.5, rng=9)
+    x0 = rng.uniform(-5.0, 5.0, size=(3, n, r))
+    ref, ker = both_fi(A=A, B=B, laplacian=ring(n), success=succ, x0=x0,
+                       Kc=np.array([0.01, -0.05, 0.1, 0.2]), gamma1=0.95, gamma2=1.5,
+                       beta0=20.0, K=100)  # fmt: skip
+    assert_same(ref, ker)
+
+
+def test_baseline_single_run_first_order_and_underflow():
+    """r = 1, one run (numpy's own mean would sum pairwise here) and a beta that underflows."""
+    succ = np.ones(3000, dtype=bool)
+    x0 = np.linspace(-1.0, 1.0, 9)[:, None]
+    ref, ker = both_fi(A=[[1.0]], B=[1.0], laplacian=star(9), success=succ, x0=x0, Kc=[0.1],
+                       gamma1=0.5, gamma2=2.0, beta0=1.0, K=5)  # fmt: skip
+    assert ref.halted_at[0] > 0
+    assert_same(ref, ker)
