@@ -71,6 +71,22 @@ def _zih_final(
     xb = np.empty((r, n_ag))
     h = np.empty(n_ag)
     chi = np.empty(n_ag)
+    # The non-zero gains k_m, their negatives and, per attempt, their ring-buffer slots.
+    nnz = 0
+    for m in range(r - 1):
+        if kg[m] != 0.0:
+            nnz += 1
+    nzm = np.empty(nnz, dtype=np.int64)
+    nzk = np.empty(nnz)
+    nzneg = np.empty(nnz)
+    slot = np.empty(nnz, dtype=np.int64)
+    t = 0
+    for m in range(r - 1):
+        if kg[m] != 0.0:
+            nzm[t] = m
+            nzk[t] = kg[m]
+            nzneg[t] = -kg[m]
+            t += 1
     for run in range(runs):
         # Ring buffer as in _zih_loop: component l at the current time is xb[(p + l) % r].
         for i in range(n_ag):
@@ -139,21 +155,18 @@ def _zih_final(
                     for jj in range(indptr[i], indptr[i + 1]):
                         acc += data[jj] * chi[indices[jj]]
                     h[i] -= acc
-            # (128) into the oldest slot, in _zih_loop's order of operations.
+            # (128) into the oldest slot, in _zih_loop's order of operations (the slots
+            # of the non-zero gains are found once per attempt, not once per agent).
+            for t in range(nnz):
+                slot[t] = (p + 1 + nzm[t]) % r
             bad = False
             for i in range(n_ag):
-                first = True
-                v = 0.0
-                for m in range(r - 1):
-                    if kg[m] != 0.0:
-                        if first:
-                            v = xb[(p + 1 + m) % r, i] * (-kg[m])
-                            first = False
-                        else:
-                            v -= xb[(p + 1 + m) % r, i] * kg[m]
-                if first:
+                if nnz == 0:
                     v = h[i]
                 else:
+                    v = xb[slot[0], i] * nzneg[0]
+                    for t in range(1, nnz):
+                        v -= xb[slot[t], i] * nzk[t]
                     v += h[i]
                 xb[p, i] = v
                 if abs(v) > threshold:
