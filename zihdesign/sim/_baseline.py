@@ -102,8 +102,8 @@ def simulate_feng_ishii(
         ``|xhat|`` or ``beta`` exceeds this (default 1e150): no inf/NaN is produced.
     backend : {"numpy", "numba", "auto"}
         The numpy reference (default), the compiled kernel (``record="summary"``
-        only), or the kernel whenever it applies; bit-identical results
-        (:class:`~zihdesign.sim.SimOptions`).
+        only: a :class:`~zihdesign.errors.SimulationError` otherwise), or the kernel
+        whenever it applies; bit-identical results (:class:`~zihdesign.sim.SimOptions`).
 
     Returns
     -------
@@ -134,6 +134,13 @@ def simulate_feng_ishii(
         divergence_threshold=divergence_threshold,
         backend=backend,
     )
+    if options.backend == "numba" and options.record != "summary":
+        raise SimulationError(
+            "the baseline's compiled kernel keeps final values only: use "
+            f"record='summary' with backend='numba' (got record={options.record!r}), "
+            "or backend='auto'",
+            field=_f("backend"),
+        )
     thr = options.divergence_threshold
     S, batched_s = _success(success)
     steps = S.shape[1] - 1

@@ -63,8 +63,19 @@ def _zih_final(
     first_sat: np.ndarray,
     diverged_at: np.ndarray,
     halted_at: np.ndarray,
+    rec: np.ndarray,
+    rec_x: np.ndarray,
+    rec_h: np.ndarray,
+    rec_chi: np.ndarray,
+    rec_beta: np.ndarray,
+    rec_arg: np.ndarray,
+    rec_codes: np.ndarray,
+    maxarg: np.ndarray,
+    sats_att: np.ndarray,
 ) -> None:  # pragma: no cover - compiled; covered through the engine
     runs, n_att = success.shape
+    n_rec = rec.shape[0]
+    full = n_rec > 0
     steps = n_att - 1
     n_ag = x0.shape[1]
     r = x0.shape[2]
@@ -109,6 +120,8 @@ def _zih_final(
         fsat = -1
         halted = -1
         div = -1
+        jr = 0
+        next_rec = rec[0] if full else -1
         for j in range(n_att):
             executed = False
             if j > 0 and success[run, j]:
@@ -138,13 +151,28 @@ def _zih_final(
                         if q > kf:
                             q = kf
                         q = np.copysign(q, nu)
+                        if full and j == next_rec:
+                            rec_arg[jr, run, i] = nu
+                            rec_codes[jr, run, i] = q
                         chi[i] = chi[i] + q * bb
                     if rmax == rmax and (mx != mx or mx > rmax):
                         rmax = mx
+                    if full:
+                        maxarg[j, run] = mx
+                        sats_att[j, run] = cnt
                     if cnt > 0:
                         sats += cnt
                         if fsat < 0:
                             fsat = j
+            if full and j == next_rec:
+                for i in range(n_ag):
+                    for m in range(r):
+                        rec_x[jr, run, i, m] = xb[(p + m) % r, i]
+                    rec_h[jr, run, i] = h[i]
+                    rec_chi[jr, run, i] = chi[i]
+                rec_beta[jr, run] = beta_tab[n]
+                jr += 1
+                next_rec = rec[jr] if jr < n_rec else -1
             if j == steps:
                 final_beta[run] = beta_tab[n]
                 break
@@ -181,6 +209,14 @@ def _zih_final(
                 final_x[run, i, m] = xb[(p + m) % r, i]
             final_h[run, i] = h[i]
             final_chi[run, i] = chi[i]
+        # A diverged run's later records hold its last finite values, as in _zih_loop.
+        for jj in range(jr, n_rec):
+            for i in range(n_ag):
+                for m in range(r):
+                    rec_x[jj, run, i, m] = final_x[run, i, m]
+                rec_h[jj, run, i] = h[i]
+                rec_chi[jj, run, i] = chi[i]
+            rec_beta[jj, run] = final_beta[run]
         run_max[run] = rmax
         sat_count[run] = sats
         first_sat[run] = fsat
@@ -201,12 +237,14 @@ def zih_kernel_final(
     ideal: bool,
     nmax: np.ndarray,
     threshold: float,
+    rec: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    """The final-only output of ``_zih_loop`` (``rec is None``), from the compiled kernel.
+    """The output of ``_zih_loop`` from the compiled kernel, bit for bit.
 
     Same arguments as ``_zih_loop`` except ``success``, which is ``(runs, steps+1)`` (one
-    run's pattern contiguous), and ``lop``, which must be a scipy CSR matrix/array (the
-    numpy loop's storage). Returns the same keys with the same values, bit for bit.
+    run's pattern contiguous); ``rec`` (the recorded attempts, or None for final values
+    only) also implies the per-attempt statistics, as ``keep_attempt_stats`` does there.
+    Returns the same keys with the same values.
     """
     M = coupling_operator(lop, cT)
     runs, n_att = success.shape
@@ -224,6 +262,17 @@ def zih_kernel_final(
     first_sat = np.empty(runs, dtype=np.int64)
     diverged_at = np.empty(runs, dtype=np.int64)
     halted_at = np.empty(runs, dtype=np.int64)
+    full = rec is not None
+    n_rec = rec.shape[0] if full else 0
+    rr, ra = (runs, n_att) if full else (0, 0)
+    rec_x = np.empty((n_rec, rr, N, r))
+    rec_h = np.empty((n_rec, rr, N))
+    rec_chi = np.empty((n_rec, rr, N))
+    rec_beta = np.empty((n_rec, rr))
+    rec_arg = np.full((n_rec, rr, N), np.nan)
+    rec_codes = np.zeros((n_rec, rr, N), dtype=np.int32 if K < 2**31 else np.int64)
+    maxarg = np.full((ra, rr), np.nan)
+    sats_att = np.zeros((ra, rr), dtype=np.int64)
     _zih_final(
         np.ascontiguousarray(success, dtype=np.bool_),
         np.ascontiguousarray(X0, dtype=np.float64),
@@ -248,8 +297,17 @@ def zih_kernel_final(
         first_sat,
         diverged_at,
         halted_at,
+        np.zeros(0, dtype=np.int64) if rec is None else np.ascontiguousarray(rec, dtype=np.int64),
+        rec_x,
+        rec_h,
+        rec_chi,
+        rec_beta,
+        rec_arg,
+        rec_codes,
+        maxarg,
+        sats_att,
     )
-    return {
+    out = {
         "final_x": final_x,
         "final_h": final_h,
         "final_chi": final_chi,
@@ -261,6 +319,11 @@ def zih_kernel_final(
         "diverged_at": diverged_at,
         "halted_at": halted_at,
     }
+    if full:
+        out.update(x=rec_x, h=rec_h, chi=rec_chi, beta=rec_beta, argument=rec_arg,
+                   codes=rec_codes, max_argument_per_attempt=maxarg,
+                   saturations_per_attempt=sats_att)  # fmt: skip
+    return out
 
 
 @numba.njit(cache=True, nogil=True)

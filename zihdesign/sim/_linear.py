@@ -134,6 +134,7 @@ def zih_engine(
             ideal,
             nmax,
             options.divergence_threshold,
+            rec,
         )
     else:
         out = _zih_loop(
@@ -339,8 +340,8 @@ def simulate_zih_canonical(
     divergence_threshold : float
         A run whose state magnitude exceeds this is stopped and marked diverged.
     backend : {"numpy", "numba", "auto"}
-        The numpy reference (default), the compiled kernel (``record="summary"``
-        only), or the kernel whenever it applies; bit-identical results
+        The numpy reference (default), the compiled kernel, or the kernel when
+        ``record="summary"`` and numba imports (``"auto"``); bit-identical results
         (:class:`~zihdesign.sim.SimOptions`, ``docs/kernel.md``).
 
     Returns

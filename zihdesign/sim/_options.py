@@ -85,8 +85,9 @@ class SimOptions:
     backend : {"numpy", "numba", "auto"}
         ``"numpy"`` (default) steps all runs at once with numpy, the reference;
         ``"numba"`` runs the compiled per-run kernel (:mod:`zihdesign.sim._kernel`),
-        bit-identical to it, for ``record="summary"`` only; ``"auto"`` uses the kernel
-        when the record is ``"summary"`` and numba imports, numpy otherwise.
+        bit-identical to it (the Feng-Ishii baseline's kernel: ``record="summary"``
+        only); ``"auto"`` uses the kernel when the record is ``"summary"`` and numba
+        imports, numpy otherwise.
     """
 
     record: str | int = "full"
@@ -123,12 +124,6 @@ class SimOptions:
                 f"got {self.backend!r}",
                 field="simulate.backend",
             )
-        if self.backend == "numba" and self.record != "summary":
-            raise SimulationError(
-                "the compiled kernel records final values only: use record='summary' "
-                f"with backend='numba' (got record={self.record!r}), or backend='auto'",
-                field="simulate.backend",
-            )
 
     def use_kernel(self) -> bool:
         """Whether the engines run the compiled kernel for these options.
@@ -137,7 +132,7 @@ class SimOptions:
         not final-only); ``"numba"`` raises :class:`~zihdesign.errors.SimulationError`
         then.
         """
-        if self.backend == "numpy" or self.record != "summary":
+        if self.backend == "numpy" or (self.backend == "auto" and self.record != "summary"):
             return False
         try:
             import numba  # noqa: F401  deferred: heavy, and only the kernel needs it

@@ -63,9 +63,9 @@ def assert_same(a: LinearSimulation, b: LinearSimulation) -> None:
     assert a.params == b.params
 
 
-def both(**kw) -> tuple[LinearSimulation, LinearSimulation]:
-    ref = simulate_zih_canonical(record="summary", backend="numpy", **kw)
-    ker = simulate_zih_canonical(record="summary", backend="numba", **kw)
+def both(record="summary", **kw) -> tuple[LinearSimulation, LinearSimulation]:
+    ref = simulate_zih_canonical(record=record, backend="numpy", **kw)
+    ker = simulate_zih_canonical(record=record, backend="numba", **kw)
     return ref, ker
 
 
@@ -181,14 +181,35 @@ def test_kernel_matches_a_literal_loop():
     np.testing.assert_allclose(res.final_beta[0], beta, rtol=1e-12)
 
 
+@pytest.mark.filterwarnings("ignore:A~ of \\(132\\)")
+@pytest.mark.parametrize("record", ["full", 7])
+def test_recording_full_and_decimated(record):
+    """Recorded trajectories, arguments, codes and per-attempt statistics, bit for bit,
+    including a diverged run's frozen records and a run halted at the floor."""
+    succ = np.ones((3, 1201), dtype=bool)
+    succ[1] = BoundedLosses(max_consecutive=3, p=0.5).sample_batch(1, 1201, T=1.0, rng=2)[0]
+    kw = dict(a=A_AUV_COEF, laplacian=star(), success=succ, x0=auv_states(3, 9), **ZIH_AUV)
+    ref, ker = both(record=record, k=K_AUV_GAINS, **kw)
+    assert ref.x is not None and (ref.halted_at[[0, 2]] > 0).all()
+    assert_same(ref, ker)
+    ref, ker = both(record=record, k=np.array([-3.0, 0.0]), divergence_threshold=1e12, **kw)
+    assert (ref.diverged_at > 0).all()
+    assert_same(ref, ker)
+    ref, ker = both(record=record, k=K_AUV_GAINS, ideal=True, **kw)
+    assert_same(ref, ker)
+
+
 def test_backend_option_is_validated():
     with pytest.raises(SimulationError, match="numpy"):
         SimOptions(record="summary", backend="fortran")
-    with pytest.raises(SimulationError) as err:
-        SimOptions(record="full", backend="numba")
-    assert err.value.field == "simulate.backend"
+    assert SimOptions(record="full", backend="numba").use_kernel()
     assert not SimOptions(record="full", backend="auto").use_kernel()
     assert SimOptions(record="summary", backend="auto").use_kernel()
+    assert not SimOptions(record="summary", backend="numpy").use_kernel()
+    with pytest.raises(SimulationError) as err:  # the baseline's kernel does not record
+        simulate_feng_ishii(A_AUV, B_AUV, star(), success=auv_pattern(20)[0], x0=X0_AUV,
+                            record="full", backend="numba", **FI_AUV)  # fmt: skip
+    assert err.value.field == "simulate.backend"
 
 
 # ----------------------------------------------------------------------------- baseline
