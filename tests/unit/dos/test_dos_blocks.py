@@ -49,3 +49,28 @@ def test_row_blocks_cover_every_row_once():
     blocks = models._row_blocks(10, 7, itemsize=8)
     assert blocks[0][0] == 0 and blocks[-1][1] == 10
     assert all(a[1] == b[0] for a, b in itertools.pairwise(blocks))
+
+
+@pytest.mark.parametrize(
+    "model",
+    [SustainedAttack(attack=(0.0, 9.0), free=(0.0, 1.0)), BoundedLosses(max_consecutive=180, p=0.9),
+     Bernoulli(p=0.5), GilbertElliott(p_gb=0.01, p_bg=0.05, loss_good=0.1, loss_bad=0.9)],
+    ids=lambda m: m.name,
+)  # fmt: skip
+def test_peak_memory_is_the_pattern_plus_a_block(model, monkeypatch):
+    """Peak traced memory stays within a few bool patterns: no (runs x attempts) float64/int64.
+
+    400 x 20,000 attempts: the pattern is 8 MB; one float64 draw of it would be 64 MB,
+    one int64 count array 64 MB (what the models used to allocate, several at once).
+    """
+    import tracemalloc
+
+    monkeypatch.setattr(models, "_BLOCK_BYTES", 1 << 20)
+    tracemalloc.start()
+    try:
+        out = model.sample_batch(400, 20_000, T=0.05, rng=3)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert out.nbytes == 400 * 20_000
+    assert peak < 4 * out.nbytes, f"peak {peak / 2**20:.1f} MiB"
