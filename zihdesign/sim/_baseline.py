@@ -159,7 +159,7 @@ def simulate_feng_ishii(
         from zihdesign.sim._kernel import feng_ishii_kernel_final  # deferred: loads numba
 
         out = feng_ishii_kernel_final(
-            Am, Bv, kc, lap.operator(0), np.log(g1), np.log(g2), b0, k_lev, S, X0, thr,
+            Am, Bv, kc, lap.operator(_DENSE_MAX_N), np.log(g1), np.log(g2), b0, k_lev, S, X0, thr,
             _BETA_UNDERFLOW,
         )  # fmt: skip
     else:

@@ -1,9 +1,11 @@
-"""The compiled (numba) per-run kernel of the zooming-in-and-holding linear engine.
+"""The compiled (numba) per-run kernels of the linear engines.
 
-The numpy loop (:mod:`zihdesign.sim._linear_loop`) steps all Monte-Carlo runs at once,
-about 25 numpy calls per attempt; on small graphs that is pure call overhead. This
-kernel runs the same equations one run at a time, every agent and every attempt inside
-compiled code, for the final-only record (``record="summary"``): what a campaign needs.
+The numpy loops (:mod:`zihdesign.sim._linear_loop`, ``sim._baseline._feng_ishii_loop``)
+step all Monte-Carlo runs at once, about 25 numpy calls per attempt; on small graphs
+that is pure call overhead. These kernels run the same equations one run at a time,
+every agent and every attempt inside compiled code: :func:`zih_kernel_final` for the
+zooming-in-and-holding loop (final values, and the full or decimated record),
+:func:`feng_ishii_kernel_final` for the Feng-Ishii baseline (final values).
 
 It is bit-identical to the numpy loop because it performs the same float64 operations in
 the same order:
@@ -16,7 +18,10 @@ the same order:
 - the quantizer is ``copysign(min(floor(|nu| + nextafter(1/2, 0)), K), nu)`` as in
   :func:`zihdesign.protocol.quantize_into`;
 - the plant update, the divergence guard, the resolution floor (``nmax``) and the
-  snapshot of a diverged run are those of ``_zih_loop``.
+  snapshot of a diverged run are those of ``_zih_loop``;
+- the baseline's small products and its mean over agents are summed term by term in
+  the order its numpy loop uses, and its scaling is tabulated by numpy (see
+  :func:`feng_ishii_kernel_final`).
 
 numba is imported here only; the engine imports this module inside a function, when the
 kernel is selected, so ``import zihdesign`` never loads numba. ``cache=True`` keeps the

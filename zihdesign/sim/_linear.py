@@ -57,8 +57,10 @@ from zihdesign.sim._validate import (
 
 __all__ = ["simulate_zih_canonical", "simulate_zih_linear", "zih_engine"]
 
-#: Dense Laplacian products beat scipy.sparse's per-call overhead up to about this size.
-_DENSE_MAX_N = 256
+#: Largest graph whose Laplacian is kept dense: none. The loops' ``L chi`` is a CSR
+#: product at every size, summed in a fixed order (bit-identical to the compiled kernel
+#: and independent of the batch); a dense BLAS product is neither.
+_DENSE_MAX_N = 0
 
 
 # =============================================================================== engine
@@ -124,7 +126,7 @@ def zih_engine(
 
         out = zih_kernel_final(
             kg,
-            laplacian.operator(0),  # CSR, as the numpy loop uses
+            laplacian.operator(_DENSE_MAX_N),  # CSR, as the numpy loop
             params.c * params.T,
             lg,
             params.beta0,
