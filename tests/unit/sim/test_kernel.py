@@ -265,3 +265,22 @@ def test_baseline_single_run_first_order_and_underflow():
                        gamma1=0.5, gamma2=2.0, beta0=1.0, K=5)  # fmt: skip
     assert ref.halted_at[0] > 0
     assert_same(ref, ker)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_a_run_does_not_depend_on_its_batch(backend):
+    """Run i of a batch equals run i simulated alone, bit for bit, on both engines and for
+    both schemes: what lets a campaign chunk its runs freely."""
+    succ = SustainedAttack(attack=(0.0, 9.0), free=(0.0, 1.0)).sample_batch(6, 500, T=0.5, rng=4)
+    x0 = auv_states(6, 3)
+    common = dict(success=succ, x0=x0, record="summary", backend=backend)
+    batch = simulate_zih_canonical(A_AUV_COEF, K_AUV_GAINS, star(), **common, **ZIH_AUV)
+    base = simulate_feng_ishii(A_AUV, B_AUV, star(), **common, **FI_AUV)
+    for i in (0, 3, 5):
+        alone = dict(success=succ[i : i + 1], x0=x0[i : i + 1], record="summary", backend=backend)
+        one = simulate_zih_canonical(A_AUV_COEF, K_AUV_GAINS, star(), **alone, **ZIH_AUV)
+        fi = simulate_feng_ishii(A_AUV, B_AUV, star(), **alone, **FI_AUV)
+        for res, ref in ((one, batch), (fi, base)):
+            for name in ("final_state", "final_beta", "max_quantizer_argument", "diverged_at",
+                         "halted_at", "quantizer_saturations"):  # fmt: skip
+                np.testing.assert_array_equal(getattr(res, name)[0], getattr(ref, name)[i])
