@@ -12,11 +12,13 @@ the success pattern and the initial states (no Spec is seen here).
 - :func:`simulate_zih_nonlinear`, :func:`simulate_zih_nonlinear_batch`,
   :class:`NonlinearModel`, :class:`NonlinearSimulationResult` -- the compiled simulator of
   Section III (imported on first use: they need casadi).
-- :class:`SimOptions`, :class:`NonlinearSimOptions` -- the engines' frozen options.
+- :class:`SimOptions`, :class:`NonlinearSimOptions` -- the engines' frozen options;
+  ``SimOptions.backend`` (and ``backend=`` on the three linear entry points) selects the
+  numpy reference or the bit-identical compiled kernel (numba, loaded only then).
 - :func:`consensus_limit` -- the final consensus state (127) (home:
   :mod:`zihdesign.protocol`).
 
-See ``docs/simulation.md`` and ``docs/simulation_nonlinear.md``; the Spec-level entry point
+See ``docs/simulation.md``, ``docs/simulation_nonlinear.md`` and ``docs/kernel.md``; the Spec-level entry point
 is :func:`zihdesign.simulate`.
 """
 
