@@ -97,6 +97,10 @@ def main(argv: list[str] | None = None) -> None:
 
     first = timed(lambda: simulate_zih_linear(
         x0_user=x0[:1], success=success[:1], backend="numba", **kw))  # fmt: skip
+    from zihdesign.sim._kernel import _zih_final
+
+    # numba counts, per dispatcher, the signatures it compiled vs loaded from its cache.
+    how = "compiled" if sum(_zih_final.stats.cache_misses.values()) else "loaded from cache"
     rows = [
         ("CLI path: 100-run numpy chunks", best(chunked, args.repeat)),
         ("one batched numpy call", best(batched, args.repeat)),
@@ -107,7 +111,7 @@ def main(argv: list[str] | None = None) -> None:
         same(ref, res)
     print(f"AUV K = 1 (examples/auv_k1.toml), {runs} runs x {args.steps} attempts, "
           f"record='summary'; results identical field by field")  # fmt: skip
-    print(f"kernel first call (load or compile, 1 run): {first[0]:.3f} s wall")
+    print(f"kernel first call (1 run, machine code {how}): {first[0]:.3f} s wall")
     print(f"{'path':36s} {'wall s':>8s} {'CPU s':>8s} {'runs/s':>10s} {'vs CLI':>7s}")
     cli_cpu = rows[0][1][1]
     for name, (wall, cpu, _) in rows:
