@@ -167,16 +167,19 @@ def test_kernel_matches_a_literal_loop():
     chi = np.zeros(5)
     beta, n = ZIH_AUV["beta0"], 0
     for j in range(1, 61):
-        # x(j) from h(j-1) ... the recursion of (128) with k = (-0.25, 0)
+        # (128) with k = (-0.25, 0): x_1 <- x_2, x_2 <- x_3, x_3 = h - k_1 x_1 - k_2 x_2,
+        # where h is h(j) (h evolves on its own: it does not depend on x)
         x = np.c_[x[:, 1], x[:, 2], h - (-0.25) * x[:, 1]]
-        if succ[j]:
+        h_at_j = h
+        if succ[j]:  # the encoder at attempt j, then the consensus term (106)
             nu = (h - chi) / beta
             chi = chi + np.sign(nu) * np.minimum(np.floor(np.abs(nu) + 0.5), 1600) * beta
             n += 1
             beta = ZIH_AUV["beta0"] * 0.9**n
             h = h - cT * (L @ chi)
-    # x(60) is built from h(59); the engine's h at the end is h(60) (after attempt 60 if
-    # it executed); compare the states and the encoder with a tolerance (own rounding).
+    # The run ends after the encoder of the last attempt: h(60), chi(60), x(60), beta(60).
+    np.testing.assert_allclose(res.final_state[0], x, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(res.final_h[0], h_at_j, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(res.final_chi[0], chi, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(res.final_beta[0], beta, rtol=1e-12)
 
