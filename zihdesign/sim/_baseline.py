@@ -101,9 +101,9 @@ def simulate_feng_ishii(
         A run is stopped and marked diverged at the first attempt where ``|x|``,
         ``|xhat|`` or ``beta`` exceeds this (default 1e150): no inf/NaN is produced.
     backend : {"numpy", "numba", "auto"}
-        The numpy reference (default), the compiled kernel (``record="summary"``
-        only: a :class:`~zihdesign.errors.SimulationError` otherwise), or the kernel
-        whenever it applies; bit-identical results (:class:`~zihdesign.sim.SimOptions`).
+        The numpy reference (default), the compiled kernel, or the kernel when
+        ``record="summary"`` and numba imports (``"auto"``); bit-identical results
+        (:class:`~zihdesign.sim.SimOptions`).
 
     Returns
     -------
@@ -134,13 +134,6 @@ def simulate_feng_ishii(
         divergence_threshold=divergence_threshold,
         backend=backend,
     )
-    if options.backend == "numba" and options.record != "summary":
-        raise SimulationError(
-            "the baseline's compiled kernel keeps final values only: use "
-            f"record='summary' with backend='numba' (got record={options.record!r}), "
-            "or backend='auto'",
-            field=_f("backend"),
-        )
     thr = options.divergence_threshold
     S, batched_s = _success(success)
     steps = S.shape[1] - 1
@@ -160,7 +153,7 @@ def simulate_feng_ishii(
 
         out = feng_ishii_kernel_final(
             Am, Bv, kc, lap.operator(_DENSE_MAX_N), np.log(g1), np.log(g2), b0, k_lev, S, X0, thr,
-            _BETA_UNDERFLOW,
+            _BETA_UNDERFLOW, rec,
         )  # fmt: skip
     else:
         out = _feng_ishii_loop(

@@ -5,7 +5,7 @@ step all Monte-Carlo runs at once, about 25 numpy calls per attempt; on small gr
 that is pure call overhead. These kernels run the same equations one run at a time,
 every agent and every attempt inside compiled code: :func:`zih_kernel_final` for the
 zooming-in-and-holding loop (final values, and the full or decimated record),
-:func:`feng_ishii_kernel_final` for the Feng-Ishii baseline (final values).
+:func:`feng_ishii_kernel_final` for the Feng-Ishii baseline (the same records).
 
 It is bit-identical to the numpy loop because it performs the same float64 operations in
 the same order:
@@ -357,8 +357,19 @@ def _fi_final(
     first_sat: np.ndarray,
     diverged_at: np.ndarray,
     halted_at: np.ndarray,
+    rec: np.ndarray,
+    rec_x: np.ndarray,
+    rec_xhat: np.ndarray,
+    rec_xbar: np.ndarray,
+    rec_beta: np.ndarray,
+    rec_arg: np.ndarray,
+    rec_codes: np.ndarray,
+    maxarg: np.ndarray,
+    sats_att: np.ndarray,
 ) -> None:  # pragma: no cover - compiled; covered through simulate_feng_ishii
     runs, n_att = success.shape
+    n_rec = rec.shape[0]
+    full = n_rec > 0
     steps = n_att - 1
     n_ag = xrel0.shape[1]
     r = xrel0.shape[2]
@@ -383,7 +394,18 @@ def _fi_final(
         div = -1
         halt = -1
         beta = beta_tab[run, 0]
+        jr = 0
+        if full:  # attempt 0 is always recorded: the initial state
+            for i in range(n_ag):
+                for c in range(r):
+                    rec_x[0, run, i, c] = x[i, c]
+                    rec_xhat[0, run, i, c] = xhat[i, c]
+            for c in range(r):
+                rec_xbar[0, run, c] = xbar[c]
+            rec_beta[0, run] = beta
+            jr = 1
         for k in range(steps):
+            recording = full and jr < n_rec and rec[jr] == k + 1
             # u = -L (xhat K_c): w = xhat K_c term by term, then the CSR row sums.
             for i in range(n_ag):
                 v = xhat[i, 0] * kc[0]
@@ -431,7 +453,13 @@ def _fi_final(
                     if q > kf:
                         q = kf
                     q = np.copysign(q, nu)
+                    if recording and s:
+                        rec_arg[jr, run, i, c] = nu
+                        rec_codes[jr, run, i, c] = q
                     xhat[i, c] = v + q * bq
+            if full and s:
+                maxarg[k + 1, run] = mx
+                sats_att[k + 1, run] = cnt
             if s:
                 if rmax == rmax and (mx != mx or mx > rmax):
                     rmax = mx
@@ -473,6 +501,15 @@ def _fi_final(
             if beta < underflow:
                 halt = k + 1
                 break
+            if recording:
+                for i in range(n_ag):
+                    for c in range(r):
+                        rec_x[jr, run, i, c] = x[i, c]
+                        rec_xhat[jr, run, i, c] = xhat[i, c]
+                for c in range(r):
+                    rec_xbar[jr, run, c] = xbar[c]
+                rec_beta[jr, run] = beta
+                jr += 1
         for i in range(n_ag):
             for c in range(r):
                 final_rel[run, i, c] = x[i, c]
@@ -480,6 +517,15 @@ def _fi_final(
         for c in range(r):
             final_xbar[run, c] = xbar[c]
         final_beta[run] = beta
+        # A stopped run's later records hold its last values, as in _feng_ishii_loop.
+        for jj in range(jr, n_rec):
+            for i in range(n_ag):
+                for c in range(r):
+                    rec_x[jj, run, i, c] = x[i, c]
+                    rec_xhat[jj, run, i, c] = xhat[i, c]
+            for c in range(r):
+                rec_xbar[jj, run, c] = xbar[c]
+            rec_beta[jj, run] = beta
         run_max[run] = rmax
         sat_count[run] = sats
         first_sat[run] = fsat
@@ -500,10 +546,12 @@ def feng_ishii_kernel_final(
     X0: np.ndarray,
     threshold: float,
     underflow: float,
+    rec: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    """The final-only output of ``_feng_ishii_loop`` (``rec is None``), bit for bit.
+    """The output of ``_feng_ishii_loop``, bit for bit.
 
-    ``success`` is ``(runs, steps+1)``. The scaling ``beta(k) = exp(log beta(k))`` is
+    ``success`` is ``(runs, steps+1)``; ``rec`` the recorded attempts (None: final values
+    only). The scaling ``beta(k) = exp(log beta(k))`` is
     tabulated by numpy a block of runs at a time (``log beta`` summed in attempt order
     as the loop does, then numpy's ``exp``), so the kernel never calls libm's ``exp``.
     """
@@ -523,6 +571,18 @@ def feng_ishii_kernel_final(
     diverged_at = np.empty(runs, dtype=np.int64)
     halted_at = np.empty(runs, dtype=np.int64)
     S = np.ascontiguousarray(success, dtype=np.bool_)
+    full = rec is not None
+    n_rec = rec.shape[0] if full else 0
+    rr, ra = (runs, n_att) if full else (0, 0)
+    XR = np.empty((n_rec, rr, N, r))
+    XHR = np.empty((n_rec, rr, N, r))
+    XBAR = np.empty((n_rec, rr, r))
+    BETA = np.empty((n_rec, rr))
+    ARG = np.full((n_rec, rr, N, r), np.nan)
+    CODES = np.zeros((n_rec, rr, N, r), dtype=np.int32 if K < 2**31 else np.int64)
+    MAXARG = np.full((ra, rr), np.nan)
+    SATS = np.zeros((ra, rr), dtype=np.int64)
+    rec_i = np.zeros(0, dtype=np.int64) if rec is None else np.ascontiguousarray(rec, np.int64)
     args = (
         np.ascontiguousarray(A, dtype=np.float64),
         np.ascontiguousarray(B, dtype=np.float64),
@@ -547,8 +607,10 @@ def feng_ishii_kernel_final(
             _HALF_DOWN, float(threshold), float(underflow), final_rel[r0:r1],
             final_xhat[r0:r1], final_xbar[r0:r1], final_beta[r0:r1], run_max[r0:r1],
             sat_count[r0:r1], first_sat[r0:r1], diverged_at[r0:r1], halted_at[r0:r1],
+            rec_i, XR[:, r0:r1], XHR[:, r0:r1], XBAR[:, r0:r1], BETA[:, r0:r1],
+            ARG[:, r0:r1], CODES[:, r0:r1], MAXARG[:, r0:r1], SATS[:, r0:r1],
         )  # fmt: skip
-    return {
+    out = {
         "final_rel": final_rel,
         "final_xbar": final_xbar,
         "final_x": final_rel + final_xbar[:, None, :],
@@ -560,3 +622,10 @@ def feng_ishii_kernel_final(
         "diverged_at": diverged_at,
         "halted_at": halted_at,
     }
+    if full:
+        # x_rel is re-centred, so it *is* the disagreement delta_i = x_i - mean_j x_j.
+        X = XR + XBAR[:, :, None, :]
+        XHR += XBAR[:, :, None, :]
+        out.update(x=X, xhat=XHR, disagreement=XR, beta=BETA, argument=ARG, codes=CODES,
+                   max_argument_per_attempt=MAXARG, saturations_per_attempt=SATS)  # fmt: skip
+    return out

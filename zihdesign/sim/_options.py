@@ -85,9 +85,8 @@ class SimOptions:
     backend : {"numpy", "numba", "auto"}
         ``"numpy"`` (default) steps all runs at once with numpy, the reference;
         ``"numba"`` runs the compiled per-run kernel (:mod:`zihdesign.sim._kernel`),
-        bit-identical to it (the Feng-Ishii baseline's kernel: ``record="summary"``
-        only); ``"auto"`` uses the kernel when the record is ``"summary"`` and numba
-        imports, numpy otherwise.
+        bit-identical to it, for every record; ``"auto"`` uses the kernel when the
+        record is ``"summary"`` and numba imports, numpy otherwise.
     """
 
     record: str | int = "full"

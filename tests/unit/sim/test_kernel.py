@@ -209,17 +209,36 @@ def test_backend_option_is_validated():
     assert not SimOptions(record="full", backend="auto").use_kernel()
     assert SimOptions(record="summary", backend="auto").use_kernel()
     assert not SimOptions(record="summary", backend="numpy").use_kernel()
-    with pytest.raises(SimulationError) as err:  # the baseline's kernel does not record
+    with pytest.raises(SimulationError) as err:
         simulate_feng_ishii(A_AUV, B_AUV, star(), success=auv_pattern(20)[0], x0=X0_AUV,
-                            record="full", backend="numba", **FI_AUV)  # fmt: skip
+                            backend="gpu", **FI_AUV)  # fmt: skip
     assert err.value.field == "simulate.backend"
 
 
 # ----------------------------------------------------------------------------- baseline
-def both_fi(**kw) -> tuple[LinearSimulation, LinearSimulation]:
-    ref = simulate_feng_ishii(record="summary", backend="numpy", **kw)
-    ker = simulate_feng_ishii(record="summary", backend="numba", **kw)
+def both_fi(record="summary", **kw) -> tuple[LinearSimulation, LinearSimulation]:
+    ref = simulate_feng_ishii(record=record, backend="numpy", **kw)
+    ker = simulate_feng_ishii(record=record, backend="numba", **kw)
     return ref, ker
+
+
+@pytest.mark.parametrize("record", ["full", 9])
+def test_baseline_recording(record):
+    """Recorded x, xhat, disagreement, beta, arguments, codes, per-attempt statistics:
+    a batch where some runs diverge mid-way (frozen records after) and one halts."""
+    succ = np.ones((4, 400), dtype=bool)
+    succ[0, 150:] = False  # a long outage: the zoom-out overflows beta, diverged
+    succ[1] = BoundedLosses(max_consecutive=2, p=0.3).sample_batch(1, 400, T=0.5, rng=1)[0]
+    ref, ker = both_fi(record=record, A=A_AUV, B=B_AUV, laplacian=star(), success=succ,
+                       x0=auv_states(4, 7), **dict(FI_AUV, K=3))  # fmt: skip
+    assert ref.x is not None and ref.diverged_at[0] > 0 and (ref.diverged_at[2:] < 0).all()
+    assert ref.quantizer_saturations.sum() > 0
+    assert_same(ref, ker)
+    ref, ker = both_fi(record=record, A=[[1.0]], B=[1.0], laplacian=star(9),
+                       success=np.ones(3000, dtype=bool), x0=np.linspace(-1.0, 1.0, 9)[:, None],
+                       Kc=[0.1], gamma1=0.5, gamma2=2.0, beta0=1.0, K=5)  # fmt: skip
+    assert ref.halted_at[0] > 0
+    assert_same(ref, ker)
 
 
 @pytest.mark.parametrize("K", [1, 1600])
