@@ -57,8 +57,10 @@ from zihdesign.sim._validate import (
 
 __all__ = ["simulate_zih_canonical", "simulate_zih_linear", "zih_engine"]
 
-#: Dense Laplacian products beat scipy.sparse's per-call overhead up to about this size.
-_DENSE_MAX_N = 256
+#: Largest graph whose Laplacian is kept dense: none. The loops' ``L chi`` is a CSR
+#: product at every size, summed in a fixed order (bit-identical to the compiled kernel
+#: and independent of the batch); a dense BLAS product is neither.
+_DENSE_MAX_N = 0
 
 
 # =============================================================================== engine
@@ -119,21 +121,39 @@ def zih_engine(
              "does, and there is no predicted consensus state (127)")
     h0_guess = (X0c @ np.r_[kg, 1.0]).T  # (N, runs), only for the resolution floor
     nmax = _resolution_nmax(h0_guess, params.beta0, lg, params.K, ideal)
-    out = _zih_loop(
-        kg,
-        laplacian.operator(_DENSE_MAX_N),
-        params.c * params.T,
-        lg,
-        params.beta0,
-        params.K,
-        np.ascontiguousarray(success.T),
-        X0c,
-        rec,
-        ideal,
-        nmax,
-        options.divergence_threshold,
-        keep_attempt_stats=rec is not None,
-    )
+    if options.use_kernel():
+        from zihdesign.sim._kernel import zih_kernel_final  # deferred: loads numba
+
+        out = zih_kernel_final(
+            kg,
+            laplacian.operator(_DENSE_MAX_N),  # CSR, as the numpy loop
+            params.c * params.T,
+            lg,
+            params.beta0,
+            params.K,
+            success,
+            X0c,
+            ideal,
+            nmax,
+            options.divergence_threshold,
+            rec,
+        )
+    else:
+        out = _zih_loop(
+            kg,
+            laplacian.operator(_DENSE_MAX_N),
+            params.c * params.T,
+            lg,
+            params.beta0,
+            params.K,
+            np.ascontiguousarray(success.T),
+            X0c,
+            rec,
+            ideal,
+            nmax,
+            options.divergence_threshold,
+            keep_attempt_stats=rec is not None,
+        )
 
     final = out["final_x"]
     pred = None
@@ -211,6 +231,7 @@ def _simulate_zih(
     consensus_tolerance: Any,
     divergence_threshold: Any,
     extra_params: dict[str, Any],
+    backend: Any = "numpy",
 ) -> LinearSimulation:
     """Check the loose arguments of the public entry points and call :func:`zih_engine`."""
     av = _vector(a, "a")
@@ -229,6 +250,7 @@ def _simulate_zih(
         ideal=ideal,
         consensus_tolerance=consensus_tolerance,
         divergence_threshold=divergence_threshold,
+        backend=backend,
     )
     S, batched_s = _success(success)
     X0u, batched_x = _states(x0, x0_name, lap.n, r)
@@ -280,6 +302,7 @@ def simulate_zih_canonical(
     ideal: bool = False,
     consensus_tolerance: float | None = None,
     divergence_threshold: float = DIVERGENCE_THRESHOLD,
+    backend: str = "numpy",
 ) -> LinearSimulation:
     """Simulate the zooming-in-and-holding protocol (101) in canonical coordinates.
 
@@ -291,7 +314,7 @@ def simulate_zih_canonical(
         ``(k_1, ..., k_{r-1})`` of (16) (``k_r = 1``).
     laplacian : array_like, scipy.sparse matrix or Graph-like
         ``N x N`` Laplacian ``L = D - A`` of an undirected graph (an object with a
-        ``laplacian`` attribute is accepted). Kept dense for ``N <= 256``, CSR above.
+        ``laplacian`` attribute is accepted). Stored as CSR for the products.
     T, c : float
         Sampling interval and coupling gain (``c > 0``).
     gamma1 : float
@@ -318,6 +341,10 @@ def simulate_zih_canonical(
         ``1e-6 * max(1, max |x0|)``.
     divergence_threshold : float
         A run whose state magnitude exceeds this is stopped and marked diverged.
+    backend : {"numpy", "numba", "auto"}
+        The numpy reference (default), the compiled kernel, or the kernel when
+        ``record="summary"`` and numba imports (``"auto"``); bit-identical results
+        (:class:`~zihdesign.sim.SimOptions`, ``docs/kernel.md``).
 
     Returns
     -------
@@ -355,6 +382,7 @@ def simulate_zih_canonical(
         consensus_tolerance=consensus_tolerance,
         divergence_threshold=divergence_threshold,
         extra_params={},
+        backend=backend,
     )
 
 
@@ -396,6 +424,7 @@ def simulate_zih_linear(
     ideal: bool = False,
     consensus_tolerance: float | None = None,
     divergence_threshold: float = DIVERGENCE_THRESHOLD,
+    backend: str = "numpy",
 ) -> LinearSimulation:
     """Simulate the protocol for agents given in the user's coordinates.
 
@@ -412,7 +441,7 @@ def simulate_zih_linear(
         Initial states in the user's coordinates.
     T, c, gamma1, beta0, K, success
         As in :func:`simulate_zih_canonical`.
-    one_minus_gamma1, record, ideal, consensus_tolerance, divergence_threshold
+    one_minus_gamma1, record, ideal, consensus_tolerance, divergence_threshold, backend
         As in :func:`simulate_zih_canonical`.
 
     Returns
@@ -441,4 +470,5 @@ def simulate_zih_linear(
         consensus_tolerance=consensus_tolerance,
         divergence_threshold=divergence_threshold,
         extra_params={"P": P.tolist(), "P_inv": P_inv.tolist()},
+        backend=backend,
     )

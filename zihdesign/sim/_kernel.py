@@ -1,0 +1,631 @@
+"""The compiled (numba) per-run kernels of the linear engines.
+
+The numpy loops (:mod:`zihdesign.sim._linear_loop`, ``sim._baseline._feng_ishii_loop``)
+step all Monte-Carlo runs at once, about 25 numpy calls per attempt; on small graphs
+that is pure call overhead. These kernels run the same equations one run at a time,
+every agent and every attempt inside compiled code: :func:`zih_kernel_final` for the
+zooming-in-and-holding loop (final values, and the full or decimated record),
+:func:`feng_ishii_kernel_final` for the Feng-Ishii baseline (the same records).
+
+It is bit-identical to the numpy loop because it performs the same float64 operations in
+the same order:
+
+- ``L @ chi`` is a CSR product in both (the numpy loop always uses scipy's CSR kernels,
+  whose sum over a row runs in index order from 0.0, exactly as here);
+- the scaling ``beta0 exp(n log gamma1)`` is read from a table the caller computes with
+  :func:`zihdesign.protocol.scaling` (numpy's ``exp``, not libm's, which may round
+  differently in the last bit);
+- the quantizer is ``copysign(min(floor(|nu| + nextafter(1/2, 0)), K), nu)`` as in
+  :func:`zihdesign.protocol.quantize_into`;
+- the plant update, the divergence guard, the resolution floor (``nmax``) and the
+  snapshot of a diverged run are those of ``_zih_loop``;
+- the baseline's small products and its mean over agents are summed term by term in
+  the order its numpy loop uses, and its scaling is tabulated by numpy (see
+  :func:`feng_ishii_kernel_final`).
+
+numba is imported here only; the engine imports this module inside a function, when the
+kernel is selected, so ``import zihdesign`` never loads numba. ``cache=True`` keeps the
+machine code on disk next to this file (``__pycache__``): the compile cost (a few
+seconds) is paid once per installation, not once per process.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+
+from zihdesign.protocol import coupling_operator, scaling
+from zihdesign.protocol._quantizer import _HALF_DOWN
+
+__all__ = ["feng_ishii_kernel_final", "zih_kernel_final"]
+
+
+@numba.njit(cache=True, nogil=True)
+def _zih_final(
+    success: np.ndarray,
+    x0: np.ndarray,
+    kg: np.ndarray,
+    indptr: np.ndarray,
+    indices: np.ndarray,
+    data: np.ndarray,
+    beta_tab: np.ndarray,
+    nmax: np.ndarray,
+    kf: float,
+    edge: float,
+    half_down: float,
+    ideal: bool,
+    threshold: float,
+    final_x: np.ndarray,
+    final_h: np.ndarray,
+    final_chi: np.ndarray,
+    final_beta: np.ndarray,
+    h0_out: np.ndarray,
+    run_max: np.ndarray,
+    sat_count: np.ndarray,
+    first_sat: np.ndarray,
+    diverged_at: np.ndarray,
+    halted_at: np.ndarray,
+    rec: np.ndarray,
+    rec_x: np.ndarray,
+    rec_h: np.ndarray,
+    rec_chi: np.ndarray,
+    rec_beta: np.ndarray,
+    rec_arg: np.ndarray,
+    rec_codes: np.ndarray,
+    maxarg: np.ndarray,
+    sats_att: np.ndarray,
+) -> None:  # pragma: no cover - compiled; covered through the engine
+    runs, n_att = success.shape
+    n_rec = rec.shape[0]
+    full = n_rec > 0
+    steps = n_att - 1
+    n_ag = x0.shape[1]
+    r = x0.shape[2]
+    xb = np.empty((r, n_ag))
+    h = np.empty(n_ag)
+    chi = np.empty(n_ag)
+    # The non-zero gains k_m, their negatives and, per attempt, their ring-buffer slots.
+    nnz = 0
+    for m in range(r - 1):
+        if kg[m] != 0.0:
+            nnz += 1
+    nzm = np.empty(nnz, dtype=np.int64)
+    nzk = np.empty(nnz)
+    nzneg = np.empty(nnz)
+    slot = np.empty(nnz, dtype=np.int64)
+    t = 0
+    for m in range(r - 1):
+        if kg[m] != 0.0:
+            nzm[t] = m
+            nzk[t] = kg[m]
+            nzneg[t] = -kg[m]
+            t += 1
+    for run in range(runs):
+        # Ring buffer as in _zih_loop: component l at the current time is xb[(p + l) % r].
+        for i in range(n_ag):
+            for m in range(r):
+                xb[m, i] = x0[run, i, m]
+        p = 0
+        for i in range(n_ag):
+            hv = xb[r - 1, i]
+            for m in range(r - 1):
+                if kg[m] != 0.0:
+                    hv += xb[m, i] * kg[m]
+            h[i] = hv
+            h0_out[run, i] = hv
+            chi[i] = 0.0
+        n = 0  # executed updates so far (beta(j) = beta_tab[n])
+        cum = 0  # successes among attempts 1..j-1
+        nm = nmax[run]
+        rmax = -np.inf
+        sats = 0
+        fsat = -1
+        halted = -1
+        div = -1
+        jr = 0
+        next_rec = rec[0] if full else -1
+        for j in range(n_att):
+            executed = False
+            if j > 0 and success[run, j]:
+                if cum <= nm:
+                    executed = True
+                elif halted < 0:
+                    halted = j
+                cum += 1
+            if executed:
+                bb = beta_tab[n]
+                n += 1
+                if ideal:
+                    for i in range(n_ag):
+                        chi[i] = h[i]
+                else:
+                    mx = 0.0
+                    cnt = 0
+                    for i in range(n_ag):
+                        nu = (h[i] - chi[i]) / bb
+                        a = abs(nu)
+                        # numpy's max: the first element, then NaN sticks.
+                        if i == 0 or (mx == mx and (a != a or a > mx)):
+                            mx = a
+                        if a > edge:
+                            cnt += 1
+                        q = np.floor(a + half_down)
+                        if q > kf:
+                            q = kf
+                        q = np.copysign(q, nu)
+                        if full and j == next_rec:
+                            rec_arg[jr, run, i] = nu
+                            rec_codes[jr, run, i] = q
+                        chi[i] = chi[i] + q * bb
+                    if rmax == rmax and (mx != mx or mx > rmax):
+                        rmax = mx
+                    if full:
+                        maxarg[j, run] = mx
+                        sats_att[j, run] = cnt
+                    if cnt > 0:
+                        sats += cnt
+                        if fsat < 0:
+                            fsat = j
+            if full and j == next_rec:
+                for i in range(n_ag):
+                    for m in range(r):
+                        rec_x[jr, run, i, m] = xb[(p + m) % r, i]
+                    rec_h[jr, run, i] = h[i]
+                    rec_chi[jr, run, i] = chi[i]
+                rec_beta[jr, run] = beta_tab[n]
+                jr += 1
+                next_rec = rec[jr] if jr < n_rec else -1
+            if j == steps:
+                final_beta[run] = beta_tab[n]
+                break
+            if executed:
+                # (106): h -= (cT L) chi, each row summed in CSR order from 0.0.
+                for i in range(n_ag):
+                    acc = 0.0
+                    for jj in range(indptr[i], indptr[i + 1]):
+                        acc += data[jj] * chi[indices[jj]]
+                    h[i] -= acc
+            # (128) into the oldest slot, in _zih_loop's order of operations (the slots
+            # of the non-zero gains are found once per attempt, not once per agent).
+            for t in range(nnz):
+                slot[t] = (p + 1 + nzm[t]) % r
+            bad = False
+            for i in range(n_ag):
+                if nnz == 0:
+                    v = h[i]
+                else:
+                    v = xb[slot[0], i] * nzneg[0]
+                    for t in range(1, nnz):
+                        v -= xb[slot[t], i] * nzk[t]
+                    v += h[i]
+                xb[p, i] = v
+                if abs(v) > threshold:
+                    bad = True
+            p = (p + 1) % r
+            if bad:
+                div = j + 1
+                final_beta[run] = beta_tab[n]
+                break
+        for i in range(n_ag):
+            for m in range(r):
+                final_x[run, i, m] = xb[(p + m) % r, i]
+            final_h[run, i] = h[i]
+            final_chi[run, i] = chi[i]
+        # A diverged run's later records hold its last finite values, as in _zih_loop.
+        for jj in range(jr, n_rec):
+            for i in range(n_ag):
+                for m in range(r):
+                    rec_x[jj, run, i, m] = final_x[run, i, m]
+                rec_h[jj, run, i] = h[i]
+                rec_chi[jj, run, i] = chi[i]
+            rec_beta[jj, run] = final_beta[run]
+        run_max[run] = rmax
+        sat_count[run] = sats
+        first_sat[run] = fsat
+        diverged_at[run] = div
+        # A suppressed success at or after the divergence never happened.
+        halted_at[run] = -1 if (div >= 0 and halted >= div) else halted
+
+
+def zih_kernel_final(
+    kg: np.ndarray,
+    lop: Any,
+    cT: float,
+    lg: float,
+    beta0: float,
+    K: int,
+    success: np.ndarray,
+    X0: np.ndarray,
+    ideal: bool,
+    nmax: np.ndarray,
+    threshold: float,
+    rec: np.ndarray | None = None,
+) -> dict[str, Any]:
+    """The output of ``_zih_loop`` from the compiled kernel, bit for bit.
+
+    Same arguments as ``_zih_loop`` except ``success``, which is ``(runs, steps+1)`` (one
+    run's pattern contiguous); ``rec`` (the recorded attempts, or None for final values
+    only) also implies the per-attempt statistics, as ``keep_attempt_stats`` does there.
+    Returns the same keys with the same values.
+    """
+    M = coupling_operator(lop, cT)
+    runs, n_att = success.shape
+    _, N, r = X0.shape
+    steps = n_att - 1
+    # beta(n) for every count the run can reach (n <= steps), by numpy's exp as in the loop.
+    beta_tab = np.ascontiguousarray(scaling(beta0, lg, np.arange(steps + 2, dtype=np.int64)))
+    final_x = np.empty((runs, N, r))
+    final_h = np.empty((runs, N))
+    final_chi = np.empty((runs, N))
+    final_beta = np.empty(runs)
+    h0 = np.empty((runs, N))
+    run_max = np.empty(runs)
+    sat_count = np.empty(runs, dtype=np.int64)
+    first_sat = np.empty(runs, dtype=np.int64)
+    diverged_at = np.empty(runs, dtype=np.int64)
+    halted_at = np.empty(runs, dtype=np.int64)
+    full = rec is not None
+    n_rec = rec.shape[0] if full else 0
+    rr, ra = (runs, n_att) if full else (0, 0)
+    rec_x = np.empty((n_rec, rr, N, r))
+    rec_h = np.empty((n_rec, rr, N))
+    rec_chi = np.empty((n_rec, rr, N))
+    rec_beta = np.empty((n_rec, rr))
+    rec_arg = np.full((n_rec, rr, N), np.nan)
+    rec_codes = np.zeros((n_rec, rr, N), dtype=np.int32 if K < 2**31 else np.int64)
+    maxarg = np.full((ra, rr), np.nan)
+    sats_att = np.zeros((ra, rr), dtype=np.int64)
+    _zih_final(
+        np.ascontiguousarray(success, dtype=np.bool_),
+        np.ascontiguousarray(X0, dtype=np.float64),
+        np.ascontiguousarray(kg, dtype=np.float64),
+        np.ascontiguousarray(M.indptr, dtype=np.int64),
+        np.ascontiguousarray(M.indices, dtype=np.int64),
+        np.ascontiguousarray(M.data, dtype=np.float64),
+        beta_tab,
+        np.ascontiguousarray(nmax, dtype=np.int64),
+        float(K),
+        K + 0.5,
+        _HALF_DOWN,
+        bool(ideal),
+        float(threshold),
+        final_x,
+        final_h,
+        final_chi,
+        final_beta,
+        h0,
+        run_max,
+        sat_count,
+        first_sat,
+        diverged_at,
+        halted_at,
+        np.zeros(0, dtype=np.int64) if rec is None else np.ascontiguousarray(rec, dtype=np.int64),
+        rec_x,
+        rec_h,
+        rec_chi,
+        rec_beta,
+        rec_arg,
+        rec_codes,
+        maxarg,
+        sats_att,
+    )
+    out = {
+        "final_x": final_x,
+        "final_h": final_h,
+        "final_chi": final_chi,
+        "final_beta": final_beta,
+        "h0": h0,
+        "run_max": run_max,
+        "sat_count": sat_count,
+        "first_sat": first_sat,
+        "diverged_at": diverged_at,
+        "halted_at": halted_at,
+    }
+    if full:
+        out.update(x=rec_x, h=rec_h, chi=rec_chi, beta=rec_beta, argument=rec_arg,
+                   codes=rec_codes, max_argument_per_attempt=maxarg,
+                   saturations_per_attempt=sats_att)  # fmt: skip
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _fi_final(
+    success: np.ndarray,
+    xrel0: np.ndarray,
+    xbar0: np.ndarray,
+    A: np.ndarray,
+    B: np.ndarray,
+    kc: np.ndarray,
+    indptr: np.ndarray,
+    indices: np.ndarray,
+    data: np.ndarray,
+    beta_tab: np.ndarray,
+    kf: float,
+    edge: float,
+    half_down: float,
+    threshold: float,
+    underflow: float,
+    final_rel: np.ndarray,
+    final_xhat: np.ndarray,
+    final_xbar: np.ndarray,
+    final_beta: np.ndarray,
+    run_max: np.ndarray,
+    sat_count: np.ndarray,
+    first_sat: np.ndarray,
+    diverged_at: np.ndarray,
+    halted_at: np.ndarray,
+    rec: np.ndarray,
+    rec_x: np.ndarray,
+    rec_xhat: np.ndarray,
+    rec_xbar: np.ndarray,
+    rec_beta: np.ndarray,
+    rec_arg: np.ndarray,
+    rec_codes: np.ndarray,
+    maxarg: np.ndarray,
+    sats_att: np.ndarray,
+) -> None:  # pragma: no cover - compiled; covered through simulate_feng_ishii
+    runs, n_att = success.shape
+    n_rec = rec.shape[0]
+    full = n_rec > 0
+    steps = n_att - 1
+    n_ag = xrel0.shape[1]
+    r = xrel0.shape[2]
+    x = np.empty((n_ag, r))
+    xn = np.empty((n_ag, r))
+    xhat = np.empty((n_ag, r))
+    pred = np.empty((n_ag, r))
+    xbar = np.empty(r)
+    xbn = np.empty(r)
+    w = np.empty(n_ag)
+    shift = np.empty(r)
+    for run in range(runs):
+        for c in range(r):
+            xbar[c] = xbar0[run, c]
+        for i in range(n_ag):
+            for c in range(r):
+                x[i, c] = xrel0[run, i, c]
+                xhat[i, c] = -xbar[c]
+        rmax = -np.inf
+        sats = 0
+        fsat = -1
+        div = -1
+        halt = -1
+        beta = beta_tab[run, 0]
+        jr = 0
+        if full:  # attempt 0 is always recorded: the initial state
+            for i in range(n_ag):
+                for c in range(r):
+                    rec_x[0, run, i, c] = x[i, c]
+                    rec_xhat[0, run, i, c] = xhat[i, c]
+            for c in range(r):
+                rec_xbar[0, run, c] = xbar[c]
+            rec_beta[0, run] = beta
+            jr = 1
+        for k in range(steps):
+            recording = full and jr < n_rec and rec[jr] == k + 1
+            # u = -L (xhat K_c): w = xhat K_c term by term, then the CSR row sums.
+            for i in range(n_ag):
+                v = xhat[i, 0] * kc[0]
+                for m in range(1, r):
+                    v += xhat[i, m] * kc[m]
+                w[i] = v
+            for i in range(n_ag):
+                acc = 0.0
+                for jj in range(indptr[i], indptr[i + 1]):
+                    acc += data[jj] * w[indices[jj]]
+                for c in range(r):
+                    v = x[i, 0] * A[c, 0]
+                    for m in range(1, r):
+                        v += x[i, m] * A[c, m]
+                    xn[i, c] = v - acc * B[c]
+            for i in range(n_ag):
+                for c in range(r):
+                    x[i, c] = xn[i, c]
+            for c in range(r):
+                v = xbar[0] * A[c, 0]
+                for m in range(1, r):
+                    v += xbar[m] * A[c, m]
+                xbn[c] = v
+            for c in range(r):
+                xbar[c] = xbn[c]
+            s = success[run, k + 1]
+            bq = beta if s else 0.0
+            mx = 0.0
+            cnt = 0
+            for i in range(n_ag):
+                for c in range(r):  # A xhat_i(k), before xhat_i is overwritten below
+                    v = xhat[i, 0] * A[c, 0]
+                    for m in range(1, r):
+                        v += xhat[i, m] * A[c, m]
+                    pred[i, c] = v
+                for c in range(r):
+                    v = pred[i, c]
+                    nu = (x[i, c] - v) / beta
+                    a = abs(nu)
+                    if (i == 0 and c == 0) or (mx == mx and (a != a or a > mx)):
+                        mx = a
+                    if a > edge:
+                        cnt += 1
+                    q = np.floor(a + half_down)
+                    if q > kf:
+                        q = kf
+                    q = np.copysign(q, nu)
+                    if recording and s:
+                        rec_arg[jr, run, i, c] = nu
+                        rec_codes[jr, run, i, c] = q
+                    xhat[i, c] = v + q * bq
+            if full and s:
+                maxarg[k + 1, run] = mx
+                sats_att[k + 1, run] = cnt
+            if s:
+                if rmax == rmax and (mx != mx or mx > rmax):
+                    rmax = mx
+                if cnt > 0:
+                    sats += cnt
+                    if fsat < 0:
+                        fsat = k + 1
+            # Re-centre: the mean over agents, summed in agent order from 0.0.
+            for c in range(r):
+                acc = 0.0
+                for i in range(n_ag):
+                    acc += 1.0 * x[i, c]
+                shift[c] = acc / n_ag
+            for i in range(n_ag):
+                for c in range(r):
+                    x[i, c] -= shift[c]
+            for i in range(n_ag):
+                for c in range(r):
+                    xhat[i, c] -= shift[c]
+            for c in range(r):
+                xbar[c] += shift[c]
+            beta = beta_tab[run, k + 1]
+            xbm = 0.0
+            for c in range(r):
+                if c == 0 or abs(xbar[c]) > xbm:
+                    xbm = abs(xbar[c])
+            xm = 0.0
+            xhm = 0.0
+            for i in range(n_ag):
+                for c in range(r):
+                    if (i == 0 and c == 0) or abs(x[i, c]) > xm:
+                        xm = abs(x[i, c])
+                    if (i == 0 and c == 0) or abs(xhat[i, c]) > xhm:
+                        xhm = abs(xhat[i, c])
+            over = xm + xbm > threshold or xhm + xbm > threshold or beta > threshold
+            if over:
+                div = k + 1
+                break
+            if beta < underflow:
+                halt = k + 1
+                break
+            if recording:
+                for i in range(n_ag):
+                    for c in range(r):
+                        rec_x[jr, run, i, c] = x[i, c]
+                        rec_xhat[jr, run, i, c] = xhat[i, c]
+                for c in range(r):
+                    rec_xbar[jr, run, c] = xbar[c]
+                rec_beta[jr, run] = beta
+                jr += 1
+        for i in range(n_ag):
+            for c in range(r):
+                final_rel[run, i, c] = x[i, c]
+                final_xhat[run, i, c] = xhat[i, c]
+        for c in range(r):
+            final_xbar[run, c] = xbar[c]
+        final_beta[run] = beta
+        # A stopped run's later records hold its last values, as in _feng_ishii_loop.
+        for jj in range(jr, n_rec):
+            for i in range(n_ag):
+                for c in range(r):
+                    rec_x[jj, run, i, c] = x[i, c]
+                    rec_xhat[jj, run, i, c] = xhat[i, c]
+            for c in range(r):
+                rec_xbar[jj, run, c] = xbar[c]
+            rec_beta[jj, run] = beta
+        run_max[run] = rmax
+        sat_count[run] = sats
+        first_sat[run] = fsat
+        diverged_at[run] = div
+        halted_at[run] = halt
+
+
+def feng_ishii_kernel_final(
+    A: np.ndarray,
+    B: np.ndarray,
+    kc: np.ndarray,
+    lop: Any,
+    lg1: float,
+    lg2: float,
+    beta0: float,
+    K: int,
+    success: np.ndarray,
+    X0: np.ndarray,
+    threshold: float,
+    underflow: float,
+    rec: np.ndarray | None = None,
+) -> dict[str, Any]:
+    """The output of ``_feng_ishii_loop``, bit for bit.
+
+    ``success`` is ``(runs, steps+1)``; ``rec`` the recorded attempts (None: final values
+    only). The scaling ``beta(k) = exp(log beta(k))`` is
+    tabulated by numpy a block of runs at a time (``log beta`` summed in attempt order
+    as the loop does, then numpy's ``exp``), so the kernel never calls libm's ``exp``.
+    """
+    L = lop if sp.issparse(lop) else sp.csr_array(lop)
+    runs, n_att = success.shape
+    _, N, r = X0.shape
+    xbar0 = X0.mean(axis=1)  # as the loop computes it, on the whole batch
+    xrel0 = X0.copy()
+    xrel0 -= xbar0[:, None, :]
+    final_rel = np.empty((runs, N, r))
+    final_xhat = np.empty((runs, N, r))
+    final_xbar = np.empty((runs, r))
+    final_beta = np.empty(runs)
+    run_max = np.empty(runs)
+    sat_count = np.empty(runs, dtype=np.int64)
+    first_sat = np.empty(runs, dtype=np.int64)
+    diverged_at = np.empty(runs, dtype=np.int64)
+    halted_at = np.empty(runs, dtype=np.int64)
+    S = np.ascontiguousarray(success, dtype=np.bool_)
+    full = rec is not None
+    n_rec = rec.shape[0] if full else 0
+    rr, ra = (runs, n_att) if full else (0, 0)
+    XR = np.empty((n_rec, rr, N, r))
+    XHR = np.empty((n_rec, rr, N, r))
+    XBAR = np.empty((n_rec, rr, r))
+    BETA = np.empty((n_rec, rr))
+    ARG = np.full((n_rec, rr, N, r), np.nan)
+    CODES = np.zeros((n_rec, rr, N, r), dtype=np.int32 if K < 2**31 else np.int64)
+    MAXARG = np.full((ra, rr), np.nan)
+    SATS = np.zeros((ra, rr), dtype=np.int64)
+    rec_i = np.zeros(0, dtype=np.int64) if rec is None else np.ascontiguousarray(rec, np.int64)
+    args = (
+        np.ascontiguousarray(A, dtype=np.float64),
+        np.ascontiguousarray(B, dtype=np.float64),
+        np.ascontiguousarray(kc, dtype=np.float64),
+        np.ascontiguousarray(L.indptr, dtype=np.int64),
+        np.ascontiguousarray(L.indices, dtype=np.int64),
+        np.ascontiguousarray(L.data, dtype=np.float64),
+    )
+    log_b0 = np.log(beta0)
+    block = max(1, (1 << 22) // n_att)  # bounds the (block x attempts) beta table
+    for r0 in range(0, runs, block):
+        r1 = min(runs, r0 + block)
+        logb = np.empty((r1 - r0, n_att))
+        logb[:, 0] = log_b0
+        logb[:, 1:] = np.where(S[r0:r1, 1:], lg1, lg2)
+        np.cumsum(logb, axis=1, out=logb)
+        with np.errstate(over="ignore"):  # past a run's divergence: never read
+            beta_tab = np.exp(logb)
+        beta_tab[:, 0] = beta0
+        _fi_final(
+            S[r0:r1], xrel0[r0:r1], xbar0[r0:r1], *args, beta_tab, float(K), K + 0.5,
+            _HALF_DOWN, float(threshold), float(underflow), final_rel[r0:r1],
+            final_xhat[r0:r1], final_xbar[r0:r1], final_beta[r0:r1], run_max[r0:r1],
+            sat_count[r0:r1], first_sat[r0:r1], diverged_at[r0:r1], halted_at[r0:r1],
+            rec_i, XR[:, r0:r1], XHR[:, r0:r1], XBAR[:, r0:r1], BETA[:, r0:r1],
+            ARG[:, r0:r1], CODES[:, r0:r1], MAXARG[:, r0:r1], SATS[:, r0:r1],
+        )  # fmt: skip
+    out = {
+        "final_rel": final_rel,
+        "final_xbar": final_xbar,
+        "final_x": final_rel + final_xbar[:, None, :],
+        "final_xhat": final_xhat + final_xbar[:, None, :],
+        "final_beta": final_beta,
+        "run_max": run_max,
+        "sat_count": sat_count,
+        "first_sat": first_sat,
+        "diverged_at": diverged_at,
+        "halted_at": halted_at,
+    }
+    if full:
+        # x_rel is re-centred, so it *is* the disagreement delta_i = x_i - mean_j x_j.
+        X = XR + XBAR[:, :, None, :]
+        XHR += XBAR[:, :, None, :]
+        out.update(x=X, xhat=XHR, disagreement=XR, beta=BETA, argument=ARG, codes=CODES,
+                   max_argument_per_attempt=MAXARG, saturations_per_attempt=SATS)  # fmt: skip
+    return out
