@@ -15,6 +15,7 @@ from zihdesign.workflow._blocks import (
     VerificationRecord,
 )
 from zihdesign.workflow._design import Design
+from zihdesign.workflow._engine import Chunk, ChunkRun, map_tasks, run_chunks
 from zihdesign.workflow._horizon import Horizon
 from zihdesign.workflow._margins import MarginStudy, empirical_margins
 from zihdesign.workflow._report_file import report_design_json
@@ -25,6 +26,8 @@ from zihdesign.workflow._verify import Verification
 
 __all__ = [
     "ChBound",
+    "Chunk",
+    "ChunkRun",
     "Design",
     "DosSweep",
     "EsoBlock",
@@ -42,9 +45,11 @@ __all__ = [
     "dos_level_sweep",
     "empirical_margins",
     "feng_ishii_level_bound",
+    "map_tasks",
     "normal_form",
     "pareto",
     "report_design_json",
     "report_inputs",
+    "run_chunks",
     "simulate",
 ]
