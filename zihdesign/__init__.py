@@ -23,6 +23,8 @@ _LAZY = {
     "normal_form": ".workflow._api",
     "pareto": ".workflow._api",
     "Design": ".workflow._design",
+    "Campaign": ".workflow._campaign",
+    "campaign": ".workflow._campaign",
     "Horizon": ".workflow._horizon",
     "Graph": ".graph",
     "Spectrum": ".graph",
@@ -55,6 +57,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from zihdesign.synthesis import ParetoTable, pareto_table, synthesize
     from zihdesign.theorems import Certificate, Condition, certify
     from zihdesign.workflow._api import check, design, normal_form, pareto
+    from zihdesign.workflow._campaign import Campaign, campaign
     from zihdesign.workflow._design import Design
     from zihdesign.workflow._horizon import Horizon
     from zihdesign.workflow._margins import MarginStudy, empirical_margins
@@ -84,6 +87,7 @@ def __dir__() -> list[str]:
 
 
 __all__ = [
+    "Campaign",
     "Certificate",
     "Condition",
     "Design",
@@ -105,6 +109,7 @@ __all__ = [
     "ZihError",
     "__version__",
     "build_problem",
+    "campaign",
     "certify",
     "check",
     "design",

@@ -183,9 +183,12 @@ def _origin(filename: str) -> str:
 #: flag, the line names the flag instead of blaming the spec file. design.K_max and
 #: max_memory keep their library names (a K range or budget refused as a request).
 _FLAG_FIELDS = {
-    "--runs": ("simulate.runs",),
+    "--runs": ("simulate.runs", "campaign.runs"),
     "--steps": ("simulate.steps",),
-    "--seed": ("simulate.seed",),
+    "--seed": ("simulate.seed", "campaign.seed"),
+    "--chunk": ("campaign.chunk",),
+    "--workers": ("workers",),
+    "--scheduler": ("scheduler",),
     "--record": ("simulate.record",),
     "--verify": ("verify",),
 }
@@ -573,6 +576,76 @@ def simulate(
         else:
             _echo(str(v.summary()))
             _wrote(paths.values())
+
+
+@app.command()
+def campaign(
+    spec: SpecArg,
+    out: Annotated[Path, typer.Option("-o", "--out", help="Output folder.")] = Path("out"),
+    runs: Annotated[
+        int | None, typer.Option("--runs", help="Runs per sweep point (default [campaign] runs).")
+    ] = None,
+    seed: Annotated[
+        int | None, typer.Option("--seed", help="Seed of every run's streams.")
+    ] = None,
+    chunk: Annotated[
+        int | None, typer.Option("--chunk", help="Runs per chunk file (results do not depend on it).")
+    ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option("--workers", help="Dask worker processes (default one per core; 1: in-process)."),
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option("--scheduler", help="tcp://HOST:PORT of an existing Dask scheduler "
+                     "(default $ZIHDESIGN_SCHEDULER, else a local cluster)."),
+    ] = None,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Keep the finished chunks of an interrupted run.")
+    ] = False,
+    baseline: Annotated[
+        str | None, typer.Option("--baseline", help="Also run 'feng-ishii' on every attack.")
+    ] = None,
+    steps: Annotated[
+        str | None, typer.Option("--steps", help="Attempts per run, or 'auto' (each point's horizon).")
+    ] = None,
+    wait: WaitOpt = False,
+    quiet: QuietOpt = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Run a verification campaign: seeded Monte-Carlo runs per [campaign] sweep point.
+
+    Writes OUT/runs/chunk-NNNNN.parquet (one row per run) as each chunk finishes and
+    OUT/runs/manifest.json after each; Ctrl-C or SIGTERM keeps every finished chunk, and
+    --resume continues.
+    """
+    with _guard(spec):
+        with _out_lock(out, wait):
+            with _quiet():
+                c = z.campaign(
+                    spec, out=out, runs=runs, seed=seed, chunk=chunk, workers=workers,
+                    scheduler=scheduler, resume=resume, progress=not quiet,
+                    baseline=baseline, steps=_steps(steps),
+                )
+            s = c.summary()
+        cr = c.chunks
+        paths = [cr.files[[f.name for f in cr.files].index(f"chunk-{i:05d}.parquet")]
+                 for i in cr.written] + [cr.manifest]
+        if as_json:
+            _print_json({"campaign": c.to_dict(), "summary": s, "chunks": cr.to_dict(),
+                         "files": [str(p) for p in paths]})
+            return
+        for p in s["points"]:
+            vals = ", ".join(f"{k} = {v}" for k, v in p["values"].items())
+            head = f"point {p['point_id']}" + (f" ({vals})" if vals else "")
+            if not p["certified"]:
+                _echo(f"{head}: not certified, not simulated")
+            elif p["runs"]:
+                _echo(f"{head}: {p['runs']:,} runs, consensus {100 * p['consensus_rate']:.1f} %, "
+                      f"saturated {100 * p['saturation_rate']:.1f} %")
+        _echo(f"{s['runs']:,} runs in {cr.seconds:.1f} s ({cr.runs_per_second:,.1f} runs/s "
+              f"computed now); {len(cr.written)} chunks written, {len(cr.kept)} kept")
+        _wrote(paths)
 
 
 @app.command()

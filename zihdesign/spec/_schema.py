@@ -11,6 +11,7 @@ from zihdesign._core.budget import EPS_FLOOR, MAX_PARETO_K, RTOL_FLOOR
 
 __all__ = [
     "BaselineSection",
+    "CampaignSection",
     "DesignSection",
     "GraphSection",
     "InitialSection",
@@ -311,6 +312,77 @@ class BaselineSection(_Section):
         return self
 
 
+#: The parameters a ``[campaign] sweep`` may vary, in the order sweep points are numbered.
+SWEEP_AXES = ("dos_level", "K", "T", "eps", "beta0")
+#: Most sweep points (the product of the axes' lengths): each is a design and a batch.
+MAX_SWEEP_POINTS = 4096
+#: Most simulated runs of one campaign (runs x sweep points): one Parquet row each.
+MAX_CAMPAIGN_RUNS = 10_000_000
+
+
+def _check_axis(name: str, values: list) -> None:
+    if not values:
+        raise ValueError(f"@sweep.{name} must be a non-empty list")
+    if len(set(values)) != len(values):
+        raise ValueError(f"@sweep.{name} has repeated values: {_clip(values)}")
+    bad: list = []
+    if name == "dos_level":
+        bad = [v for v in values if not 0 <= v < 1]
+        valid = "loss probabilities in [0, 1)"
+    elif name == "K":
+        bad = [v for v in values if isinstance(v, float) or not 1 <= v <= MAX_K]
+        valid = f"integers in 1..{MAX_K}"
+    elif name == "T":
+        bad = [v for v in values if not (math.isfinite(v) and v > 0)]
+        valid = "finite sampling periods > 0"
+    elif name == "eps":
+        bad = [v for v in values if not EPS_FLOOR <= v < 1]
+        valid = f"values in [{EPS_FLOOR:g}, 1)"
+    else:  # beta0
+        bad = [v for v in values if not (math.isfinite(v) and v > 0)]
+        valid = "finite values > 0"
+    if bad:
+        raise ValueError(f"@sweep.{name} must hold {valid}, got {_clip(bad)}")
+
+
+class CampaignSection(_Section):
+    """``[campaign]``: a Monte-Carlo campaign and its sweep (``zihdesign campaign``)."""
+
+    runs: StrictInt = 100
+    seed: StrictInt = 0
+    chunk: StrictInt | None = None
+    sweep: dict[str, list[Number]] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        if not 1 <= self.runs <= MAX_CAMPAIGN_RUNS:
+            raise ValueError(f"@runs must lie in 1..{MAX_CAMPAIGN_RUNS:,}, got {self.runs}")
+        if self.seed < 0:
+            raise ValueError(f"@seed must be an integer >= 0, got {self.seed}")
+        if self.chunk is not None and not 1 <= self.chunk <= self.runs:
+            raise ValueError(f"@chunk must lie in 1..runs ({self.runs}), got {self.chunk}")
+        unknown = sorted(set(self.sweep) - set(SWEEP_AXES))
+        if unknown:
+            raise ValueError(
+                f"@sweep has unknown keys {', '.join(unknown)}; valid: {', '.join(SWEEP_AXES)}"
+            )
+        points = 1
+        for name, values in self.sweep.items():
+            _check_axis(name, values)
+            points *= len(values)
+        if points > MAX_SWEEP_POINTS:
+            raise ValueError(
+                f"@sweep has {points:,} points > budget {MAX_SWEEP_POINTS:,} (each is a "
+                "design and a batch of runs)"
+            )
+        if self.runs * points > MAX_CAMPAIGN_RUNS:
+            raise ValueError(
+                f"@runs x sweep points = {self.runs * points:,} > budget "
+                f"{MAX_CAMPAIGN_RUNS:,} (one row each)"
+            )
+        return self
+
+
 class Spec(_Section):
     """A whole spec file (version 1)."""
 
@@ -325,3 +397,4 @@ class Spec(_Section):
     simulate: SimulateSection = Field(default_factory=SimulateSection)
     baseline: BaselineSection | None = None
     tuning: TuningSection = Field(default_factory=TuningSection)
+    campaign: CampaignSection | None = None

@@ -14,6 +14,8 @@ from zihdesign.workflow._blocks import (
     SolverInfo,
     VerificationRecord,
 )
+from zihdesign.workflow._campaign import Campaign, campaign, campaign_points, run_streams
+from zihdesign.workflow._campaign_summary import campaign_summary
 from zihdesign.workflow._design import Design
 from zihdesign.workflow._engine import Chunk, ChunkRun, map_tasks, run_chunks
 from zihdesign.workflow._horizon import Horizon
@@ -25,6 +27,7 @@ from zihdesign.workflow._sweep import DosSweep, dos_level_sweep, feng_ishii_leve
 from zihdesign.workflow._verify import Verification
 
 __all__ = [
+    "Campaign",
     "ChBound",
     "Chunk",
     "ChunkRun",
@@ -40,6 +43,9 @@ __all__ = [
     "Verification",
     "VerificationRecord",
     "build_problem",
+    "campaign",
+    "campaign_points",
+    "campaign_summary",
     "check",
     "design",
     "dos_level_sweep",
@@ -51,5 +57,6 @@ __all__ = [
     "report_design_json",
     "report_inputs",
     "run_chunks",
+    "run_streams",
     "simulate",
 ]

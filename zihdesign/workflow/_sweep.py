@@ -15,7 +15,23 @@ from zihdesign.workflow._make import synthesized_design
 from zihdesign.workflow._problem import as_problem
 from zihdesign.workflow._simulate import run_feng_ishii, run_zih_linear
 
-__all__ = ["DosSweep", "DosSweepRow", "dos_level_sweep", "feng_ishii_level_bound"]
+__all__ = [
+    "DosSweep",
+    "DosSweepRow",
+    "dos_level_sweep",
+    "dos_level_table",
+    "feng_ishii_level_bound",
+]
+
+
+def dos_level_table(level: float, model: str = "bernoulli") -> dict:
+    """The ``[dos]`` table of one DoS level of a sweep (the one place a level becomes an
+    attack): ``bernoulli``, every attempt lost with probability ``level``."""
+    if model != "bernoulli":
+        raise SimulationError(f"unknown sweep model {model!r}; valid: bernoulli", field="model")
+    if not 0 <= level < 1:
+        raise SimulationError(f"levels must lie in [0, 1), got {level}", field="levels")
+    return {"model": "bernoulli", "p": float(level)}
 
 
 def feng_ishii_level_bound(gamma1: float, gamma2: float) -> float:
@@ -146,9 +162,8 @@ def dos_level_sweep(
     x0 = problem.initial.draw(problem.graph.n, runs, np.random.default_rng([seed, 1]))
     rows = []
     for i, lev in enumerate(track(list(levels), "DoS sweep", progress=progress)):
-        if not 0 <= lev < 1:
-            raise SimulationError(f"levels must lie in [0, 1), got {lev}", field="levels")
-        success = Bernoulli(lev).sample_batch(
+        attack = Bernoulli(dos_level_table(lev, model)["p"])
+        success = attack.sample_batch(
             runs, steps + 1, T=p.T, rng=np.random.default_rng([seed, 0, i])
         )
         ours = run_zih_linear(problem, p, x0, success, record="summary")

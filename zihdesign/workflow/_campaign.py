@@ -1,0 +1,501 @@
+"""Verification campaigns: Monte-Carlo runs of a design and sweeps over DoS level, K, T, eps or beta0, on the parallel engine.
+
+A campaign draws every run from its own random stream, so that run ``i`` of a sweep
+point depends only on ``(seed, point, i)`` — never on the chunk size, the number of
+workers or the order chunks finish in:
+
+* the DoS pattern of run ``i`` comes from
+  ``numpy.random.default_rng(numpy.random.SeedSequence(seed, spawn_key=(i, 0)))``,
+* its initial states (a uniform draw from ``[initial] box``; the given states when
+  the spec has no box) from ``SeedSequence(seed, spawn_key=(i, 1))``.
+
+The streams do not depend on the sweep point: run ``i`` meets the same random numbers
+at every point (common random numbers), so differences between points come from the
+swept parameter, not from the draws. Chunks are computed by :func:`run_chunks` and
+kept as Parquet files under ``OUT/runs/``.
+"""
+
+from __future__ import annotations
+
+import inspect
+import itertools
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomllib
+
+from zihdesign._core.io import to_jsonable
+from zihdesign._core.plot import ResultPlot, subplots
+from zihdesign.errors import InfeasibleError, SimulationError, SolverError, SpecError
+from zihdesign.sim import simulate_feng_ishii, simulate_zih_linear
+from zihdesign.spec import Spec, dump_spec_toml, load_spec, spec_hash
+from zihdesign.spec._schema import SWEEP_AXES, CampaignSection
+from zihdesign.workflow._campaign_summary import campaign_summary
+from zihdesign.workflow._engine import (
+    Chunk,
+    ChunkRun,
+    read_manifest,
+    run_chunks,
+)
+from zihdesign.workflow._horizon import auto_steps
+from zihdesign.workflow._make import synthesized_design
+from zihdesign.workflow._problem import Problem, as_problem
+from zihdesign.workflow._simulate import baseline_table
+from zihdesign.workflow._sweep import dos_level_table
+
+__all__ = ["Campaign", "campaign", "campaign_points", "run_streams", "simulate_run"]
+
+#: Runs per chunk when neither the call nor ``[campaign] chunk`` says: about 16 chunks,
+#: at most this many runs each (a chunk is the unit a crash can lose).
+DEFAULT_MAX_CHUNK = 200
+#: A baseline run reaches consensus when its relative error is below this (as in the
+#: DoS-level sweep, :func:`~zihdesign.workflow.dos_level_sweep`).
+BASELINE_RELATIVE_TOLERANCE = 1e-6
+_FORMAT = "zihdesign-campaign"
+
+
+# ============================================================================ streams
+def run_streams(seed: int, run: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """The random generators of run ``run``: (DoS pattern, initial states).
+
+    ``default_rng(SeedSequence(seed, spawn_key=(run, 0)))`` and ``(run, 1)``: a
+    function of the seed and the run index only.
+    """
+    return (
+        np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run, 0))),
+        np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run, 1))),
+    )
+
+
+def _initial_state(problem: Problem, rng: np.random.Generator) -> np.ndarray:
+    """One run's initial states (1, N, n): from the box when there is one."""
+    initial = problem.initial
+    if initial.box is not None and initial.states is not None:
+        # Monte-Carlo over the box even for one run (draw() keeps given states then)
+        initial = replace(initial, states=None)
+    return initial.draw(problem.graph.n, 1, rng)
+
+
+# ============================================================================ points
+def campaign_points(sweep: Mapping[str, list]) -> list[dict]:
+    """The sweep points of a ``[campaign] sweep`` table, numbered from 0.
+
+    The grid is the Cartesian product of the axes in the order ``dos_level, K, T, eps,
+    beta0`` (the last axis varies fastest); no sweep is one point with no values.
+    """
+    axes = [a for a in SWEEP_AXES if a in sweep]
+    grid = itertools.product(*(list(sweep[a]) for a in axes))
+    return [{"point_id": i, "values": dict(zip(axes, combo, strict=True))}
+            for i, combo in enumerate(grid)]
+
+
+def _point_spec(base: dict, values: Mapping[str, Any]) -> Spec:
+    d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in base.items()}
+    d.pop("campaign", None)
+    net = dict(d["network"])
+    design = dict(d.get("design", {}))
+    for axis, v in values.items():
+        if axis == "K":
+            for key in ("K", "levels", "bits"):
+                net.pop(key, None)
+            net["K"] = int(v)
+        elif axis == "T":
+            net["T"] = v
+        elif axis == "beta0":
+            design["beta0"] = v
+        elif axis == "eps":
+            design["eps"] = v
+        elif axis == "dos_level":
+            d["dos"] = dos_level_table(v)
+    d["network"] = net
+    d["design"] = design
+    return load_spec(d)
+
+
+# ============================================================================ one run
+def _backend_kw() -> dict:
+    # the compiled kernel (issue 12, item 1) is chosen by the engine when it has one
+    if "backend" in inspect.signature(simulate_zih_linear).parameters:
+        return {"backend": "auto"}
+    return {}
+
+
+def simulate_run(problem: Problem, params, *, seed: int, run: int, steps: int,
+                 baseline=None, tolerance: float | None = None) -> dict:
+    """One campaign run: its row (see docs/campaign.md for the columns).
+
+    Parameters
+    ----------
+    problem : Problem
+        A linear problem (its DoS model and initial set are used).
+    params : ProtocolParameters
+        The design's parameters.
+    seed, run : int
+        The campaign's seed and the run index (:func:`run_streams`).
+    steps : int
+        Transmission attempts.
+    baseline : BaselineSection, optional
+        Also run the Feng-Ishii baseline on the same attack and initial states.
+    """
+    dos_rng, x_rng = run_streams(seed, run)
+    success = np.asarray(
+        problem.dos.sample_batch(1, steps + 1, T=problem.T, rng=dos_rng), dtype=bool
+    )
+    x0 = _initial_state(problem, x_rng)
+    p = params
+    t0 = time.perf_counter()
+    res = simulate_zih_linear(
+        problem.canonical, p.k, problem.graph.laplacian, x0_user=x0, success=success,
+        T=p.T, c=p.c, gamma1=p.gamma1, one_minus_gamma1=p.one_minus_gamma1, beta0=p.beta0,
+        K=p.K, record="summary", consensus_tolerance=tolerance, **_backend_kw(),
+    )
+    wall = time.perf_counter() - t0
+    row: dict[str, Any] = {
+        "index": int(run),
+        "seed": int(seed),
+        "steps": int(steps),
+        "success_fraction": float(1.0 - res.dos_fraction[0]),
+        "longest_loss_run": int(res.max_consecutive_losses[0]),
+        "saturations": int(res.quantizer_saturations[0]),
+        "max_quantizer_argument": float(res.max_quantizer_argument[0]),
+        "final_consensus_error": float(res.final_consensus_error[0]),
+    }
+    for j, v in enumerate(np.asarray(res.final_mean_state[0], float)):
+        row[f"final_mean_state_{j}"] = float(v)
+    row["diverged"] = bool(res.diverged_at[0] >= 0)
+    row["consensus_reached"] = bool(res.consensus_reached[0])
+    row["wall_time"] = wall
+    if baseline is not None:
+        t0 = time.perf_counter()
+        b = simulate_feng_ishii(
+            problem.plant.A, problem.plant.B, problem.graph.laplacian, Kc=baseline.Kc,
+            gamma1=baseline.gamma1, gamma2=baseline.gamma2, beta0=baseline.beta0,
+            K=baseline.K, success=success, x0=x0, record="summary",
+            consensus_tolerance=tolerance,
+        )
+        scale = max(float(np.max(np.abs(b.final_state[0]))), 1.0)
+        rel = float(b.final_consensus_error[0]) / scale
+        row["baseline_saturations"] = int(b.quantizer_saturations[0])
+        row["baseline_final_consensus_error"] = float(b.final_consensus_error[0])
+        row["baseline_relative_error"] = rel
+        row["baseline_consensus_reached"] = bool(
+            b.quantizer_saturations[0] == 0 and rel < BASELINE_RELATIVE_TOLERANCE
+            and b.diverged_at[0] < 0
+        )
+        row["baseline_wall_time"] = time.perf_counter() - t0
+    return row
+
+
+# one Problem per worker process and point spec: the chunk payload carries TOML text,
+# never a Problem (sparse Laplacians, cached properties), and a worker builds it once
+_PROBLEMS: dict[str, Problem] = {}
+
+
+def _problem_of(digest: str, toml_text: str) -> Problem:
+    problem = _PROBLEMS.get(digest)
+    if problem is None:
+        if len(_PROBLEMS) > 64:  # a long-lived worker of many campaigns
+            _PROBLEMS.clear()
+        problem = as_problem(toml_text)
+        _PROBLEMS[digest] = problem
+    return problem
+
+
+def _run_chunk(payload: Mapping[str, Any], chunk: Chunk):
+    """The chunk function of a campaign: one row per run of the chunk's point."""
+    import pandas as pd
+
+    pt = payload["points"][chunk.info["point"]]
+    problem = _problem_of(pt["hash"], pt["toml"])
+    bl = problem.spec.baseline if payload["baseline"] else None
+    rows = []
+    for run_id in chunk.runs:
+        i = run_id - chunk.info["offset"]
+        row = simulate_run(problem, pt["params"], seed=payload["seed"], run=i,
+                           steps=pt["steps"], baseline=bl, tolerance=payload["tolerance"])
+        rows.append({"run": int(run_id), "point_id": int(chunk.info["point"]),
+                     **{k: v for k, v in pt["values"].items()}, **row})
+    return pd.DataFrame(rows)
+
+
+# ============================================================================ result
+@dataclass(frozen=True)
+class Campaign:
+    """The outcome of :func:`campaign`: where its rows are and what they are.
+
+    Attributes
+    ----------
+    out : Path
+        The campaign's folder (rows in ``out/runs/chunk-*.parquet``).
+    spec_hash : str
+        SHA-256 of the spec without its ``[campaign]`` table.
+    seed, runs, chunk : int
+        The stream seed, runs per sweep point, runs per chunk.
+    sweep : dict
+        The sweep axes and their values.
+    points : tuple of dict
+        Every sweep point: ``point_id``, ``values``, ``certified`` (and ``reason`` when
+        not), ``steps`` and, when certified, the design's ``parameters``.
+    baseline : str or None
+        ``"feng-ishii"`` when the baseline ran beside every run.
+    chunks : ChunkRun or None
+        What this call computed (None for :meth:`load`).
+    """
+
+    out: Path
+    spec_hash: str
+    seed: int
+    runs: int
+    chunk: int
+    sweep: dict
+    points: tuple[dict, ...]
+    baseline: str | None = None
+    chunks: ChunkRun | None = field(default=None, compare=False)
+
+    @property
+    def runs_dir(self) -> Path:
+        """``out/runs``."""
+        return Path(self.out) / "runs"
+
+    def files(self) -> list[Path]:
+        """The chunk files present under ``out/runs``, in name order."""
+        return sorted(self.runs_dir.glob("chunk-*.parquet"))
+
+    def runs_table(self):
+        """Every row of the campaign as a pandas DataFrame, sorted by run id."""
+        import pandas as pd
+        import pyarrow.parquet as pq
+
+        tables = [pq.read_table(p).to_pandas() for p in self.files()]
+        if not tables:
+            return pd.DataFrame({"run": pd.Series([], dtype="int64"),
+                                 "point_id": pd.Series([], dtype="int64")})
+        rows = pd.concat(tables, ignore_index=True)
+        return rows.sort_values("run", kind="stable").reset_index(drop=True)
+
+    def summary(self) -> dict:
+        """Per sweep point: rows, consensus rate, saturation rate
+        (:func:`~zihdesign.workflow._campaign_summary.campaign_summary`)."""
+        return campaign_summary(self.runs_table(), self.points)
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (no rows; see :meth:`runs_table`)."""
+        return to_jsonable({
+            "format": _FORMAT,
+            "out": str(self.out),
+            "spec_sha256": self.spec_hash,
+            "seed": self.seed,
+            "runs": self.runs,
+            "chunk": self.chunk,
+            "sweep": self.sweep,
+            "baseline": self.baseline,
+            "points": list(self.points),
+        })
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any]) -> Campaign:
+        """The inverse of :meth:`to_dict`."""
+        return cls(Path(doc["out"]), doc["spec_sha256"], int(doc["seed"]), int(doc["runs"]),
+                   int(doc["chunk"]), dict(doc["sweep"]), tuple(doc["points"]),
+                   doc.get("baseline"))
+
+    @classmethod
+    def load(cls, out: str | Path) -> Campaign:
+        """The campaign recorded in ``out/runs/manifest.json``."""
+        doc = read_manifest(Path(out) / "runs")
+        if doc is None:
+            raise SimulationError(f"no campaign in {out} (no runs/manifest.json)", field="out")
+        meta = dict(doc["meta"])
+        meta["out"] = str(out)
+        return cls.from_dict(meta)
+
+    def plot(self, ax=None):
+        """Consensus rate of every sweep point (against the swept value for one axis).
+
+        Returns
+        -------
+        ResultPlot
+        """
+        s = self.summary()["points"]
+        fig, grid = subplots(1, 1, ax=ax, figsize=(6.0, 3.4))
+        ax = grid[0, 0]
+        axes = list(self.sweep)
+        xs = [p["values"][axes[0]] for p in s] if len(axes) == 1 else [p["point_id"] for p in s]
+        ys = [np.nan if p["consensus_rate"] is None else p["consensus_rate"] for p in s]
+        ax.plot(xs, ys, "o-", label="zooming-in and holding")
+        ax.set_xlabel(axes[0] if len(axes) == 1 else "sweep point")
+        ax.set_ylabel("consensus rate")
+        ax.set_ylim(-0.05, 1.05)
+        return ResultPlot.of(fig, grid)
+
+    def __repr__(self) -> str:
+        return (f"Campaign({self.out}: {self.runs} runs x {len(self.points)} points, "
+                f"seed {self.seed}, chunk {self.chunk})")
+
+
+# ============================================================================ campaign
+def _settings(spec: Spec, runs, seed, chunk, sweep) -> CampaignSection:
+    table = spec.campaign.model_dump() if spec.campaign is not None else {}
+    for key, v in (("runs", runs), ("seed", seed), ("chunk", chunk)):
+        if v is not None:
+            table[key] = v
+    if sweep is not None:
+        table["sweep"] = {k: list(v) for k, v in dict(sweep).items()}
+    runs_ = table.get("runs", CampaignSection().runs)
+    if table.get("chunk") is None and isinstance(runs_, int) and runs_ >= 1:
+        table["chunk"] = max(1, min(DEFAULT_MAX_CHUNK, math.ceil(runs_ / 16)))
+    if chunk is None and isinstance(table.get("chunk"), int) and isinstance(runs_, int):
+        # a [campaign] chunk larger than a --runs override shrinks with it
+        table["chunk"] = min(table["chunk"], max(runs_, 1))
+    base = tomllib.loads(dump_spec_toml(spec))
+    base["campaign"] = table
+    return load_spec(base).campaign  # the schema's checks and messages (campaign.*)
+
+
+def campaign(
+    spec,
+    *,
+    out: str | Path,
+    runs: int | None = None,
+    seed: int | None = None,
+    chunk: int | None = None,
+    sweep: Mapping[str, list] | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    progress: bool = False,
+    baseline: str | None = None,
+    steps: int | str | None = None,
+    tolerance: float | None = None,
+) -> Campaign:
+    """Run a verification campaign: many seeded runs of the design, per sweep point.
+
+    Parameters
+    ----------
+    spec : Problem, Spec, path, TOML text or dict
+        A linear spec; its ``[campaign]`` table gives the defaults below.
+    out : path
+        The campaign's folder: rows go to ``out/runs/chunk-NNNNN.parquet``, with
+        ``out/runs/manifest.json``.
+    runs : int, optional
+        Runs per sweep point (default ``[campaign] runs``, 100).
+    seed : int, optional
+        Seed of every run's streams (default ``[campaign] seed``, 0; see
+        :func:`run_streams`).
+    chunk : int, optional
+        Runs per chunk file (default ``[campaign] chunk``, else ``ceil(runs / 16)``
+        capped at 200). The rows do not depend on it.
+    sweep : dict, optional
+        ``{"dos_level": [...], "K": [...], "T": [...], "eps": [...], "beta0": [...]}``
+        (default ``[campaign] sweep``): every combination is a sweep point with its own
+        design. A ``dos_level`` replaces the spec's ``[dos]`` by Bernoulli losses of
+        that probability; K, T, eps and beta0 replace the spec's value before the
+        design is synthesized and certified. A point that cannot be certified is
+        recorded (``certified: false``) and not simulated.
+    workers : int, optional
+        ``1``: in this process; default one Dask worker process per core.
+    scheduler : str, optional
+        ``tcp://HOST:PORT`` of an existing Dask cluster (default
+        ``ZIHDESIGN_SCHEDULER``).
+    resume : bool
+        Keep the chunk files of an interrupted run of the same campaign (same spec,
+        seed, runs, chunk, sweep, steps, baseline) and compute the rest.
+    progress : bool
+        A bar with runs/s on a terminal.
+    baseline : {"feng-ishii"}, optional
+        Also run the Feng-Ishii baseline of ``[baseline]`` on every run's attack.
+    steps : int or "auto", optional
+        Attempts per run (default ``[simulate] steps``); ``"auto"``: each point's
+        predicted horizon (:meth:`Design.horizon <zihdesign.Design.horizon>`).
+    tolerance : float, optional
+        Consensus tolerance (default ``[simulate] tolerance`` or the simulator's).
+
+    Returns
+    -------
+    Campaign
+
+    Raises
+    ------
+    SpecError
+        ``[campaign]`` values (or their overrides) out of range, runs x points over
+        the budget, or a spec that is not linear.
+    OutputError
+        ``out/runs`` holds another campaign, or this one without ``resume``.
+    """
+    problem = as_problem(spec)
+    sp = problem.spec
+    if problem.plant_type != "linear" or problem.canonical is None:
+        raise SpecError("campaigns simulate known linear agents ([plant] type = 'linear')",
+                        field="plant")
+    settings = _settings(sp, runs, seed, chunk, sweep)
+    if baseline not in (None, "feng-ishii"):
+        raise SpecError(f"unknown baseline {baseline!r}; valid: feng-ishii", field="baseline")
+    if baseline is not None:
+        baseline_table(problem, problem.states_per_agent)
+    if isinstance(steps, str) and steps.strip().lower() != "auto":
+        raise SimulationError(f"must be a positive integer or 'auto', got {steps!r}",
+                              field="simulate.steps")
+    if isinstance(steps, int) and (isinstance(steps, bool) or steps < 1):
+        raise SimulationError(f"must be >= 1, got {steps}", field="simulate.steps")
+    if "eps" in settings.sweep:
+        raise SpecError("eps is a strict-feedback design parameter; campaigns simulate "
+                        "linear agents", field="campaign.sweep.eps")
+    tol = tolerance if tolerance is not None else sp.simulate.tolerance
+    base = tomllib.loads(dump_spec_toml(sp))
+    points, payload_points = [], {}
+    for pt in campaign_points(settings.sweep):
+        pspec = _point_spec(base, pt["values"]) if pt["values"] else sp.model_copy(
+            update={"campaign": None})
+        pproblem = problem if not pt["values"] else as_problem(pspec)
+        record = dict(pt)
+        try:
+            d = synthesized_design(pproblem)
+        except (InfeasibleError, SolverError) as exc:
+            record.update(certified=False, reason=str(exc))
+            points.append(record)
+            continue
+        n = auto_steps(pproblem, d, tolerance=tol) if isinstance(steps, str) \
+            else pproblem.steps(steps)
+        record.update(certified=True, steps=int(n), parameters=d.parameters.to_dict()
+                      if hasattr(d.parameters, "to_dict") else None)
+        points.append(record)
+        text = dump_spec_toml(pspec)
+        payload_points[pt["point_id"]] = {
+            "toml": text, "hash": spec_hash(pspec), "params": d.parameters,
+            "steps": int(n), "values": pt["values"],
+        }
+    r, c = settings.runs, settings.chunk
+    chunks, cid = [], 0
+    for pid in sorted(payload_points):
+        for a in range(0, r, c):
+            offset = pid * r  # run id = point_id x runs + i: unique over the sweep
+            chunks.append(Chunk(cid, tuple(range(offset + a, offset + min(a + c, r))),
+                                {"point": pid, "offset": offset}))
+            cid += 1
+    shash = spec_hash(sp.model_copy(update={"campaign": None}))
+    meta = {
+        "format": _FORMAT,
+        "spec_sha256": shash,
+        "seed": settings.seed,
+        "runs": r,
+        "chunk": c,
+        "sweep": settings.sweep,
+        "baseline": baseline,
+        "tolerance": tol,
+        "points": points,
+        "streams": "SeedSequence(seed, spawn_key=(i, 0)) DoS, (i, 1) initial states",
+    }
+    payload = {"seed": settings.seed, "baseline": baseline is not None, "tolerance": tol,
+               "points": payload_points}
+    out = Path(out)
+    cr = run_chunks(_run_chunk, payload, chunks, out / "runs", workers=workers,
+                    scheduler=scheduler, resume=resume, progress=progress, meta=meta,
+                    desc="campaign")
+    return Campaign(out, shash, settings.seed, r, c, dict(settings.sweep), tuple(points),
+                    baseline, cr)
+
