@@ -44,6 +44,7 @@ from zihdesign.workflow._engine import (
 )
 from zihdesign.workflow._horizon import auto_steps
 from zihdesign.workflow._make import synthesized_design
+from zihdesign.workflow._native import spec_or_keywords
 from zihdesign.workflow._problem import Problem, as_problem
 from zihdesign.workflow._simulate import baseline_table
 from zihdesign.workflow._sweep import dos_level_table
@@ -358,7 +359,7 @@ def _settings(spec: Spec, runs, seed, chunk, sweep) -> CampaignSection:
 
 
 def campaign(
-    spec,
+    spec=None,
     *,
     out: str | Path,
     runs: int | None = None,
@@ -372,13 +373,26 @@ def campaign(
     baseline: str | None = None,
     steps: int | str | None = None,
     tolerance: float | None = None,
+    name: str | None = None,
+    graph: Any = None,
+    network: Mapping | None = None,
+    T: float | None = None,
+    K: int | None = None,
+    levels: int | None = None,
+    bits: int | None = None,
+    plant: Any = None,
+    initial: Any = None,
+    design: Mapping | None = None,
+    dos: Mapping | None = None,
+    simulate: Mapping | None = None,
 ) -> Campaign:
     """Run a verification campaign: many seeded runs of the design, per sweep point.
 
     Parameters
     ----------
-    spec : Problem, Spec, path, TOML text or dict
-        A linear spec; its ``[campaign]`` table gives the defaults below.
+    spec : Problem, Spec, path, TOML text or dict, optional
+        A linear spec; its ``[campaign]`` table gives the defaults below. Leave it out
+        to give the spec as keywords (below).
     out : path
         The campaign's folder: rows go to ``out/runs/chunk-NNNNN.parquet``, with
         ``out/runs/manifest.json``.
@@ -407,13 +421,17 @@ def campaign(
         seed, runs, chunk, sweep, steps, baseline) and compute the rest.
     progress : bool
         A bar with runs/s on a terminal.
-    baseline : {"feng-ishii"}, optional
-        Also run the Feng-Ishii baseline of ``[baseline]`` on every run's attack.
+    baseline : {"feng-ishii"} or dict, optional
+        Also run the Feng-Ishii baseline of ``[baseline]`` on every run's attack. In the
+        keyword form a dict is the ``[baseline]`` table itself, and it is run.
     steps : int or "auto", optional
         Attempts per run (default ``[simulate] steps``); ``"auto"``: each point's
         predicted horizon (:meth:`Design.horizon <zihdesign.Design.horizon>`).
     tolerance : float, optional
         Consensus tolerance (default ``[simulate] tolerance`` or the simulator's).
+    name, graph, network, T, K, levels, bits, plant, initial, design, dos, simulate : optional
+        The spec in keyword form, as in :func:`~zihdesign.design` (docs/api.md, "Native
+        inputs"); giving both ``spec`` and keywords is a :class:`SpecError`.
 
     Returns
     -------
@@ -427,6 +445,14 @@ def campaign(
     OutputError
         ``out/runs`` holds another campaign, or this one without ``resume``.
     """
+    baseline_table_ = baseline if isinstance(baseline, Mapping) else None
+    if baseline_table_ is not None:
+        baseline = baseline_table_.get("scheme", "feng-ishii")
+    spec = spec_or_keywords(
+        spec, "campaign", name=name, graph=graph, network=network, T=T, K=K, levels=levels,
+        bits=bits, plant=plant, initial=initial, design=design, dos=dos, simulate=simulate,
+        baseline=baseline_table_,
+    )
     problem = as_problem(spec)
     sp = problem.spec
     if problem.plant_type != "linear" or problem.canonical is None:

@@ -252,3 +252,27 @@ def test_cli_campaign_prints_every_file_written(spec_path, tmp_path):
     doc = json.loads(res.output)
     assert doc["chunks"]["kept"] == [0, 1] and doc["files"] == [str(out / "runs" /
                                                                      "manifest.json")]
+
+
+def test_keyword_form_equals_the_spec_file(reference, tmp_path):
+    c = z.campaign(
+        out=tmp_path, workers=1, chunk=4, runs=12, seed=5,
+        graph={"edges": [[1, 2], [1, 3], [1, 4], [1, 5]]}, T=1.0, K=1,
+        plant={"type": "linear", "A": [[0, 1, 0], [0, 0, 1], [0.216, -1.502, 2.286]],
+               "B": [0, 0, 1]},
+        initial={"box": [[0, 100], [0, 100], [0, 100]]},
+        design={"theorem": "3", "k": [-0.25, 0.0]},
+        dos={"model": "bernoulli", "p": 0.2}, simulate={"steps": 120},
+    )
+    # the keyword spec has no name: every row still equals the file's
+    pd.testing.assert_frame_equal(_rows(c), _rows(reference))
+    with pytest.raises(SpecError, match="not both"):
+        z.campaign("x.toml", out=tmp_path / "o", T=1.0)
+
+
+def test_campaign_to_dict_round_trips(reference):
+    doc = json.loads(json.dumps(reference.to_dict()))
+    back = z.Campaign.from_dict(doc)
+    assert back == reference
+    assert back.to_dict() == reference.to_dict()
+    assert "12 runs x 1 points" in repr(reference)
