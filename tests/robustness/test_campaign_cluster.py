@@ -214,6 +214,8 @@ def test_sigterm_then_resume_completes_without_duplicates(slow, tmp_path):
         _kill(proc)
     assert proc.returncode == 143, err
     kept = sorted((tmp_path / "runs").glob("chunk-*.parquet"))
+    assert f"stopped: {len(kept)} finished chunk files kept" in err
+    assert "continue with --resume" in err
     assert 2 <= len(kept) < total
     leftovers = [p.name for p in (tmp_path / "runs").iterdir() if p.name.startswith(".")]
     assert leftovers == []

@@ -621,12 +621,19 @@ def campaign(
     """
     with _guard(spec):
         with _out_lock(out, wait):
-            with _quiet():
-                c = z.campaign(
-                    spec, out=out, runs=runs, seed=seed, chunk=chunk, workers=workers,
-                    scheduler=scheduler, resume=resume, progress=not quiet,
-                    baseline=baseline, steps=_steps(steps),
-                )
+            try:
+                with _quiet():
+                    c = z.campaign(
+                        spec, out=out, runs=runs, seed=seed, chunk=chunk, workers=workers,
+                        scheduler=scheduler, resume=resume, progress=not quiet,
+                        baseline=baseline, steps=_steps(steps),
+                    )
+            except (KeyboardInterrupt, _Terminated):
+                # unlike the other commands' sets, finished chunks are kept on purpose
+                kept = len(list((out / "runs").glob("chunk-*.parquet")))
+                _say(f"stopped: {kept} finished chunk file{'s' if kept != 1 else ''} kept in "
+                     f"{out / 'runs'}; continue with --resume")
+                raise
             s = c.summary()
         cr = c.chunks
         paths = [cr.files[[f.name for f in cr.files].index(f"chunk-{i:05d}.parquet")]
