@@ -487,6 +487,10 @@ def campaign(
             continue
         n = auto_steps(pproblem, d, tolerance=tol) if isinstance(steps, str) \
             else pproblem.steps(steps)
+        # a worker holds one run at a time: its pattern and state, summaries only
+        pproblem.budget.simulation(steps=int(n), runs=1, agents=pproblem.graph.n,
+                                   states=pproblem.states_per_agent, recorded_instants=2,
+                                   recorded_runs=1, field="simulate.steps")
         record.update(certified=True, steps=int(n), parameters=d.parameters.to_dict()
                       if hasattr(d.parameters, "to_dict") else None)
         points.append(record)

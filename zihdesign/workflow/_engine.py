@@ -24,6 +24,7 @@ import hashlib
 import json
 import logging
 import os
+import secrets
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -529,8 +530,11 @@ def run_chunks(
             with dask_client(workers, address) as client:
                 # the payload goes to every worker once, not with every task
                 [remote] = client.scatter([payload], broadcast=True)
+                # a fresh token per call: a resumed run on a long-lived cluster must not
+                # meet the cancelled tasks of the run it continues under the same keys
+                token = secrets.token_hex(4)
                 futures = [client.submit(func, remote, c, pure=False, retries=RETRIES,
-                                         key=f"zihdesign-chunk-{digest[:12]}-{c.id}")
+                                         key=f"zihdesign-chunk-{digest[:8]}-{token}-{c.id}")
                            for c in todo]
                 by_key = {f.key: c for f, c in zip(futures, todo, strict=True)}
                 try:

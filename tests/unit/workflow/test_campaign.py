@@ -276,3 +276,11 @@ def test_campaign_to_dict_round_trips(reference):
     assert back == reference
     assert back.to_dict() == reference.to_dict()
     assert "12 runs x 1 points" in repr(reference)
+
+
+def test_a_run_over_the_memory_budget_is_refused_before_any_work(spec_path, tmp_path):
+    from zihdesign.errors import SimulationError
+
+    with pytest.raises(SimulationError, match="budget"):
+        z.campaign(spec_path, out=tmp_path / "o", workers=1, steps=10**12)
+    assert not (tmp_path / "o").exists()
