@@ -1,19 +1,29 @@
-"""How much DoS each scheme tolerates: a sweep over attack levels on shared patterns."""
+"""How much DoS each scheme tolerates: a sweep over attack levels on shared patterns.
+
+Each level is one task of the campaign engine
+(:func:`~zihdesign.workflow._engine.map_tasks`): ``workers=1`` (the default, as fast as
+before for the sweeps a report or a test makes) runs the levels in this process,
+``workers=None`` on a local Dask cluster with one worker per core, ``scheduler=`` on an
+existing one. A task carries the spec, the protocol and baseline parameters, the shared
+initial states and the level's seed; the worker draws the level's DoS patterns from
+``[seed, 0, i]`` as the serial loop did, so the rows are identical for every worker count.
+"""
 
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
 from zihdesign._core.plot import ResultPlot, subplots
-from zihdesign._core.progress import track
 from zihdesign.dos import Bernoulli
 from zihdesign.errors import SimulationError
 from zihdesign.workflow._make import synthesized_design
 from zihdesign.workflow._problem import as_problem
 from zihdesign.workflow._simulate import run_feng_ishii, run_zih_linear
+from zihdesign.workflow._tuning import ProblemRef
 
 __all__ = ["DosSweep", "DosSweepRow", "dos_level_sweep", "feng_ishii_level_bound"]
 
@@ -109,6 +119,47 @@ class DosSweep:
         return ResultPlot.of(fig, grid)
 
 
+@dataclass(frozen=True)
+class _LevelTask:
+    """One DoS level of a sweep: picklable, the spec plus the shared initial states."""
+
+    problem: ProblemRef
+    params: Any
+    baseline: Any
+    x0: np.ndarray
+    seed: int
+    index: int
+    level: float
+    steps: int
+    relative_tolerance: float
+
+
+def _run_level(task: _LevelTask) -> DosSweepRow:
+    """Both schemes on the level's DoS patterns (drawn from ``[seed, 0, index]``)."""
+    problem, p, b, x0 = task.problem.get(), task.params, task.baseline, task.x0
+    success = Bernoulli(task.level).sample_batch(
+        x0.shape[0], task.steps + 1, T=p.T, rng=np.random.default_rng([task.seed, 0, task.index])
+    )
+    ours = run_zih_linear(problem, p, x0, success, record="summary")
+    theirs = run_feng_ishii(problem, b, x0, success, record="summary")
+    scale = np.maximum(np.max(np.abs(theirs.final_state), axis=(1, 2)), 1.0)
+    rel = theirs.final_consensus_error / scale
+    ok_b = (
+        (theirs.quantizer_saturations == 0)
+        & (rel < task.relative_tolerance)
+        & (theirs.diverged_at < 0)
+    )
+    return DosSweepRow(
+        float(task.level),
+        float(np.mean(ours.dos_fraction)),
+        float(np.mean(ours.consensus_reached)),
+        float(np.mean(ours.quantizer_saturations > 0)),
+        float(np.mean(ok_b)),
+        float(np.mean(theirs.quantizer_saturations > 0)),
+        float(np.median(rel)),
+    )
+
+
 def dos_level_sweep(
     spec,
     levels,
@@ -119,6 +170,8 @@ def dos_level_sweep(
     model: str = "bernoulli",
     relative_tolerance: float = 1e-6,
     progress: bool = False,
+    workers: int | None = 1,
+    scheduler: Any = None,
 ) -> DosSweep:
     """Run our design and the Feng-Ishii baseline on the same random attacks per level.
 
@@ -132,7 +185,18 @@ def dos_level_sweep(
         Monte-Carlo runs per level, attempts per run and the seed of the patterns.
     progress : bool
         Show a bar (one step per level) on a terminal.
+    workers : int or None
+        1 (default): the levels run in this process; n > 1: on a local Dask cluster of n
+        workers; None: one worker per core. The rows are the same for every choice.
+    scheduler : str or distributed.Client, optional
+        An existing Dask scheduler (``tcp://HOST:PORT``) or client.
+
+    Returns
+    -------
+    DosSweep
     """
+    from zihdesign.workflow._engine import map_tasks  # the engine loads Dask only if used
+
     if model != "bernoulli":
         raise SimulationError(f"unknown sweep model {model!r}; valid: bernoulli", field="model")
     problem = as_problem(spec)
@@ -140,37 +204,21 @@ def dos_level_sweep(
         raise SimulationError(
             "the sweep needs a linear plant and a [baseline] table", field="baseline"
         )
+    levels = [float(v) for v in levels]
+    for lev in levels:  # all checked before any work starts
+        if not 0 <= lev < 1:
+            raise SimulationError(f"levels must lie in [0, 1), got {lev}", field="levels")
     d = synthesized_design(problem)
     p, b = d.parameters, problem.spec.baseline
     steps = int(steps or problem.spec.simulate.steps or 200)
     x0 = problem.initial.draw(problem.graph.n, runs, np.random.default_rng([seed, 1]))
-    rows = []
-    for i, lev in enumerate(track(list(levels), "DoS sweep", progress=progress)):
-        if not 0 <= lev < 1:
-            raise SimulationError(f"levels must lie in [0, 1), got {lev}", field="levels")
-        success = Bernoulli(lev).sample_batch(
-            runs, steps + 1, T=p.T, rng=np.random.default_rng([seed, 0, i])
-        )
-        ours = run_zih_linear(problem, p, x0, success, record="summary")
-        theirs = run_feng_ishii(problem, b, x0, success, record="summary")
-        scale = np.maximum(np.max(np.abs(theirs.final_state), axis=(1, 2)), 1.0)
-        rel = theirs.final_consensus_error / scale
-        ok_b = (
-            (theirs.quantizer_saturations == 0)
-            & (rel < relative_tolerance)
-            & (theirs.diverged_at < 0)
-        )
-        rows.append(
-            DosSweepRow(
-                float(lev),
-                float(np.mean(ours.dos_fraction)),
-                float(np.mean(ours.consensus_reached)),
-                float(np.mean(ours.quantizer_saturations > 0)),
-                float(np.mean(ok_b)),
-                float(np.mean(theirs.quantizer_saturations > 0)),
-                float(np.median(rel)),
-            )
-        )
+    ref = ProblemRef(problem)
+    tasks = [
+        _LevelTask(ref, p, b, x0, int(seed), i, lev, steps, float(relative_tolerance))
+        for i, lev in enumerate(levels)
+    ]
+    rows = map_tasks(_run_level, tasks, workers=workers, scheduler=scheduler,
+                     progress=progress, desc="DoS sweep")
     return DosSweep(
         model,
         tuple(rows),

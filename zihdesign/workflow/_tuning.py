@@ -29,6 +29,14 @@ search, made reproducible:
 
 What is and is not guaranteed: a chosen eps passed the runs simulated, nothing more; the
 theorems give no eps† to compare with.
+
+The runs of a trial go through the campaign engine (:func:`~zihdesign.workflow._engine.map_tasks`)
+in tasks of ``batch_size`` runs: ``workers=1`` (the default: a tuning of a few dozen runs
+is over before a cluster has started) simulates them in this process, ``workers=None``
+on a local Dask cluster, ``scheduler=`` on an existing one. A task carries the spec (not
+the :class:`Problem`, whose compiled plant does not pickle), the protocol parameters and
+its runs' initial states and DoS patterns, and returns per-run figures only (no
+trajectories), so the choice, the trials and M are identical for every worker count.
 """
 
 from __future__ import annotations
@@ -54,8 +62,8 @@ from zihdesign.workflow._nonlinear import (
     residual_consensus_error,
     simulate_runs,
 )
+from zihdesign.workflow._problem import as_problem, eso_bounds_of
 from zihdesign.workflow._problem import dos_model as _dos_model
-from zihdesign.workflow._problem import eso_bounds_of
 
 __all__ = [
     "EpsTrial",
@@ -239,25 +247,137 @@ class EpsTuning:
         return ResultPlot.of(fig, grid)
 
 
-def _trial(eps, results, sigma, M, l, seconds, note="") -> EpsTrial:  # noqa: E741
-    why = classify_runs(results, sigma)
+class ProblemRef:
+    """A :class:`Problem` as a task carries it: the problem itself in this process, its
+    spec (a small pickle) on the way to a worker, which rebuilds the problem once.
+
+    The rebuilt problem is equal to the original: a Problem is a function of its spec
+    (and budget), which is what :func:`as_problem` computes from.
+    """
+
+    __slots__ = ("_budget", "_key", "_problem", "_spec")
+
+    def __init__(self, problem) -> None:
+        self._problem = problem
+        self._spec = problem.spec
+        self._budget = problem.budget
+        self._key = None
+
+    def __getstate__(self) -> dict:
+        # the compiled plant of a strict-feedback problem does not pickle: send the spec
+        if self._key is None:
+            self._key = self._spec.model_dump_json()
+        key = self._key
+        return {"spec": self._spec, "budget": self._budget, "key": key}
+
+    def __setstate__(self, state: dict) -> None:
+        self._spec, self._budget, self._key = state["spec"], state["budget"], state["key"]
+        self._problem = None
+
+    def get(self):
+        """The problem (rebuilt once per worker process from the spec)."""
+        if self._problem is None:
+            hit = _WORKER_PROBLEMS.get(self._key)
+            if hit is None:
+                hit = as_problem(self._spec, max_memory=self._budget)
+                _WORKER_PROBLEMS.clear()  # one campaign's problem at a time per worker
+                _WORKER_PROBLEMS[self._key] = hit
+            self._problem = hit
+        return self._problem
+
+
+_WORKER_PROBLEMS: dict = {}
+
+
+@dataclass(frozen=True)
+class _RunFigures:
+    """What the line search needs of one run (a task returns these, not trajectories)."""
+
+    why: tuple
+    eso_error_by_state: tuple
+    residual: float
+    max_quantizer_argument: float
+    envelope: tuple | None
+
+
+@dataclass(frozen=True)
+class _EpsTask:
+    """One batch of runs at one eps: picklable, a few kB plus the batch's patterns."""
+
+    problem: ProblemRef
+    params: Any
+    eps: float
+    l: tuple  # noqa: E741
+    M: tuple
+    x0: np.ndarray
+    z0: np.ndarray
+    success: np.ndarray
+    sigma: float
+    tau0: float
+    batch_size: int
+    threshold: float
+
+
+def _run_eps_task(task: _EpsTask) -> list[_RunFigures]:
+    """Simulate one batch of tuning runs and reduce each to its :class:`_RunFigures`."""
+    res = simulate_runs(
+        task.problem.get(),
+        task.params,
+        eps=task.eps,
+        l=list(task.l),
+        M=list(task.M),
+        x0=task.x0,
+        z0=task.z0,
+        success=task.success,
+        sigma=task.sigma,
+        tau0=task.tau0,
+        record=("rho", "rho_hat", "eso_error"),
+        decimate=1,
+        batch_size=task.batch_size,
+        progress=False,
+        divergence_threshold=task.threshold,
+    )
+    why = classify_runs(res, task.sigma)
+    return [
+        _RunFigures(
+            tuple(w),
+            tuple(float(v) for v in r.stats["eso_error_after_transient_by_state"]),
+            float(residual_consensus_error(r)),
+            float(r.stats["max_quantizer_argument"]),
+            run_envelope([r], task.tau0),
+        )
+        for r, w in zip(res, why, strict=True)
+    ]
+
+
+def _envelope_of(figures) -> tuple | None:
+    """:func:`run_envelope` of all runs, from the per-run envelopes (max is exact)."""
+    env = None
+    for f in figures:
+        if f.envelope is not None:
+            cur = np.asarray(f.envelope)
+            env = cur if env is None else np.maximum(env, cur)
+    return None if env is None else tuple(float(v) for v in env)
+
+
+def _trial(eps, figures, M, seconds, note="") -> EpsTrial:
     failures = dict.fromkeys(FAILURE_KINDS, 0)
     reasons = dict.fromkeys(FAILURE_KINDS, 0)
-    for w in why:
-        if w:
-            failures[w[0]] += 1
-        for kind in w:
+    for f in figures:
+        if f.why:
+            failures[f.why[0]] += 1
+        for kind in f.why:
             reasons[kind] += 1
-    n = len(results[0].stats["eso_error_after_transient_by_state"]) if results else 0
+    n = len(figures[0].eso_error_by_state) if figures else 0
     eso_err = np.zeros(n)
-    for res in results:
-        eso_err = np.maximum(eso_err, np.asarray(res.stats["eso_error_after_transient_by_state"]))
-    resid = max((residual_consensus_error(r) for r in results), default=math.inf)
-    qmax = max((float(r.stats["max_quantizer_argument"]) for r in results), default=0.0)
+    for f in figures:
+        eso_err = np.maximum(eso_err, np.asarray(f.eso_error_by_state))
+    resid = max((f.residual for f in figures), default=math.inf)
+    qmax = max((f.max_quantizer_argument for f in figures), default=0.0)
     return EpsTrial(
         float(eps),
-        len(results),
-        sum(1 for w in why if not w),
+        len(figures),
+        sum(1 for f in figures if not f.why),
         failures,
         reasons,
         float(resid),
@@ -296,6 +416,8 @@ def tune_eps(
     refine_M: bool = True,
     batch_size: int = 1,
     progress: bool = False,
+    workers: int | None = 1,
+    scheduler: Any = None,
     _bound_M=None,
 ) -> EpsTuning:
     """Find the largest eps on the grid for which every Monte-Carlo run succeeds.
@@ -320,7 +442,16 @@ def tune_eps(
     margin : float, optional
         ``M_margin`` for the refinement (default ``[tuning] M_margin``).
     batch_size : int
-        Runs per compiled simulator call (1 is fastest, see ``workflow/_nonlinear.py``).
+        Runs per compiled simulator call and per engine task (1 is fastest, see
+        ``workflow/_nonlinear.py``).
+    progress : bool
+        A bar over the grid and one over each trial's runs, on a terminal.
+    workers : int or None
+        1 (default): the runs are simulated in this process, one after the other; n > 1:
+        on a local Dask cluster of n workers; None: one worker per core. The result is
+        the same for every choice (module docstring).
+    scheduler : str or distributed.Client, optional
+        An existing Dask scheduler (``tcp://HOST:PORT``) or client to run the trials on.
 
     Returns
     -------
@@ -357,29 +488,24 @@ def tune_eps(
     x0, z0 = initial_states(problem, runs, np.random.default_rng([seed, 11]))
     tau0 = min(transient, steps * T)
 
+    from zihdesign.workflow._engine import map_tasks  # the engine loads Dask only if used
+
+    ref = ProblemRef(problem)
+    size = max(1, int(batch_size))
+
     def simulate(eps, Mv):
         t0 = time.perf_counter()
         # a plant state 1000 times beyond the bounds on rho is a failed run: stop it there
         # (diverging runs are the expensive ones: their substeps are refined)
         thr = DIVERGENCE_FACTOR * max(1.0, *(abs(v) for v in Mv[:-1]))
-        res = simulate_runs(
-            problem,
-            params,
-            eps=eps,
-            l=l,
-            M=Mv,
-            x0=x0,
-            z0=z0,
-            success=success,
-            sigma=sigma,
-            tau0=tau0,
-            record=("rho", "rho_hat", "eso_error"),
-            decimate=1,
-            batch_size=batch_size,
-            progress=progress,
-            divergence_threshold=thr,
-        )
-        return res, time.perf_counter() - t0
+        tasks = [
+            _EpsTask(ref, params, float(eps), tuple(l), tuple(Mv), x0[a : a + size],
+                     z0[a : a + size], success[a : a + size], sigma, tau0, size, thr)
+            for a in range(0, runs, size)
+        ]
+        chunks = map_tasks(_run_eps_task, tasks, workers=workers, scheduler=scheduler,
+                           progress=progress, desc=f"eps = {eps:g}")
+        return [f for chunk in chunks for f in chunk], time.perf_counter() - t0
 
     trials: list[EpsTrial] = []
     chosen = None
@@ -397,13 +523,13 @@ def tune_eps(
                 if (trials and trials[-1].eps == eps)
                 else ""
             )
-            trial = _trial(eps, res, sigma, M_cur, l, sec, note)
+            trial = _trial(eps, res, M_cur, sec, note)
             trials.append(trial)
             if trial.successes < trial.runs:
                 idx += 1
                 tick.advance()
                 continue
-            env = run_envelope(res, tau0)
+            env = _envelope_of(res)
             envelope = env
             if fixed_M or not refine_M or env is None or refinements >= _MAX_REFINEMENTS:
                 chosen = eps
