@@ -20,6 +20,7 @@ import numpy as np
 from zihdesign._core.plot import ResultPlot, subplots
 from zihdesign.dos import Bernoulli
 from zihdesign.errors import SimulationError
+from zihdesign.workflow._engine import map_tasks
 from zihdesign.workflow._make import synthesized_design
 from zihdesign.workflow._problem import as_problem
 from zihdesign.workflow._simulate import run_feng_ishii, run_zih_linear
@@ -188,15 +189,13 @@ def dos_level_sweep(
     workers : int or None
         1 (default): the levels run in this process; n > 1: on a local Dask cluster of n
         workers; None: one worker per core. The rows are the same for every choice.
-    scheduler : str or distributed.Client, optional
-        An existing Dask scheduler (``tcp://HOST:PORT``) or client.
+    scheduler : str, optional
+        ``tcp://HOST:PORT`` of an existing Dask scheduler.
 
     Returns
     -------
     DosSweep
     """
-    from zihdesign.workflow._engine import map_tasks  # the engine loads Dask only if used
-
     if model != "bernoulli":
         raise SimulationError(f"unknown sweep model {model!r}; valid: bernoulli", field="model")
     problem = as_problem(spec)

@@ -55,6 +55,7 @@ from zihdesign._core.warnings import warn
 # M_RAISE_TOL and run_envelope moved to the eso layer; the old names stay importable here.
 from zihdesign.eso import M_RAISE_TOL, EsoBounds, raise_M, run_envelope  # noqa: F401
 from zihdesign.gains import validate_eso_gains
+from zihdesign.workflow._engine import map_tasks
 from zihdesign.workflow._nonlinear import (
     RESIDUAL_WINDOW,
     default_eso_gains,
@@ -450,8 +451,8 @@ def tune_eps(
         1 (default): the runs are simulated in this process, one after the other; n > 1:
         on a local Dask cluster of n workers; None: one worker per core. The result is
         the same for every choice (module docstring).
-    scheduler : str or distributed.Client, optional
-        An existing Dask scheduler (``tcp://HOST:PORT``) or client to run the trials on.
+    scheduler : str, optional
+        ``tcp://HOST:PORT`` of an existing Dask scheduler to run the trials on.
 
     Returns
     -------
@@ -487,8 +488,6 @@ def tune_eps(
     )
     x0, z0 = initial_states(problem, runs, np.random.default_rng([seed, 11]))
     tau0 = min(transient, steps * T)
-
-    from zihdesign.workflow._engine import map_tasks  # the engine loads Dask only if used
 
     ref = ProblemRef(problem)
     size = max(1, int(batch_size))
