@@ -1,0 +1,164 @@
+"""campaign_summary: Wilson intervals against closed forms and scipy, counts and quantiles
+against literal loops over seeded rows, the printed lines and the figure's data."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from zihdesign.errors import SimulationError
+from zihdesign.workflow._campaign_summary import (
+    PAPER_BASELINE_BREAKDOWN,
+    WILSON_Z,
+    campaign_summary,
+    plot_summary,
+    summary_lines,
+    wilson_interval,
+)
+
+
+def _literal_wilson(k, n, z=WILSON_Z):
+    # the score interval solved as the roots of (p - phat)^2 = z^2 p (1 - p) / n
+    phat = k / n
+    a = 1 + z * z / n
+    b = -(2 * phat + z * z / n)
+    c = phat * phat
+    disc = math.sqrt(b * b - 4 * a * c)
+    return (-b - disc) / (2 * a), (-b + disc) / (2 * a)
+
+
+def test_z_is_the_normal_975_quantile():
+    assert 0.5 * math.erfc(-WILSON_Z / math.sqrt(2)) == pytest.approx(0.975, abs=1e-15)
+
+
+@pytest.mark.parametrize(("k", "n"), [(0, 1), (0, 10), (3, 10), (7, 10), (10, 10), (512, 1000),
+                                      (1, 10000)])
+def test_wilson_equals_the_quadratic_roots_and_scipy(k, n):
+    lo, hi = wilson_interval(k, n)
+    want = _literal_wilson(k, n)
+    assert (lo, hi) == pytest.approx(want, abs=1e-14)
+    stats = pytest.importorskip("scipy.stats")
+    ci = stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+    assert (lo, hi) == pytest.approx((ci.low, ci.high), abs=1e-12)
+
+
+def test_wilson_closed_forms_at_the_ends():
+    z2 = WILSON_Z ** 2
+    assert wilson_interval(0, 10) == pytest.approx((0.0, z2 / (10 + z2)), abs=1e-15)
+    assert wilson_interval(10, 10) == pytest.approx((10 / (10 + z2), 1.0), abs=1e-15)
+    # 0 of 1,000 runs: the docstring's [0, 0.0038]
+    assert wilson_interval(0, 1000)[1] == pytest.approx(0.00383, abs=1e-5)
+    with pytest.raises(SimulationError):
+        wilson_interval(3, 2)
+    with pytest.raises(SimulationError):
+        wilson_interval(0, 0)
+
+
+def _rows(seed=4, points=3, runs=50, baseline=True, attempts=True):
+    rng = np.random.default_rng(seed)
+    n = points * runs
+    d = {
+        "run": np.arange(n),
+        "point": np.repeat(np.arange(points), runs),
+        "reached_consensus": rng.random(n) < 0.8,
+        "saturations": rng.integers(0, 3, n) * (rng.random(n) < 0.3),
+        "final_consensus_error": rng.exponential(1e-3, n),
+    }
+    d["final_consensus_error"][::17] = np.inf  # diverged runs
+    if attempts:
+        d["attempts_to_consensus"] = np.where(d["reached_consensus"], rng.integers(10, 500, n), -1)
+    if baseline:
+        d["baseline_reached_consensus"] = rng.random(n) < 0.4
+        d["baseline_saturations"] = rng.integers(0, 2, n)
+        d["baseline_final_consensus_error"] = rng.exponential(1.0, n)
+    return pd.DataFrame(d)
+
+
+def test_counts_rates_and_quantiles_equal_a_literal_loop():
+    rows = _rows()
+    points = [{"dos_level": v} for v in (0.0, 0.05, 0.1)]
+    s = campaign_summary(rows, points)
+    assert s["parameters"] == ["dos_level"]
+    for i, e in enumerate(s["points"]):
+        k = n = sat = 0
+        errs, att = [], []
+        for _, r in rows.iterrows():
+            if r["point"] != i:
+                continue
+            n += 1
+            k += bool(r["reached_consensus"])
+            sat += r["saturations"] >= 1
+            if math.isfinite(r["final_consensus_error"]):
+                errs.append(r["final_consensus_error"])
+            if r["reached_consensus"]:
+                att.append(r["attempts_to_consensus"])
+        z = e["zihdesign"]
+        assert e["values"] == points[i] and e["runs"] == n == z["runs"]
+        assert z["consensus"] == k and z["consensus_rate"] == k / n
+        assert z["consensus_interval"] == pytest.approx(list(_literal_wilson(k, n)), abs=1e-14)
+        assert z["saturation_rate"] == sat / n
+        assert z["non_finite_final_errors"] == n - len(errs)
+        errs.sort()
+        # linear interpolation at q (n - 1), written out
+        for key, q in (("q05", 0.05), ("q50", 0.5), ("q95", 0.95)):
+            h = q * (len(errs) - 1)
+            lo = math.floor(h)
+            want = errs[lo] + (h - lo) * (errs[min(lo + 1, len(errs) - 1)] - errs[lo])
+            assert z["final_consensus_error"][key] == pytest.approx(want, rel=1e-12)
+        assert z["attempts_to_consensus"]["q50"] == pytest.approx(float(np.median(att)))
+        b = e["baseline"]
+        kb = int(rows[rows.point == i].baseline_reached_consensus.sum())
+        assert b["consensus"] == kb and b["attempts_to_consensus"] is None
+
+
+def test_without_baseline_or_attempts_and_json_round_trip():
+    rows = _rows(baseline=False, attempts=False)
+    s = campaign_summary(rows, [{"K": 1}, {"K": 2}, {"K": 3}])
+    assert all(e["baseline"] is None for e in s["points"])
+    assert all(e["zihdesign"]["attempts_to_consensus"] is None for e in s["points"])
+    assert json.loads(json.dumps(s)) == s
+    text = str(summary_lines(s))
+    assert "K = 2: 50 runs; zihdesign consensus" in text and "Wilson" in text
+    assert "baseline" not in text
+
+
+def test_rows_beyond_the_points_are_an_error():
+    with pytest.raises(SimulationError, match="sweep points"):
+        campaign_summary(_rows(points=3), [{"K": 1}, {"K": 2}])
+
+
+def test_curve_draws_rates_and_marks_the_dos_bounds():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    rows = _rows()
+    s = campaign_summary(rows, [{"dos_level": v} for v in (0.0, 0.05, 0.1)])
+    p = plot_summary(s, baseline_bound=0.052)
+    ax = p.axes[0, 0]
+    zih, base = (c.lines[0] for c in ax.containers)  # errorbar containers: the data lines
+    assert list(zih.get_ydata()) == [e["zihdesign"]["consensus_rate"] for e in s["points"]]
+    assert list(base.get_ydata()) == [e["baseline"]["consensus_rate"] for e in s["points"]]
+    vlines = [ln.get_xdata()[0] for ln in ax.get_lines() if ln.get_label().startswith(("paper", "Remark"))]
+    assert PAPER_BASELINE_BREAKDOWN in vlines and 0.052 in vlines
+    p.close()
+
+
+def test_two_parameters_draw_one_heat_map_per_scheme():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    pts = [{"K": k, "T": t} for k in (1, 2) for t in (0.1, 0.2, 0.3)]
+    rows = _rows(points=6, runs=10)
+    s = campaign_summary(rows, pts)
+    p = plot_summary(s)
+    assert p.axes.shape == (1, 2)
+    Z = p.axes[0, 0].get_images()[0].get_array()
+    for e in s["points"]:
+        r = [0.1, 0.2, 0.3].index(e["values"]["T"])
+        c = [1, 2].index(e["values"]["K"])
+        assert Z[r, c] == e["zihdesign"]["consensus_rate"]
+    p.close()
