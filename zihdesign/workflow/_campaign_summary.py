@@ -58,7 +58,7 @@ PAPER_BASELINE_BREAKDOWN = 0.07
 
 # The row columns read, per scheme: (reached consensus, saturations, final error, attempts
 # to consensus). The baseline's carry the prefix "baseline_".
-_COLUMNS = ("reached_consensus", "saturations", "final_consensus_error", "attempts_to_consensus")
+_COLUMNS = ("consensus_reached", "saturations", "final_consensus_error", "attempts_to_consensus")
 _SCHEMES = (("zihdesign", ""), ("baseline", "baseline_"))
 
 
@@ -129,50 +129,60 @@ def _scheme(rows: Any, prefix: str) -> dict[str, Any] | None:
     return out
 
 
-def campaign_summary(rows: Any, points: Sequence[Mapping[str, Any]],
-                     point_column: str = "point") -> dict[str, Any]:
+def campaign_summary(rows: Any, points: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """Per sweep point, the consensus rate (Wilson 95 %), saturation rate and quantiles.
 
     Parameters
     ----------
     rows : pandas.DataFrame
-        One row per run: ``point_column`` (the sweep point's index into ``points``),
-        ``reached_consensus``, ``saturations``, ``final_consensus_error`` and optionally
-        ``attempts_to_consensus``; the baseline's columns carry the prefix
-        ``baseline_`` (module docstring).
-    points : sequence of mapping
-        The sweep points, each ``{parameter: value}`` (``{}`` for a plain Monte-Carlo).
-    point_column : str
-        The column holding the point index.
+        One row per run (:meth:`Campaign.runs_table <zihdesign.Campaign.runs_table>`):
+        ``point_id``, ``consensus_reached``, ``saturations``, ``final_consensus_error``
+        and optionally ``attempts_to_consensus``; the baseline's columns carry the
+        prefix ``baseline_`` (module docstring).
+    points : sequence of dict
+        The sweep points, each with ``point_id``, ``values`` (``{}`` for a plain
+        Monte-Carlo) and ``certified``.
 
     Returns
     -------
     dict
-        ``{"confidence": 0.95, "interval": "wilson", "quantiles": [...], "parameters":
-        [...], "points": [{"point", "values", "runs", "zihdesign": {...},
-        "baseline": {...} or None}, ...]}``, JSON-ready.
+        ``{"runs": total rows, "confidence": 0.95, "interval": "wilson", "quantiles":
+        [...], "parameters": [swept names], "points": [{"point_id", "values",
+        "certified", "runs", "consensus_rate", "saturation_rate", "zihdesign": {...},
+        "baseline": {...} or None}, ...]}``, JSON-ready. The point's own
+        ``consensus_rate`` and ``saturation_rate`` are zihdesign's; a point without rows
+        (not certified, or not computed yet) has None there and ``"zihdesign": None``.
     """
     points = [dict(p) for p in points]
-    if point_column not in rows.columns and len(points) > 1:
-        raise SimulationError(f"the rows have no {point_column!r} column for {len(points)} "
-                              "sweep points", field=point_column)
     params: list[str] = []
     for p in points:
-        params.extend(k for k in p if k not in params)
-    ids = (np.asarray(rows[point_column], dtype=np.int64) if point_column in rows.columns
+        params.extend(k for k in p.get("values", {}) if k not in params)
+    known = {int(p["point_id"]) for p in points}
+    ids = (np.asarray(rows["point_id"], dtype=np.int64) if "point_id" in rows.columns
            else np.zeros(len(rows), dtype=np.int64))
-    bad = sorted(set(ids.tolist()) - set(range(len(points))))
+    bad = sorted(set(ids.tolist()) - known)
     if bad:
-        raise SimulationError(f"rows name sweep points {bad[:5]} beyond the {len(points)} given",
-                              field=point_column)
+        raise SimulationError(f"rows name sweep points {bad[:5]} that the campaign does not "
+                              f"have (points {sorted(known)[:5]}...)", field="point_id")
     out = []
-    for i, p in enumerate(points):
-        sub = rows[ids == i]
-        entry: dict[str, Any] = {"point": i, "values": p, "runs": len(sub)}
+    for p in points:
+        pid = int(p["point_id"])
+        sub = rows[ids == pid]
+        n = len(sub)
+        entry: dict[str, Any] = {
+            "point_id": pid,
+            "values": dict(p.get("values", {})),
+            "certified": bool(p.get("certified", True)),
+            "runs": n,
+        }
         for name, prefix in _SCHEMES:
-            entry[name] = _scheme(sub, prefix)
+            entry[name] = _scheme(sub, prefix) if n else None
+        z = entry["zihdesign"] or {}
+        entry["consensus_rate"] = z.get("consensus_rate")
+        entry["saturation_rate"] = z.get("saturation_rate")
         out.append(entry)
     return {
+        "runs": len(rows),
         "confidence": 0.95,
         "interval": "wilson",
         "quantiles": list(QUANTILES),
@@ -198,6 +208,9 @@ def summary_lines(summary: Mapping[str, Any], *, title: str = "campaign") -> Sum
     lines = []
     for e in summary["points"]:
         where = ", ".join(f"{k} = {number(v)}" for k, v in e["values"].items()) or "all runs"
+        if not e.get("certified", True):
+            lines.append(f"{where}: not certified, not simulated")
+            continue
         parts = [f"{where}: {e['runs']} runs"]
         for name, _ in _SCHEMES:
             s = e.get(name)
@@ -208,7 +221,7 @@ def summary_lines(summary: Mapping[str, Any], *, title: str = "campaign") -> Sum
                          f"{number(s.get('saturation_rate'), 4)}, median final error "
                          f"{number(med, 4)}")
         lines.append("; ".join(parts))
-    lines.append("intervals: Wilson score, 95 %")
+    lines.append(f"{summary.get('runs', 0)} runs; intervals: Wilson score, 95 %")
     return Summary(summary, lines, title=title)
 
 

@@ -26,7 +26,23 @@ from zihdesign.workflow._problem import as_problem
 from zihdesign.workflow._simulate import run_feng_ishii, run_zih_linear
 from zihdesign.workflow._tuning import ProblemRef
 
-__all__ = ["DosSweep", "DosSweepRow", "dos_level_sweep", "feng_ishii_level_bound"]
+__all__ = [
+    "DosSweep",
+    "DosSweepRow",
+    "dos_level_sweep",
+    "dos_level_table",
+    "feng_ishii_level_bound",
+]
+
+
+def dos_level_table(level: float, model: str = "bernoulli") -> dict:
+    """The ``[dos]`` table of one DoS level of a sweep (the one place a level becomes an
+    attack): ``bernoulli``, every attempt lost with probability ``level``."""
+    if model != "bernoulli":
+        raise SimulationError(f"unknown sweep model {model!r}; valid: bernoulli", field="model")
+    if not 0 <= level < 1:
+        raise SimulationError(f"levels must lie in [0, 1), got {level}", field="levels")
+    return {"model": "bernoulli", "p": float(level)}
 
 
 def feng_ishii_level_bound(gamma1: float, gamma2: float) -> float:
@@ -138,7 +154,7 @@ class _LevelTask:
 def _run_level(task: _LevelTask) -> DosSweepRow:
     """Both schemes on the level's DoS patterns (drawn from ``[seed, 0, index]``)."""
     problem, p, b, x0 = task.problem.get(), task.params, task.baseline, task.x0
-    success = Bernoulli(task.level).sample_batch(
+    success = Bernoulli(dos_level_table(task.level)["p"]).sample_batch(
         x0.shape[0], task.steps + 1, T=p.T, rng=np.random.default_rng([task.seed, 0, task.index])
     )
     ours = run_zih_linear(problem, p, x0, success, record="summary")
@@ -205,8 +221,7 @@ def dos_level_sweep(
         )
     levels = [float(v) for v in levels]
     for lev in levels:  # all checked before any work starts
-        if not 0 <= lev < 1:
-            raise SimulationError(f"levels must lie in [0, 1), got {lev}", field="levels")
+        dos_level_table(lev, model)
     d = synthesized_design(problem)
     p, b = d.parameters, problem.spec.baseline
     steps = int(steps or problem.spec.simulate.steps or 200)

@@ -58,21 +58,25 @@ def test_wilson_closed_forms_at_the_ends():
         wilson_interval(0, 0)
 
 
+def _pts(values):
+    return [{"point_id": i, "values": v, "certified": True} for i, v in enumerate(values)]
+
+
 def _rows(seed=4, points=3, runs=50, baseline=True, attempts=True):
     rng = np.random.default_rng(seed)
     n = points * runs
     d = {
         "run": np.arange(n),
-        "point": np.repeat(np.arange(points), runs),
-        "reached_consensus": rng.random(n) < 0.8,
+        "point_id": np.repeat(np.arange(points), runs),
+        "consensus_reached": rng.random(n) < 0.8,
         "saturations": rng.integers(0, 3, n) * (rng.random(n) < 0.3),
         "final_consensus_error": rng.exponential(1e-3, n),
     }
     d["final_consensus_error"][::17] = np.inf  # diverged runs
     if attempts:
-        d["attempts_to_consensus"] = np.where(d["reached_consensus"], rng.integers(10, 500, n), -1)
+        d["attempts_to_consensus"] = np.where(d["consensus_reached"], rng.integers(10, 500, n), -1)
     if baseline:
-        d["baseline_reached_consensus"] = rng.random(n) < 0.4
+        d["baseline_consensus_reached"] = rng.random(n) < 0.4
         d["baseline_saturations"] = rng.integers(0, 2, n)
         d["baseline_final_consensus_error"] = rng.exponential(1.0, n)
     return pd.DataFrame(d)
@@ -80,24 +84,26 @@ def _rows(seed=4, points=3, runs=50, baseline=True, attempts=True):
 
 def test_counts_rates_and_quantiles_equal_a_literal_loop():
     rows = _rows()
-    points = [{"dos_level": v} for v in (0.0, 0.05, 0.1)]
+    points = _pts([{"dos_level": v} for v in (0.0, 0.05, 0.1)])
     s = campaign_summary(rows, points)
+    assert s["runs"] == len(rows)
     assert s["parameters"] == ["dos_level"]
     for i, e in enumerate(s["points"]):
         k = n = sat = 0
         errs, att = [], []
         for _, r in rows.iterrows():
-            if r["point"] != i:
+            if r["point_id"] != i:
                 continue
             n += 1
-            k += bool(r["reached_consensus"])
+            k += bool(r["consensus_reached"])
             sat += r["saturations"] >= 1
             if math.isfinite(r["final_consensus_error"]):
                 errs.append(r["final_consensus_error"])
-            if r["reached_consensus"]:
+            if r["consensus_reached"]:
                 att.append(r["attempts_to_consensus"])
         z = e["zihdesign"]
-        assert e["values"] == points[i] and e["runs"] == n == z["runs"]
+        assert e["values"] == points[i]["values"] and e["runs"] == n == z["runs"]
+        assert e["consensus_rate"] == z["consensus_rate"]  # the point's own is zihdesign's
         assert z["consensus"] == k and z["consensus_rate"] == k / n
         assert z["consensus_interval"] == pytest.approx(list(_literal_wilson(k, n)), abs=1e-14)
         assert z["saturation_rate"] == sat / n
@@ -111,13 +117,13 @@ def test_counts_rates_and_quantiles_equal_a_literal_loop():
             assert z["final_consensus_error"][key] == pytest.approx(want, rel=1e-12)
         assert z["attempts_to_consensus"]["q50"] == pytest.approx(float(np.median(att)))
         b = e["baseline"]
-        kb = int(rows[rows.point == i].baseline_reached_consensus.sum())
+        kb = int(rows[rows.point_id == i].baseline_consensus_reached.sum())
         assert b["consensus"] == kb and b["attempts_to_consensus"] is None
 
 
 def test_without_baseline_or_attempts_and_json_round_trip():
     rows = _rows(baseline=False, attempts=False)
-    s = campaign_summary(rows, [{"K": 1}, {"K": 2}, {"K": 3}])
+    s = campaign_summary(rows, _pts([{"K": 1}, {"K": 2}, {"K": 3}]))
     assert all(e["baseline"] is None for e in s["points"])
     assert all(e["zihdesign"]["attempts_to_consensus"] is None for e in s["points"])
     assert json.loads(json.dumps(s)) == s
@@ -128,7 +134,17 @@ def test_without_baseline_or_attempts_and_json_round_trip():
 
 def test_rows_beyond_the_points_are_an_error():
     with pytest.raises(SimulationError, match="sweep points"):
-        campaign_summary(_rows(points=3), [{"K": 1}, {"K": 2}])
+        campaign_summary(_rows(points=3), _pts([{"K": 1}, {"K": 2}]))
+
+
+def test_a_point_without_rows_has_no_rates():
+    rows = _rows(points=1, runs=5)
+    pts = _pts([{"beta0": 1e-3}, {"beta0": 5e3}])
+    pts[1]["certified"] = False
+    s = campaign_summary(rows, pts)
+    e = s["points"][1]
+    assert e["runs"] == 0 and e["consensus_rate"] is None and e["zihdesign"] is None
+    assert "beta0 = 5000: not certified" in str(summary_lines(s))
 
 
 def test_curve_draws_rates_and_marks_the_dos_bounds():
@@ -136,7 +152,7 @@ def test_curve_draws_rates_and_marks_the_dos_bounds():
 
     matplotlib.use("Agg")
     rows = _rows()
-    s = campaign_summary(rows, [{"dos_level": v} for v in (0.0, 0.05, 0.1)])
+    s = campaign_summary(rows, _pts([{"dos_level": v} for v in (0.0, 0.05, 0.1)]))
     p = plot_summary(s, baseline_bound=0.052)
     ax = p.axes[0, 0]
     zih, base = (c.lines[0] for c in ax.containers)  # errorbar containers: the data lines
@@ -153,7 +169,7 @@ def test_two_parameters_draw_one_heat_map_per_scheme():
     matplotlib.use("Agg")
     pts = [{"K": k, "T": t} for k in (1, 2) for t in (0.1, 0.2, 0.3)]
     rows = _rows(points=6, runs=10)
-    s = campaign_summary(rows, pts)
+    s = campaign_summary(rows, _pts(pts))
     p = plot_summary(s)
     assert p.axes.shape == (1, 2)
     Z = p.axes[0, 0].get_images()[0].get_array()
