@@ -105,6 +105,8 @@ def run_campaign(runs: int, steps: int, chunk: int, workers: int) -> dict:
         n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
         dashboard_address=None, silence_logs=40,
     ) as lc, Client(lc) as client:
+        # at least 4 chunks per worker: one chunk of all runs would keep one worker busy
+        chunk = max(1, min(chunk, -(-runs // (4 * workers))))
         t0 = time.perf_counter()
         c = z.campaign(str(SPEC), out=Path(tmp) / "out", runs=runs, steps=steps, chunk=chunk,
                        scheduler=lc.scheduler_address)
@@ -117,7 +119,8 @@ def run_campaign(runs: int, steps: int, chunk: int, workers: int) -> dict:
 
 def _reached(c) -> int | None:
     try:
-        return int(sum(e["zihdesign"]["consensus"] for e in c.to_dict()["summary"]["points"]))
+        return int(sum(e["zihdesign"]["consensus"] for e in c.summary_dict()["points"]
+                       if e["zihdesign"]))
     except (KeyError, TypeError, AttributeError):
         return None
 
@@ -133,8 +136,8 @@ def run_cli(runs: int, steps: int) -> dict:
     cpu0 = time.process_time()
     v = z.simulate(problem, design=d, runs=runs, steps=steps, record="final")
     sec, cpu = time.perf_counter() - t0, time.process_time() - cpu0
-    reached = int(sum(bool(x) for x in v.summary().get("consensus_reached_per_run", [])))
-    return {"seconds": sec, "cpu": cpu, "peak_driver": _peak_self(), "reached": reached}
+    return {"seconds": sec, "cpu": cpu, "peak_driver": _peak_self(),
+            "consensus_rate": v.summary().get("consensus_rate")}
 
 
 def measure(mode: str, runs: int, steps: int, chunk: int, workers: int) -> dict:
@@ -158,7 +161,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="1,000 x 4,000 only")
     ap.add_argument("--modes", default=",".join(MODES), help="comma-separated subset of "
                     + ", ".join(MODES))
-    ap.add_argument("--chunk", type=int, default=1000, help="runs per chunk (kernel, campaign)")
+    ap.add_argument("--chunk", type=int, default=1000,
+                    help="runs per chunk (kernel; the campaign uses at most runs / (4 workers))")
     ap.add_argument("--workers", type=int, default=2, help="campaign workers")
     ap.add_argument("--json", type=Path, help="also write the figures to this file")
     ap.add_argument("--one", choices=MODES, help=argparse.SUPPRESS)
