@@ -656,6 +656,7 @@ def report(
     verify: Annotated[bool, typer.Option("--verify", help="Simulate again (needs --spec) for the trajectory plots.")] = False,
     fmt: Annotated[list[str] | None, typer.Option("--format", help="html, md or pdf: report.html, report.md (+ PNG figures), report.pdf (repeatable; default all three).")] = None,
     as_stored: Annotated[bool, typer.Option("--as-stored", help="Render a design.json whose stored certificate does not match its parameters, marked FORGED/UNVERIFIED.")] = False,
+    campaign: Annotated[Path | None, typer.Option("--campaign", help="A campaign's output folder (zihdesign campaign -o OUT): adds its summary table and figure.")] = None,
     wait: WaitOpt = False,
     quiet: QuietOpt = False,
     as_json: JsonOpt = False,
@@ -673,7 +674,7 @@ def report(
             with _quiet() if verify else contextlib.nullcontext():
                 d, paths = z.workflow.report_design_json(
                     design_json, target, spec=spec, verify=verify, as_stored=as_stored,
-                    formats=tuple(fmt) if fmt else ("html", "md", "pdf"),
+                    formats=tuple(fmt) if fmt else ("html", "md", "pdf"), campaign=campaign,
                 )
         if paths is None:
             # exit 3 like an uncertified design: the file claims what its parameters do not

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import re
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -215,7 +215,8 @@ def _figref(figures: Sequence[ReportFigure]):
 def build_report(design: Any, *, verification: Any = None, graph: Any = None,
                  graph_source: str | None = None, pareto: Any = None, pareto_note: str = "",
                  paper: tuple | None = None,
-                 equations: PlantEquations | None = None) -> Report:
+                 equations: PlantEquations | None = None,
+                 campaign: Mapping[str, Any] | None = None) -> Report:
     """Render the report of a design in memory (HTML, Markdown, figures).
 
     Everything drawn is passed in; the report computes and looks up nothing (use
@@ -242,6 +243,10 @@ def build_report(design: Any, *, verification: Any = None, graph: Any = None,
     equations : PlantEquations, optional
         The strict-feedback plant's equations as LaTeX; without them they are shown as
         the design.json text.
+    campaign : dict, optional
+        ``{"summary": dict, "figure": ResultPlot or None, "source": str}``: a campaign's
+        summary (:func:`zihdesign.workflow._campaign_summary.campaign_summary`) and its
+        figure, shown as a section (a table per sweep point and the figure).
 
     Returns
     -------
@@ -251,7 +256,8 @@ def build_report(design: Any, *, verification: Any = None, graph: Any = None,
 
     with matplotlib.rc_context(_RC):
         b = _Builder(design, verification=verification, graph=graph, graph_source=graph_source,
-                     pareto=pareto, pareto_note=pareto_note, paper=paper, equations=equations)
+                     pareto=pareto, pareto_note=pareto_note, paper=paper, equations=equations,
+                     campaign=campaign)
         head = b.header()
         ctx = {
             **head,
@@ -263,6 +269,7 @@ def build_report(design: Any, *, verification: Any = None, graph: Any = None,
             "certificate": b.certificate_section(),
             "pareto": b.pareto_section(),
             "verification": b.verification_section(),
+            "campaign": b.campaign_section(),
             "reproducibility": b.reproducibility_section(),
         }
         ctx["report_notes"] = list(b.notes)
@@ -285,7 +292,8 @@ def write_report(design: Any, out_dir: str | Path, *, verification: Any = None,
                  graph: Any = None, graph_source: str | None = None, pareto: Any = None,
                  pareto_note: str = "", paper: tuple | None = None,
                  equations: PlantEquations | None = None, formats: Sequence[str] = FORMATS,
-                 index: dict | None = None) -> dict[str, Path]:
+                 index: dict | None = None,
+                 campaign: Mapping[str, Any] | None = None) -> dict[str, Path]:
     """Write the design report into ``out_dir``, with design.json, as one output set.
 
     Files: ``report.html`` (self-contained: inline CSS, embedded PNGs, no scripts or
@@ -298,7 +306,7 @@ def write_report(design: Any, out_dir: str | Path, *, verification: Any = None,
     ----------
     design : Design
     out_dir : path
-    verification, graph, graph_source, pareto, pareto_note, paper, equations
+    verification, graph, graph_source, pareto, pareto_note, paper, equations, campaign
         See :func:`build_report`.
     formats : sequence of {"html", "md", "pdf"}
     index : dict, optional
@@ -314,7 +322,7 @@ def write_report(design: Any, out_dir: str | Path, *, verification: Any = None,
     formats = _check_formats(formats)
     rep = build_report(design, verification=verification, graph=graph,
                        graph_source=graph_source, pareto=pareto, pareto_note=pareto_note,
-                       paper=paper, equations=equations)
+                       paper=paper, equations=equations, campaign=campaign)
     try:
         return rep.save(out_dir, formats, index=index)
     finally:

@@ -59,8 +59,10 @@ class _Builder(_PlantSections):
 
     def __init__(self, design: Any, *, verification: Any = None, graph: Any = None,
                  graph_source: str | None = None, pareto: Any = None, pareto_note: str = "",
-                 paper: tuple | None = None, equations: PlantEquations | None = None) -> None:
+                 paper: tuple | None = None, equations: PlantEquations | None = None,
+                 campaign: Mapping[str, Any] | None = None) -> None:
         self.d = design
+        self.campaign = campaign
         self.verification = verification
         self.graph = graph
         self.graph_source = graph_source
@@ -370,6 +372,59 @@ class _Builder(_PlantSections):
                                    "Attack model, seeds and horizon of the simulation."))
         return {"figures": figs, "tables": tables, "notes": notes,
                 "certified": summary.get("certified", self.d.certified)}
+
+    # ---------------------------------------------------------------- campaign
+    def campaign_section(self) -> dict | None:
+        """The campaign's table (one row per sweep point) and its figure, as given.
+
+        ``self.campaign`` is ``{"summary": campaign_summary(...) dict, "figure": a
+        ResultPlot or Figure or None, "source": where it came from}``.
+        """
+        c = self.campaign
+        if not c:
+            return None
+        summary = c["summary"]
+        params = list(summary.get("parameters", []))
+        schemes = [n for n in ("zihdesign", "baseline")
+                   if any(e.get(n) for e in summary["points"])]
+        head = [*params, "runs"]
+        for n in schemes:
+            who = "" if len(schemes) == 1 else (" (ours)" if n == "zihdesign" else " (baseline)")
+            head += [f"consensus{who}", f"95 % interval{who}", f"saturated{who}"]
+        head.append("median final error")
+        rows = []
+        for e in summary["points"]:
+            vals = [Cell(fmt(e["values"].get(k), 6), "num") for k in params]
+            if not e.get("certified", True):
+                rows.append((*vals, Cell("not certified, not simulated", "fail"),
+                             *[Cell("") for _ in head[len(params) + 1:]]))
+                continue
+            row = [*vals, Cell(fmt(e["runs"]), "num")]
+            for n in schemes:
+                st = e.get(n) or {}
+                rate, iv = st.get("consensus_rate"), st.get("consensus_interval")
+                row += [Cell("—" if rate is None else f"{st['consensus']}/{st['runs']} = "
+                             f"{fmt(rate, 4)}", "num"),
+                        Cell("—" if iv is None else f"[{fmt(iv[0], 4)}, {fmt(iv[1], 4)}]",
+                             "num"),
+                        Cell(fmt(st.get("saturation_rate"), 4), "num")]
+            med = ((e.get("zihdesign") or {}).get("final_consensus_error") or {}).get("q50")
+            row.append(Cell(fmt(med, 4), "num"))
+            rows.append(tuple(row))
+        total = summary.get("runs", sum(e["runs"] for e in summary["points"]))
+        table = Table.make(head, rows, f"Campaign{' ' + str(c['source']) if c.get('source') else ''}"
+                           f": {total} runs; consensus rate with its Wilson score 95 % interval, "
+                           "runs with at least one quantizer saturation, median final "
+                           "consensus error of our scheme.")
+        fig = None
+        if c.get("figure") is not None:
+            given = c["figure"]
+            fig = self.add_figure(
+                "campaign", "Consensus rate of the campaign's runs with its 95 % Wilson "
+                "interval against the swept parameter"
+                + (" (the paper's ~0.07 breakdown of the baseline and Remark 8's bound "
+                   "marked)" if params == ["dos_level"] else "") + ".", lambda: given)
+        return {"table": table, "figure": fig}
 
     def _plant_kind(self) -> str | None:
         """``"linear"``, ``"strict-feedback"`` or None, from the design's plant block."""

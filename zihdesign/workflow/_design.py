@@ -503,7 +503,7 @@ class Design:
         return Summary(self.to_dict(), lines[1:], title=lines[0])
 
     def report(self, path: str | Path, *, spec=None, graph=None, pareto=None, problem=None,
-               **kw) -> dict:
+               campaign=None, **kw) -> dict:
         """Write report.html, report.md and report.pdf into the folder ``path``.
 
         The report is given what this session already has: the verification run and
@@ -512,11 +512,13 @@ class Design:
         :func:`zihdesign.workflow.report_inputs`; further keyword arguments
         (``verification``, ``paper``, ``formats``, ``index``, or any of what
         ``report_inputs`` returns, e.g. ``graph_source``) to
-        :func:`zihdesign.report.write_report`.
+        :func:`zihdesign.report.write_report`. ``campaign`` (a
+        :class:`~zihdesign.Campaign`) adds a section with its summary table and figure.
         """
         kw.setdefault("verification", self.simulation)
         inputs = report_inputs(self, spec=spec, graph=graph, pareto=pareto,
-                               problem=problem if problem is not None else self.problem)
+                               problem=problem if problem is not None else self.problem,
+                               campaign=campaign)
         return write_report(self, path, **{**inputs, **kw})  # what the caller gave wins
 
     def _repr_html_(self) -> str:

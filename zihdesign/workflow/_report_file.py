@@ -8,6 +8,7 @@ from zihdesign._core.io import check_outputs, read_json
 from zihdesign.errors import OutputError, SpecError, ZihError
 from zihdesign.report import FORMATS
 from zihdesign.spec import load_spec
+from zihdesign.workflow._campaign import Campaign
 from zihdesign.workflow._design import Design
 from zihdesign.workflow._problem import build_graph, build_problem
 from zihdesign.workflow._simulate import simulate
@@ -26,6 +27,7 @@ def report_design_json(
     verify: bool = False,
     formats=FORMATS,
     as_stored: bool = False,
+    campaign: str | Path | None = None,
 ) -> tuple[Design, dict[str, Path] | None]:
     """Write the report set of a design.json file (what ``zihdesign report`` does).
 
@@ -46,6 +48,9 @@ def report_design_json(
     formats : sequence of {"html", "md", "pdf"}
     as_stored : bool
         Render a forged design.json anyway, marked.
+    campaign : path, optional
+        The folder a campaign wrote (``zihdesign campaign SPEC -o OUT``): its summary
+        table and figure become a section of the report.
 
     Returns
     -------
@@ -65,6 +70,8 @@ def report_design_json(
     design_json = Path(design_json)
     if verify and spec is None:
         raise SpecError("needs a spec to simulate", field="verify")
+    # the campaign is read first: a wrong folder fails before anything is built
+    camp = Campaign.load(campaign) if campaign is not None else None
     raw = read_json(design_json, max_bytes=MAX_DESIGN_BYTES)
     check_outputs(design_json.parent, raw, design_json.name)
     # the spec is read and its graph built once, for the spectrum check and the report
@@ -90,4 +97,4 @@ def report_design_json(
     # the recorded command, or the spec TOML recorded in design.json)
     given = {"graph_source": "the spec given"} if graph is not None else {}
     return d, d.report(target, verification=v, graph=graph, problem=problem, index=raw,
-                       formats=formats, **given)
+                       formats=formats, campaign=camp, **given)

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from zihdesign._core.fmt import number
-from zihdesign.errors import ZihError
+from zihdesign.errors import SpecError, ZihError
 from zihdesign.graph import Graph
 from zihdesign.report import PlantEquations
 from zihdesign.spec import Spec, load_spec, spec_hash
@@ -32,7 +32,8 @@ LARGE_N = 10_000
 MAX_REBUILT_AGENTS = 2_000_000
 
 
-def report_inputs(design, *, spec=None, graph=None, pareto=None, problem=None) -> dict[str, Any]:
+def report_inputs(design, *, spec=None, graph=None, pareto=None, problem=None,
+                  campaign=None) -> dict[str, Any]:
     """The keyword arguments of :func:`zihdesign.report.build_report` /
     :func:`~zihdesign.report.write_report` for ``design``.
 
@@ -49,11 +50,15 @@ def report_inputs(design, *, spec=None, graph=None, pareto=None, problem=None) -
     problem : Problem, optional
         The problem the design was made from: its graph and plant are used as they are
         (nothing is built again).
+    campaign : Campaign, optional
+        A campaign (:func:`zihdesign.campaign`, or ``zihdesign.Campaign.load(OUT)``): its
+        summary and figure become the report's campaign section.
 
     Returns
     -------
     dict
-        ``graph``, ``graph_source``, ``pareto``, ``pareto_note`` and ``equations``.
+        ``graph``, ``graph_source``, ``pareto``, ``pareto_note`` and ``equations``, and
+        ``campaign`` when one was given.
     """
     if graph is None and problem is not None:
         graph = problem.graph
@@ -68,13 +73,33 @@ def report_inputs(design, *, spec=None, graph=None, pareto=None, problem=None) -
     if pareto is None:
         pareto, note = _pareto(design)
     plant = problem.plant if problem is not None else None
-    return {
+    out = {
         "graph": graph,
         "graph_source": source,
         "pareto": pareto,
         "pareto_note": note,
         "equations": plant_equations(design.plant, design.extras.get("normal_form"), plant),
     }
+    if campaign is not None:
+        out["campaign"] = campaign_inputs(campaign)
+    return out
+
+
+def campaign_inputs(campaign) -> dict[str, Any]:
+    """What the report's campaign section shows: ``{"summary", "figure", "source"}``.
+
+    Parameters
+    ----------
+    campaign : Campaign
+        A campaign (``zihdesign.Campaign.load(OUT)`` for a folder a campaign wrote).
+    """
+    c = campaign
+    if not (callable(getattr(c, "summary_dict", None)) and callable(getattr(c, "plot", None))):
+        raise SpecError(f"campaign must be a zihdesign.Campaign (zihdesign.Campaign.load(OUT) "
+                        f"reads a campaign folder), got {type(c).__name__}", field="campaign")
+    summary = c.summary_dict()
+    figure = c.plot() if any(e["runs"] for e in summary["points"]) else None
+    return {"summary": summary, "figure": figure, "source": str(c.out)}
 
 
 def _graph_from_spec(design, spec) -> tuple[Graph | None, str | None]:

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from zihdesign.errors import SimulationError
+from zihdesign.errors import SimulationError, SpecError
 from zihdesign.workflow._campaign_summary import (
     PAPER_BASELINE_BREAKDOWN,
     WILSON_Z,
@@ -178,3 +178,132 @@ def test_two_parameters_draw_one_heat_map_per_scheme():
         c = [1, 2].index(e["values"]["K"])
         assert Z[r, c] == e["zihdesign"]["consensus_rate"]
     p.close()
+
+
+# ---------------------------------------------------------------- on a real campaign
+CAMPAIGN_SPEC = """
+name = "AUV campaign summary test"
+
+[graph]
+edges = [[1, 2], [1, 3], [1, 4], [1, 5]]
+
+[network]
+T = 1.0
+K = 1
+
+[plant]
+type = "linear"
+A = [[0, 1, 0], [0, 0, 1], [0.216, -1.502, 2.286]]
+B = [0, 0, 1]
+
+[initial]
+box = [[0, 100], [0, 100], [0, 100]]
+
+[design]
+theorem = "3"
+k = [-0.25, 0.0]
+
+[dos]
+model = "bernoulli"
+p = 0.2
+
+[simulate]
+steps = 150
+
+[baseline]
+scheme = "feng-ishii"
+Kc = [0.0720, -0.4426, 0.4029]
+gamma1 = 0.9
+gamma2 = 4.8
+beta0 = 100
+K = 1600
+
+[campaign]
+runs = 8
+seed = 3
+chunk = 4
+sweep = {dos_level = [0.0, 0.3]}
+"""
+
+
+@pytest.fixture(scope="module")
+def ran(tmp_path_factory):
+    import zihdesign as z
+
+    folder = tmp_path_factory.mktemp("campaign")
+    spec = folder / "spec.toml"
+    spec.write_text(CAMPAIGN_SPEC)
+    out = folder / "out"
+    return z.campaign(spec, out=out, workers=1, baseline="feng-ishii"), spec, out
+
+
+def test_campaign_json_holds_the_summary_of_the_rows(ran):
+    from zihdesign.workflow._sweep import feng_ishii_level_bound
+
+    c, _spec, out = ran
+    doc = json.loads((out / "campaign.json").read_text())
+    rows = c.runs_table()
+    assert doc["summary"] == json.loads(json.dumps(campaign_summary(rows, c.points)))
+    assert doc["baseline_bound"] == feng_ishii_level_bound(0.9, 4.8)
+    for e in doc["summary"]["points"]:
+        sel = rows[rows["point_id"] == e["point_id"]]
+        k = int(sel["consensus_reached"].sum())
+        assert e["zihdesign"]["consensus"] == k and e["runs"] == len(sel) == 8
+        assert e["zihdesign"]["consensus_interval"] == pytest.approx(
+            list(_literal_wilson(k, 8)), abs=1e-14)
+        assert e["baseline"]["consensus"] == int(sel["baseline_consensus_reached"].sum())
+    # to_dict / from_dict / load round trip, the summary lines print the rates
+    import zihdesign as z
+
+    again = z.Campaign.from_dict(json.loads(json.dumps(c.to_dict())))
+    assert again == c and z.Campaign.load(out) == c
+    s = c.summary()
+    assert s["points"][0]["consensus_rate"] == doc["summary"]["points"][0]["consensus_rate"]
+    assert "dos_level = 0.3: 8 runs; zihdesign consensus" in str(s)
+
+
+def test_campaign_plot_and_the_report_section(ran, tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import zihdesign as z
+
+    c, spec, out = ran
+    p = c.plot()
+    ax = p.axes[0, 0]
+    zih, base = (cont.lines[0] for cont in ax.containers)
+    pts = c.summary_dict()["points"]
+    assert list(zih.get_xdata()) == [0.0, 0.3]
+    assert list(base.get_ydata()) == [e["baseline"]["consensus_rate"] for e in pts]
+    labels = [ln.get_label() for ln in ax.get_lines()]
+    assert any(lb.startswith("Remark 8") for lb in labels)
+    p.close()
+
+    d = z.design(spec)
+    paths = d.report(tmp_path / "rep", campaign=c, formats=("html", "md"))
+    md = paths["md"].read_text()
+    assert "Verification campaign" in md and "figure:campaign" in paths
+    k = pts[1]["zihdesign"]["consensus"]
+    assert f"{k}/8 = " in md
+    html = paths["html"].read_text()
+    assert 'id="campaign"' in html
+    with pytest.raises(SpecError, match=r"zihdesign\.Campaign"):
+        d.report(tmp_path / "bad", campaign=str(out), formats=("md",))
+
+
+def test_cli_report_with_a_campaign(ran, tmp_path):
+    from typer.testing import CliRunner
+
+    from zihdesign.cli import app
+
+    _c, spec, out = ran
+    r = CliRunner().invoke(app, ["design", str(spec), "-o", str(tmp_path / "d"), "--quiet"])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(app, ["report", str(tmp_path / "d" / "design.json"), "--campaign",
+                                 str(out), "--format", "md", "--quiet"])
+    assert r.exit_code == 0, r.output
+    md = (tmp_path / "d" / "report.md").read_text()
+    assert "Verification campaign" in md and "Wilson" in md
+    r = CliRunner().invoke(app, ["report", str(tmp_path / "d" / "design.json"), "--campaign",
+                                 str(tmp_path), "--format", "md", "--quiet"])
+    assert r.exit_code != 0 and "no campaign" in r.output
