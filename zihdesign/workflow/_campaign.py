@@ -29,13 +29,13 @@ from typing import Any
 import numpy as np
 import tomllib
 
-from zihdesign._core.io import to_jsonable
-from zihdesign._core.plot import ResultPlot, subplots
+from zihdesign._core.fmt import Summary
+from zihdesign._core.io import to_jsonable, write_atomic
 from zihdesign.errors import InfeasibleError, SimulationError, SolverError, SpecError
 from zihdesign.sim import simulate_feng_ishii, simulate_zih_linear
 from zihdesign.spec import Spec, dump_spec_toml, load_spec, spec_hash
 from zihdesign.spec._schema import SWEEP_AXES, CampaignSection
-from zihdesign.workflow._campaign_summary import campaign_summary
+from zihdesign.workflow._campaign_summary import campaign_summary, plot_summary, summary_lines
 from zihdesign.workflow._engine import (
     Chunk,
     ChunkRun,
@@ -47,7 +47,7 @@ from zihdesign.workflow._make import synthesized_design
 from zihdesign.workflow._native import spec_or_keywords
 from zihdesign.workflow._problem import Problem, as_problem
 from zihdesign.workflow._simulate import baseline_table
-from zihdesign.workflow._sweep import dos_level_table
+from zihdesign.workflow._sweep import dos_level_table, feng_ishii_level_bound
 
 __all__ = ["Campaign", "campaign", "campaign_points", "run_streams", "simulate_run"]
 
@@ -246,6 +246,9 @@ class Campaign:
         ``"feng-ishii"`` when the baseline ran beside every run.
     chunks : ChunkRun or None
         What this call computed (None for :meth:`load`).
+    baseline_bound : float or None
+        Remark 8's tolerable DoS level of the ``[baseline]`` (marked on a ``dos_level``
+        figure), when the baseline ran.
     """
 
     out: Path
@@ -257,6 +260,7 @@ class Campaign:
     points: tuple[dict, ...]
     baseline: str | None = None
     chunks: ChunkRun | None = field(default=None, compare=False)
+    baseline_bound: float | None = None
 
     @property
     def runs_dir(self) -> Path:
@@ -279,10 +283,32 @@ class Campaign:
         rows = pd.concat(tables, ignore_index=True)
         return rows.sort_values("run", kind="stable").reset_index(drop=True)
 
-    def summary(self) -> dict:
-        """Per sweep point: rows, consensus rate, saturation rate
-        (:func:`~zihdesign.workflow._campaign_summary.campaign_summary`)."""
+    def summary_dict(self) -> dict:
+        """Per sweep point: runs, consensus rate with its Wilson 95 % interval, saturation
+        rate, final-error quantiles, for zihdesign and the baseline
+        (:func:`~zihdesign.workflow._campaign_summary.campaign_summary`), JSON-ready."""
         return campaign_summary(self.runs_table(), self.points)
+
+    def summary(self) -> Summary:
+        """The printable :class:`~zihdesign._core.fmt.Summary` of :meth:`summary_dict`
+        (a mapping with the same keys: ``s["points"][i]["consensus_rate"]``)."""
+        return summary_lines(self.summary_dict(), title=repr(self))
+
+    def write_summary(self, summary: Mapping[str, Any] | None = None) -> Path:
+        """Write ``out/campaign.json`` atomically: :meth:`to_dict` (the manifest's
+        metadata) and ``"summary"`` (:meth:`summary_dict`, or the one given).
+
+        Returns
+        -------
+        Path
+        """
+        import json
+
+        doc = self.to_dict()
+        doc["summary"] = to_jsonable(dict(summary) if summary is not None
+                                     else self.summary_dict())
+        return write_atomic(Path(self.out) / "campaign.json",
+                            json.dumps(doc, indent=1, allow_nan=False) + "\n")
 
     def to_dict(self) -> dict:
         """JSON-ready dict (no rows; see :meth:`runs_table`)."""
@@ -295,6 +321,7 @@ class Campaign:
             "chunk": self.chunk,
             "sweep": self.sweep,
             "baseline": self.baseline,
+            "baseline_bound": self.baseline_bound,
             "points": list(self.points),
         })
 
@@ -303,7 +330,7 @@ class Campaign:
         """The inverse of :meth:`to_dict`."""
         return cls(Path(doc["out"]), doc["spec_sha256"], int(doc["seed"]), int(doc["runs"]),
                    int(doc["chunk"]), dict(doc["sweep"]), tuple(doc["points"]),
-                   doc.get("baseline"))
+                   doc.get("baseline"), baseline_bound=doc.get("baseline_bound"))
 
     @classmethod
     def load(cls, out: str | Path) -> Campaign:
@@ -316,23 +343,23 @@ class Campaign:
         return cls.from_dict(meta)
 
     def plot(self, ax=None):
-        """Consensus rate of every sweep point (against the swept value for one axis).
+        """Consensus rate with its Wilson 95 % interval against the swept parameter.
+
+        A curve for a Monte-Carlo or a 1-D sweep, one heat map per scheme for a 2-D one;
+        zihdesign and the baseline side by side; on a ``dos_level`` sweep the paper's
+        ~0.07 breakdown of the baseline and Remark 8's bound are marked
+        (:func:`~zihdesign.workflow._campaign_summary.plot_summary`).
+
+        Parameters
+        ----------
+        ax : matplotlib Axes or array of them, optional
+            Draw there; a new pyplot figure otherwise.
 
         Returns
         -------
         ResultPlot
         """
-        s = self.summary()["points"]
-        fig, grid = subplots(1, 1, ax=ax, figsize=(6.0, 3.4))
-        ax = grid[0, 0]
-        axes = list(self.sweep)
-        xs = [p["values"][axes[0]] for p in s] if len(axes) == 1 else [p["point_id"] for p in s]
-        ys = [np.nan if p["consensus_rate"] is None else p["consensus_rate"] for p in s]
-        ax.plot(xs, ys, "o-", label="zooming-in and holding")
-        ax.set_xlabel(axes[0] if len(axes) == 1 else "sweep point")
-        ax.set_ylabel("consensus rate")
-        ax.set_ylim(-0.05, 1.05)
-        return ResultPlot.of(fig, grid)
+        return plot_summary(self.summary_dict(), ax=ax, baseline_bound=self.baseline_bound)
 
     def __repr__(self) -> str:
         return (f"Campaign({self.out}: {self.runs} runs x {len(self.points)} points, "
@@ -461,8 +488,10 @@ def campaign(
     settings = _settings(sp, runs, seed, chunk, sweep)
     if baseline not in (None, "feng-ishii"):
         raise SpecError(f"unknown baseline {baseline!r}; valid: feng-ishii", field="baseline")
+    bound = None
     if baseline is not None:
         baseline_table(problem, problem.states_per_agent)
+        bound = feng_ishii_level_bound(float(sp.baseline.gamma1), float(sp.baseline.gamma2))
     if isinstance(steps, str) and steps.strip().lower() != "auto":
         raise SimulationError(f"must be a positive integer or 'auto', got {steps!r}",
                               field="simulate.steps")
@@ -516,6 +545,7 @@ def campaign(
         "chunk": c,
         "sweep": settings.sweep,
         "baseline": baseline,
+        "baseline_bound": bound,
         "tolerance": tol,
         "points": points,
         "streams": "SeedSequence(seed, spawn_key=(i, 0)) DoS, (i, 1) initial states",
@@ -526,6 +556,8 @@ def campaign(
     cr = run_chunks(_run_chunk, payload, chunks, out / "runs", workers=workers,
                     scheduler=scheduler, resume=resume, progress=progress, meta=meta,
                     desc="campaign")
-    return Campaign(out, shash, settings.seed, r, c, dict(settings.sweep), tuple(points),
-                    baseline, cr)
+    result = Campaign(out, shash, settings.seed, r, c, dict(settings.sweep), tuple(points),
+                      baseline, cr, baseline_bound=bound)
+    result.write_summary()  # OUT/campaign.json, atomically, once every chunk is in
+    return result
 
