@@ -113,8 +113,10 @@ def run_campaign(runs: int, steps: int, chunk: int, workers: int) -> dict:
         sec = time.perf_counter() - t0
         peaks = sorted(client.run(_worker_peak).values())
         reached = _reached(c)
-    return {"seconds": sec, "peak_driver": _peak_self(), "peak_workers": peaks,
-            "reached": reached}
+    # the chunks alone (the engine's own clock), without the driver's synthesis of the
+    # design and the cluster's first contact
+    return {"seconds": sec, "chunk_seconds": c.chunks.seconds, "peak_driver": _peak_self(),
+            "peak_workers": peaks, "reached": reached}
 
 
 def _reached(c) -> int | None:
@@ -192,6 +194,8 @@ def main(argv=None) -> int:
             sec = res["seconds"]
             peak = res["peak_driver"] / MiB
             extra = ""
+            if "chunk_seconds" in res:
+                extra += f", chunks alone {res['chunk_seconds']:.2f} s"
             if "peak_workers" in res:
                 extra = ", workers " + ", ".join(f"{w / MiB:,.0f}" for w in res["peak_workers"])
                 extra += " MiB"
