@@ -13,11 +13,20 @@ import dataclasses
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from paper_data import A_AUV_COEF, FAILURES_V_B, K_AUV_GAINS, X0_AUV, ZIH_AUV
+from paper_data import (
+    A_AUV,
+    A_AUV_COEF,
+    B_AUV,
+    FAILURES_V_B,
+    FI_AUV,
+    K_AUV_GAINS,
+    X0_AUV,
+    ZIH_AUV,
+)
 
 from zihdesign.dos import BoundedLosses, SustainedAttack
 from zihdesign.errors import SimulationError
-from zihdesign.sim import LinearSimulation, SimOptions, simulate_zih_canonical
+from zihdesign.sim import LinearSimulation, SimOptions, simulate_feng_ishii, simulate_zih_canonical
 
 pytest.importorskip("numba")
 
@@ -54,9 +63,9 @@ def assert_same(a: LinearSimulation, b: LinearSimulation) -> None:
     assert a.params == b.params
 
 
-def both(**kw) -> tuple[LinearSimulation, LinearSimulation]:
-    ref = simulate_zih_canonical(record="summary", backend="numpy", **kw)
-    ker = simulate_zih_canonical(record="summary", backend="numba", **kw)
+def both(record="summary", **kw) -> tuple[LinearSimulation, LinearSimulation]:
+    ref = simulate_zih_canonical(record=record, backend="numpy", **kw)
+    ker = simulate_zih_canonical(record=record, backend="numba", **kw)
     return ref, ker
 
 
@@ -172,11 +181,106 @@ def test_kernel_matches_a_literal_loop():
     np.testing.assert_allclose(res.final_beta[0], beta, rtol=1e-12)
 
 
+@pytest.mark.filterwarnings("ignore:A~ of \\(132\\)")
+@pytest.mark.parametrize("record", ["full", 7])
+def test_recording_full_and_decimated(record):
+    """Recorded trajectories, arguments, codes and per-attempt statistics, bit for bit,
+    including a diverged run's frozen records and a run halted at the floor."""
+    succ = np.ones((3, 1201), dtype=bool)
+    succ[1] = BoundedLosses(max_consecutive=3, p=0.5).sample_batch(1, 1201, T=1.0, rng=2)[0]
+    kw = dict(a=A_AUV_COEF, laplacian=star(), success=succ, x0=auv_states(3, 9), **ZIH_AUV)
+    ref, ker = both(record=record, k=K_AUV_GAINS, **kw)
+    assert ref.x is not None and (ref.halted_at[[0, 2]] > 0).all()
+    assert_same(ref, ker)
+    ref, ker = both(record=record, k=np.array([-3.0, 0.0]), divergence_threshold=1e12, **kw)
+    assert (ref.diverged_at > 0).all()
+    assert_same(ref, ker)
+    ref, ker = both(record=record, k=K_AUV_GAINS, ideal=True, **kw)
+    assert_same(ref, ker)
+
+
 def test_backend_option_is_validated():
     with pytest.raises(SimulationError, match="numpy"):
         SimOptions(record="summary", backend="fortran")
-    with pytest.raises(SimulationError) as err:
-        SimOptions(record="full", backend="numba")
-    assert err.value.field == "simulate.backend"
+    assert SimOptions(record="full", backend="numba").use_kernel()
     assert not SimOptions(record="full", backend="auto").use_kernel()
     assert SimOptions(record="summary", backend="auto").use_kernel()
+    assert not SimOptions(record="summary", backend="numpy").use_kernel()
+    with pytest.raises(SimulationError) as err:  # the baseline's kernel does not record
+        simulate_feng_ishii(A_AUV, B_AUV, star(), success=auv_pattern(20)[0], x0=X0_AUV,
+                            record="full", backend="numba", **FI_AUV)  # fmt: skip
+    assert err.value.field == "simulate.backend"
+
+
+# ----------------------------------------------------------------------------- baseline
+def both_fi(**kw) -> tuple[LinearSimulation, LinearSimulation]:
+    ref = simulate_feng_ishii(record="summary", backend="numpy", **kw)
+    ker = simulate_feng_ishii(record="summary", backend="numba", **kw)
+    return ref, ker
+
+
+@pytest.mark.parametrize("K", [1, 1600])
+def test_baseline_auv_paper_failures(K):
+    kw = dict(FI_AUV, K=K)
+    for x0, succ in ((X0_AUV, auv_pattern(400)[0]), (auv_states(12, 1), auv_pattern(400, 12))):
+        ref, ker = both_fi(A=A_AUV, B=B_AUV, laplacian=star(), success=succ, x0=x0, **kw)
+        assert_same(ref, ker)
+    if K == 1:
+        assert ref.quantizer_saturations.sum() > 0
+
+
+@pytest.mark.parametrize(
+    "model",
+    [BoundedLosses(max_consecutive=6, p=0.6), SustainedAttack(attack=(0.0, 9.0), free=(0.0, 1.0))],
+    ids=["bounded", "sustained"],
+)
+def test_baseline_random_dos_diverges(model):
+    """Under this much DoS the baseline's zoom-out diverges: the stop snapshot must agree."""
+    succ = model.sample_batch(20, 800, T=0.5, rng=7)
+    ref, ker = both_fi(A=A_AUV, B=B_AUV, laplacian=star(), success=succ, x0=auv_states(20, 2),
+                       **FI_AUV)  # fmt: skip
+    assert (ref.diverged_at > 0).all()
+    assert_same(ref, ker)
+
+
+def test_baseline_higher_order_on_a_sparse_ring():
+    rng = np.random.default_rng(8)
+    n, r = 300, 4
+    A = np.eye(r, k=1)
+    A[-1] = [0.02, -0.1, 0.3, 0.9]
+    B = np.r_[np.zeros(r - 1), 1.0]
+    succ = BoundedLosses(max_consecutive=2, p=0.2).sample_batch(3, 300, T=0.5, rng=9)
+    x0 = rng.uniform(-5.0, 5.0, size=(3, n, r))
+    ref, ker = both_fi(A=A, B=B, laplacian=ring(n), success=succ, x0=x0,
+                       Kc=np.array([0.01, -0.05, 0.1, 0.2]), gamma1=0.95, gamma2=1.5,
+                       beta0=20.0, K=100)  # fmt: skip
+    assert_same(ref, ker)
+
+
+def test_baseline_single_run_first_order_and_underflow():
+    """r = 1, one run (numpy's own mean would sum pairwise here) and a beta that underflows."""
+    succ = np.ones(3000, dtype=bool)
+    x0 = np.linspace(-1.0, 1.0, 9)[:, None]
+    ref, ker = both_fi(A=[[1.0]], B=[1.0], laplacian=star(9), success=succ, x0=x0, Kc=[0.1],
+                       gamma1=0.5, gamma2=2.0, beta0=1.0, K=5)  # fmt: skip
+    assert ref.halted_at[0] > 0
+    assert_same(ref, ker)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_a_run_does_not_depend_on_its_batch(backend):
+    """Run i of a batch equals run i simulated alone, bit for bit, on both engines and for
+    both schemes: what lets a campaign chunk its runs freely."""
+    succ = SustainedAttack(attack=(0.0, 9.0), free=(0.0, 1.0)).sample_batch(6, 500, T=0.5, rng=4)
+    x0 = auv_states(6, 3)
+    common = dict(success=succ, x0=x0, record="summary", backend=backend)
+    batch = simulate_zih_canonical(A_AUV_COEF, K_AUV_GAINS, star(), **common, **ZIH_AUV)
+    base = simulate_feng_ishii(A_AUV, B_AUV, star(), **common, **FI_AUV)
+    for i in (0, 3, 5):
+        alone = dict(success=succ[i : i + 1], x0=x0[i : i + 1], record="summary", backend=backend)
+        one = simulate_zih_canonical(A_AUV_COEF, K_AUV_GAINS, star(), **alone, **ZIH_AUV)
+        fi = simulate_feng_ishii(A_AUV, B_AUV, star(), **alone, **FI_AUV)
+        for res, ref in ((one, batch), (fi, base)):
+            for name in ("final_state", "final_beta", "max_quantizer_argument", "diverged_at",
+                         "halted_at", "quantizer_saturations"):  # fmt: skip
+                np.testing.assert_array_equal(getattr(res, name)[0], getattr(ref, name)[i])
