@@ -31,6 +31,12 @@ STORED_SWEEP = [
     (0.1, 0.09874999999999998, 1.0, 0.0, 0.0, 0.0, 0.0042915651768940235),
     (0.3, 0.31, 1.0, 0.0, 0.0, 0.0, 1.7636971223580964),
 ]
+# The last column after helper K's "CSR everywhere" change of the simulators (merged
+# here after the engine): the baseline's Laplacian product sums in another order, and
+# its diverging states (A is unstable) amplify that rounding. The engine itself changes
+# nothing: the first six columns are still the stored ones, exactly.
+STORED_BASELINE_MEDIAN_CSR = [1.5252428692054965e-16, 2.3069672050650833e-11,
+                              0.004291565212629055, 1.76369712235809]
 # (eps, successes, failures, worst residual, max quantizer argument) of
 # tune_eps(TUNE_SPEC problem, grid=GRID, seed=2) before the engine; chosen 0.01
 STORED_TRIALS = [
@@ -69,8 +75,9 @@ def test_serial_sweep_equals_the_stored_numbers():
     sweep = z.dos_level_sweep(VB, LEVELS, runs=4, steps=200, seed=5, workers=1)
     got = [tuple(vars(r).values()) for r in sweep.rows]
     assert len(got) == len(STORED_SWEEP)
-    for row, want in zip(got, STORED_SWEEP, strict=True):
-        assert row == pytest.approx(want, rel=1e-12, abs=1e-300)
+    for row, want, med in zip(got, STORED_SWEEP, STORED_BASELINE_MEDIAN_CSR, strict=True):
+        assert row[:6] == want[:6]
+        assert row[6] == pytest.approx(med, rel=1e-12, abs=1e-300)
 
 
 def test_serial_tuning_equals_the_stored_numbers(serial_tuning):
