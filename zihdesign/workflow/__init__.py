@@ -14,7 +14,10 @@ from zihdesign.workflow._blocks import (
     SolverInfo,
     VerificationRecord,
 )
+from zihdesign.workflow._campaign import Campaign, campaign, campaign_points, run_streams
+from zihdesign.workflow._campaign_summary import campaign_summary
 from zihdesign.workflow._design import Design
+from zihdesign.workflow._engine import Chunk, ChunkRun, map_tasks, run_chunks
 from zihdesign.workflow._horizon import Horizon
 from zihdesign.workflow._margins import MarginStudy, empirical_margins
 from zihdesign.workflow._report_file import report_design_json
@@ -24,7 +27,10 @@ from zihdesign.workflow._sweep import DosSweep, dos_level_sweep, feng_ishii_leve
 from zihdesign.workflow._verify import Verification
 
 __all__ = [
+    "Campaign",
     "ChBound",
+    "Chunk",
+    "ChunkRun",
     "Design",
     "DosSweep",
     "EsoBlock",
@@ -37,14 +43,20 @@ __all__ = [
     "Verification",
     "VerificationRecord",
     "build_problem",
+    "campaign",
+    "campaign_points",
+    "campaign_summary",
     "check",
     "design",
     "dos_level_sweep",
     "empirical_margins",
     "feng_ishii_level_bound",
+    "map_tasks",
     "normal_form",
     "pareto",
     "report_design_json",
     "report_inputs",
+    "run_chunks",
+    "run_streams",
     "simulate",
 ]
