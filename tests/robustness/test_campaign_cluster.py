@@ -54,8 +54,10 @@ runs = %(runs)d
 seed = 11
 chunk = %(chunk)d
 """
-#: A campaign slow enough (about 0.1 s per run) to be interrupted between chunks.
-SLOW = {"steps": 4000, "runs": 24, "chunk": 2}
+#: A campaign of many chunks (60, some 5 s in one process): the interruptions below
+#: freeze the process that computes (SIGSTOP) before they check what is left, so the
+#: tests do not depend on how fast a chunk is.
+SLOW = {"steps": 4000, "runs": 1200, "chunk": 20}
 FAST = {"steps": 150, "runs": 16, "chunk": 3}
 TIMES = ["wall_time", "baseline_wall_time"]
 DEADLINE = 120.0
@@ -105,7 +107,10 @@ def _kill(p: subprocess.Popen) -> None:
 
 @contextlib.contextmanager
 def external_cluster(n_workers: int):
-    """``dask scheduler`` and ``n_workers`` x ``dask worker`` processes on 127.0.0.1."""
+    """``dask scheduler`` and ``n_workers`` x ``dask worker`` processes on 127.0.0.1.
+
+    Yields the address, the worker processes and a function that starts one more.
+    """
     from dask.distributed import Client
 
     port = _free_port()
@@ -115,18 +120,39 @@ def external_cluster(n_workers: int):
     procs = [subprocess.Popen(
         [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
          "--port", str(port), "--no-dashboard"], **quiet)]
-    try:
-        workers = [subprocess.Popen(
+    workers: list[subprocess.Popen] = []
+
+    def add_worker() -> subprocess.Popen:
+        p = subprocess.Popen(
             [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nworkers", "1",
              "--nthreads", "1", "--no-nanny", "--no-dashboard", "--host", "127.0.0.1"],
-            **quiet) for _ in range(n_workers)]
-        procs += workers
+            **quiet)
+        procs.append(p)
+        workers.append(p)
+        return p
+
+    try:
+        for _ in range(n_workers):
+            add_worker()
         with Client(address, timeout=60) as client:
             client.wait_for_workers(n_workers, timeout=90)
-        yield address, workers
+        yield address, workers, add_worker
     finally:
         for p in reversed(procs):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(p.pid, signal.SIGCONT)
             _kill(p)
+
+
+def _wait_registered(address: str, n: int) -> None:
+    from dask.distributed import Client
+
+    with Client(address, timeout=60) as client:
+        client.wait_for_workers(n, timeout=90)
+
+
+def _chunks_on_disk(out: Path) -> int:
+    return len(list((out / "runs").glob("chunk-*.parquet")))
 
 
 def _cli(*args, timeout=DEADLINE) -> subprocess.CompletedProcess:
@@ -162,7 +188,7 @@ def test_two_worker_local_cluster_gives_the_serial_rows(fast, tmp_path):
 
 def test_external_scheduler_through_the_cli_and_the_environment(fast, tmp_path, monkeypatch):
     spec, ref = fast
-    with external_cluster(1) as (address, _):
+    with external_cluster(1) as (address, _, _):
         res = _cli("campaign", spec, "-o", tmp_path / "cli", "--scheduler", address, "--json")
         assert res.returncode == 0, res.stderr
         doc = json.loads(res.stdout)
@@ -178,22 +204,29 @@ def test_external_scheduler_through_the_cli_and_the_environment(fast, tmp_path, 
 def test_a_worker_killed_mid_campaign_loses_and_duplicates_nothing(slow, tmp_path):
     spec, ref = slow
     total = -(-SLOW["runs"] // SLOW["chunk"])
-    with external_cluster(2) as (address, workers):
+    with external_cluster(1) as (address, workers, add_worker):
+        first = workers[0]
         proc = subprocess.Popen(
             [sys.executable, "-m", "zihdesign", "campaign", str(spec), "-o", str(tmp_path),
              "--scheduler", address, "--quiet"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT)
         try:
             _wait_for_chunks(tmp_path / "runs", 1, proc)
-            os.kill(workers[0].pid, signal.SIGKILL)
-            # the campaign was still running when its worker died
-            assert proc.poll() is None
-            assert len(list((tmp_path / "runs").glob("chunk-*.parquet"))) < total
+            # freeze the only worker in the middle of its tasks: nothing progresses
+            os.kill(first.pid, signal.SIGSTOP)
+            time.sleep(1.0)  # results already sent are written by the driver
+            frozen = _chunks_on_disk(tmp_path)
+            time.sleep(1.0)
+            assert _chunks_on_disk(tmp_path) == frozen < total
+            # a second worker joins, then the first dies holding its task(s)
+            add_worker()
+            _wait_registered(address, 2)
+            os.kill(first.pid, signal.SIGKILL)
+            assert first.wait(timeout=20) == -signal.SIGKILL
             _, err = proc.communicate(timeout=DEADLINE)
         finally:
             _kill(proc)
         assert proc.returncode == 0, err
-        assert workers[0].wait(timeout=20) == -signal.SIGKILL
     rows = _rows(z.Campaign.load(tmp_path))
     _exactly_once(rows, SLOW["runs"])
     pd.testing.assert_frame_equal(rows, ref)
@@ -208,24 +241,29 @@ def test_sigterm_then_resume_completes_without_duplicates(slow, tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env(), cwd=ROOT)
     try:
         _wait_for_chunks(tmp_path / "runs", 2, proc)
+        os.kill(proc.pid, signal.SIGSTOP)  # freeze it: what is on disk now stays
+        frozen = _chunks_on_disk(tmp_path)
+        assert 2 <= frozen < total
         proc.send_signal(signal.SIGTERM)
+        os.kill(proc.pid, signal.SIGCONT)
         _, err = proc.communicate(timeout=DEADLINE)
     finally:
         _kill(proc)
     assert proc.returncode == 143, err
-    kept = sorted((tmp_path / "runs").glob("chunk-*.parquet"))
-    assert f"stopped: {len(kept)} finished chunk files kept" in err
+    # a chunk whose rename had begun may have landed; nothing else was written
+    kept = _chunks_on_disk(tmp_path)
+    assert kept in (frozen, frozen + 1)
+    assert f"stopped: {kept} finished chunk files kept" in err
     assert "continue with --resume" in err
-    assert 2 <= len(kept) < total
     leftovers = [p.name for p in (tmp_path / "runs").iterdir() if p.name.startswith(".")]
     assert leftovers == []
     man = json.loads((tmp_path / "runs" / "manifest.json").read_text())
-    assert len(man["done"]) == len(kept)
+    assert len(man["done"]) in (kept, kept - 1)  # the manifest follows each chunk file
     res = _cli("campaign", spec, "-o", tmp_path, "--workers", "1", "--resume", "--json")
     assert res.returncode == 0, res.stderr
     doc = json.loads(res.stdout)
-    assert len(doc["chunks"]["kept"]) == len(kept)
-    assert len(doc["chunks"]["written"]) == total - len(kept)
+    assert len(doc["chunks"]["kept"]) == kept
+    assert len(doc["chunks"]["written"]) == total - kept
     rows = _rows(z.Campaign.load(tmp_path))
     _exactly_once(rows, SLOW["runs"])
     pd.testing.assert_frame_equal(rows, ref)

@@ -636,21 +636,17 @@ def campaign(
                 raise
             s = c.summary()
         cr = c.chunks
-        paths = [cr.files[[f.name for f in cr.files].index(f"chunk-{i:05d}.parquet")]
-                 for i in cr.written] + [cr.manifest]
+        by_id = {int(f.stem.rpartition("-")[2]): f for f in cr.files}
+        paths = [by_id[i] for i in cr.written] + [cr.manifest]
+        summary_file = Path(out) / "campaign.json"
+        if summary_file.exists():  # written by the campaign once every chunk is in
+            paths.append(summary_file)
         if as_json:
-            _print_json({"campaign": c.to_dict(), "summary": s, "chunks": cr.to_dict(),
+            _print_json({"campaign": c.to_dict(), "summary": dict(s), "chunks": cr.to_dict(),
                          "files": [str(p) for p in paths]})
             return
-        for p in s["points"]:
-            vals = ", ".join(f"{k} = {v}" for k, v in p["values"].items())
-            head = f"point {p['point_id']}" + (f" ({vals})" if vals else "")
-            if not p["certified"]:
-                _echo(f"{head}: not certified, not simulated")
-            elif p["runs"]:
-                _echo(f"{head}: {p['runs']:,} runs, consensus {100 * p['consensus_rate']:.1f} %, "
-                      f"saturated {100 * p['saturation_rate']:.1f} %")
-        _echo(f"{s['runs']:,} runs in {cr.seconds:.1f} s ({cr.runs_per_second:,.1f} runs/s "
+        _echo(str(s))
+        _echo(f"{cr.runs:,} runs in {cr.seconds:.1f} s ({cr.runs_per_second:,.1f} runs/s "
               f"computed now); {len(cr.written)} chunks written, {len(cr.kept)} kept")
         _wrote(paths)
 

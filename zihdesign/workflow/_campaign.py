@@ -119,9 +119,10 @@ def _point_spec(base: dict, values: Mapping[str, Any]) -> Spec:
 
 
 # ============================================================================ one run
-def _backend_kw() -> dict:
-    # the compiled kernel (issue 12, item 1) is chosen by the engine when it has one
-    if "backend" in inspect.signature(simulate_zih_linear).parameters:
+def _backend_kw(engine) -> dict:
+    # the compiled kernel (issue 12, item 1): "auto" lets the engine use it when numba
+    # is importable (bit-identical to the numpy loop, docs/kernel.md)
+    if "backend" in inspect.signature(engine).parameters:
         return {"backend": "auto"}
     return {}
 
@@ -153,7 +154,7 @@ def simulate_run(problem: Problem, params, *, seed: int, run: int, steps: int,
     res = simulate_zih_linear(
         problem.canonical, p.k, problem.graph.laplacian, x0_user=x0, success=success,
         T=p.T, c=p.c, gamma1=p.gamma1, one_minus_gamma1=p.one_minus_gamma1, beta0=p.beta0,
-        K=p.K, record="summary", consensus_tolerance=tolerance, **_backend_kw(),
+        K=p.K, record="summary", consensus_tolerance=tolerance, **_backend_kw(simulate_zih_linear),
     )
     wall = time.perf_counter() - t0
     row: dict[str, Any] = {
@@ -177,7 +178,7 @@ def simulate_run(problem: Problem, params, *, seed: int, run: int, steps: int,
             problem.plant.A, problem.plant.B, problem.graph.laplacian, Kc=baseline.Kc,
             gamma1=baseline.gamma1, gamma2=baseline.gamma2, beta0=baseline.beta0,
             K=baseline.K, success=success, x0=x0, record="summary",
-            consensus_tolerance=tolerance,
+            consensus_tolerance=tolerance, **_backend_kw(simulate_feng_ishii),
         )
         scale = max(float(np.max(np.abs(b.final_state[0]))), 1.0)
         rel = float(b.final_consensus_error[0]) / scale

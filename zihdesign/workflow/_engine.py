@@ -26,6 +26,7 @@ import logging
 import os
 import secrets
 import time
+import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -96,6 +97,11 @@ def _in_process(workers: int | None, scheduler: str | None) -> bool:
     return scheduler is None and workers == 1
 
 
+def _local_cluster(cls, workers: int):
+    return cls(n_workers=workers, threads_per_worker=1, processes=True,
+               dashboard_address=None, silence_logs=logging.ERROR, host="127.0.0.1")
+
+
 @contextlib.contextmanager
 def dask_client(workers: int | None = None, scheduler: str | None = None) -> Iterator[Any]:
     """A ``dask.distributed.Client``, closed (and its cluster stopped) on exit.
@@ -130,14 +136,11 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
                           "distributed.worker.daemon": False}):
         try:
             if address is None:
-                cluster = LocalCluster(
-                    n_workers=workers,
-                    threads_per_worker=1,
-                    processes=True,
-                    dashboard_address=None,
-                    silence_logs=logging.ERROR,
-                    host="127.0.0.1",
-                )
+                with warnings.catch_warnings():
+                    # the scheduler's HTTP endpoint moves to a free port when 8787 is
+                    # taken (another cluster on this machine): nothing to tell the user
+                    warnings.filterwarnings("ignore", message="Port .* is already in use")
+                    cluster = _local_cluster(LocalCluster, workers)
                 client = Client(cluster, timeout=timeout)
             else:
                 client = Client(address, timeout=timeout)
@@ -286,6 +289,10 @@ class ChunkRun:
     def __repr__(self) -> str:
         return (f"ChunkRun({self.out}, {len(self.files)} chunks: {len(self.written)} written, "
                 f"{len(self.kept)} kept, {self.runs} runs, {self.seconds:.2f} s)")
+
+
+def _identity(x: Any) -> Any:
+    return x
 
 
 def meta_hash(meta: Mapping[str, Any]) -> str:
@@ -528,11 +535,14 @@ def run_chunks(
             from dask.distributed import as_completed
 
             with dask_client(workers, address) as client:
-                # the payload goes to every worker once, not with every task
-                [remote] = client.scatter([payload], broadcast=True)
                 # a fresh token per call: a resumed run on a long-lived cluster must not
                 # meet the cancelled tasks of the run it continues under the same keys
                 token = secrets.token_hex(4)
+                # the payload is sent once, as a task of its own, not with every chunk;
+                # not scattered: scattered data has no lineage and dies with the worker
+                # that holds it, a task's result is computed again elsewhere
+                remote = client.submit(_identity, payload, pure=False,
+                                       key=f"zihdesign-payload-{digest[:8]}-{token}")
                 futures = [client.submit(func, remote, c, pure=False, retries=RETRIES,
                                          key=f"zihdesign-chunk-{digest[:8]}-{token}-{c.id}")
                            for c in todo]

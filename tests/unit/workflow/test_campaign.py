@@ -244,14 +244,16 @@ def test_cli_campaign_prints_every_file_written(spec_path, tmp_path):
              if ln.startswith("wrote ")]
     assert sorted(wrote) == sorted(
         [str(out / "runs" / "chunk-00000.parquet"), str(out / "runs" / "chunk-00001.parquet"),
-         str(out / "runs" / "manifest.json")])
-    assert "point 0: 6 runs, consensus" in res.output
+         str(out / "runs" / "manifest.json"), str(out / "campaign.json")])
+    # the summary printed is the one of the rows on disk
+    assert str(z.Campaign.load(out).summary()) in res.output
+    assert "12 runs" not in res.output and "6 runs in" in res.output
     res = CliRunner().invoke(app, ["campaign", str(spec_path), "-o", str(out), "--workers",
                                    "1", "--runs", "6", "--chunk", "4", "--resume", "--json"])
     assert res.exit_code == 0, res.output
     doc = json.loads(res.output)
-    assert doc["chunks"]["kept"] == [0, 1] and doc["files"] == [str(out / "runs" /
-                                                                     "manifest.json")]
+    assert doc["chunks"]["kept"] == [0, 1]
+    assert doc["files"] == [str(out / "runs" / "manifest.json"), str(out / "campaign.json")]
 
 
 def test_keyword_form_equals_the_spec_file(reference, tmp_path):
