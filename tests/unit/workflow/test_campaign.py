@@ -286,3 +286,34 @@ def test_a_run_over_the_memory_budget_is_refused_before_any_work(spec_path, tmp_
     with pytest.raises(SimulationError, match="budget"):
         z.campaign(spec_path, out=tmp_path / "o", workers=1, steps=10**12)
     assert not (tmp_path / "o").exists()
+
+
+def test_a_bad_or_unreachable_scheduler_is_one_typed_error(monkeypatch):
+    import time
+
+    from zihdesign.errors import SimulationError
+    from zihdesign.workflow import _engine
+
+    with pytest.raises(SimulationError, match="tcp://HOST:PORT") as err:
+        map_tasks(_square, [1, 2], scheduler="127.0.0.1:8786")
+    assert err.value.field == "scheduler"
+    monkeypatch.setattr(_engine, "STARTUP_TIMEOUT", 2.0)
+    with socket_port() as port:  # bound, never listening: nothing answers there
+        t0 = time.monotonic()
+        with pytest.raises(SimulationError, match="cannot reach") as err:
+            map_tasks(_square, [1, 2], scheduler=f"tcp://127.0.0.1:{port}")
+        assert err.value.field == "scheduler"
+        assert time.monotonic() - t0 < 30
+
+
+def socket_port():
+    import contextlib
+    import socket
+
+    @contextlib.contextmanager
+    def bound():
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            yield s.getsockname()[1]
+
+    return bound()
