@@ -244,14 +244,16 @@ def test_cli_campaign_prints_every_file_written(spec_path, tmp_path):
              if ln.startswith("wrote ")]
     assert sorted(wrote) == sorted(
         [str(out / "runs" / "chunk-00000.parquet"), str(out / "runs" / "chunk-00001.parquet"),
-         str(out / "runs" / "manifest.json")])
-    assert "point 0: 6 runs, consensus" in res.output
+         str(out / "runs" / "manifest.json"), str(out / "campaign.json")])
+    # the summary printed is the one of the rows on disk
+    assert str(z.Campaign.load(out).summary()) in res.output
+    assert "12 runs" not in res.output and "6 runs in" in res.output
     res = CliRunner().invoke(app, ["campaign", str(spec_path), "-o", str(out), "--workers",
                                    "1", "--runs", "6", "--chunk", "4", "--resume", "--json"])
     assert res.exit_code == 0, res.output
     doc = json.loads(res.output)
-    assert doc["chunks"]["kept"] == [0, 1] and doc["files"] == [str(out / "runs" /
-                                                                     "manifest.json")]
+    assert doc["chunks"]["kept"] == [0, 1]
+    assert doc["files"] == [str(out / "runs" / "manifest.json"), str(out / "campaign.json")]
 
 
 def test_keyword_form_equals_the_spec_file(reference, tmp_path):
@@ -284,3 +286,34 @@ def test_a_run_over_the_memory_budget_is_refused_before_any_work(spec_path, tmp_
     with pytest.raises(SimulationError, match="budget"):
         z.campaign(spec_path, out=tmp_path / "o", workers=1, steps=10**12)
     assert not (tmp_path / "o").exists()
+
+
+def test_a_bad_or_unreachable_scheduler_is_one_typed_error(monkeypatch):
+    import time
+
+    from zihdesign.errors import SimulationError
+    from zihdesign.workflow import _engine
+
+    with pytest.raises(SimulationError, match="tcp://HOST:PORT") as err:
+        map_tasks(_square, [1, 2], scheduler="127.0.0.1:8786")
+    assert err.value.field == "scheduler"
+    monkeypatch.setattr(_engine, "STARTUP_TIMEOUT", 2.0)
+    with socket_port() as port:  # bound, never listening: nothing answers there
+        t0 = time.monotonic()
+        with pytest.raises(SimulationError, match="cannot reach") as err:
+            map_tasks(_square, [1, 2], scheduler=f"tcp://127.0.0.1:{port}")
+        assert err.value.field == "scheduler"
+        assert time.monotonic() - t0 < 30
+
+
+def socket_port():
+    import contextlib
+    import socket
+
+    @contextlib.contextmanager
+    def bound():
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            yield s.getsockname()[1]
+
+    return bound()
