@@ -175,6 +175,32 @@ class DosModel:
         out[:, 0] = True
         return out
 
+    def sample_run(
+        self, n_attempts: int, *, T: float, rng: np.random.Generator | int | None = None
+    ) -> np.ndarray:
+        """One run's pattern: the row of a one-run :meth:`sample_batch`, drawn faster.
+
+        The pattern equals ``sample_batch(1, n_attempts, T=T, rng=rng)[0]`` for the same
+        generator state (a model with a one-run sampler of its own draws the same numbers
+        in blocks; the others call :meth:`sample_batch`), but the generator may be left
+        further advanced: give each run a stream of its own (a campaign's per-run
+        ``SeedSequence``), and do not draw anything else from it afterwards.
+
+        Returns
+        -------
+        ndarray of bool, shape (n_attempts,)
+            ``True`` = the attempt succeeded; attempt 0 always succeeds.
+        """
+        n = check_count(n_attempts, "n_attempts")
+        T = check_T(T)
+        gen = as_rng(rng, needed=self.random, model=self.name)
+        one = getattr(self, "_run", None)
+        if one is None:
+            return self.sample_batch(1, n, T=T, rng=gen)[0]
+        out = np.ascontiguousarray(one(n, T, gen), dtype=bool)
+        out[0] = True
+        return out
+
     def sample(
         self, n_attempts: int, *, T: float, rng: np.random.Generator | int | None = None
     ) -> DosPattern:

@@ -260,6 +260,44 @@ class SustainedAttack(DosModel):
             t = attack_from(b)
         return _fill_intervals(runs, n, rows, first, stop)
 
+    def _run(self, n, T, rng):
+        """:meth:`_batch` for one run, with scalar arithmetic and the uniforms drawn in
+        blocks: ``uniform(lo, hi)`` is ``lo + (hi - lo) * next_double`` and ``random(m)``
+        yields the same doubles as m single draws, so the pattern is the same (tested);
+        the batch form costs a dozen numpy calls per attack period (~10 ms a run at
+        40,000 attempts of the paper's attack), this a few microseconds."""
+        a_lo, a_hi = self.attack[0] / T, self.attack[1] / T
+        f_lo, f_hi = self.free[0] / T, self.free[1] / T
+        a_rng, f_rng = a_hi - a_lo, f_hi - f_lo
+        block: list[float] = []
+        pos = 0
+
+        def draw() -> float:
+            nonlocal block, pos
+            if pos == len(block):
+                block, pos = rng.random(256).tolist(), 0
+            pos += 1
+            return block[pos - 1]
+
+        out = np.ones(n, dtype=bool)
+
+        def attack_from(s: float) -> float:
+            e = s + (a_lo + a_rng * draw())
+            if s < n:
+                out[min(max(math.ceil(s), 0), n):min(max(math.ceil(e), 0), n)] = False
+            return e
+
+        t = 0.0
+        if self.start == "attack":
+            t = attack_from(t)
+        while t < n:
+            b = t + (f_lo + f_rng * draw())
+            if self.free_covers_attempt:
+                g = float(math.ceil(t))
+                b = b if g < b else g + 1.0
+            t = attack_from(b)
+        return out
+
     def omega(self, T: float) -> int | None:
         T = check_T(T)
         if self.attack[1] == 0:

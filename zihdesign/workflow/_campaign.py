@@ -49,7 +49,7 @@ from zihdesign.workflow._problem import Problem, as_problem
 from zihdesign.workflow._simulate import baseline_table
 from zihdesign.workflow._sweep import dos_level_table, feng_ishii_level_bound
 
-__all__ = ["Campaign", "campaign", "campaign_points", "run_streams", "simulate_run"]
+__all__ = ["Campaign", "campaign", "campaign_points", "run_streams", "simulate_run", "simulate_runs"]
 
 #: Runs per chunk when neither the call nor ``[campaign] chunk`` says: about 16 chunks,
 #: at most this many runs each (a chunk is the unit a crash can lose).
@@ -144,11 +144,29 @@ def simulate_run(problem: Problem, params, *, seed: int, run: int, steps: int,
     baseline : BaselineSection, optional
         Also run the Feng-Ishii baseline on the same attack and initial states.
     """
-    dos_rng, x_rng = run_streams(seed, run)
-    success = np.asarray(
-        problem.dos.sample_batch(1, steps + 1, T=problem.T, rng=dos_rng), dtype=bool
-    )
-    x0 = _initial_state(problem, x_rng)
+    return simulate_runs(problem, params, seed=seed, runs=[run], steps=steps,
+                         baseline=baseline, tolerance=tolerance)[0]
+
+
+def simulate_runs(problem: Problem, params, *, seed: int, runs, steps: int,
+                  baseline=None, tolerance: float | None = None) -> list[dict]:
+    """The rows of the campaign runs ``runs`` (indices at one sweep point), simulated as
+    one batch.
+
+    Each run's DoS pattern and initial states come from its own streams
+    (:func:`run_streams`) and each run of a batch evolves independently of the others
+    (the engines' batch axis; tested for both backends), so a row does not depend on
+    which runs share its batch. ``wall_time`` is the batch's simulation time divided
+    by its runs.
+    """
+    idx = [int(i) for i in runs]
+    patterns, states = [], []
+    for i in idx:
+        dos_rng, x_rng = run_streams(seed, i)
+        patterns.append(problem.dos.sample_run(steps + 1, T=problem.T, rng=dos_rng))
+        states.append(_initial_state(problem, x_rng)[0])
+    success = np.stack(patterns)
+    x0 = np.stack(states)
     p = params
     t0 = time.perf_counter()
     res = simulate_zih_linear(
@@ -156,22 +174,8 @@ def simulate_run(problem: Problem, params, *, seed: int, run: int, steps: int,
         T=p.T, c=p.c, gamma1=p.gamma1, one_minus_gamma1=p.one_minus_gamma1, beta0=p.beta0,
         K=p.K, record="summary", consensus_tolerance=tolerance, **_backend_kw(simulate_zih_linear),
     )
-    wall = time.perf_counter() - t0
-    row: dict[str, Any] = {
-        "index": int(run),
-        "seed": int(seed),
-        "steps": int(steps),
-        "success_fraction": float(1.0 - res.dos_fraction[0]),
-        "longest_loss_run": int(res.max_consecutive_losses[0]),
-        "saturations": int(res.quantizer_saturations[0]),
-        "max_quantizer_argument": float(res.max_quantizer_argument[0]),
-        "final_consensus_error": float(res.final_consensus_error[0]),
-    }
-    for j, v in enumerate(np.asarray(res.final_mean_state[0], float)):
-        row[f"final_mean_state_{j}"] = float(v)
-    row["diverged"] = bool(res.diverged_at[0] >= 0)
-    row["consensus_reached"] = bool(res.consensus_reached[0])
-    row["wall_time"] = wall
+    wall = (time.perf_counter() - t0) / len(idx)
+    b = None
     if baseline is not None:
         t0 = time.perf_counter()
         b = simulate_feng_ishii(
@@ -180,17 +184,37 @@ def simulate_run(problem: Problem, params, *, seed: int, run: int, steps: int,
             K=baseline.K, success=success, x0=x0, record="summary",
             consensus_tolerance=tolerance, **_backend_kw(simulate_feng_ishii),
         )
-        scale = max(float(np.max(np.abs(b.final_state[0]))), 1.0)
-        rel = float(b.final_consensus_error[0]) / scale
-        row["baseline_saturations"] = int(b.quantizer_saturations[0])
-        row["baseline_final_consensus_error"] = float(b.final_consensus_error[0])
-        row["baseline_relative_error"] = rel
-        row["baseline_consensus_reached"] = bool(
-            b.quantizer_saturations[0] == 0 and rel < BASELINE_RELATIVE_TOLERANCE
-            and b.diverged_at[0] < 0
-        )
-        row["baseline_wall_time"] = time.perf_counter() - t0
-    return row
+        b_wall = (time.perf_counter() - t0) / len(idx)
+    rows = []
+    for j, run in enumerate(idx):
+        row: dict[str, Any] = {
+            "index": run,
+            "seed": int(seed),
+            "steps": int(steps),
+            "success_fraction": float(1.0 - res.dos_fraction[j]),
+            "longest_loss_run": int(res.max_consecutive_losses[j]),
+            "saturations": int(res.quantizer_saturations[j]),
+            "max_quantizer_argument": float(res.max_quantizer_argument[j]),
+            "final_consensus_error": float(res.final_consensus_error[j]),
+        }
+        for m, v in enumerate(np.asarray(res.final_mean_state[j], float)):
+            row[f"final_mean_state_{m}"] = float(v)
+        row["diverged"] = bool(res.diverged_at[j] >= 0)
+        row["consensus_reached"] = bool(res.consensus_reached[j])
+        row["wall_time"] = wall
+        if b is not None:
+            scale = max(float(np.max(np.abs(b.final_state[j]))), 1.0)
+            rel = float(b.final_consensus_error[j]) / scale
+            row["baseline_saturations"] = int(b.quantizer_saturations[j])
+            row["baseline_final_consensus_error"] = float(b.final_consensus_error[j])
+            row["baseline_relative_error"] = rel
+            row["baseline_consensus_reached"] = bool(
+                b.quantizer_saturations[j] == 0 and rel < BASELINE_RELATIVE_TOLERANCE
+                and b.diverged_at[j] < 0
+            )
+            row["baseline_wall_time"] = b_wall
+        rows.append(row)
+    return rows
 
 
 # one Problem per worker process and point spec: the chunk payload carries TOML text,
@@ -215,13 +239,12 @@ def _run_chunk(payload: Mapping[str, Any], chunk: Chunk):
     pt = payload["points"][chunk.info["point"]]
     problem = _problem_of(pt["hash"], pt["toml"])
     bl = problem.spec.baseline if payload["baseline"] else None
-    rows = []
-    for run_id in chunk.runs:
-        i = run_id - chunk.info["offset"]
-        row = simulate_run(problem, pt["params"], seed=payload["seed"], run=i,
-                           steps=pt["steps"], baseline=bl, tolerance=payload["tolerance"])
-        rows.append({"run": int(run_id), "point_id": int(chunk.info["point"]),
-                     **{k: v for k, v in pt["values"].items()}, **row})
+    offset = chunk.info["offset"]
+    rows = simulate_runs(problem, pt["params"], seed=payload["seed"],
+                         runs=[run_id - offset for run_id in chunk.runs], steps=pt["steps"],
+                         baseline=bl, tolerance=payload["tolerance"])
+    rows = [{"run": int(run_id), "point_id": int(chunk.info["point"]),
+             **dict(pt["values"]), **row} for run_id, row in zip(chunk.runs, rows, strict=True)]
     return pd.DataFrame(rows)
 
 
