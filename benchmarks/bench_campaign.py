@@ -14,10 +14,16 @@ memory is its own:
   DoS patterns drawn just before it (memory O(chunk x steps), never O(runs x steps));
   time of the simulation loop only (the design is made first, the kernel compiled by a
   warm-up call), peak RSS of the process (``resource.getrusage``);
+* ``serial``: :func:`zihdesign.campaign` with ``workers=1``, in this process: the
+  campaign's whole work (each run's own streams, the compiled one-run DoS sampler, the
+  kernel with the time to consensus tracked, a Parquet file per chunk) on one core, the
+  "one" of the issue's "2 workers >= 1.7x one";
 * ``campaign``: :func:`zihdesign.campaign` on a LocalCluster of 2 single-threaded
   worker processes made here (127.0.0.1) and passed as ``scheduler=``, so that after the
   campaign the workers' own peak RSS can be read (``getrusage`` on each worker through
-  ``Client.run``); time of the campaign call, peak RSS of the driver and of each worker.
+  ``Client.run``); time of the campaign call after a tiny warm-up campaign on the same
+  workers (timed apart: imports, machine code, the Problem), peak RSS of the driver and
+  of each worker.
 
 Every figure is printed beside its anchor from issue 12 (measured on this machine before
 the kernel: CLI 17.8 s for 1,000 x 40,000 and 178 s, 7.2 GB peak for 10,000 x 40,000;
@@ -43,12 +49,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 SPEC = ROOT / "examples" / "auv_k1.toml"
 SIZES = [(1_000, 4_000), (10_000, 40_000)]
-MODES = ("cli", "kernel", "campaign")
+MODES = ("cli", "kernel", "serial", "campaign")
 #: issue 12's anchors, seconds (None: not measured there)
 ANCHORS = {
-    (1_000, 4_000): {"cli": 1.21, "kernel": 0.078, "campaign": None},
+    (1_000, 4_000): {"cli": 1.21, "kernel": 0.078},
     (1_000, 40_000): {"cli": 17.8},
-    (10_000, 40_000): {"cli": 178.0, "kernel": None, "campaign": None},
+    (10_000, 40_000): {"cli": 178.0},
 }
 ANCHOR_PEAK = {(10_000, 40_000): {"cli": 7.2e9}}
 MiB = 2**20
@@ -96,6 +102,23 @@ def run_kernel(runs: int, steps: int, chunk: int) -> dict:
     return {"seconds": sec, "peak_driver": _peak_self(), "reached": reached}
 
 
+def run_serial(runs: int, steps: int, chunk: int) -> dict:
+    import zihdesign as z
+
+    with tempfile.TemporaryDirectory() as tmp:
+        # the chunk size the campaign mode uses with 2 workers: the same files
+        chunk = max(1, min(chunk, -(-runs // 8)))
+        z.campaign(str(SPEC), out=Path(tmp) / "warm", runs=2, steps=10, workers=1,
+                   )  # compile (or load the cache) untimed
+        t0 = time.perf_counter()
+        c = z.campaign(str(SPEC), out=Path(tmp) / "out", runs=runs, steps=steps, chunk=chunk,
+                       workers=1)
+        sec = time.perf_counter() - t0
+        reached = _reached(c)
+    return {"seconds": sec, "chunk_seconds": c.chunks.seconds, "peak_driver": _peak_self(),
+            "reached": reached}
+
+
 def run_campaign(runs: int, steps: int, chunk: int, workers: int) -> dict:
     from distributed import Client, LocalCluster
 
@@ -107,6 +130,12 @@ def run_campaign(runs: int, steps: int, chunk: int, workers: int) -> dict:
     ) as lc, Client(lc) as client:
         # at least 4 chunks per worker: one chunk of all runs would keep one worker busy
         chunk = max(1, min(chunk, -(-runs // (4 * workers))))
+        # warm the workers as the serial mode warms its process (imports, the kernels'
+        # machine code, the Problem): timed apart, it is a campaign's fixed start-up cost
+        t0 = time.perf_counter()
+        z.campaign(str(SPEC), out=Path(tmp) / "warm", runs=4 * workers, steps=10, chunk=1,
+                   scheduler=lc.scheduler_address)
+        warm = time.perf_counter() - t0
         t0 = time.perf_counter()
         c = z.campaign(str(SPEC), out=Path(tmp) / "out", runs=runs, steps=steps, chunk=chunk,
                        scheduler=lc.scheduler_address)
@@ -116,7 +145,7 @@ def run_campaign(runs: int, steps: int, chunk: int, workers: int) -> dict:
     # the chunks alone (the engine's own clock), without the driver's synthesis of the
     # design and the cluster's first contact
     return {"seconds": sec, "chunk_seconds": c.chunks.seconds, "peak_driver": _peak_self(),
-            "peak_workers": peaks, "reached": reached}
+            "peak_workers": peaks, "reached": reached, "warm_up": warm}
 
 
 def _reached(c) -> int | None:
@@ -161,6 +190,7 @@ def _fmt_anchor(size, mode, sec, runs) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="1,000 x 4,000 only")
+    ap.add_argument("--large", action="store_true", help="10,000 x 40,000 only")
     ap.add_argument("--modes", default=",".join(MODES), help="comma-separated subset of "
                     + ", ".join(MODES))
     ap.add_argument("--chunk", type=int, default=1000,
@@ -176,12 +206,14 @@ def main(argv=None) -> int:
             res = run_cli(args.runs, args.steps)
         elif args.one == "kernel":
             res = run_kernel(args.runs, args.steps, args.chunk)
+        elif args.one == "serial":
+            res = run_serial(args.runs, args.steps, args.chunk)
         else:
             res = run_campaign(args.runs, args.steps, args.chunk, args.workers)
         print(json.dumps(res))
         return 0
     modes = [m for m in args.modes.split(",") if m]
-    sizes = SIZES[:1] if args.quick else SIZES
+    sizes = SIZES[:1] if args.quick else SIZES[1:] if args.large else SIZES
     table = []
     for runs, steps in sizes:
         row = {"runs": runs, "steps": steps}
@@ -196,8 +228,10 @@ def main(argv=None) -> int:
             extra = ""
             if "chunk_seconds" in res:
                 extra += f", chunks alone {res['chunk_seconds']:.2f} s"
+            if "warm_up" in res:
+                extra += f", workers' warm-up before it {res['warm_up']:.2f} s"
             if "peak_workers" in res:
-                extra = ", workers " + ", ".join(f"{w / MiB:,.0f}" for w in res["peak_workers"])
+                extra += ", workers " + ", ".join(f"{w / MiB:,.0f}" for w in res["peak_workers"])
                 extra += " MiB"
             ap_ = ANCHOR_PEAK.get((runs, steps), {}).get(mode)
             peak_anchor = f" (anchor {ap_ / 2**30:.1f} GiB)" if ap_ else ""
@@ -208,9 +242,16 @@ def main(argv=None) -> int:
         if "cli" in ok and "kernel" in ok:
             print(f"    kernel / CLI: {ok['cli']['seconds'] / ok['kernel']['seconds']:.1f}x "
                   "(target >= 10x per core)")
+        if "serial" in ok and "campaign" in ok:
+            one, two = ok["serial"], ok["campaign"]
+            print(f"    campaign {args.workers} workers / 1 worker: "
+                  f"{one['seconds'] / two['seconds']:.2f}x whole call, "
+                  f"{one['chunk_seconds'] / two['chunk_seconds']:.2f}x chunks alone "
+                  "(target >= 1.7x)")
         if "kernel" in ok and "campaign" in ok:
-            print(f"    campaign ({args.workers} workers) / kernel in one process: "
-                  f"{ok['kernel']['seconds'] / ok['campaign']['seconds']:.2f}x (target >= 1.7x)")
+            print(f"    campaign ({args.workers} workers) / kernel in one process (batch "
+                  f"DoS draws, no time to consensus): "
+                  f"{ok['kernel']['seconds'] / ok['campaign']['seconds']:.2f}x")
         table.append(row)
     if args.json:
         args.json.write_text(json.dumps(table, indent=1))

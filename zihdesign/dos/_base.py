@@ -37,6 +37,20 @@ MODELS: tuple[str, ...] = (
 _CLASSES: dict[str, type[DosModel]] = {}
 
 
+def _compiled(backend: str) -> bool:
+    """Whether a one-run sampler runs compiled: numba's presence decides "auto"."""
+    if backend == "numpy":
+        return False
+    try:
+        import numba  # noqa: F401  deferred: heavy, and only the compiled sampler needs it
+    except ImportError as exc:
+        if backend == "numba":
+            raise DosError(f"numba cannot be imported ({exc}); use backend='numpy'",
+                           field="backend") from None
+        return False
+    return True
+
+
 def register(cls: type[DosModel]) -> None:
     """Enter a model class that declares one of the :data:`MODELS` names.
 
@@ -176,7 +190,8 @@ class DosModel:
         return out
 
     def sample_run(
-        self, n_attempts: int, *, T: float, rng: np.random.Generator | int | None = None
+        self, n_attempts: int, *, T: float, rng: np.random.Generator | int | None = None,
+        backend: str = "auto",
     ) -> np.ndarray:
         """One run's pattern: the row of a one-run :meth:`sample_batch`, drawn faster.
 
@@ -186,6 +201,20 @@ class DosModel:
         further advanced: give each run a stream of its own (a campaign's per-run
         ``SeedSequence``), and do not draw anything else from it afterwards.
 
+        Parameters
+        ----------
+        n_attempts : int
+            Attempts k = 0 .. n_attempts - 1 (>= 1).
+        T : float
+            Sampling period in seconds.
+        rng : numpy.random.Generator or int, optional
+            The run's own stream (an int seeds :func:`numpy.random.default_rng`).
+        backend : {"auto", "numba", "numpy"}
+            For a model with a compiled one-run sampler (the sustained attack):
+            ``"numpy"`` runs the reference (scalar Python on the same draws),
+            ``"numba"`` the compiled loop, ``"auto"`` (default) the compiled loop when
+            numba imports. Every backend gives the same pattern.
+
         Returns
         -------
         ndarray of bool, shape (n_attempts,)
@@ -193,11 +222,14 @@ class DosModel:
         """
         n = check_count(n_attempts, "n_attempts")
         T = check_T(T)
+        if backend not in ("auto", "numba", "numpy"):
+            raise DosError(f"must be 'auto', 'numba' or 'numpy', got {backend!r}",
+                           field="backend")
         gen = as_rng(rng, needed=self.random, model=self.name)
         one = getattr(self, "_run", None)
         if one is None:
             return self.sample_batch(1, n, T=T, rng=gen)[0]
-        out = np.ascontiguousarray(one(n, T, gen), dtype=bool)
+        out = np.ascontiguousarray(one(n, T, gen, compiled=_compiled(backend)), dtype=bool)
         out[0] = True
         return out
 

@@ -52,6 +52,9 @@ PAPER_VB_FAILED: tuple[int, ...] = (10, 30, 45, 70, 85, 105, 125, 145, 165, 185)
 #: O(runs x attempts) array is the bool result (10,000 x 40,000 used to peak at 7.2 GB
 #: of float64 draws and int64 counts).
 _BLOCK_BYTES = 1 << 26
+#: A sustained attack without ``free_covers_attempt`` may have at most this many attack
+#: and free periods per sampling period on average (see ``SustainedAttack._periods_bound``).
+MAX_PERIODS_PER_ATTEMPT = 64
 
 
 def _row_blocks(runs: int, n: int, itemsize: int = 8) -> list[tuple[int, int]]:
@@ -234,6 +237,7 @@ class SustainedAttack(DosModel):
                            field=f"{w}.free_covers_attempt")
 
     def _batch(self, runs, n, T, rng):
+        self._periods_bound(n, T)
         a_lo, a_hi = self.attack[0] / T, self.attack[1] / T
         f_lo, f_hi = self.free[0] / T, self.free[1] / T
         t = np.zeros(runs)
@@ -260,15 +264,45 @@ class SustainedAttack(DosModel):
             t = attack_from(b)
         return _fill_intervals(runs, n, rows, first, stop)
 
-    def _run(self, n, T, rng):
+    def _periods_bound(self, n: int, T: float) -> None:
+        """Refuse ranges whose patterns would need far more periods than attempts.
+
+        With ``free_covers_attempt`` every free period holds an attempt, so a pattern of
+        n attempts has at most n + 1 periods. Without it, periods much shorter than T
+        make ~n T / (mean attack + mean free) passes, unbounded as both means go to 0.
+        """
+        if self.free_covers_attempt:
+            return
+        period = (sum(self.attack) + sum(self.free)) / 2
+        if period * MAX_PERIODS_PER_ATTEMPT < T:
+            raise DosError(
+                f"attack and free periods average {period:.3g} s together, under T/"
+                f"{MAX_PERIODS_PER_ATTEMPT} = {T / MAX_PERIODS_PER_ATTEMPT:.3g} s: a pattern "
+                f"of {n} attempts would need ~{n * T / max(period, 1e-300):.3g} periods; "
+                "lengthen the ranges or set free_covers_attempt = true",
+                field=f"{self._where}.free",
+            )
+
+    def _run(self, n, T, rng, compiled=False):
         """:meth:`_batch` for one run, with scalar arithmetic and the uniforms drawn in
         blocks: ``uniform(lo, hi)`` is ``lo + (hi - lo) * next_double`` and ``random(m)``
         yields the same doubles as m single draws, so the pattern is the same (tested);
         the batch form costs a dozen numpy calls per attack period (~10 ms a run at
-        40,000 attempts of the paper's attack), this a few microseconds."""
+        40,000 attempts of the paper's attack), this a few microseconds a period, and
+        the compiled loop (``compiled=True``, :mod:`zihdesign.dos._compiled`) a few
+        nanoseconds on the same doubles."""
+        self._periods_bound(n, T)
         a_lo, a_hi = self.attack[0] / T, self.attack[1] / T
         f_lo, f_hi = self.free[0] / T, self.free[1] / T
         a_rng, f_rng = a_hi - a_lo, f_hi - f_lo
+        if compiled:
+            from zihdesign.dos._compiled import sustained_fill  # deferred: loads numba
+
+            # two doubles a period; ~5 % more than the mean need, so one block usually does
+            periods = n / max((a_lo + a_hi + f_lo + f_hi) / 2, 1 / MAX_PERIODS_PER_ATTEMPT)
+            block = int(min(max(2.1 * periods + 16, 256), 1 << 20))
+            return sustained_fill(n, a_lo, a_rng, f_lo, f_rng, self.start == "attack",
+                                  self.free_covers_attempt, rng, block)
         block: list[float] = []
         pos = 0
 

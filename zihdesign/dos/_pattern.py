@@ -98,13 +98,21 @@ def failure_spans(
     ]
 
 
-def longest_failure_run(success: Any, *, chunk: int = 256) -> np.ndarray:
-    """Longest run of failed attempts per row of a ``(runs, n_attempts)`` bool array."""
+def longest_failure_run(success: Any, *, chunk: int = 256, compiled: bool = False) -> np.ndarray:
+    """Longest run of failed attempts per row of a ``(runs, n_attempts)`` bool array.
+
+    ``compiled=True`` counts in one compiled pass (numba must import; the engines pass
+    it when they run their compiled kernels); the result is the same.
+    """
     arr = np.atleast_2d(np.asarray(success, dtype=bool))
     runs, length = arr.shape
     out = np.zeros(runs, dtype=np.int64)
     if length == 0:
         return out
+    if compiled:
+        from zihdesign.dos._compiled import longest_failure_runs  # deferred: loads numba
+
+        return longest_failure_runs(arr)
     idx = np.arange(length, dtype=np.int64)
     # Chunks over runs keep the int64 temporaries small for big Monte-Carlo batches.
     for lo in range(0, runs, chunk):

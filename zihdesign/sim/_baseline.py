@@ -148,7 +148,8 @@ def simulate_feng_ishii(
     else:
         tol = options.consensus_tolerance
 
-    if options.use_kernel():
+    kernel = options.use_kernel()
+    if kernel:
         from zihdesign.sim._kernel import feng_ishii_kernel_final  # deferred: loads numba
 
         out = feng_ishii_kernel_final(
@@ -195,7 +196,7 @@ def simulate_feng_ishii(
         quantizer_saturations=out["sat_count"],
         first_saturation=out["first_sat"],
         successful_transmissions=np.count_nonzero(S[:, 1:], axis=1).astype(np.int64),
-        max_consecutive_losses=longest_failure_run(S),
+        max_consecutive_losses=longest_failure_run(S, compiled=kernel),
         diverged_at=out["diverged_at"],
         halted_at=out["halted_at"],
         consensus_tolerance=tol,

@@ -44,6 +44,81 @@ __all__ = ["feng_ishii_kernel_final", "zih_kernel_final"]
 
 
 @numba.njit(cache=True, nogil=True)
+def _spread(xb, p, pinv, n_ag, r):  # pragma: no cover - compiled
+    # consensus error of the user's states P_inv x: _zih_loop's _user_spread term by term
+    err = 0.0
+    for c in range(r):
+        mx = 0.0
+        mn = 0.0
+        for i in range(n_ag):
+            acc = pinv[c, 0] * xb[p % r, i]
+            for m in range(1, r):
+                acc += pinv[c, m] * xb[(p + m) % r, i]
+            if i == 0 or acc > mx:
+                mx = acc
+            if i == 0 or acc < mn:
+                mn = acc
+        if c == 0 or mx - mn > err:
+            err = mx - mn
+    return err
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _slot_spread(xb, q, n_ag, sspread, samax):  # pragma: no cover - compiled
+    # spread and largest magnitude over agents of ring-buffer slot q
+    mx = xb[q, 0]
+    mn = mx
+    for i in range(1, n_ag):
+        v = xb[q, i]
+        mx = max(mx, v)
+        mn = min(mn, v)
+    sspread[q] = mx - mn
+    samax[q] = max(abs(mx), abs(mn))
+
+
+@numba.njit(cache=True, nogil=True)
+def _above(xb, p, pinv, pabs, pnorm, prow_inv, tol, n_ag, r, sspread,
+           samax):  # pragma: no cover - compiled
+    # Whether the user's consensus error exceeds tol, decided where possible from the
+    # canonical spreads s_m alone: with x = P_inv c and c = P x,
+    #   max_m s_m / sum_l |P_ml|  <=  error  <=  max_l sum_m |P_inv_lm| s_m,
+    # so only attempts whose bounds straddle tol (beyond a margin above the rounding of
+    # either computation) need the exact error, and the answer is always the exact
+    # one's. The spreads are kept per ring-buffer slot (sspread, samax): an attempt
+    # writes one slot, so it costs one pass over the agents, fused with the plant step.
+    lb = 0.0
+    cmax = 0.0
+    for m in range(r):
+        q = p + m
+        if q >= r:
+            q -= r
+        b = sspread[q] * prow_inv[m]
+        if b > lb:
+            lb = b
+        if samax[q] > cmax:
+            cmax = samax[q]
+    # rounding: the exact error is off by at most ~2 r eps |P_inv| max|c| (its sums), the
+    # bounds by a few eps of their size (<= 2 |P_inv| max|c| or ~tol); 16 (r + 2) eps of
+    # both covers every term with room
+    margin = 16.0 * (r + 2) * 2.220446049250313e-16 * (cmax * pnorm + tol)
+    if lb > tol + margin:
+        return True
+    ub = 0.0
+    for c in range(r):
+        acc = 0.0
+        for m in range(r):
+            q = p + m
+            if q >= r:
+                q -= r
+            acc += pabs[c, m] * sspread[q]
+        if acc > ub:
+            ub = acc
+    if ub < tol - margin:
+        return False
+    return _spread(xb, p, pinv, n_ag, r) > tol
+
+
+@numba.njit(cache=True, nogil=True)
 def _zih_final(
     success: np.ndarray,
     x0: np.ndarray,
@@ -77,8 +152,31 @@ def _zih_final(
     rec_codes: np.ndarray,
     maxarg: np.ndarray,
     sats_att: np.ndarray,
+    pinv: np.ndarray,
+    pmat: np.ndarray,
+    tol: float,
+    last_above: np.ndarray,
 ) -> None:  # pragma: no cover - compiled; covered through the engine
     runs, n_att = success.shape
+    track = pinv.shape[0] > 0
+    pabs = np.abs(pinv)
+    pnorm = 0.0
+    for c in range(pinv.shape[0]):
+        acc = 0.0
+        for m in range(pinv.shape[1]):
+            acc += pabs[c, m]
+        pnorm = max(pnorm, acc)
+    # identity P (canonical coordinates, or a plant given in them): the exact error is
+    # the largest slot spread (1 x + 0 y + ... is x exactly), no bound needed
+    ident = pinv.shape[0] > 0 and np.all(pinv == np.eye(pinv.shape[0]))
+    prow_inv = np.empty(pmat.shape[0])
+    for m in range(pmat.shape[0]):
+        acc = 0.0
+        for c in range(pmat.shape[1]):
+            acc += abs(pmat[m, c])
+        prow_inv[m] = 1.0 / acc if acc > 0.0 else 0.0
+    sspread = np.empty(x0.shape[2])
+    samax = np.empty(x0.shape[2])
     n_rec = rec.shape[0]
     full = n_rec > 0
     steps = n_att - 1
@@ -104,7 +202,7 @@ def _zih_final(
             nzneg[t] = -kg[m]
             t += 1
     for run in range(runs):
-        # Ring buffer as in _zih_loop: component l at the current time is xb[(p + l) % r].
+        # Ring buffer as in _zih_loop: component c at the current time is xb[(p + c) % r].
         for i in range(n_ag):
             for m in range(r):
                 xb[m, i] = x0[run, i, m]
@@ -117,6 +215,12 @@ def _zih_final(
             h[i] = hv
             h0_out[run, i] = hv
             chi[i] = 0.0
+        above = -1
+        if track:
+            for q in range(r):
+                _slot_spread(xb, q, n_ag, sspread, samax)
+            if _above(xb, 0, pinv, pabs, pnorm, prow_inv, tol, n_ag, r, sspread, samax):
+                above = 0
         n = 0  # executed updates so far (beta(j) = beta_tab[n])
         cum = 0  # successes among attempts 1..j-1
         nm = nmax[run]
@@ -209,6 +313,16 @@ def _zih_final(
                 div = j + 1
                 final_beta[run] = beta_tab[n]
                 break
+            if track:
+                _slot_spread(xb, p - 1 if p > 0 else r - 1, n_ag, sspread, samax)
+                if ident:
+                    e = sspread[0]
+                    for q in range(1, r):
+                        e = max(e, sspread[q])
+                    if e > tol:
+                        above = j + 1
+                elif _above(xb, p, pinv, pabs, pnorm, prow_inv, tol, n_ag, r, sspread, samax):
+                    above = j + 1
         for i in range(n_ag):
             for m in range(r):
                 final_x[run, i, m] = xb[(p + m) % r, i]
@@ -222,6 +336,8 @@ def _zih_final(
                 rec_h[jj, run, i] = h[i]
                 rec_chi[jj, run, i] = chi[i]
             rec_beta[jj, run] = final_beta[run]
+        if track:
+            last_above[run] = above
         run_max[run] = rmax
         sat_count[run] = sats
         first_sat[run] = fsat
@@ -243,13 +359,16 @@ def zih_kernel_final(
     nmax: np.ndarray,
     threshold: float,
     rec: np.ndarray | None = None,
+    track: tuple[np.ndarray, np.ndarray] | None = None,
+    tol: float = 0.0,
 ) -> dict[str, Any]:
     """The output of ``_zih_loop`` from the compiled kernel, bit for bit.
 
     Same arguments as ``_zih_loop`` except ``success``, which is ``(runs, steps+1)`` (one
     run's pattern contiguous); ``rec`` (the recorded attempts, or None for final values
     only) also implies the per-attempt statistics, as ``keep_attempt_stats`` does there.
-    Returns the same keys with the same values.
+    Returns the same keys with the same values. ``track`` is ``(P_inv, P)`` where the
+    loop takes ``P_inv``.
     """
     M = coupling_operator(lop, cT)
     runs, n_att = success.shape
@@ -278,6 +397,7 @@ def zih_kernel_final(
     rec_codes = np.zeros((n_rec, rr, N), dtype=np.int32 if K < 2**31 else np.int64)
     maxarg = np.full((ra, rr), np.nan)
     sats_att = np.zeros((ra, rr), dtype=np.int64)
+    last_above = np.full(runs if track is not None else 0, -1, dtype=np.int64)
     _zih_final(
         np.ascontiguousarray(success, dtype=np.bool_),
         np.ascontiguousarray(X0, dtype=np.float64),
@@ -311,6 +431,10 @@ def zih_kernel_final(
         rec_codes,
         maxarg,
         sats_att,
+        np.zeros((0, 0)) if track is None else np.ascontiguousarray(track[0], dtype=np.float64),
+        np.zeros((0, 0)) if track is None else np.ascontiguousarray(track[1], dtype=np.float64),
+        float(tol),
+        last_above,
     )
     out = {
         "final_x": final_x,
@@ -324,6 +448,8 @@ def zih_kernel_final(
         "diverged_at": diverged_at,
         "halted_at": halted_at,
     }
+    if track is not None:
+        out["last_above"] = last_above
     if full:
         out.update(x=rec_x, h=rec_h, chi=rec_chi, beta=rec_beta, argument=rec_arg,
                    codes=rec_codes, max_argument_per_attempt=maxarg,

@@ -119,9 +119,14 @@ def zih_engine(
     if v is None:
         warn("A~ of (132) built from k is not Schur stable: x does not converge even when h "
              "does, and there is no predicted consensus state (127)")
+    track = None  # (P_inv, P): the user's states are P_inv x_c
+    if options.track_consensus:
+        track = ((np.eye(r), np.eye(r)) if to_user is None
+                 else (np.ascontiguousarray(to_user[0], float), np.ascontiguousarray(to_user[1], float)))
     h0_guess = (X0c @ np.r_[kg, 1.0]).T  # (N, runs), only for the resolution floor
     nmax = _resolution_nmax(h0_guess, params.beta0, lg, params.K, ideal)
-    if options.use_kernel():
+    kernel = options.use_kernel()
+    if kernel:
         from zihdesign.sim._kernel import zih_kernel_final  # deferred: loads numba
 
         out = zih_kernel_final(
@@ -137,6 +142,8 @@ def zih_engine(
             nmax,
             options.divergence_threshold,
             rec,
+            track,
+            tol,
         )
     else:
         out = _zih_loop(
@@ -153,6 +160,8 @@ def zih_engine(
             nmax,
             options.divergence_threshold,
             keep_attempt_stats=rec is not None,
+            track=None if track is None else track[0],
+            tol=tol,
         )
 
     final = out["final_x"]
@@ -172,6 +181,14 @@ def zih_engine(
     pred_err = None
     if pred is not None:
         pred_err = np.abs(final - pred[:, None, :]).max(axis=(1, 2))
+    final_err = consensus_error(final)
+    consensus_attempt = None
+    if track is not None:
+        # from the last attempt above tolerance; -1 for a run that ends out of consensus
+        # (or diverged), consistently with consensus_reached (the final error is the
+        # engine's, so a last-bit disagreement with the tracked one cannot contradict it)
+        reached = (final_err <= tol) & (out["diverged_at"] < 0)
+        consensus_attempt = np.where(reached, np.minimum(out["last_above"] + 1, steps), -1)
     run_max = out["run_max"]
     run_max = np.where(np.isfinite(run_max), run_max, np.nan)
     if ideal:
@@ -182,7 +199,7 @@ def zih_engine(
         success=success,
         final_state=final,
         final_mean_state=final.mean(axis=1),
-        final_consensus_error=consensus_error(final),
+        final_consensus_error=final_err,
         predicted_consensus_state=pred,
         prediction_error=pred_err,
         final_h=out["final_h"],
@@ -193,7 +210,7 @@ def zih_engine(
         quantizer_saturations=out["sat_count"],
         first_saturation=out["first_sat"],
         successful_transmissions=np.count_nonzero(success[:, 1:], axis=1).astype(np.int64),
-        max_consecutive_losses=longest_failure_run(success),
+        max_consecutive_losses=longest_failure_run(success, compiled=kernel),
         diverged_at=out["diverged_at"],
         halted_at=out["halted_at"],
         consensus_tolerance=tol,
@@ -208,6 +225,7 @@ def zih_engine(
         codes=None if ideal else out.get("codes"),
         max_argument_per_attempt=None if ideal else out.get("max_argument_per_attempt"),
         saturations_per_attempt=None if ideal else out.get("saturations_per_attempt"),
+        consensus_attempt=consensus_attempt,
     )
 
 
@@ -232,6 +250,7 @@ def _simulate_zih(
     divergence_threshold: Any,
     extra_params: dict[str, Any],
     backend: Any = "numpy",
+    track_consensus: Any = False,
 ) -> LinearSimulation:
     """Check the loose arguments of the public entry points and call :func:`zih_engine`."""
     av = _vector(a, "a")
@@ -251,6 +270,7 @@ def _simulate_zih(
         consensus_tolerance=consensus_tolerance,
         divergence_threshold=divergence_threshold,
         backend=backend,
+        track_consensus=track_consensus,
     )
     S, batched_s = _success(success)
     X0u, batched_x = _states(x0, x0_name, lap.n, r)
@@ -303,6 +323,7 @@ def simulate_zih_canonical(
     consensus_tolerance: float | None = None,
     divergence_threshold: float = DIVERGENCE_THRESHOLD,
     backend: str = "numpy",
+    track_consensus: bool = False,
 ) -> LinearSimulation:
     """Simulate the zooming-in-and-holding protocol (101) in canonical coordinates.
 
@@ -345,6 +366,9 @@ def simulate_zih_canonical(
         The numpy reference (default), the compiled kernel, or the kernel when
         ``record="summary"`` and numba imports (``"auto"``); bit-identical results
         (:class:`~zihdesign.sim.SimOptions`, ``docs/kernel.md``).
+    track_consensus : bool
+        Also find each run's ``consensus_attempt``: the attempt from which the consensus
+        error stays within ``consensus_tolerance`` (-1 if the run ends out of it).
 
     Returns
     -------
@@ -383,6 +407,7 @@ def simulate_zih_canonical(
         divergence_threshold=divergence_threshold,
         extra_params={},
         backend=backend,
+        track_consensus=track_consensus,
     )
 
 
@@ -425,6 +450,7 @@ def simulate_zih_linear(
     consensus_tolerance: float | None = None,
     divergence_threshold: float = DIVERGENCE_THRESHOLD,
     backend: str = "numpy",
+    track_consensus: bool = False,
 ) -> LinearSimulation:
     """Simulate the protocol for agents given in the user's coordinates.
 
@@ -443,6 +469,8 @@ def simulate_zih_linear(
         As in :func:`simulate_zih_canonical`.
     one_minus_gamma1, record, ideal, consensus_tolerance, divergence_threshold, backend
         As in :func:`simulate_zih_canonical`.
+    track_consensus : bool
+        As in :func:`simulate_zih_canonical`; the error is that of the user's states.
 
     Returns
     -------
@@ -471,4 +499,5 @@ def simulate_zih_linear(
         divergence_threshold=divergence_threshold,
         extra_params={"P": P.tolist(), "P_inv": P_inv.tolist()},
         backend=backend,
+        track_consensus=track_consensus,
     )

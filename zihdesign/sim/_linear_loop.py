@@ -79,6 +79,8 @@ def _zih_loop(
     nmax: np.ndarray,
     threshold: float,
     keep_attempt_stats: bool,
+    track: np.ndarray | None = None,
+    tol: float = 0.0,
 ) -> dict[str, Any]:
     """Step the encoder, (106)/(110) and (128) for all runs at once.
 
@@ -88,6 +90,10 @@ def _zih_loop(
     ``beta(j-1)``) and then the consensus term of ``u(j)`` (``h(j+1)``) -- both use
     the same runs, so their columns are gathered once -- and then the plant step to
     ``x(j+1)`` for every run.
+
+    ``track`` (the ``(r, r)`` map to the user's coordinates, the identity for canonical
+    ones) also keeps, per run, the last attempt whose consensus error exceeds ``tol``
+    (``"last_above"``, -1 if none): what time to consensus is read from.
     """
     n_att, runs = St.shape
     steps = n_att - 1
@@ -110,6 +116,10 @@ def _zih_loop(
             np.multiply(xb[m], kg[m], out=tmp)
             h += tmp
     h0 = h.copy()
+    last_above = None
+    if track is not None:
+        last_above = np.full(runs, -1, dtype=np.int64)
+        last_above[_user_spread(xb, 0, track) > tol] = 0
     chi = np.zeros((N, runs))
     nu_buf = np.empty((N, runs))
     cod_buf = np.empty((N, runs))
@@ -266,6 +276,8 @@ def _zih_loop(
                     if not alive.any():
                         stop = True
                         break
+            if last_above is not None:
+                last_above[_user_spread(xb, p, track) > tol] = j + 1
         if stop:
             break
 
@@ -304,7 +316,29 @@ def _zih_loop(
         out.update(x=X, h=H, chi=CHI, beta=BETA, argument=ARG, codes=CODES)
     if keep_attempt_stats:
         out.update(max_argument_per_attempt=MAXARG, saturations_per_attempt=SATS)
+    if last_above is not None:
+        out["last_above"] = last_above
     return out
+
+
+def _user_spread(xb: np.ndarray, p: int, pinv: np.ndarray) -> np.ndarray:
+    """Per run, the consensus error of the user's states ``P_inv x`` of the ring buffer.
+
+    Component c is ``sum_m P_inv[c, m] x_m`` summed in m order from the first product,
+    exactly as the compiled kernel sums it; the error is the largest spread over agents
+    of any component (:func:`zihdesign.sim.consensus_error`'s definition).
+    """
+    r = xb.shape[0]
+    err = None
+    tmp = np.empty(xb.shape[1:])
+    for c in range(r):
+        acc = pinv[c, 0] * xb[p % r]
+        for m in range(1, r):
+            np.multiply(xb[(p + m) % r], pinv[c, m], out=tmp)
+            acc += tmp
+        s = acc.max(axis=0) - acc.min(axis=0)
+        err = s if err is None else np.maximum(err, s)
+    return err
 
 
 def _resolution_nmax(h0: np.ndarray, beta0: float, lg: float, K: int, ideal: bool) -> np.ndarray:

@@ -87,6 +87,10 @@ class SimOptions:
         ``"numba"`` runs the compiled per-run kernel (:mod:`zihdesign.sim._kernel`),
         bit-identical to it, for every record; ``"auto"`` uses the kernel when the
         record is ``"summary"`` and numba imports, numpy otherwise.
+    track_consensus : bool
+        Zooming-in-and-holding only: also find, per run, the attempt from which the
+        consensus error stays within tolerance to the end (``consensus_attempt``); costs
+        an ``O(N r^2)`` error evaluation per attempt.
     """
 
     record: str | int = "full"
@@ -94,6 +98,7 @@ class SimOptions:
     consensus_tolerance: float | None = None
     divergence_threshold: float = DIVERGENCE_THRESHOLD
     backend: str = "numpy"
+    track_consensus: bool = False
 
     def __post_init__(self) -> None:
         rec = self.record
@@ -117,6 +122,9 @@ class SimOptions:
             self.divergence_threshold, "simulate.divergence_threshold", high=_MAX_THRESHOLD
         )
         object.__setattr__(self, "divergence_threshold", thr)
+        if not isinstance(self.track_consensus, bool):
+            raise SimulationError(f"must be true or false, got {self.track_consensus!r}",
+                                  field="simulate.track_consensus")
         if not isinstance(self.backend, str) or self.backend not in LINEAR_BACKENDS:
             raise SimulationError(
                 f"must be one of {', '.join(repr(b) for b in LINEAR_BACKENDS)}, "

@@ -76,6 +76,7 @@ _ARRAY_DTYPES: dict[str, Any] = {
     "codes": np.int64,
     "max_argument_per_attempt": np.float64,
     "saturations_per_attempt": np.int64,
+    "consensus_attempt": np.int64,
 }
 _TRAJECTORY_FIELDS = (
     "record_steps",
@@ -206,6 +207,10 @@ class LinearSimulation(TimeResponseExports):
         ``(steps+1, runs)`` ``max_i |argument|`` at every delivered attempt (NaN else).
     saturations_per_attempt : numpy.ndarray or None
         ``(steps+1, runs)`` saturation events per attempt.
+    consensus_attempt : numpy.ndarray or None
+        ``(runs,)`` attempt from which the consensus error of the states stays within
+        ``consensus_tolerance`` to the end; -1 for a run that ends out of consensus or
+        diverged. Only with ``track_consensus=True`` (zooming-in-and-holding engines).
     """
 
     scheme: str
@@ -243,6 +248,7 @@ class LinearSimulation(TimeResponseExports):
     codes: np.ndarray | None = None
     max_argument_per_attempt: np.ndarray | None = None
     saturations_per_attempt: np.ndarray | None = None
+    consensus_attempt: np.ndarray | None = None
 
     # ------------------------------------------------------------------ derived
     @property

@@ -45,6 +45,8 @@ from zihdesign.workflow._engine import (
 from zihdesign.workflow._horizon import auto_steps
 from zihdesign.workflow._make import synthesized_design
 from zihdesign.workflow._native import spec_or_keywords
+from zihdesign.workflow._nonlinear import eso_settings, initial_states
+from zihdesign.workflow._nonlinear import simulate_runs as nl_runs
 from zihdesign.workflow._problem import Problem, as_problem
 from zihdesign.workflow._simulate import baseline_table
 from zihdesign.workflow._sweep import dos_level_table, feng_ishii_level_bound
@@ -73,13 +75,17 @@ def run_streams(seed: int, run: int) -> tuple[np.random.Generator, np.random.Gen
     )
 
 
-def _initial_state(problem: Problem, rng: np.random.Generator) -> np.ndarray:
-    """One run's initial states (1, N, n): from the box when there is one."""
+def _initial_set(problem: Problem):
     initial = problem.initial
     if initial.box is not None and initial.states is not None:
         # Monte-Carlo over the box even for one run (draw() keeps given states then)
         initial = replace(initial, states=None)
-    return initial.draw(problem.graph.n, 1, rng)
+    return initial
+
+
+def _initial_state(problem: Problem, rng: np.random.Generator) -> np.ndarray:
+    """One run's initial states (1, N, n): from the box when there is one."""
+    return _initial_set(problem).draw(problem.graph.n, 1, rng)
 
 
 # ============================================================================ points
@@ -128,13 +134,14 @@ def _backend_kw(engine) -> dict:
 
 
 def simulate_run(problem: Problem, params, *, seed: int, run: int, steps: int,
-                 baseline=None, tolerance: float | None = None) -> dict:
+                 baseline=None, tolerance: float | None = None,
+                 eso: Mapping[str, Any] | None = None) -> dict:
     """One campaign run: its row (see docs/campaign.md for the columns).
 
     Parameters
     ----------
     problem : Problem
-        A linear problem (its DoS model and initial set are used).
+        A linear or strict-feedback problem (its DoS model and initial set are used).
     params : ProtocolParameters
         The design's parameters.
     seed, run : int
@@ -142,14 +149,78 @@ def simulate_run(problem: Problem, params, *, seed: int, run: int, steps: int,
     steps : int
         Transmission attempts.
     baseline : BaselineSection, optional
-        Also run the Feng-Ishii baseline on the same attack and initial states.
+        Also run the Feng-Ishii baseline on the same attack and initial states (linear
+        agents).
+    tolerance : float, optional
+        Consensus tolerance (default: the simulator's; ``[tuning] sigma`` for
+        strict-feedback agents).
+    eso : dict, optional
+        ``{"eps", "l", "M"}`` of the design's observer: required for strict-feedback
+        agents.
     """
     return simulate_runs(problem, params, seed=seed, runs=[run], steps=steps,
-                         baseline=baseline, tolerance=tolerance)[0]
+                         baseline=baseline, tolerance=tolerance, eso=eso)[0]
+
+
+def _consensus_attempt(y: np.ndarray, k: np.ndarray, sigma: float, reached: bool) -> int:
+    """The attempt from which ``max |y_i - y_j|`` stays within sigma (-1: not at the end)."""
+    if not reached:
+        return -1
+    above = np.flatnonzero(y.max(axis=1) - y.min(axis=1) > sigma)
+    return int(k[above[-1]] + 1) if above.size else 0
+
+
+def _nonlinear_rows(problem: Problem, params, eso: Mapping[str, Any], *, seed: int,
+                    idx: list[int], steps: int, tolerance: float | None) -> list[dict]:
+    """The rows of strict-feedback runs: each from its own streams, one batch per call."""
+    patterns, xs, zs = [], [], []
+    init = _initial_set(problem)
+    for i in idx:
+        dos_rng, x_rng = run_streams(seed, i)
+        patterns.append(problem.dos.sample_run(steps + 1, T=problem.T, rng=dos_rng))
+        x0, z0 = initial_states(problem, 1, x_rng, initial=init)
+        xs.append(x0[0])
+        zs.append(z0[0])
+    tun = problem.spec.tuning
+    sigma = float(tolerance) if tolerance is not None else float(tun.sigma)
+    t0 = time.perf_counter()
+    results = nl_runs(problem, params, eps=float(eso["eps"]), l=list(eso["l"]),
+                      M=list(eso["M"]), x0=np.stack(xs), z0=np.stack(zs),
+                      success=np.stack(patterns), sigma=sigma,
+                      tau0=min(float(tun.transient), steps * float(params.T)), record=(),
+                      decimate=1, batch_size=1)
+    # one compiled call per run: the simulator refines an interval's substeps for a whole
+    # batch when one of its runs needs it, so a batched run would depend on its batch
+    wall = (time.perf_counter() - t0) / len(idx)
+    rows = []
+    for run, res in zip(idx, results, strict=True):
+        d = res._summary_data()
+        row: dict[str, Any] = {
+            "index": run, "seed": int(seed), "steps": int(steps),
+            "success_fraction": 1.0 - float(d["dos_fraction"]),
+            "longest_loss_run": int(d["max_consecutive_losses"]),
+            "saturations": int(d["quantizer_saturations"]),
+            "max_quantizer_argument": float(d["max_quantizer_argument"]),
+            "final_consensus_error": float(d["final_consensus_error"]),
+        }
+        for m, v in enumerate(d["final_mean_state"]):
+            row[f"final_mean_state_{m}"] = float(v)
+        row["diverged"] = d["diverged_at"] is not None
+        row["consensus_reached"] = bool(d["consensus_reached"])
+        att = _consensus_attempt(np.asarray(res.y), np.asarray(res.k), sigma,
+                                 row["consensus_reached"])
+        row["attempts_to_consensus"] = att
+        row["time_to_consensus"] = att * float(params.T) if att >= 0 else math.nan
+        row["eso_saturations_after_transient"] = int(d["eso_saturation_count_after_transient"])
+        row["eso_error_after_transient"] = float(d["eso_error_after_transient"])
+        row["wall_time"] = wall
+        rows.append(row)
+    return rows
 
 
 def simulate_runs(problem: Problem, params, *, seed: int, runs, steps: int,
-                  baseline=None, tolerance: float | None = None) -> list[dict]:
+                  baseline=None, tolerance: float | None = None,
+                  eso: Mapping[str, Any] | None = None) -> list[dict]:
     """The rows of the campaign runs ``runs`` (indices at one sweep point), simulated as
     one batch.
 
@@ -157,9 +228,16 @@ def simulate_runs(problem: Problem, params, *, seed: int, runs, steps: int,
     (:func:`run_streams`) and each run of a batch evolves independently of the others
     (the engines' batch axis; tested for both backends), so a row does not depend on
     which runs share its batch. ``wall_time`` is the batch's simulation time divided
-    by its runs.
+    by its runs. Strict-feedback runs (``eso`` required, as in :func:`simulate_run`)
+    are one compiled call each.
     """
     idx = [int(i) for i in runs]
+    if problem.plant_type == "strict-feedback":
+        if eso is None:
+            raise SimulationError("strict-feedback runs need the design's ESO settings "
+                                  "(eps, l, M)", field="eso")
+        return _nonlinear_rows(problem, params, eso, seed=seed, idx=idx, steps=steps,
+                               tolerance=tolerance)
     patterns, states = [], []
     for i in idx:
         dos_rng, x_rng = run_streams(seed, i)
@@ -172,7 +250,8 @@ def simulate_runs(problem: Problem, params, *, seed: int, runs, steps: int,
     res = simulate_zih_linear(
         problem.canonical, p.k, problem.graph.laplacian, x0_user=x0, success=success,
         T=p.T, c=p.c, gamma1=p.gamma1, one_minus_gamma1=p.one_minus_gamma1, beta0=p.beta0,
-        K=p.K, record="summary", consensus_tolerance=tolerance, **_backend_kw(simulate_zih_linear),
+        K=p.K, record="summary", consensus_tolerance=tolerance, track_consensus=True,
+        **_backend_kw(simulate_zih_linear),
     )
     wall = (time.perf_counter() - t0) / len(idx)
     b = None
@@ -201,6 +280,10 @@ def simulate_runs(problem: Problem, params, *, seed: int, runs, steps: int,
             row[f"final_mean_state_{m}"] = float(v)
         row["diverged"] = bool(res.diverged_at[j] >= 0)
         row["consensus_reached"] = bool(res.consensus_reached[j])
+        # from this attempt on the error stays within tolerance (-1: never to the end)
+        att = int(res.consensus_attempt[j])
+        row["attempts_to_consensus"] = att
+        row["time_to_consensus"] = att * float(p.T) if att >= 0 else math.nan
         row["wall_time"] = wall
         if b is not None:
             scale = max(float(np.max(np.abs(b.final_state[j]))), 1.0)
@@ -242,7 +325,7 @@ def _run_chunk(payload: Mapping[str, Any], chunk: Chunk):
     offset = chunk.info["offset"]
     rows = simulate_runs(problem, pt["params"], seed=payload["seed"],
                          runs=[run_id - offset for run_id in chunk.runs], steps=pt["steps"],
-                         baseline=bl, tolerance=payload["tolerance"])
+                         baseline=bl, tolerance=payload["tolerance"], eso=pt.get("eso"))
     rows = [{"run": int(run_id), "point_id": int(chunk.info["point"]),
              **dict(pt["values"]), **row} for run_id, row in zip(chunk.runs, rows, strict=True)]
     return pd.DataFrame(rows)
@@ -442,8 +525,8 @@ def campaign(
     Parameters
     ----------
     spec : Problem, Spec, path, TOML text or dict, optional
-        A linear spec; its ``[campaign]`` table gives the defaults below. Leave it out
-        to give the spec as keywords (below).
+        A linear or strict-feedback spec; its ``[campaign]`` table gives the defaults
+        below. Leave it out to give the spec as keywords (below).
     out : path
         The campaign's folder: rows go to ``out/runs/chunk-NNNNN.parquet``, with
         ``out/runs/manifest.json``.
@@ -492,7 +575,8 @@ def campaign(
     ------
     SpecError
         ``[campaign]`` values (or their overrides) out of range, runs x points over
-        the budget, or a spec that is not linear.
+        the budget, a spec without a linear or strict-feedback plant, an ``eps`` sweep
+        of linear agents, or the baseline with strict-feedback agents.
     OutputError
         ``out/runs`` holds another campaign, or this one without ``resume``.
     """
@@ -506,9 +590,12 @@ def campaign(
     )
     problem = as_problem(spec)
     sp = problem.spec
-    if problem.plant_type != "linear" or problem.canonical is None:
-        raise SpecError("campaigns simulate known linear agents ([plant] type = 'linear')",
-                        field="plant")
+    nonlinear = problem.plant_type == "strict-feedback"
+    if not nonlinear and (problem.plant_type != "linear" or problem.canonical is None):
+        raise SpecError("campaigns simulate linear or strict-feedback agents ([plant] type "
+                        "= 'linear' or 'strict-feedback')", field="plant")
+    if nonlinear and baseline is not None:
+        raise SpecError("the Feng-Ishii baseline is for known linear agents", field="baseline")
     settings = _settings(sp, runs, seed, chunk, sweep)
     if baseline not in (None, "feng-ishii"):
         raise SpecError(f"unknown baseline {baseline!r}; valid: feng-ishii", field="baseline")
@@ -521,9 +608,9 @@ def campaign(
                               field="simulate.steps")
     if isinstance(steps, int) and (isinstance(steps, bool) or steps < 1):
         raise SimulationError(f"must be >= 1, got {steps}", field="simulate.steps")
-    if "eps" in settings.sweep:
-        raise SpecError("eps is a strict-feedback design parameter; campaigns simulate "
-                        "linear agents", field="campaign.sweep.eps")
+    if "eps" in settings.sweep and not nonlinear:
+        raise SpecError("eps is the ESO gain of strict-feedback agents; this spec's agents "
+                        "are linear", field="campaign.sweep.eps")
     tol = tolerance if tolerance is not None else sp.simulate.tolerance
     base = tomllib.loads(dump_spec_toml(sp))
     points, payload_points = [], {}
@@ -540,9 +627,11 @@ def campaign(
             continue
         n = auto_steps(pproblem, d, tolerance=tol) if isinstance(steps, str) \
             else pproblem.steps(steps)
-        # a worker holds one run at a time: its pattern and state, summaries only
+        # a worker holds one run at a time: its pattern and state, summaries only (and a
+        # strict-feedback run's outputs at every attempt, for its time to consensus)
         pproblem.budget.simulation(steps=int(n), runs=1, agents=pproblem.graph.n,
-                                   states=pproblem.states_per_agent, recorded_instants=2,
+                                   states=pproblem.states_per_agent,
+                                   recorded_instants=int(n) + 1 if nonlinear else 2,
                                    recorded_runs=1, field="simulate.steps")
         record.update(certified=True, steps=int(n), parameters=d.parameters.to_dict()
                       if hasattr(d.parameters, "to_dict") else None)
@@ -552,6 +641,11 @@ def campaign(
             "toml": text, "hash": spec_hash(pspec), "params": d.parameters,
             "steps": int(n), "values": pt["values"],
         }
+        if nonlinear:  # frozen here, as the simulation of a design freezes them
+            eso = eso_settings(pproblem, d)
+            payload_points[pt["point_id"]]["eso"] = {"eps": float(eso.eps),
+                                                     "l": list(eso.l), "M": list(eso.M)}
+            record["eso"] = payload_points[pt["point_id"]]["eso"]
     r, c = settings.runs, settings.chunk
     chunks, cid = [], 0
     for pid in sorted(payload_points):

@@ -16,8 +16,9 @@ Feng-Ishii baseline):
 * ``saturation_rate``: runs with at least one quantizer saturation;
 * the 5 / 50 / 95 % quantiles (numpy's linear interpolation) of the final consensus error
   over the runs where it is finite (``non_finite`` counts the others: diverged runs), and
-  of the attempts to consensus over the runs that reached it, when the rows carry the
-  ``attempts_to_consensus`` column (None otherwise: a final-only row cannot give it).
+  of the attempts (and seconds) to consensus over the runs that reached it, when the rows
+  carry the ``attempts_to_consensus`` (``time_to_consensus``) column: the attempt from
+  which the run's consensus error stays within tolerance to its end (None otherwise).
 
 :func:`summary_lines` prints the result; :func:`plot_summary` draws the consensus rate
 and its interval against the swept parameter (a curve for a Monte-Carlo or a 1-D sweep, a
@@ -121,11 +122,13 @@ def _scheme(rows: Any, prefix: str) -> dict[str, Any] | None:
     finite = e[np.isfinite(e)]
     out["final_consensus_error"] = _quantiles(finite)
     out["non_finite_final_errors"] = int(e.size - finite.size)
-    if att in rows.columns:
-        a = np.asarray(rows[att], dtype=float)[ok]
-        out["attempts_to_consensus"] = _quantiles(a[np.isfinite(a)])
-    else:
-        out["attempts_to_consensus"] = None
+    for col, key in ((att, "attempts_to_consensus"), (prefix + "time_to_consensus",
+                                                       "time_to_consensus")):
+        if col in rows.columns:
+            a = np.asarray(rows[col], dtype=float)[ok]
+            out[key] = _quantiles(a[np.isfinite(a) & (a >= 0)])
+        else:
+            out[key] = None
     return out
 
 
@@ -203,7 +206,8 @@ def summary_lines(summary: Mapping[str, Any], *, title: str = "campaign") -> Sum
     """The printable :class:`~zihdesign._core.fmt.Summary` of :func:`campaign_summary`'s dict.
 
     One line per sweep point: its values, then per scheme the consensus count and rate with
-    its 95 % interval, the saturation rate and the median final error.
+    its 95 % interval, the saturation rate, the median final error and, when known, the
+    median time to consensus with its 5-95 % range.
     """
     lines = []
     for e in summary["points"]:
@@ -217,9 +221,14 @@ def summary_lines(summary: Mapping[str, Any], *, title: str = "campaign") -> Sum
             if not s:
                 continue
             med = (s.get("final_consensus_error") or {}).get("q50")
-            parts.append(f"{name} consensus {_rate(s)}, saturated "
-                         f"{number(s.get('saturation_rate'), 4)}, median final error "
-                         f"{number(med, 4)}")
+            text = (f"{name} consensus {_rate(s)}, saturated "
+                    f"{number(s.get('saturation_rate'), 4)}, median final error "
+                    f"{number(med, 4)}")
+            ttc = s.get("time_to_consensus")
+            if ttc and ttc.get("q50") is not None:
+                text += (f", time to consensus {number(ttc['q50'], 4)} s "
+                         f"[{number(ttc['q05'], 4)}, {number(ttc['q95'], 4)}]")
+            parts.append(text)
         lines.append("; ".join(parts))
     lines.append(f"{summary.get('runs', 0)} runs; intervals: Wilson score, 95 %")
     return Summary(summary, lines, title=title)

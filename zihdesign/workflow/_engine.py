@@ -38,6 +38,7 @@ from zihdesign._core.warnings import warn
 from zihdesign.errors import OutputError, SimulationError
 
 __all__ = [
+    "CONNECT_TIMEOUT",
     "MANIFEST_NAME",
     "RETRIES",
     "STARTUP_TIMEOUT",
@@ -55,8 +56,11 @@ __all__ = [
 
 #: The environment variable naming an existing Dask scheduler (``tcp://HOST:PORT``).
 SCHEDULER_ENV = "ZIHDESIGN_SCHEDULER"
-#: Seconds allowed for a cluster to start or a scheduler to answer.
+#: Seconds allowed for the embedded LocalCluster to start.
 STARTUP_TIMEOUT = 60.0
+#: Seconds allowed for an existing scheduler (``--scheduler``) to answer: a live one
+#: answers in milliseconds, so a wrong address fails fast.
+CONNECT_TIMEOUT = 10.0
 #: Times Dask re-runs a task that raised (a task whose worker died is re-run anyway).
 RETRIES = 2
 #: The manifest of a chunked run, inside ``OUT/runs/``.
@@ -118,8 +122,8 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
     Raises
     ------
     SimulationError
-        The cluster did not start or the scheduler did not answer within
-        :data:`STARTUP_TIMEOUT` seconds.
+        The cluster did not start within :data:`STARTUP_TIMEOUT` seconds, or the
+        scheduler did not answer within :data:`CONNECT_TIMEOUT` seconds.
     """
     import dask
     from dask.distributed import Client, LocalCluster
@@ -130,7 +134,8 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
     for name in ("distributed", "dask"):
         logging.getLogger(name).setLevel(logging.ERROR)
     cluster = client = None
-    timeout = f"{STARTUP_TIMEOUT:g}s"
+    limit = STARTUP_TIMEOUT if address is None else CONNECT_TIMEOUT
+    timeout = f"{limit:g}s"
     with dask.config.set({"distributed.comm.timeouts.connect": timeout,
                           "distributed.scheduler.allowed-failures": 3 + RETRIES,
                           "distributed.worker.daemon": False}):
@@ -149,7 +154,7 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
                 cluster.close()
             where = address or f"a LocalCluster of {workers} workers"
             raise SimulationError(
-                f"cannot reach {where} within {STARTUP_TIMEOUT:g} s ({exc})",
+                f"cannot reach {where} within {limit:g} s ({exc})",
                 field="scheduler" if address else "workers",
             ) from None
         try:

@@ -79,14 +79,15 @@ def nonlinear_model(plant) -> Any:
     return model
 
 
-def initial_states(problem, runs: int, rng) -> tuple[np.ndarray, np.ndarray]:
+def initial_states(problem, runs: int, rng, initial=None) -> tuple[np.ndarray, np.ndarray]:
     """Initial states ``(x0, z0)`` of shapes (runs, N, r) and (runs, N, n_z), original states.
 
-    Drawn by :meth:`InitialSet.draw` (see the module docstring); normal-form rows are
-    mapped to the original states with the plant's exact inverse, agent by agent.
+    Drawn by :meth:`InitialSet.draw` of ``initial`` (default the problem's; see the
+    module docstring); normal-form rows are mapped to the original states with the
+    plant's exact inverse, agent by agent.
     """
     plant = problem.plant
-    init = problem.initial
+    init = problem.initial if initial is None else initial
     r = plant.relative_degree
     nz = len(plant.zero_states)
     X = init.draw(problem.graph.n, runs, rng)

@@ -10,6 +10,7 @@ baseline on exactly the same patterns and initial states, and packages the resul
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Mapping
@@ -350,6 +351,10 @@ def baseline_table(problem, r: int):
     return bcfg
 
 
+def _without_attempt_stats(res):
+    return dataclasses.replace(res, max_argument_per_attempt=None, saturations_per_attempt=None)
+
+
 def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progress, every):
     p = design.parameters
     x0 = problem.initial.draw(problem.graph.n, runs, rng)
@@ -362,12 +367,17 @@ def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progres
             raise SpecError(f"unknown baseline {baseline!r}; valid: feng-ishii", field="baseline")
         bcfg = baseline_table(problem, r)
     results, bres = [], []
+    # a decimated record of many runs keeps no per-attempt statistics: they are (steps+1)
+    # x runs whatever the decimation (16 bytes per attempt and run: 6.4 GB for 10,000 x
+    # 40,000 of "final"), and nothing at this level reads them
+    lean = every > 1 and runs > 1
     for a, b in _chunks(runs, progress):
         sl = slice(a, b)
-        results.append(run_zih_linear(problem, p, x0[sl], success[sl], record=record, tol=tol))
+        res = run_zih_linear(problem, p, x0[sl], success[sl], record=record, tol=tol)
+        results.append(_without_attempt_stats(res) if lean else res)
         if bcfg is not None:
-            bres.append(run_feng_ishii(problem, bcfg, x0[sl], success[sl], record=record,
-                                       tol=tol))
+            res = run_feng_ishii(problem, bcfg, x0[sl], success[sl], record=record, tol=tol)
+            bres.append(_without_attempt_stats(res) if lean else res)
     result = LinearSimulation.concat(results, batched=runs > 1)
     bl = LinearSimulation.concat(bres, batched=runs > 1) if bres else None
     trace = result.run(0) if runs > 1 else result

@@ -104,9 +104,13 @@ def test_each_row_is_a_literal_single_run_with_its_own_stream(spec_path, referen
         res = simulate_zih_linear(
             problem.canonical, p.k, problem.graph.laplacian, x0_user=x0, success=success,
             T=p.T, c=p.c, gamma1=p.gamma1, one_minus_gamma1=p.one_minus_gamma1,
-            beta0=p.beta0, K=p.K, record="summary",
+            beta0=p.beta0, K=p.K, record="summary", track_consensus=True,
         )
         row = rows.loc[i]
+        assert row["attempts_to_consensus"] == res.consensus_attempt[0]
+        att = int(res.consensus_attempt[0])
+        assert (row["time_to_consensus"] == att * p.T) if att >= 0 else np.isnan(
+            row["time_to_consensus"])
         assert row["success_fraction"] == np.mean(success[0, 1:])
         assert row["final_consensus_error"] == res.final_consensus_error[0]
         assert row["saturations"] == res.quantizer_saturations[0]
@@ -297,7 +301,7 @@ def test_a_bad_or_unreachable_scheduler_is_one_typed_error(monkeypatch):
     with pytest.raises(SimulationError, match="tcp://HOST:PORT") as err:
         map_tasks(_square, [1, 2], scheduler="127.0.0.1:8786")
     assert err.value.field == "scheduler"
-    monkeypatch.setattr(_engine, "STARTUP_TIMEOUT", 2.0)
+    monkeypatch.setattr(_engine, "CONNECT_TIMEOUT", 2.0)
     with socket_port() as port:  # bound, never listening: nothing answers there
         t0 = time.monotonic()
         with pytest.raises(SimulationError, match="cannot reach") as err:
