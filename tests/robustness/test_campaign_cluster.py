@@ -22,38 +22,17 @@ from pathlib import Path
 import pandas as pd
 import pytest
 from _cli import ROOT, env
+from campaign_data import auv_campaign_spec
 
 import zihdesign as z
 from zihdesign.workflow import map_tasks
 
 pytestmark = pytest.mark.slow
 
-SPEC = """
-name = "AUV campaign cluster test"
-[graph]
-edges = [[1, 2], [1, 3], [1, 4], [1, 5]]
-[network]
-T = 1.0
-K = 1
-[plant]
-type = "linear"
-A = [[0, 1, 0], [0, 0, 1], [0.216, -1.502, 2.286]]
-B = [0, 0, 1]
-[initial]
-box = [[0, 100], [0, 100], [0, 100]]
-[design]
-theorem = "3"
-k = [-0.25, 0.0]
-[dos]
-model = "bernoulli"
-p = 0.2
-[simulate]
-steps = %(steps)d
-[campaign]
-runs = %(runs)d
-seed = 11
-chunk = %(chunk)d
-"""
+def _spec(sizes: dict) -> str:
+    return auv_campaign_spec("AUV campaign cluster test", seed=11, **sizes)
+
+
 #: A campaign of many chunks (60, some 5 s in one process): the interruptions below
 #: freeze the process that computes (SIGSTOP) before they check what is left, so the
 #: tests do not depend on how fast a chunk is.
@@ -70,7 +49,7 @@ def _rows(c) -> pd.DataFrame:
 
 def _spec(tmp: Path, sizes: dict) -> Path:
     p = tmp / f"spec-{sizes['steps']}-{sizes['runs']}.toml"
-    p.write_text(SPEC % sizes)
+    p.write_text(_spec(sizes))
     return p
 
 

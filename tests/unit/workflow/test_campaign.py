@@ -11,6 +11,7 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from campaign_data import auv_campaign_spec
 from typer.testing import CliRunner
 
 import zihdesign as z
@@ -19,32 +20,7 @@ from zihdesign.errors import OutputError, SpecError
 from zihdesign.sim import simulate_zih_linear
 from zihdesign.workflow import Chunk, campaign_points, map_tasks, run_chunks
 
-SPEC = """
-name = "AUV campaign test"
-[graph]
-edges = [[1, 2], [1, 3], [1, 4], [1, 5]]
-[network]
-T = 1.0
-K = 1
-[plant]
-type = "linear"
-A = [[0, 1, 0], [0, 0, 1], [0.216, -1.502, 2.286]]
-B = [0, 0, 1]
-[initial]
-box = [[0, 100], [0, 100], [0, 100]]
-[design]
-theorem = "3"
-k = [-0.25, 0.0]
-[dos]
-model = "bernoulli"
-p = 0.2
-[simulate]
-steps = 120
-[campaign]
-runs = 12
-seed = 5
-chunk = 5
-"""
+SPEC = auv_campaign_spec("AUV campaign test", steps=120, runs=12, seed=5, chunk=5)
 
 # wall times differ between any two runs: everything else must be identical
 TIMES = ["wall_time", "baseline_wall_time"]

@@ -4,10 +4,10 @@ streams, and the time to consensus read from the run's outputs at every attempt.
 from __future__ import annotations
 
 import math
-import tomllib
 
 import numpy as np
 import pytest
+import tomllib
 
 import zihdesign as z
 from zihdesign.errors import SpecError

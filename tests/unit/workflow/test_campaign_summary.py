@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+from campaign_data import auv_campaign_spec
 
 from zihdesign.errors import SimulationError, SpecError
 from zihdesign.workflow._campaign_summary import (
@@ -181,49 +182,8 @@ def test_two_parameters_draw_one_heat_map_per_scheme():
 
 
 # ---------------------------------------------------------------- on a real campaign
-CAMPAIGN_SPEC = """
-name = "AUV campaign summary test"
-
-[graph]
-edges = [[1, 2], [1, 3], [1, 4], [1, 5]]
-
-[network]
-T = 1.0
-K = 1
-
-[plant]
-type = "linear"
-A = [[0, 1, 0], [0, 0, 1], [0.216, -1.502, 2.286]]
-B = [0, 0, 1]
-
-[initial]
-box = [[0, 100], [0, 100], [0, 100]]
-
-[design]
-theorem = "3"
-k = [-0.25, 0.0]
-
-[dos]
-model = "bernoulli"
-p = 0.2
-
-[simulate]
-steps = 150
-
-[baseline]
-scheme = "feng-ishii"
-Kc = [0.0720, -0.4426, 0.4029]
-gamma1 = 0.9
-gamma2 = 4.8
-beta0 = 100
-K = 1600
-
-[campaign]
-runs = 8
-seed = 3
-chunk = 4
-sweep = {dos_level = [0.0, 0.3]}
-"""
+CAMPAIGN_SPEC = auv_campaign_spec("AUV campaign summary test", steps=150, runs=8, seed=3,
+                                  chunk=4, baseline=True, sweep="{dos_level = [0.0, 0.3]}")
 
 
 @pytest.fixture(scope="module")
