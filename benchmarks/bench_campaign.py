@@ -71,6 +71,13 @@ def _worker_peak() -> int:  # runs inside a Dask worker (Client.run)
     return r.getrusage(r.RUSAGE_SELF).ru_maxrss * 1024
 
 
+def _cpu_self() -> float:  # also inside a worker: user + system CPU seconds so far
+    import resource as r
+
+    u = r.getrusage(r.RUSAGE_SELF)
+    return u.ru_utime + u.ru_stime
+
+
 def run_kernel(runs: int, steps: int, chunk: int) -> dict:
     import numpy as np
 
@@ -108,15 +115,17 @@ def run_serial(runs: int, steps: int, chunk: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         # the chunk size the campaign mode uses with 2 workers: the same files
         chunk = max(1, min(chunk, -(-runs // 8)))
-        z.campaign(str(SPEC), out=Path(tmp) / "warm", runs=2, steps=10, workers=1,
-                   )  # compile (or load the cache) untimed
+        # compile (or load the cache) untimed
+        z.campaign(str(SPEC), out=Path(tmp) / "warm", runs=2, steps=10, workers=1)
+        cpu0 = _cpu_self()
         t0 = time.perf_counter()
         c = z.campaign(str(SPEC), out=Path(tmp) / "out", runs=runs, steps=steps, chunk=chunk,
                        workers=1)
         sec = time.perf_counter() - t0
+        cpu = _cpu_self() - cpu0
         reached = _reached(c)
     return {"seconds": sec, "chunk_seconds": c.chunks.seconds, "peak_driver": _peak_self(),
-            "reached": reached}
+            "reached": reached, "cpu_driver": cpu}
 
 
 def run_campaign(runs: int, steps: int, chunk: int, workers: int) -> dict:
@@ -136,16 +145,21 @@ def run_campaign(runs: int, steps: int, chunk: int, workers: int) -> dict:
         z.campaign(str(SPEC), out=Path(tmp) / "warm", runs=4 * workers, steps=10, chunk=1,
                    scheduler=lc.scheduler_address)
         warm = time.perf_counter() - t0
+        cpu_w0 = client.run(_cpu_self)
+        cpu_d0 = _cpu_self()
         t0 = time.perf_counter()
         c = z.campaign(str(SPEC), out=Path(tmp) / "out", runs=runs, steps=steps, chunk=chunk,
                        scheduler=lc.scheduler_address)
         sec = time.perf_counter() - t0
+        cpu_d = _cpu_self() - cpu_d0
+        cpu_w = sorted(v - cpu_w0[k] for k, v in client.run(_cpu_self).items())
         peaks = sorted(client.run(_worker_peak).values())
         reached = _reached(c)
     # the chunks alone (the engine's own clock), without the driver's synthesis of the
     # design and the cluster's first contact
     return {"seconds": sec, "chunk_seconds": c.chunks.seconds, "peak_driver": _peak_self(),
-            "peak_workers": peaks, "reached": reached, "warm_up": warm}
+            "peak_workers": peaks, "reached": reached, "warm_up": warm,
+            "cpu_driver": cpu_d, "cpu_workers": cpu_w}
 
 
 def _reached(c) -> int | None:
@@ -228,6 +242,11 @@ def main(argv=None) -> int:
             extra = ""
             if "chunk_seconds" in res:
                 extra += f", chunks alone {res['chunk_seconds']:.2f} s"
+            if "cpu_driver" in res and "cpu_workers" not in res:
+                extra += f", CPU {res['cpu_driver']:.2f} s"
+            if "cpu_workers" in res:
+                extra += (f", CPU s: driver {res['cpu_driver']:.2f}, workers "
+                          + ", ".join(f"{w:.2f}" for w in res["cpu_workers"]))
             if "warm_up" in res:
                 extra += f", workers' warm-up before it {res['warm_up']:.2f} s"
             if "peak_workers" in res:

@@ -392,6 +392,10 @@ class _Builder(_PlantSections):
             who = "" if len(schemes) == 1 else (" (ours)" if n == "zihdesign" else " (baseline)")
             head += [f"consensus{who}", f"95 % interval{who}", f"saturated{who}"]
         head.append("median final error")
+        timed = any(((e.get("zihdesign") or {}).get("time_to_consensus") or {}).get("q50")
+                    is not None for e in summary["points"])
+        if timed:
+            head.append("time to consensus, s (median [5 %, 95 %])")
         rows = []
         for e in summary["points"]:
             vals = [Cell(fmt(e["values"].get(k), 6), "num") for k in params]
@@ -410,12 +414,20 @@ class _Builder(_PlantSections):
                         Cell(fmt(st.get("saturation_rate"), 4), "num")]
             med = ((e.get("zihdesign") or {}).get("final_consensus_error") or {}).get("q50")
             row.append(Cell(fmt(med, 4), "num"))
+            if timed:
+                q = (e.get("zihdesign") or {}).get("time_to_consensus") or {}
+                row.append(Cell("—" if q.get("q50") is None else
+                                f"{fmt(q['q50'], 4)} [{fmt(q['q05'], 4)}, {fmt(q['q95'], 4)}]",
+                                "num"))
             rows.append(tuple(row))
         total = summary.get("runs", sum(e["runs"] for e in summary["points"]))
         table = Table.make(head, rows, f"Campaign{' ' + str(c['source']) if c.get('source') else ''}"
                            f": {total} runs; consensus rate with its Wilson score 95 % interval, "
                            "runs with at least one quantizer saturation, median final "
-                           "consensus error of our scheme.")
+                           "consensus error of our scheme"
+                           + (" and its time to consensus (from the attempt on which the "
+                              "error stays within tolerance) over the runs that reached it"
+                              if timed else "") + ".")
         fig = None
         if c.get("figure") is not None:
             given = c["figure"]

@@ -76,6 +76,8 @@ def _rows(seed=4, points=3, runs=50, baseline=True, attempts=True):
     d["final_consensus_error"][::17] = np.inf  # diverged runs
     if attempts:
         d["attempts_to_consensus"] = np.where(d["consensus_reached"], rng.integers(10, 500, n), -1)
+        d["time_to_consensus"] = np.where(d["consensus_reached"],
+                                          0.5 * d["attempts_to_consensus"], np.nan)
     if baseline:
         d["baseline_consensus_reached"] = rng.random(n) < 0.4
         d["baseline_saturations"] = rng.integers(0, 2, n)
@@ -117,6 +119,11 @@ def test_counts_rates_and_quantiles_equal_a_literal_loop():
             want = errs[lo] + (h - lo) * (errs[min(lo + 1, len(errs) - 1)] - errs[lo])
             assert z["final_consensus_error"][key] == pytest.approx(want, rel=1e-12)
         assert z["attempts_to_consensus"]["q50"] == pytest.approx(float(np.median(att)))
+        att.sort()
+        h = 0.95 * (len(att) - 1)
+        lo = math.floor(h)
+        q95 = att[lo] + (h - lo) * (att[min(lo + 1, len(att) - 1)] - att[lo])
+        assert z["time_to_consensus"]["q95"] == pytest.approx(0.5 * q95, rel=1e-12)
         b = e["baseline"]
         kb = int(rows[rows.point_id == i].baseline_consensus_reached.sum())
         assert b["consensus"] == kb and b["attempts_to_consensus"] is None
@@ -249,6 +256,24 @@ def test_campaign_plot_and_the_report_section(ran, tmp_path):
     assert 'id="campaign"' in html
     with pytest.raises(SpecError, match=r"zihdesign\.Campaign"):
         d.report(tmp_path / "bad", campaign=str(out), formats=("md",))
+
+
+def test_the_report_tabulates_the_time_to_consensus_when_the_rows_have_it(ran, tmp_path):
+    import zihdesign as z
+    from zihdesign.report import build_report
+
+    _c, spec, _out = ran
+    summary = campaign_summary(_rows(baseline=False), _pts([{"K": 1}, {"K": 2}, {"K": 3}]))
+    rep = build_report(z.design(spec), campaign={"summary": summary, "figure": None,
+                                                 "source": "synthetic rows"})
+    md = rep.markdown
+    assert "time to consensus, s (median" in md
+    q = summary["points"][1]["zihdesign"]["time_to_consensus"]
+    assert f"| {q['q50']:.4g} \\[{q['q05']:.4g}, {q['q95']:.4g}\\] |" in md
+    plain = campaign_summary(_rows(baseline=False, attempts=False),
+                             _pts([{"K": 1}, {"K": 2}, {"K": 3}]))
+    rep = build_report(z.design(spec), campaign={"summary": plain, "figure": None})
+    assert "time to consensus" not in rep.markdown
 
 
 def test_cli_report_with_a_campaign(ran, tmp_path):
