@@ -22,6 +22,8 @@ _LAZY = {
     "design": ".workflow._api",
     "normal_form": ".workflow._api",
     "pareto": ".workflow._api",
+    "codesign": ".workflow._codesign",
+    "Codesign": ".workflow._codesign",
     "Design": ".workflow._design",
     "Campaign": ".workflow._campaign",
     "campaign": ".workflow._campaign",
@@ -58,6 +60,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from zihdesign.theorems import Certificate, Condition, certify
     from zihdesign.workflow._api import check, design, normal_form, pareto
     from zihdesign.workflow._campaign import Campaign, campaign
+    from zihdesign.workflow._codesign import Codesign, codesign
     from zihdesign.workflow._design import Design
     from zihdesign.workflow._horizon import Horizon
     from zihdesign.workflow._margins import MarginStudy, empirical_margins
@@ -89,6 +92,7 @@ def __dir__() -> list[str]:
 __all__ = [
     "Campaign",
     "Certificate",
+    "Codesign",
     "Condition",
     "Design",
     "DosSweep",
@@ -112,6 +116,7 @@ __all__ = [
     "campaign",
     "certify",
     "check",
+    "codesign",
     "design",
     "dos_level_sweep",
     "empirical_margins",

@@ -386,6 +386,15 @@ def design(
             "0 = the supremum).",
         ),
     ] = None,
+    optimize_weights: Annotated[
+        bool,
+        typer.Option(
+            "--optimize-weights",
+            help="Co-design the link weights on the spec's edges first (an SDP; "
+            "docs/codesign.md), as [design] weights = \"optimize\"; reports the gain over "
+            "uniform weights.",
+        ),
+    ] = False,
     record: Record = None,
     max_memory: MaxMemory = None,
     wait: WaitOpt = False,
@@ -407,6 +416,7 @@ def design(
                     verify=verify,
                     objective=objective,
                     margin=margin,
+                    optimize_weights=optimize_weights,
                     argv=["zihdesign", *sys.argv[1:]],
                     max_memory=max_memory,
                     progress=not quiet,

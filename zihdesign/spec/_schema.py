@@ -161,9 +161,14 @@ class DesignSection(_Section):
     gamma1_max: Number | None = None
     rtol: Number = 1e-7
     K_max: StrictInt = 16
+    # link-weight co-design (docs/codesign.md); None means "given"
+    weights: Literal["given", "optimize"] | None = None
+    max_degree: Number | None = None
+    weight_bounds: list[Number] | None = None
 
     @model_validator(mode="after")
     def _ranges(self):
+        self._codesign_keys()
         if self.k is not None and (self.poles is not None or self.k_method != "place"):
             raise ValueError("give k, or poles / k_method to choose it, not both")
         if self.gamma1 is not None and self.one_minus_gamma1 is not None:
@@ -211,6 +216,27 @@ class DesignSection(_Section):
         if not 1 <= self.K_max <= MAX_PARETO_K:
             raise ValueError(f"@K_max must lie in [1, {MAX_PARETO_K}], got {self.K_max}")
         return self
+
+    def _codesign_keys(self) -> None:
+        if self.weights != "optimize":
+            extra = [k for k in ("max_degree", "weight_bounds") if getattr(self, k) is not None]
+            if extra:
+                raise ValueError(
+                    f"@{extra[0]} goes with weights = \"optimize\" (the weights are chosen "
+                    "within it)"
+                )
+            return
+        if self.max_degree is not None and not 0 < self.max_degree < float("inf"):
+            raise ValueError(f"@max_degree must be a finite number > 0, got {self.max_degree}")
+        b = self.weight_bounds
+        if b is not None and (
+            len(b) != 2 or not all(math.isfinite(x) or x == float("inf") for x in b)
+            or not 0 <= b[0] <= b[1] or not b[1] > 0
+        ):
+            raise ValueError(
+                f"@weight_bounds must be [lo, hi] with 0 <= lo <= hi and hi > 0 (hi may be "
+                f"inf), got {_clip(b)}"
+            )
 
     @property
     def delta(self) -> float | None:

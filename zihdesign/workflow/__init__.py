@@ -16,6 +16,7 @@ from zihdesign.workflow._blocks import (
 )
 from zihdesign.workflow._campaign import Campaign, campaign, campaign_points, run_streams
 from zihdesign.workflow._campaign_summary import campaign_summary
+from zihdesign.workflow._codesign import Codesign, codesign
 from zihdesign.workflow._design import Design
 from zihdesign.workflow._engine import Chunk, ChunkRun, map_tasks, run_chunks
 from zihdesign.workflow._horizon import Horizon
@@ -31,6 +32,7 @@ __all__ = [
     "ChBound",
     "Chunk",
     "ChunkRun",
+    "Codesign",
     "Design",
     "DosSweep",
     "EsoBlock",
@@ -47,6 +49,7 @@ __all__ = [
     "campaign_points",
     "campaign_summary",
     "check",
+    "codesign",
     "design",
     "dos_level_sweep",
     "empirical_margins",

@@ -16,6 +16,7 @@ from zihdesign._core.budget import Budget, check_pareto
 from zihdesign.errors import SpecError
 from zihdesign.spec import Spec
 from zihdesign.synthesis import ParetoTable, pareto_table
+from zihdesign.workflow._codesign import codesign
 from zihdesign.workflow._design import Design
 from zihdesign.workflow._make import (  # noqa: F401  (_fixed, _check_tuning: used by tests)
     _check_tuning,
@@ -47,6 +48,7 @@ def design(
     verify: bool = False,
     objective: str | None = None,
     margin: float | None = None,
+    optimize_weights: bool = False,
     argv: list[str] | None = None,
     max_memory: Budget | str | int | None = None,
     name: str | None = None,
@@ -80,6 +82,10 @@ def design(
     margin : float, optional
         Overrides ``[design] margin`` (default 1e-3): the relative slack every strict
         condition keeps; 0 asks for the supremum.
+    optimize_weights : bool
+        Co-design the link weights first, as ``[design] weights = "optimize"`` does
+        (:func:`~zihdesign.codesign`; docs/codesign.md): the design is then made on the
+        chosen weights and its ``other["codesign"]`` holds the gain over uniform weights.
     argv : list of str, optional
         The command that made the design (recorded for reproducibility).
     max_memory : int or str, optional
@@ -125,13 +131,23 @@ def design(
         baseline=baseline, tuning=tuning,
     )
     problem = as_problem(spec, max_memory=max_memory)
-    out = synthesized_design(
-        problem,
-        objective=objective,
-        margin=margin,
-        argv=argv,
-        progress=bool(simulate_options.get("progress", False)),
-    )
+    if optimize_weights or problem.spec.design.weights == "optimize":
+        out = codesign(
+            problem,
+            objective=objective,
+            margin=margin,
+            argv=argv,
+            progress=bool(simulate_options.get("progress", False)),
+        ).design
+        problem = out.problem  # the weighted graph: verification simulates on it
+    else:
+        out = synthesized_design(
+            problem,
+            objective=objective,
+            margin=margin,
+            argv=argv,
+            progress=bool(simulate_options.get("progress", False)),
+        )
     if verify:
         out = verify_design(problem, out, **simulate_options)
     return out

@@ -30,6 +30,7 @@ __all__ = [
     "Provenance",
     "SolverInfo",
     "VerificationRecord",
+    "codesign_lines",
 ]
 
 #: The packages whose versions a design records (``reproducibility.packages``).
@@ -385,3 +386,44 @@ class VerificationRecord(_Block):
     def from_dict(cls, d: Mapping[str, Any]) -> VerificationRecord:
         """A stored summary."""
         return cls(stored=dict(_object(d, "verification")))
+
+
+def codesign_lines(block: Mapping[str, Any]) -> list[str]:
+    """The readable lines of a design.json ``codesign`` block (docs/codesign.md).
+
+    Tolerant of a hand-edited block: a figure that is missing prints as ``?``.
+    """
+
+    def fig(d: Any, key: str, fmt: str) -> str:
+        v = d.get(key) if isinstance(d, Mapping) else None
+        return "?" if not isinstance(v, (int, float)) else format(v, fmt)
+
+    objective = block.get("objective", "?")
+    edges = block.get("edges") if isinstance(block.get("edges"), list) else []
+    if block.get("uniform_optimal"):
+        out = [
+            f"weights: uniform weights are already optimal for objective {objective!r} on "
+            "this edge set (no candidate of the SDP search beats them)"
+        ]
+    else:
+        out = [f"weights: co-designed for objective {objective!r} on {len(edges)} edges"]
+    c, u = block.get("chosen") or {}, block.get("uniform")
+    if not isinstance(u, Mapping):
+        out.append("  uniform weights: no certified design")
+        return out
+    gain = block.get("gain") or {}
+    out.append(
+        f"  gamma1 = {fig(c, 'gamma1', '.9g')} (uniform {fig(u, 'gamma1', '.9g')}); "
+        f"1 - gamma1 x {fig(gain, 'one_minus_gamma1_ratio', '.4g')}"
+    )
+    out.append(
+        f"  successful transmissions to precision {fig(block, 'precision', '.3g')}: "
+        f"{fig(c, 'transmissions_to_precision', 'g')} (uniform "
+        f"{fig(u, 'transmissions_to_precision', 'g')})"
+    )
+    out.append(f"  levels: {fig(c, 'levels', 'd')} (uniform {fig(u, 'levels', 'd')})")
+    out.append(
+        f"  lambda2/lambda_N = {fig(c, 'q', '.6g')} (uniform {fig(u, 'q', '.6g')}); "
+        f"d*/lambda_N = {fig(c, 'delta', '.6g')} (uniform {fig(u, 'delta', '.6g')})"
+    )
+    return out

@@ -13,8 +13,8 @@ from zihdesign._core.fmt import Summary, number
 from zihdesign._core.io import check_outputs, parse_json, read_json, write_atomic
 from zihdesign._version import __version__
 from zihdesign.dos import make_dos_model
-from zihdesign.errors import SpecError
-from zihdesign.graph import Spectrum
+from zihdesign.errors import GraphError, SpecError
+from zihdesign.graph import Graph, Spectrum
 from zihdesign.parameters import ProtocolParameters
 from zihdesign.report import plot_design, render_html, write_report
 from zihdesign.sim._interface import run_figures
@@ -27,6 +27,7 @@ from zihdesign.workflow._blocks import (
     Provenance,
     SolverInfo,
     VerificationRecord,
+    codesign_lines,
 )
 from zihdesign.workflow._horizon import Horizon, horizon_of
 from zihdesign.workflow._native import to_spec
@@ -81,6 +82,18 @@ def _verification(value, simulation) -> VerificationRecord | None:
     if isinstance(value, Mapping):
         return VerificationRecord.from_dict(value)
     return VerificationRecord(run=value)  # a Verification of this session
+
+
+def _stored_graph(block: Mapping) -> Graph:
+    """The graph of a design.json ``graph.edges`` list (field errors name design.json)."""
+    try:
+        return Graph.from_edges(block["edges"], n=block["N"], where="design.json:graph.edges")
+    except GraphError as exc:
+        where = exc.field or "graph.edges"
+        msg = str(exc).removeprefix(f"{where}: ")
+        if not where.startswith("design.json:"):
+            where = f"design.json:{where}"
+        raise SpecError(msg, field=where) from None
 
 
 @dataclass(frozen=True, eq=False, init=False)
@@ -283,7 +296,7 @@ class Design:
         out = {
             "zihdesign_version": self.version,
             "name": self.name,
-            "graph": self.spectrum.to_dict(),
+            "graph": self._graph_block(),
             "parameters": self.parameters.to_dict(),
             "synthesized": list(self.synthesized),
             "C_h": self.C_h.to_dict(),
@@ -296,6 +309,14 @@ class Design:
         horizon = self.horizon()
         if horizon is not None:
             out["horizon"] = horizon.to_dict()
+        return out
+
+    def _graph_block(self) -> dict[str, Any]:
+        """The spectrum, and the weighted edges of a co-designed graph (docs/codesign.md)."""
+        out = self.spectrum.to_dict()
+        codesign = self.other.get("codesign")
+        if isinstance(codesign, Mapping) and isinstance(codesign.get("edges"), list):
+            out["edges"] = [list(e) for e in codesign["edges"]]
         return out
 
     def horizon(self, dos=None, *, tolerance: float | None = None) -> Horizon | None:
@@ -378,6 +399,9 @@ class Design:
             fresh_spectrum = spec.spectrum  # solved when the problem was built
         elif graph is None and spec is not None:
             graph = build_graph(to_spec(spec).graph)
+        if graph is None and fresh_spectrum is None and d["graph"].get("edges") is not None:
+            # a co-designed graph travels with its weights: recompute its spectrum
+            graph = _stored_graph(d["graph"])
         if graph is not None and fresh_spectrum is None:
             fresh_spectrum = graph.spectrum()
         trust, cert = recheck(d, params, spectrum, stored, fresh_spectrum=fresh_spectrum)
@@ -469,6 +493,9 @@ class Design:
             if "gamma1_max" in obj:
                 line += f"; fewest levels with gamma1 <= {obj['gamma1_max']:g}"
             lines.append(line)
+        codesign = self.other.get("codesign")
+        if isinstance(codesign, Mapping):
+            lines += codesign_lines(codesign)
         lines.append(self.certificate.table())
         if self.trust.forged:
             # a loaded design.json whose stored certificate does not match: say it first

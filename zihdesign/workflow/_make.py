@@ -21,7 +21,7 @@ from zihdesign.workflow._design import Design
 from zihdesign.workflow._problem import Problem
 from zihdesign.workflow._tuning import eso_design
 
-__all__ = ["checked_design", "synthesized_design"]
+__all__ = ["checked_design", "synthesis_on", "synthesized_design"]
 
 
 def _fixed(problem: Problem) -> dict:
@@ -98,11 +98,24 @@ def synthesized_design(
     progress: bool = False,
 ) -> Design:
     """What :func:`zihdesign.design` returns before any verification (see there)."""
+    syn = synthesis_on(problem, problem.spectrum, objective=objective, margin=margin)
+    out = _make_design(
+        problem, syn.parameters, syn.certificate, syn.synthesized, syn.solver, argv, syn.objective
+    )
+    out = _with_eso(problem, out, progress=progress)
+    return out
+
+
+def synthesis_on(
+    problem: Problem, spectrum, *, objective: str | None = None, margin: float | None = None
+):
+    """The synthesis of :func:`synthesized_design` run on ``spectrum`` instead of the
+    problem's own (the weight co-design scores candidate graphs with it)."""
     fx = _fixed(problem)
     d = problem.spec.design
     objective = objective or d.objective
-    syn = synthesize(
-        problem.spectrum,
+    return synthesize(
+        spectrum,
         theorem=problem.theorem,
         T=float(problem.spec.network.T),
         C_h=problem.C_h,
@@ -117,11 +130,6 @@ def synthesized_design(
         C_h_source=problem.C_h_source,
         **fx,
     )
-    out = _make_design(
-        problem, syn.parameters, syn.certificate, syn.synthesized, syn.solver, argv, syn.objective
-    )
-    out = _with_eso(problem, out, progress=progress)
-    return out
 
 
 def _check_tuning(problem: Problem, budget: Budget) -> None:
