@@ -32,6 +32,7 @@ import scipy.sparse as sp
 from zihdesign._core.budget import Budget
 from zihdesign.errors import GraphError, SolverError, SpecError
 from zihdesign.graph import Graph, Spectrum
+from zihdesign.synthesis._theorem1 import SolverLog
 
 __all__ = [
     "MAX_CODESIGN_AGENTS",
@@ -53,6 +54,8 @@ MAX_CODESIGN_EDGES = 5000
 ZERO_WEIGHT = 1e-7
 #: Grid points of delta_max strictly between 1/2 and the unconstrained optimum's delta.
 GRID = 6
+#: Refinement rounds around the best grid point (two SDPs each).
+REFINE = 2
 
 
 def check_codesign_size(n: int, edges: int) -> None:
@@ -239,7 +242,9 @@ def weight_sdp(
     lap = cp.reshape(phi @ w, (n, n), order="C")
     ones = np.full((n, n), 1.0 / n)
     proj = np.eye(n) - ones
-    cons = [lap + ones - s * proj >> 0, np.eye(n) - lap >> 0, deg @ w <= delta_max]
+    cons = [lap + ones - s * proj >> 0, np.eye(n) - lap >> 0]
+    if delta_max < 1:  # d* <= lambda_N <= 1 always: delta_max = 1 binds nothing
+        cons.append(deg @ w <= delta_max)
     if bounds is not None or max_degree is not None:
         t = cp.Variable(nonneg=True)
         if bounds is not None:
@@ -303,9 +308,20 @@ def _scaled(
     return out
 
 
-def _round6(w: np.ndarray) -> np.ndarray:
-    out = np.array([float(f"{x:.6g}") for x in w])
+def _round6(w: np.ndarray, bounds: tuple[float, float] | None) -> np.ndarray:
+    """Six significant digits, rounded down (a degree budget stays met), kept in bounds."""
+    out = np.array([_down6(x) for x in w])
+    if bounds is not None:
+        out = np.where(out > 0, np.clip(out, bounds[0], bounds[1]), 0.0)
     return out
+
+
+def _down6(x: float) -> float:
+    if not x > 0:
+        return 0.0
+    e = math.floor(math.log10(x)) - 5
+    r = float(f"{math.floor(x / 10.0**e)}e{e}")
+    return r if r <= x else float(f"{math.floor(x / 10.0**e) - 1}e{e}")
 
 
 def _figures(n: int, edges1: Sequence[tuple[int, int]], w: np.ndarray) -> tuple[Graph, Spectrum]:
@@ -323,6 +339,7 @@ def search_weights(
     bounds: tuple[float, float] | None = None,
     max_degree: float | None = None,
     grid: int = GRID,
+    refine: int = REFINE,
     log: Any = None,
 ) -> WeightSearch:
     """Choose nonnegative weights on ``graph``'s edges that minimise ``score``.
@@ -342,6 +359,8 @@ def search_weights(
         Per-agent budget on the weighted degree.
     grid : int
         delta_max points strictly between 1/2 and the unconstrained optimum's delta.
+    refine : int
+        Rounds of two more SDPs each, halfway between the best point and its neighbours.
     log : SolverLog, optional
 
     Returns
@@ -356,8 +375,6 @@ def search_weights(
     SolverError
         A solver failure (status unknown, never infeasible, never uniform in its place).
     """
-    from zihdesign.synthesis._theorem1 import SolverLog
-
     log = log if log is not None else SolverLog()
     n = graph.n
     edges1 = tuple((i, j) for i, j, _ in graph.edges())
@@ -380,14 +397,12 @@ def search_weights(
         if not keep:
             tiny = w < ZERO_WEIGHT * float(w.max())
             w = np.where(tiny, 0.0, w)
-        w = _round6(_scaled(w, deg, bounds, max_degree))
-        if max_degree is not None:
-            # rounding to 6 digits may lift a degree by 5e-6 relative: shrink back inside
-            over = float((deg @ w).max()) / max_degree
-            if over > 1:
-                w = np.array([float(f"{x / over:.6g}") if x else 0.0 for x in w])
-                while float((deg @ w).max()) > max_degree:
-                    w = np.nextafter(w, 0.0)
+        exact = _scaled(w, deg, bounds, max_degree)
+        w = _round6(exact, bounds)
+        if max_degree is not None and float((deg @ w).max()) > max_degree:
+            # rounding lifted a degree over the budget: keep the unrounded weights, whose
+            # degrees meet it to the last bit or so (the scale was set by it)
+            w = exact
         try:
             _, spec = _figures(n, edges1, w)
         except GraphError as exc:
@@ -401,16 +416,25 @@ def search_weights(
 
     uniform = candidate(math.nan, "given", math.nan, np.ones(len(edges0)))
     cands: list[WeightCandidate] = []
-    status, value, w = weight_sdp(n, edges0, 1.0, bounds=bounds, max_degree=max_degree, log=log)
-    top = candidate(1.0, status, value, w)
-    cands.append(top)
-    upper = value
-    # R(delta_max) is flat above the unconstrained optimum's delta: grid only below it
-    hi = min(max(top.delta, 0.5), 1.0)
-    for k in range(1, grid + 1):
-        dm = 0.5 + (hi - 0.5) * k / (grid + 1)
+
+    def solve(dm: float) -> None:
         status, value, w = weight_sdp(n, edges0, dm, bounds=bounds, max_degree=max_degree, log=log)
         cands.append(candidate(dm, status, value, w))
+
+    solve(1.0)
+    top = cands[0]
+    upper = top.sdp_value
+    # below the unconstrained optimum's delta lies the trade-off; above it nothing changes
+    hi = min(max(top.delta, 0.5), 1.0)
+    for k in range(grid, 0, -1):
+        solve(0.5 + (hi - 0.5) * k / (grid + 1))
+    for _ in range(refine):
+        # the grid is coarse: halve the gaps beside the best point
+        pts = sorted(cands, key=lambda c: c.delta_max)
+        k = min(range(len(pts)), key=lambda i: pts[i].score)
+        for nb in (k + 1, k - 1):
+            if 0 <= nb < len(pts):
+                solve(0.5 * (pts[k].delta_max + pts[nb].delta_max))
     best = min(cands, key=lambda c: c.score)
     # the uniform weights win ties: co-design must buy a strictly better objective
     if not best.score < uniform.score:
