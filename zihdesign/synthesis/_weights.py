@@ -24,6 +24,7 @@ import math
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from decimal import ROUND_FLOOR, Decimal
 from typing import Any
 
 import numpy as np
@@ -317,11 +318,12 @@ def _round6(w: np.ndarray, bounds: tuple[float, float] | None) -> np.ndarray:
 
 
 def _down6(x: float) -> float:
+    # exact decimal arithmetic: float division by 1e-5 would round 1.0 down to 0.99999
     if not x > 0:
         return 0.0
-    e = math.floor(math.log10(x)) - 5
-    r = float(f"{math.floor(x / 10.0**e)}e{e}")
-    return r if r <= x else float(f"{math.floor(x / 10.0**e) - 1}e{e}")
+    d = Decimal(x)
+    q = d.quantize(Decimal(1).scaleb(d.adjusted() - 5), rounding=ROUND_FLOOR)
+    return float(q)  # q <= x and x is a double: the nearest double to q is <= x
 
 
 def _figures(n: int, edges1: Sequence[tuple[int, int]], w: np.ndarray) -> tuple[Graph, Spectrum]:
