@@ -9,7 +9,7 @@ import pytest
 
 from zihdesign.errors import SolverError, SpecError
 from zihdesign.graph import Graph
-from zihdesign.synthesis._weights import (
+from zihdesign.synthesis import (
     MAX_CODESIGN_AGENTS,
     check_codesign_size,
     search_weights,
