@@ -31,7 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from zihdesign._core.budget import Budget
-from zihdesign.errors import GraphError, SolverError, SpecError
+from zihdesign.errors import GraphError, InfeasibleError, SolverError, SpecError
 from zihdesign.graph import Graph, Spectrum
 from zihdesign.synthesis._theorem1 import SolverLog
 
@@ -83,11 +83,13 @@ class WeightCandidate:
 
     Attributes
     ----------
-    delta_max : float
-        The degree bound of the SDP (``d* <= delta_max`` with ``lambda_N <= 1``).
+    delta_max : float or None
+        The degree bound of the SDP (``d* <= delta_max`` with ``lambda_N <= 1``); None
+        for the uniform weights.
     status : str
-        cvxpy's status of the solve (``optimal``, ``optimal_inaccurate``, ...).
-    sdp_value : float
+        cvxpy's status of the solve (``optimal``, ``optimal_inaccurate``, ...), or
+        ``given`` for the uniform weights.
+    sdp_value : float or None
         ``s``: the SDP's lower bound on lambda2 at lambda_N <= 1.
     weights : tuple of float
         The weights in edge order, scaled to the final units (empty if none).
@@ -100,9 +102,9 @@ class WeightCandidate:
         Why a candidate was not scored (disconnected, infeasible design), else empty.
     """
 
-    delta_max: float
+    delta_max: float | None
     status: str
-    sdp_value: float
+    sdp_value: float | None
     weights: tuple[float, ...]
     q: float
     delta: float
@@ -326,6 +328,22 @@ def _down6(x: float) -> float:
     return float(q)  # q <= x and x is a double: the nearest double to q is <= x
 
 
+def _violation(
+    w: np.ndarray, deg: sp.csr_array, bounds: tuple[float, float] | None, budget: float | None
+) -> str:
+    """Which constraint the final weights break (solver tolerance, or uniform weights
+    that no scale fits), else empty."""
+    pos = w[w > 0]
+    if bounds is not None and (
+        (bounds[0] > 0 and (pos.size < w.size or float(pos.min()) < bounds[0]))
+        or float(w.max()) > bounds[1]
+    ):
+        return f"outside weight_bounds [{bounds[0]:g}, {bounds[1]:g}]"
+    if budget is not None and float((deg @ w).max()) > budget * (1 + 1e-12):
+        return f"a weighted degree exceeds max_degree = {budget:g}"
+    return ""
+
+
 def _figures(n: int, edges1: Sequence[tuple[int, int]], w: np.ndarray) -> tuple[Graph, Spectrum]:
     g = Graph.from_edges(
         [(i, j, float(x)) for (i, j), x in zip(edges1, w, strict=True) if x > 0], n=n,
@@ -376,6 +394,9 @@ def search_weights(
         ``design.max_degree``), or a graph over the SDP budget.
     SolverError
         A solver failure (status unknown, never infeasible, never uniform in its place).
+    InfeasibleError
+        No candidate and not the uniform weights (if they fit the bounds) has a finite
+        score; the message says that only these weightings were tried.
     """
     log = log if log is not None else SolverLog()
     n = graph.n
@@ -393,7 +414,9 @@ def search_weights(
                 field="design.max_degree",
             )
 
-    def candidate(delta_max: float, status: str, value: float, w: np.ndarray) -> WeightCandidate:
+    def candidate(
+        delta_max: float | None, status: str, value: float | None, w: np.ndarray
+    ) -> WeightCandidate:
         w = np.asarray(w, dtype=float)
         keep = bounds is not None and bounds[0] > 0
         if not keep:
@@ -414,9 +437,13 @@ def search_weights(
         dl = spec.max_degree / spec.lambda_max
         sc = tuple(score(spec))
         note = "" if math.isfinite(sc[0]) else "no certified design on this spectrum"
+        broken = _violation(w, deg, bounds, max_degree)
+        if broken:
+            # reported with its figures, but it may not be chosen
+            sc, note = (math.inf, *sc), broken
         return WeightCandidate(delta_max, status, value, tuple(map(float, w)), q, dl, sc, note)
 
-    uniform = candidate(math.nan, "given", math.nan, np.ones(len(edges0)))
+    uniform = candidate(None, "given", None, np.ones(len(edges0)))
     cands: list[WeightCandidate] = []
 
     def solve(dm: float) -> None:
@@ -441,6 +468,14 @@ def search_weights(
     # the uniform weights win ties: co-design must buy a strictly better objective
     if not best.score < uniform.score:
         best = uniform
+    if not math.isfinite(best.score[0]):
+        raise InfeasibleError(
+            f"none of the {len(cands)} weightings the search proposed, nor uniform weights"
+            + (f" ({uniform.note})" if uniform.note else "")
+            + ", has a certified design (the synthesis run on each recomputed spectrum); "
+            "relax the request (K, gamma1_max, margin) or the weight bounds",
+            field="design.weights",
+        )
     return WeightSearch(
         edges1,
         best.weights,
