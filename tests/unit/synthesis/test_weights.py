@@ -149,3 +149,36 @@ def test_solver_failure_is_unknown_not_infeasible(monkeypatch):
         weight_sdp(3, [(0, 1), (1, 2)], 1.0)
     with pytest.raises(SolverError):
         search_weights(Graph.from_edges([(1, 2), (2, 3)]), lambda s: (0.0,))
+
+
+def test_theorem1_rate_search_reaches_the_brute_force_optimum():
+    """Theorem 1's certified rate (closed-form frontier, margin 0) on a triangle with a
+    2-edge tail: the weights the search picks are at least as good as the best of a
+    16^4 grid over the weight ratios, each scored on numpy eigenvalues."""
+    from zihdesign.graph import Spectrum
+    from zihdesign.synthesis import ClosedForm1, synthesize
+
+    edges = [(1, 2), (2, 3), (1, 3), (3, 4), (4, 5)]
+    n = 5
+
+    def frontier(spec):
+        return ClosedForm1(spec.n, spec.lambda2, spec.lambda_max, spec.max_degree, 1.0).frontier(1)[1]
+
+    def score(spec):
+        return (-synthesize(spec, theorem="1", T=1.0, C_h=1.0, K=1).parameters.one_minus_gamma1,)
+
+    res = search_weights(Graph.from_edges(edges), score)
+    chosen = frontier(Graph.from_edges(res.weighted_edges()).spectrum())
+    axis = np.linspace(0.05, 3.0, 16)
+    ws = np.array([(1.0, *c) for c in itertools.product(axis, repeat=len(edges) - 1)])
+    e0 = [(i - 1, j - 1) for i, j in edges]
+    Ls = np.stack([laplacian(n, e0, w) for w in ws])
+    ev = np.linalg.eigvalsh(Ls)
+    dstar = Ls.diagonal(axis1=1, axis2=2).max(axis=1)
+    grid = max(
+        frontier(Spectrum.exact(n, a, b, d)) for a, b, d in zip(ev[:, 1], ev[:, -1], dstar, strict=True)
+    )
+    uniform = frontier(Graph.from_edges(edges).spectrum())
+    assert chosen >= grid * (1 - 1e-6)
+    assert chosen > 1.1 * uniform  # measured 0.003838 against 0.003307 (x 1.16)
+    assert not res.uniform_optimal
