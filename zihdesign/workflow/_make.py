@@ -98,12 +98,24 @@ def synthesized_design(
     progress: bool = False,
 ) -> Design:
     """What :func:`zihdesign.design` returns before any verification (see there)."""
+    _refuse_optimize(problem)
     syn = synthesis_on(problem, problem.spectrum, objective=objective, margin=margin)
     out = _make_design(
         problem, syn.parameters, syn.certificate, syn.synthesized, syn.solver, argv, syn.objective
     )
     out = _with_eso(problem, out, progress=progress)
     return out
+
+
+def _refuse_optimize(problem: Problem) -> None:
+    """Only :func:`zihdesign.design` / :func:`zihdesign.codesign` choose weights: any other
+    path (check, simulate, campaigns, studies) would design on the weights as given."""
+    if problem.spec.design.weights == "optimize":
+        raise SpecError(
+            'weights = "optimize" is carried out by `zihdesign design` / zihdesign.codesign; '
+            "use the co-designed spec (Design.spec_toml()) or pass its design",
+            field="design.weights",
+        )
 
 
 def synthesis_on(
@@ -166,6 +178,7 @@ def _with_eso(problem: Problem, d: Design, *, progress: bool = False, tune: bool
 
 def checked_design(problem: Problem, *, argv: list[str] | None = None) -> Design:
     """What :func:`zihdesign.check` returns (see there)."""
+    _refuse_optimize(problem)
     fx = _fixed(problem)
     missing = [name for name in ("K", "c", "beta0") if fx[name] is None]
     if fx["one_minus_gamma1"] is None:

@@ -208,3 +208,15 @@ def test_cli_error_is_one_line_exit_2(tmp_path):
     err = res.stderr if hasattr(res, "stderr") else res.output
     assert err.startswith("error: ") and len(err.strip().splitlines()) == 1
     assert "design.c" in err and "Traceback" not in res.output
+
+
+@pytest.mark.parametrize("call", ["check", "simulate"])
+def test_other_paths_refuse_weights_optimize(call):
+    """check / simulate without a design would otherwise use the weights as given."""
+    spec = spec_of(BARBELL, weights="optimize")
+    with pytest.raises(SpecError, match=r"design\.weights"):
+        if call == "check":
+            z.check(spec | {"design": {"k": [-0.5], "weights": "optimize", "c": 0.001,
+                                       "gamma1": 0.9999, "beta0": 7.0}})
+        else:
+            z.simulate(spec | {"initial": {"box": [[-5, 5], [-5, 5]]}}, steps=10)
