@@ -26,7 +26,7 @@ from zihdesign.errors import SimulationError, SpecError
 from zihdesign.sim import LinearSimulation, simulate_feng_ishii, simulate_zih_linear
 from zihdesign.spec import Spec
 from zihdesign.workflow._horizon import AUTO_SAFETY, auto_steps, short_horizon_message
-from zihdesign.workflow._make import synthesized_design
+from zihdesign.workflow._make import _refuse_optimize, synthesized_design
 from zihdesign.workflow._native import spec_or_keywords
 from zihdesign.workflow._nonlinear import _TRACE_MAX_INSTANTS, simulate_nonlinear_problem
 from zihdesign.workflow._problem import Problem, as_problem
@@ -153,6 +153,9 @@ def simulate(
         simulate=simulate, baseline=baseline_table_, tuning=tuning,
     )
     problem = as_problem(spec, max_memory=max_memory)
+    # the spec's graph is not the co-designed one: simulating it, with or without a
+    # design, would run on the weights as given
+    _refuse_optimize(problem)
     budget = problem.budget
     spec = problem.spec
     sim = spec.simulate
