@@ -130,17 +130,21 @@ def design(
         plant=plant, initial=initial, design=design, dos=dos, simulate=simulate,
         baseline=baseline, tuning=tuning,
     )
-    problem = as_problem(spec, max_memory=max_memory)
-    if optimize_weights or problem.spec.design.weights == "optimize":
+    if not isinstance(spec, Problem):
+        spec = to_spec(spec)  # once: the co-design check below reads it
+    wanted = (spec.spec if isinstance(spec, Problem) else spec).design.weights == "optimize"
+    if optimize_weights or wanted:
         out = codesign(
-            problem,
+            spec,
             objective=objective,
             margin=margin,
             argv=argv,
+            max_memory=max_memory,
             progress=bool(simulate_options.get("progress", False)),
         ).design
         problem = out.problem  # the weighted graph: verification simulates on it
     else:
+        problem = as_problem(spec, max_memory=max_memory)
         out = synthesized_design(
             problem,
             objective=objective,

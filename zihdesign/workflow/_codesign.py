@@ -19,13 +19,19 @@ from zihdesign._core.budget import Budget
 from zihdesign.errors import InfeasibleError, SpecError
 from zihdesign.graph import Graph, Spectrum
 from zihdesign.spec import Spec
-from zihdesign.synthesis import Synthesis, transmissions_to_precision
+from zihdesign.synthesis import (
+    Synthesis,
+    WeightSearch,
+    check_codesign_size,
+    search_weights,
+    transmissions_to_precision,
+)
 from zihdesign.synthesis._theorem1 import SolverLog
-from zihdesign.synthesis._weights import WeightSearch, search_weights
 from zihdesign.workflow._blocks import codesign_lines
 from zihdesign.workflow._design import Design
 from zihdesign.workflow._make import synthesis_on, synthesized_design
-from zihdesign.workflow._problem import Problem, as_problem
+from zihdesign.workflow._native import to_spec
+from zihdesign.workflow._problem import Problem, as_problem, build_graph
 
 __all__ = ["Codesign", "codesign", "codesign_figures"]
 
@@ -247,6 +253,11 @@ def codesign(
     InfeasibleError
         Neither the co-designed nor the uniform weights have a certified design.
     """
+    if not isinstance(spec, Problem):
+        # refuse an SDP too large before the spectrum of its graph is computed
+        spec = to_spec(spec)
+        graph = build_graph(spec.graph, max_memory=max_memory)
+        check_codesign_size(graph.n, graph.n_edges)
     problem = as_problem(spec, max_memory=max_memory)
     d = problem.spec.design
     if d.c is not None:

@@ -220,3 +220,16 @@ def test_other_paths_refuse_weights_optimize(call):
                                        "gamma1": 0.9999, "beta0": 7.0}})
         else:
             z.simulate(spec | {"initial": {"box": [[-5, 5], [-5, 5]]}}, steps=10)
+
+
+def test_sdp_over_budget_is_refused_before_work():
+    """A 100,000-agent ring is refused from its size alone (no spectrum is computed)."""
+    import time
+
+    spec = spec_of([(1, 2)], weights="optimize") | {"graph": {"family": "ring", "n": 100_000}}
+    t0 = time.perf_counter()
+    with pytest.raises(SpecError, match=r"design\.weights: agents of the weight SDP"):
+        z.design(spec)
+    with pytest.raises(SpecError, match=r"design\.weights"):
+        z.codesign(spec)
+    assert time.perf_counter() - t0 < 5.0
