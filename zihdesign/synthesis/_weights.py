@@ -119,7 +119,8 @@ class WeightCandidate:
             "sdp_value": self.sdp_value,
             "q": self.q,
             "delta": self.delta,
-            "score": [float(x) for x in self.score],
+            # JSON has no infinity: an unscored candidate's entries are null
+            "score": [float(x) if math.isfinite(x) else None for x in self.score],
             "note": self.note,
         }
 
