@@ -233,3 +233,18 @@ def test_sdp_over_budget_is_refused_before_work():
     with pytest.raises(SpecError, match=r"design\.weights"):
         z.codesign(spec)
     assert time.perf_counter() - t0 < 5.0
+
+
+def test_cli_solver_failure_is_one_line_status_unknown(tmp_path, monkeypatch):
+    import cvxpy as cp
+
+    def boom(self, *a, **k):
+        raise cp.SolverError("forced")
+
+    monkeypatch.setattr(cp.Problem, "solve", boom)
+    spec = _write(tmp_path, BARBELL)
+    res = runner.invoke(app, ["design", str(spec), "--optimize-weights", "-o", str(tmp_path / "o")])
+    assert res.exit_code == 2, res.output
+    err = res.stderr if hasattr(res, "stderr") else res.output
+    assert len(err.strip().splitlines()) == 1 and "status unknown (not infeasible)" in err
+    assert not (tmp_path / "o" / "design.json").exists()  # no uniform design in its place
