@@ -107,6 +107,9 @@ class _Builder(_PlantSections):
             ("β₀", fmt(p.beta0, 8)),
             ("successful transmissions for β to shrink by 10³", fmt(tx)),
         ]
+        codesign = (getattr(d, "other", None) or {}).get("codesign")
+        if isinstance(codesign, Mapping):
+            key.append(("link weights", _codesign_text(codesign)))
         verdict = f"Theorem {cert.theorem}: {'CERTIFIED' if cert.certified else 'NOT CERTIFIED'}"
         trust = d.trust
         forged = bool(trust.forged)
@@ -513,6 +516,15 @@ _LABELS = {
     "mean_dos_fraction": "mean DoS fraction",
 }
 _SKIP = {"dos", "baseline", "aggregate", "scheme", "certified", "runs", "format_version"}
+
+
+def _codesign_text(block: Mapping[str, Any]) -> str:
+    """One line on co-designed link weights (docs/codesign.md) for the key table."""
+    if block.get("uniform_optimal"):
+        return "uniform: already optimal for the objective on this edge set (SDP search)"
+    ratio = (block.get("gain") or {}).get("one_minus_gamma1_ratio")
+    shown = fmt(ratio, 4) if isinstance(ratio, (int, float)) else "?"
+    return f"co-designed by an SDP search: 1 − γ₁ × {shown} over uniform weights"
 
 
 def _label(key: str) -> str:

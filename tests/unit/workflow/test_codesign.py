@@ -248,3 +248,14 @@ def test_cli_solver_failure_is_one_line_status_unknown(tmp_path, monkeypatch):
     err = res.stderr if hasattr(res, "stderr") else res.output
     assert len(err.strip().splitlines()) == 1 and "status unknown (not infeasible)" in err
     assert not (tmp_path / "o" / "design.json").exists()  # no uniform design in its place
+
+
+def test_report_key_table_names_the_weights(tmp_path):
+    from zihdesign.report import build_report
+
+    r = z.codesign(spec_of(BARBELL))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rep = build_report(r.design, **z.workflow.report_inputs(r.design, problem=r.design.problem))
+    for text in (rep.html, rep.markdown):
+        assert "link weights" in text and "1.856" in text
