@@ -45,9 +45,10 @@ __all__ = [
     "weight_sdp",
 ]
 
-#: Largest N of a weight SDP: two N x N semidefinite cones; Clarabel needs ~7 s at
-#: N = 60 (280 edges) on one core and the cost grows like N^4 to N^6.
-MAX_CODESIGN_AGENTS = 200
+#: Largest N of a weight SDP: two N x N semidefinite cones. Clarabel needs ~7 s at
+#: N = 60 (280 edges) and ~80 s at N = 100 (510 edges) per SDP on one core, and a search
+#: solves ~10 of them: N = 100 is ~13 minutes already.
+MAX_CODESIGN_AGENTS = 100
 #: Largest edge count of a weight SDP (one variable per edge).
 MAX_CODESIGN_EDGES = 5000
 #: Weights below this fraction of the largest one are the solver's zeros: the edge is
