@@ -161,9 +161,15 @@ class DesignSection(_Section):
     gamma1_max: Number | None = None
     rtol: Number = 1e-7
     K_max: StrictInt = 16
+    tolerate_link_failures: StrictInt = 0
 
     @model_validator(mode="after")
     def _ranges(self):
+        if self.tolerate_link_failures < 0:
+            raise ValueError(
+                "@tolerate_link_failures must be an integer >= 0 (edges that may fail), got "
+                f"{self.tolerate_link_failures}"
+            )
         if self.k is not None and (self.poles is not None or self.k_method != "place"):
             raise ValueError("give k, or poles / k_method to choose it, not both")
         if self.gamma1 is not None and self.one_minus_gamma1 is not None:

@@ -9,13 +9,16 @@ from zihdesign.theorems._certify import (
     beta0_infimum,
     certify,
 )
+from zihdesign.theorems._family import FamilyCertificate, certify_family
 
 __all__ = [
     "THEOREMS",
     "Certificate",
     "Condition",
     "EsoHeadroom",
+    "FamilyCertificate",
     "beta0_infimum",
     "certify",
+    "certify_family",
     "quantities",
 ]

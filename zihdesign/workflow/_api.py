@@ -31,6 +31,7 @@ from zihdesign.workflow._problem import (
     build_graph,
     build_problem,
     check_chain_sizes,
+    with_link_failures,
 )
 from zihdesign.workflow._verify import verify_design
 
@@ -47,6 +48,7 @@ def design(
     verify: bool = False,
     objective: str | None = None,
     margin: float | None = None,
+    tolerate_link_failures: int | None = None,
     argv: list[str] | None = None,
     max_memory: Budget | str | int | None = None,
     name: str | None = None,
@@ -80,6 +82,9 @@ def design(
     margin : float, optional
         Overrides ``[design] margin`` (default 1e-3): the relative slack every strict
         condition keeps; 0 asks for the supremum.
+    tolerate_link_failures : int, optional
+        Overrides ``[design] tolerate_link_failures``: certify the design for every
+        graph left by removing at most this many edges (docs/families.md).
     argv : list of str, optional
         The command that made the design (recorded for reproducibility).
     max_memory : int or str, optional
@@ -124,7 +129,7 @@ def design(
         plant=plant, initial=initial, design=design, dos=dos, simulate=simulate,
         baseline=baseline, tuning=tuning,
     )
-    problem = as_problem(spec, max_memory=max_memory)
+    problem = with_link_failures(as_problem(spec, max_memory=max_memory), tolerate_link_failures)
     out = synthesized_design(
         problem,
         objective=objective,
@@ -140,6 +145,7 @@ def design(
 def check(
     spec: SpecLike | None = None,
     *,
+    tolerate_link_failures: int | None = None,
     argv: list[str] | None = None,
     max_memory: Budget | str | int | None = None,
     name: str | None = None,
@@ -166,6 +172,8 @@ def check(
     ----------
     spec : Problem, Spec, path, TOML text or dict, optional
         As in :func:`design`; leave it out to give the spec as keywords.
+    tolerate_link_failures : int, optional
+        Overrides ``[design] tolerate_link_failures`` (as in :func:`design`).
     argv : list of str, optional
         The command that made the design (recorded for reproducibility).
     max_memory : int or str, optional
@@ -186,7 +194,7 @@ def check(
         plant=plant, initial=initial, design=design, dos=dos, simulate=simulate,
         baseline=baseline, tuning=tuning,
     )
-    problem = as_problem(spec, max_memory=max_memory)
+    problem = with_link_failures(as_problem(spec, max_memory=max_memory), tolerate_link_failures)
     return checked_design(problem, argv=argv)
 
 

@@ -19,7 +19,7 @@ from zihdesign.parameters import ProtocolParameters
 from zihdesign.report import plot_design, render_html, write_report
 from zihdesign.sim._interface import run_figures
 from zihdesign.spec import MAX_SPEC_BYTES, dump_spec_toml
-from zihdesign.theorems import Certificate
+from zihdesign.theorems import Certificate, FamilyCertificate
 from zihdesign.workflow._blocks import (
     ChBound,
     EsoBlock,
@@ -129,6 +129,9 @@ class Design:
     problem : Problem or None
         The problem the design was made from in this session (not serialized): the
         report draws its graph and later simulations reuse it.
+    family : FamilyCertificate or None
+        ``[design] tolerate_link_failures = k``: the verdict on every graph left by at
+        most k link failures (design.json ``family``); :attr:`certified` needs it too.
 
     Notes
     -----
@@ -155,6 +158,7 @@ class Design:
     version: str
     trust: Trust = field(repr=False, compare=False)
     problem: Any = field(repr=False, compare=False)
+    family: FamilyCertificate | None = None
 
     def __init__(
         self,
@@ -179,6 +183,7 @@ class Design:
         trust: Trust | None = None,
         problem: Any = None,
         simulation: Any = None,
+        family: FamilyCertificate | Mapping | None = None,
     ) -> None:
         blocks: dict[str, Any] = {
             "gains": gains,
@@ -186,6 +191,7 @@ class Design:
             "objective": objective,
             "normal_form": normal_form,
             "eso": eso,
+            "family": family,
         }
         rest = dict(other or {})
         for key, value in (extras or {}).items():
@@ -214,6 +220,7 @@ class Design:
         put(self, "version", str(version))
         put(self, "trust", trust or Trust("computed", "made in this session by zihdesign"))
         put(self, "problem", problem)
+        put(self, "family", _block(blocks["family"], FamilyCertificate, "family"))
 
     @property
     def extras(self) -> dict[str, Any]:
@@ -229,6 +236,8 @@ class Design:
             out["normal_form"] = dict(self.normal_form)
         if self.eso is not None:
             out["eso"] = self.eso.to_dict()
+        if self.family is not None:
+            out["family"] = self.family.to_dict()
         out.update(self.other)
         return out
 
@@ -239,8 +248,8 @@ class Design:
 
     @property
     def certified(self) -> bool:
-        """Whether the certificate holds."""
-        return self.certificate.certified
+        """Whether the certificate holds (and, for a family design, every member's)."""
+        return self.certificate.certified and (self.family is None or self.family.certified)
 
     @property
     def status(self) -> str:
@@ -470,6 +479,8 @@ class Design:
                 line += f"; fewest levels with gamma1 <= {obj['gamma1_max']:g}"
             lines.append(line)
         lines.append(self.certificate.table())
+        if self.family is not None:
+            lines.append(self.family.describe())
         if self.trust.forged:
             # a loaded design.json whose stored certificate does not match: say it first
             lines.insert(1, f"FORGED/UNVERIFIED: {self.trust.reason}")

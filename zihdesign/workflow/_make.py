@@ -11,11 +11,11 @@ import math
 from dataclasses import replace
 
 from zihdesign._core.budget import Budget
-from zihdesign.errors import SpecError
+from zihdesign.errors import SolverError, SpecError
 from zihdesign.parameters import ProtocolParameters
 from zihdesign.spec import dump_spec_toml, spec_hash
 from zihdesign.synthesis import DEFAULT_MARGIN, synthesize
-from zihdesign.theorems import certify
+from zihdesign.theorems import certify, certify_family
 from zihdesign.workflow._blocks import ChBound, EsoBlock, GainsBlock, Provenance, SolverInfo
 from zihdesign.workflow._design import Design
 from zihdesign.workflow._problem import Problem
@@ -53,9 +53,20 @@ def _make_design(
     solver: dict,
     argv: list[str] | None,
     objective: dict | None = None,
+    margin: float = 0.0,
 ) -> Design:
     given = problem.spec.initial.C_h if problem.spec.initial else None
     k_choice = problem.k_choice
+    family = None
+    if problem.family is not None:
+        family = certify_family(
+            params,
+            problem.family,
+            theorem=problem.theorem,
+            C_h_true=problem.C_h_true,
+            C_h_source=problem.C_h_source,
+            margin=margin,
+        )
     return Design(
         problem.spec.name,
         problem.spectrum,
@@ -77,6 +88,7 @@ def _make_design(
             spec_hash(problem.spec), argv, spec_toml=dump_spec_toml(problem.spec)
         ),
         problem=problem,
+        family=family,
     )
 
 
@@ -101,14 +113,15 @@ def synthesized_design(
     fx = _fixed(problem)
     d = problem.spec.design
     objective = objective or d.objective
+    margin = _design_margin(d, margin)
     syn = synthesize(
-        problem.spectrum,
+        problem.design_spectrum,
         theorem=problem.theorem,
         T=float(problem.spec.network.T),
         C_h=problem.C_h,
         k=problem.k,
         beta0_margin=float(d.beta0_margin),
-        margin=_design_margin(d, margin),
+        margin=margin,
         objective=objective,
         precision=None if d.precision is None else float(d.precision),
         gamma1_max=None if d.gamma1_max is None else float(d.gamma1_max),
@@ -117,9 +130,31 @@ def synthesized_design(
         C_h_source=problem.C_h_source,
         **fx,
     )
+    params, cert, solver = syn.parameters, syn.certificate, syn.solver
+    if problem.family is not None:
+        # designed against the family's envelope; the design's own certificate is the
+        # full graph's, and the family certificate checks every member (in _make_design).
+        # Theorems 2/3: eps0 of (98) depends on each graph's lambda2 (a given eps0 is the
+        # worst member's), so none is recorded: each graph is certified with its own.
+        if problem.theorem != "1":
+            params = replace(params, eps0=None)
+        cert = certify(
+            params,
+            problem.spectrum,
+            theorem=problem.theorem,
+            C_h_true=problem.C_h_true,
+            C_h_source=problem.C_h_source,
+            margin=margin,
+        )
+        solver = {**solver, "designed_for": "the link-failure family's envelope spectrum"}
     out = _make_design(
-        problem, syn.parameters, syn.certificate, syn.synthesized, syn.solver, argv, syn.objective
+        problem, params, cert, syn.synthesized, solver, argv, syn.objective, margin
     )
+    if problem.family is not None and not out.certified:
+        raise SolverError(
+            "the design synthesized for the link-failure family's envelope failed a member "
+            f"certificate ({out.family.describe()}); status unknown"
+        )
     out = _with_eso(problem, out, progress=progress)
     return out
 
@@ -198,4 +233,7 @@ def checked_design(problem: Problem, *, argv: list[str] | None = None) -> Design
         C_h_source=problem.C_h_source,
         margin=0.0 if margin is None else float(margin),
     )
-    return _with_eso(problem, _make_design(problem, params, cert, (), {}, argv), tune=False)
+    out = _make_design(
+        problem, params, cert, (), {}, argv, margin=0.0 if margin is None else float(margin)
+    )
+    return _with_eso(problem, out, tune=False)

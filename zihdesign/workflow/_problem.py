@@ -28,7 +28,7 @@ from zihdesign.gains import (
     validate_discrete_k,
     validate_hurwitz_k,
 )
-from zihdesign.graph import Graph, Spectrum, family
+from zihdesign.graph import Graph, LinkFailureFamily, Spectrum, family, link_failure_family
 from zihdesign.plant._initial import InitialSet, sup_abs_linear_over_box
 from zihdesign.plant._linear import LinearPlant, warn_if_trivial
 from zihdesign.spec import Spec
@@ -43,6 +43,7 @@ __all__ = [
     "ch_bound",
     "check_chain_sizes",
     "dos_model",
+    "with_link_failures",
 ]
 
 #: Attempts simulated when neither the spec nor the caller says.
@@ -80,6 +81,10 @@ class Problem:
     budget : Budget
         The memory budget the problem was checked against; later stages (tuning,
         simulation) use it unless given another.
+    family : LinkFailureFamily or None
+        ``[design] tolerate_link_failures = k >= 1``: every graph left by at most k link
+        failures with its own spectrum (``spectrum`` stays the full graph's); the design
+        is synthesized against ``family.envelope`` and certified for every member.
     """
 
     spec: Spec
@@ -96,6 +101,13 @@ class Problem:
     dos: DosModel = field(default_factory=NoDos)
     dos_table: dict = field(default_factory=lambda: {"model": "none"})
     budget: Budget = field(default_factory=Budget, repr=False)
+    family: LinkFailureFamily | None = None
+
+    @property
+    def design_spectrum(self) -> Spectrum:
+        """The spectrum the synthesis designs against: the family's envelope, else
+        ``spectrum``."""
+        return self.spectrum if self.family is None else self.family.envelope
 
     @property
     def C_h(self) -> float:
@@ -181,6 +193,36 @@ def as_problem(
             return replace(spec, budget=Budget.of(max_memory))
         return spec
     return _build(to_spec(spec), Budget.of(max_memory))
+
+
+def with_link_failures(problem: Problem, k: int | None) -> Problem:
+    """``problem`` tolerating ``k`` link failures (``--tolerate-link-failures``).
+
+    None keeps the spec's ``[design] tolerate_link_failures``. The spec is updated too,
+    so the design records (and remakes) what it was certified for.
+
+    Raises
+    ------
+    SpecError
+        ``k`` is not an integer >= 0.
+    GraphError
+        The edge connectivity does not exceed ``k``, or the family is over the
+        enumeration bound (:func:`~zihdesign.graph.link_failure_family`).
+    """
+    if k is None or k == problem.spec.design.tolerate_link_failures:
+        return problem
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
+        raise SpecError(
+            f"must be an integer >= 0 (edges that may fail), got {k!r}",
+            field="design.tolerate_link_failures",
+        )
+    design = problem.spec.design.model_copy(update={"tolerate_link_failures": int(k)})
+    spec = problem.spec.model_copy(update={"design": design})
+    return replace(problem, spec=spec, family=_family(problem.graph, int(k), problem.spectrum))
+
+
+def _family(graph: Graph, k: int, spectrum: Spectrum) -> LinkFailureFamily | None:
+    return None if k == 0 else link_failure_family(graph, k, spectrum=spectrum)
 
 
 def dos_model(table: Mapping[str, Any] | None, *, where: str = "dos") -> tuple[DosModel, dict]:
@@ -382,6 +424,7 @@ def _build(spec: Spec, budget: Budget) -> Problem:
         dos,
         dos_table,
         budget,
+        _family(graph, spec.design.tolerate_link_failures, spectrum),
     )
 
 
