@@ -386,6 +386,15 @@ def design(
             "0 = the supremum).",
         ),
     ] = None,
+    tolerate: Annotated[
+        int | None,
+        typer.Option(
+            "--tolerate-link-failures",
+            help="Certify for every graph left by removing any K edges (default "
+            "design.tolerate_link_failures = 0; docs/families.md).",
+            metavar="K",
+        ),
+    ] = None,
     record: Record = None,
     max_memory: MaxMemory = None,
     wait: WaitOpt = False,
@@ -407,6 +416,7 @@ def design(
                     verify=verify,
                     objective=objective,
                     margin=margin,
+                    tolerate_link_failures=tolerate,
                     argv=["zihdesign", *sys.argv[1:]],
                     max_memory=max_memory,
                     progress=not quiet,
@@ -453,6 +463,15 @@ def _report_files(paths: dict) -> list:
 def certify(
     spec: SpecArg,
     as_json: Annotated[bool, typer.Option("--json", help="Print the certificate as JSON.")] = False,
+    tolerate: Annotated[
+        int | None,
+        typer.Option(
+            "--tolerate-link-failures",
+            help="Certify for every graph left by removing any K edges (default "
+            "design.tolerate_link_failures = 0; docs/families.md).",
+            metavar="K",
+        ),
+    ] = None,
     quiet: QuietOpt = False,
 ) -> None:
     """Check the parameters the spec gives; exit 0 if certified, 3 if a condition fails.
@@ -461,11 +480,17 @@ def certify(
     """
     with _guard(spec):
         with _quiet():
-            d = z.check(spec, argv=["zihdesign", *sys.argv[1:]])
+            d = z.check(
+                spec, tolerate_link_failures=tolerate, argv=["zihdesign", *sys.argv[1:]]
+            )
         if as_json:
-            _print_json(d.to_dict()["certificate"])
+            doc = d.to_dict()
+            _print_json(doc["certificate"] if d.family is None else
+                        {**doc["certificate"], "family": doc["family"]})
         else:
             _echo(d.certificate.table())
+            if d.family is not None:
+                _echo(d.family.describe())
         raise typer.Exit(0 if d.certified else EXIT_NOT_CERTIFIED)
 
 

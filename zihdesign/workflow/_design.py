@@ -14,7 +14,7 @@ from zihdesign._core.io import check_outputs, parse_json, read_json, write_atomi
 from zihdesign._version import __version__
 from zihdesign.dos import make_dos_model
 from zihdesign.errors import SpecError
-from zihdesign.graph import Spectrum
+from zihdesign.graph import Spectrum, link_failure_family
 from zihdesign.parameters import ProtocolParameters
 from zihdesign.report import plot_design, render_html, write_report
 from zihdesign.sim._interface import run_figures
@@ -32,7 +32,7 @@ from zihdesign.workflow._horizon import Horizon, horizon_of
 from zihdesign.workflow._native import to_spec
 from zihdesign.workflow._problem import Problem, build_graph
 from zihdesign.workflow._reporting import report_inputs
-from zihdesign.workflow._trust import Trust, recheck, validate
+from zihdesign.workflow._trust import Trust, recheck, recheck_family, validate
 
 __all__ = ["Design"]
 
@@ -81,6 +81,23 @@ def _verification(value, simulation) -> VerificationRecord | None:
     if isinstance(value, Mapping):
         return VerificationRecord.from_dict(value)
     return VerificationRecord(run=value)  # a Verification of this session
+
+
+def _family_at_hand(block, spec, graph, spectrum):
+    """The link-failure family a loaded ``family`` block claims, rebuilt from the graph
+    at hand (None without a graph, or when the block's k is malformed: validated later)."""
+    if not isinstance(block, Mapping):
+        return None
+    k = block.get("k")
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        return None
+    if isinstance(spec, Problem):
+        if spec.family is not None and spec.family.k == k:
+            return spec.family
+        return link_failure_family(spec.graph, k, spectrum=spec.spectrum)
+    if graph is None:
+        return None
+    return link_failure_family(graph, k, spectrum=spectrum)
 
 
 @dataclass(frozen=True, eq=False, init=False)
@@ -390,6 +407,9 @@ class Design:
         if graph is not None and fresh_spectrum is None:
             fresh_spectrum = graph.spectrum()
         trust, cert = recheck(d, params, spectrum, stored, fresh_spectrum=fresh_spectrum)
+        trust, family = recheck_family(
+            d, params, trust, family=_family_at_hand(d.get("family"), spec, graph, fresh_spectrum)
+        )
         verification = d.get("verification")
         if verification is not None and not isinstance(verification, Mapping):
             raise SpecError(
@@ -406,9 +426,11 @@ class Design:
             SolverInfo.from_dict(d.get("solver") or {}),
             d.get("plant"),
             verification,
-            {k: v for k, v in d.items() if k not in _TOP_KEYS},
+            # the family block is the re-derived one (or the checked claim), never the raw
+            {k: v for k, v in d.items() if k not in _TOP_KEYS and k != "family"},
             str(d.get("zihdesign_version", __version__)),
             trust=trust,
+            family=family,
         )
 
     @classmethod

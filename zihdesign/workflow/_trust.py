@@ -11,7 +11,7 @@ outcome is a :class:`Trust` (see docs/design-json.md, "Trust model").
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 from zihdesign._core.budget import MAX_AGENTS, MAX_CHAIN_LENGTH
@@ -380,3 +380,91 @@ def check_spectrum(stored, fresh) -> list[str]:
                 f"{fv!r} [{fb[0]!r}, {fb[1]!r}]"
             )
     return out
+
+
+def recheck_family(raw: dict, params, trust: Trust, *, family=None) -> tuple[Trust, Any]:
+    """Re-derive the ``family`` block of loaded design.json content (if any) and compare.
+
+    Parameters
+    ----------
+    raw : dict
+        The validated design.json content.
+    params : ProtocolParameters
+    trust : Trust
+        The outcome of :func:`recheck` (extended with the family's verdict).
+    family : LinkFailureFamily, optional
+        The family rebuilt from the graph at hand; without it the stored family claim
+        cannot be re-derived (the member spectra are not stored) and ``trust.reason``
+        says so.
+
+    Returns
+    -------
+    (Trust, FamilyCertificate or None)
+        The family certificate to show: the re-derived one when ``family`` is given,
+        else the stored claim.
+
+    Raises
+    ------
+    SpecError
+        The block is malformed (field ``design.json:family``).
+    """
+    from zihdesign.theorems import FamilyCertificate, certify_family
+
+    block = raw.get("family")
+    if block is None:
+        return trust, None
+    if not isinstance(block, dict):
+        raise _err("family", f"must be an object, got {_clip(block)}")
+    if block.get("kind") != "link-failures":
+        raise _err("family.kind", f"must be 'link-failures', got {_clip(block.get('kind'))}")
+    _int(block, "k", "family", 1)
+    _int(block, "checked", "family", 1)
+    _int(block, "n_failed", "family", 0)
+    for key in ("theorem", "certified"):
+        if key not in block:
+            raise _err(f"family.{key}", "required key is missing")
+    try:
+        stored = FamilyCertificate.from_dict(block)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise _err("family", f"malformed family block ({exc})") from None
+    if family is None:
+        note = "; the link-failure family claim is not re-derived (give the spec or graph)"
+        return replace(trust, reason=trust.reason + note), stored
+    ch = raw.get("C_h", {})
+    true_bound = ch.get("true_bound")
+    fresh = certify_family(
+        params,
+        family,
+        theorem=stored.theorem,
+        C_h_true=None if true_bound is None else float(true_bound),
+        C_h_source=str(ch.get("true_bound_over") or ""),
+        margin=stored.required_margin,
+    )
+    problems = []
+    if int(block["k"]) != family.k:
+        problems.append(f"family: stored k = {block['k']}, the spec's {family.k}")
+    if block.get("members") != fresh.family["members"]:
+        problems.append(
+            f"family: stored members = {_clip(block.get('members'))}, the graph has "
+            f"{fresh.family['members']}"
+        )
+    if stored.certified != fresh.certified or stored.n_failed != fresh.n_failed:
+        problems.append(
+            f"family: stored certified = {str(stored.certified).lower()} with "
+            f"{stored.n_failed} failing, re-derived {str(fresh.certified).lower()} with "
+            f"{fresh.n_failed}"
+        )
+    if not problems:
+        return replace(trust, reason=trust.reason + "; link-failure family re-derived"), fresh
+    reason = (
+        "the stored link-failure family does not match its graph and parameters ("
+        + "; ".join(problems)
+        + ")"
+    )
+    if trust.forged:
+        reason = trust.reason + "; and " + reason
+    return (
+        Trust("forged", reason, trust.mismatches + tuple(problems), trust.stored,
+              trust.recertified, trust.spectrum_checked),
+        fresh,
+    )
