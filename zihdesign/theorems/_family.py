@@ -103,13 +103,13 @@ class FamilyCertificate:
         if self.certified:
             t = self.tightest
             return (
-                f"{head}; every member certified (tightest: without "
+                f"{head}; every member certified (tightest: "
                 f"{_fmt(t.get('removed', []))}, rel margin "
                 f"{float(t.get('min_rel_margin', math.nan)):.3g} on {t.get('equation')})"
             )
         first = self.failed[0] if self.failed else {}
         return (
-            f"{head}; NOT certified for {self.n_failed} member(s), e.g. without "
+            f"{head}; NOT certified for {self.n_failed} member(s), e.g. "
             f"{_fmt(first.get('removed', []))}: {', '.join(first.get('equations', []))}"
         )
 
@@ -121,7 +121,9 @@ class FamilyCertificate:
 
 
 def _fmt(removed) -> str:
-    return ", ".join(f"({i}, {j})" for i, j in removed) or "no edge"
+    if not removed:
+        return "the full graph"
+    return "without " + ", ".join(f"({i}, {j})" for i, j in removed)
 
 
 def certify_family(
