@@ -45,8 +45,10 @@ class Spectrum:
         d*, the largest weighted degree.
     lambda2_bounds, lambda_max_bounds : (float, float)
         Enclosures of the true eigenvalues used by :func:`zihdesign.certify`.
-    method : {"dense", "sparse"}
-        How the eigenvalues were computed.
+    method : {"dense", "sparse", "given", "box"}
+        How the eigenvalues were computed; ``"box"`` is a spectral box
+        (:meth:`box`): every graph of N agents with lambda2 >= lambda2_min,
+        lambda_N <= lambda_max_max and d* <= max_degree_max.
     """
 
     n: int
@@ -69,6 +71,41 @@ class Spectrum:
             (float(lambda_max), float(lambda_max)),
             "given",
         )
+
+    @classmethod
+    def box(
+        cls, n: int, lambda2_min: float, lambda_max_max: float, max_degree_max: float
+    ) -> Spectrum:
+        """A spectral box: every graph of ``n`` agents whose Laplacian has
+        ``lambda2 >= lambda2_min``, ``lambda_N <= lambda_max_max`` and ``d* <= max_degree_max``.
+
+        Its eigenvalues lie in the triangle ``lambda2_min <= lambda2 <= lambda_N <=
+        lambda_max_max``, so both enclosures are ``(lambda2_min, lambda_max_max)``;
+        ``lambda2`` is ``lambda2_min``, ``lambda_max`` is ``lambda_max_max`` and
+        ``max_degree`` is ``max_degree_max`` (the worst values; docs/families.md).
+
+        Raises
+        ------
+        GraphError
+            N is not an integer >= 2, a figure is not a finite number > 0, or
+            ``lambda2_min > lambda_max_max`` (field ``graph.spectral_box.<key>``).
+        """
+        where = "graph.spectral_box"
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+            raise GraphError(f"must be an integer >= 2 (agents), got {n!r}", field=f"{where}.N")
+        vals = {"lambda2_min": lambda2_min, "lambda_max_max": lambda_max_max,
+                "max_degree_max": max_degree_max}
+        for key, v in vals.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
+                    or not 0 < v < math.inf:
+                raise GraphError(f"must be a finite number > 0, got {v!r}", field=f"{where}.{key}")
+        l2, ln, ds = (float(v) for v in vals.values())
+        if l2 > ln:
+            raise GraphError(
+                f"lambda2_min = {l2:g} exceeds lambda_max_max = {ln:g} (lambda2 <= lambda_N)",
+                field=f"{where}.lambda2_min",
+            )
+        return cls(int(n), l2, ln, ds, (l2, ln), (l2, ln), "box")
 
     def to_dict(self) -> dict:
         """JSON-ready dict (the ``graph`` block of design.json)."""

@@ -20,7 +20,15 @@ from zihdesign.graph import Spectrum
 from zihdesign.parameters import ProtocolParameters
 from zihdesign.theorems import _quantities as q
 
-__all__ = ["THEOREMS", "Certificate", "Condition", "EsoHeadroom", "beta0_infimum", "certify"]
+__all__ = [
+    "THEOREMS",
+    "Certificate",
+    "Condition",
+    "EsoHeadroom",
+    "beta0_infimum",
+    "certify",
+    "evaluation_points",
+]
 
 THEOREMS = ("1", "2", "3")
 _RECHECK = 1e-9
@@ -307,17 +315,13 @@ def _decide(
     scale_fn: Callable | None = None,
     origin: str = "paper",
     strict: bool | None = None,
+    x: float = 0.0,
 ) -> Condition:
-    corners = [
-        (a, b)
-        for a in sorted(set(spectrum.lambda2_bounds))
-        for b in sorted(set(spectrum.lambda_max_bounds))
-    ]
     strict = rel in ("<", ">") if strict is None else strict
 
     def worst(m: q.Backend):
         best, min_rel = None, None
-        for l2, ln in corners:
+        for l2, ln in evaluation_points(spectrum, m, x):
             v, bnd = fn(m, l2, ln)
             mg = margin_fn(m, l2, ln) if margin_fn else _margin(rel, v, bnd)
             sc = scale_fn(m, l2, ln) if scale_fn else _default_scale(m, v, bnd)
@@ -351,6 +355,31 @@ def _decide(
         float(relm),
         strict,
     )
+
+
+def evaluation_points(spectrum: Spectrum, m: q.Backend = q.FLOAT, x: float = 0.0) -> list:
+    """The (lambda2, lambda_N) points every condition is evaluated at; the worst is kept.
+
+    An enclosed spectrum: the corners of ``lambda2_bounds x lambda_max_bounds``. A spectral
+    box (``method = "box"``): the vertices of the triangle ``lambda2_min <= lambda2 <=
+    lambda_N <= lambda_max_max`` and the diagonal point ``lambda2 = lambda_N = 1/(cT)``
+    when it lies inside, computed in the backend's precision (``x = cT``). Every
+    condition of Theorems 1-3 takes its worst value over the triangle at one of these
+    points (docs/families.md, "Which point each condition takes"): each is monotone in
+    lambda2 and in lambda_N there (``1 - rho_h = min(cT lambda2, 2 - cT lambda_N)``), and
+    the two that grow with lambda2 and shrink with lambda_N (the second terms of (28) and
+    (134), and the scale of ``gamma1 < 1``) peak on the diagonal at ``cT lambda = 1``.
+    """
+    lo2, hi2 = spectrum.lambda2_bounds
+    loN, hiN = spectrum.lambda_max_bounds
+    if spectrum.method != "box":
+        return [(a, b) for a in sorted({lo2, hi2}) for b in sorted({loN, hiN})]
+    pts = [(lo2, lo2), (lo2, hiN), (hiN, hiN)]
+    if x > 0:
+        star = 1 / m.num(x)
+        if m.num(lo2) < star < m.num(hiN):
+            pts.append((star, star))
+    return pts
 
 
 def _implied_eps0(m, p: ProtocolParameters, l2):
@@ -404,7 +433,7 @@ def certify(
     notes: list[str] = []
 
     def add(*a, **kw):
-        conds.append(_decide(*a, spectrum=spectrum, **kw))
+        conds.append(_decide(*a, spectrum=spectrum, x=x, **kw))
 
     def interval_scale(m, l2, ln):
         # the two sides of gamma1 in (rho_h, 1) are measured against the interval's length
@@ -535,7 +564,12 @@ def certify(
                     q.c_m(m, p.K, _implied_eps0(m, p, l2), p.T, n, l2, ln, ds),
                 ),
             )
-            if p.eps0 is not None:
+            if p.eps0 is not None and spectrum.method == "box":
+                notes.append(
+                    "eps0 of (98) is each graph's own over a spectral box (1 - (1-gamma1)/"
+                    "(c T lambda2)); the given eps0 is not checked"
+                )
+            elif p.eps0 is not None:
                 implied = 1 - p.one_minus_gamma1 / (p.c * p.T * spectrum.lambda2)
                 delta98 = (1 - p.eps0) * p.c * p.T * spectrum.lambda2
                 tol = 1e-9 * max(abs(p.one_minus_gamma1), 1e-300)
@@ -602,23 +636,22 @@ def certify(
 
 def _headroom(p: ProtocolParameters, spectrum: Spectrum, x: float) -> EsoHeadroom:
     worst = None
-    for l2 in set(spectrum.lambda2_bounds):
-        for ln in set(spectrum.lambda_max_bounds):
-            slack, gain = q.eso_headroom(
-                q.FLOAT,
-                x,
-                p.one_minus_gamma1,
-                p.K,
-                p.C_h,
-                p.beta0,
-                spectrum.n,
-                l2,
-                ln,
-                spectrum.max_degree,
-            )
-            tol = slack / gain if math.isfinite(gain) else -math.inf
-            if worst is None or tol < worst.tolerance:
-                worst = EsoHeadroom(float(slack), float(gain), float(tol))
+    for l2, ln in evaluation_points(spectrum, q.FLOAT, x):
+        slack, gain = q.eso_headroom(
+            q.FLOAT,
+            x,
+            p.one_minus_gamma1,
+            p.K,
+            p.C_h,
+            p.beta0,
+            spectrum.n,
+            l2,
+            ln,
+            spectrum.max_degree,
+        )
+        tol = slack / gain if math.isfinite(gain) else -math.inf
+        if worst is None or tol < worst.tolerance:
+            worst = EsoHeadroom(float(slack), float(gain), float(tol))
     return worst
 
 
@@ -654,9 +687,7 @@ def beta0_infimum(params: ProtocolParameters, spectrum: Spectrum, *, theorem: st
             q.beta0_later_samples(F, x, d, p.K, p.C_h, n, l2, ln, ds),
         )
 
-    return max(
-        at(l2, ln) for l2 in set(spectrum.lambda2_bounds) for ln in set(spectrum.lambda_max_bounds)
-    )
+    return max(at(l2, ln) for l2, ln in evaluation_points(spectrum, F, x))
 
 
 def _kmin(m, x, p, n, l2, ln, ds):
