@@ -77,7 +77,7 @@ BAD_SPECS = [
         BASE.replace(
             "edges = [[1, 2], [1, 3], [1, 4], [1, 5]]", "edges = [[1, 2]]\nadjacency = [[0]]"
         ),
-        "exactly one of edges, adjacency or family",
+        "exactly one of edges, adjacency, family or spectral_box",
     ),
     (BASE.replace("C_h = 45", "C_h = -1"), "initial.C_h"),
     (BASE + "beta0_margin = 1.0\n", "beta0_margin must be > 1"),

@@ -173,6 +173,11 @@ class _Builder(_PlantSections):
                 return fig
 
             fig = self.add_figure("graph", cap, make)
+        elif s.method == "box":
+            note = (f"A spectral box, not one graph: the design is certified for every graph of "
+                    f"N = {s.n} agents with λ₂ ≥ {fmt(s.lambda2_bounds[0], 10)}, λ_N ≤ "
+                    f"{fmt(s.lambda_max_bounds[1], 10)} and d* ≤ {fmt(s.max_degree, 10)} "
+                    "(docs/families.md); there is no graph to draw or simulate.")
         else:
             note = ("The graph is not drawn: design.json records only its spectrum, and the spec "
                     "it came from was not found. Pass graph= or spec= to draw it.")
@@ -191,6 +196,9 @@ class _Builder(_PlantSections):
         ]
         if graph is not None and self.graph_source:
             rows.append(("graph drawn from", self.graph_source))
+        family = getattr(self.d, "family", None)
+        if family is not None:
+            rows.append(("link failures", family.describe()))
         return {"figure": fig, "note": note,
                 "table": Table.kv(rows, "Graph spectrum. The certificate evaluates every "
                                         "condition at the worst corner of the enclosures.")}

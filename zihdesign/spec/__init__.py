@@ -8,6 +8,7 @@ from zihdesign.spec._schema import (
     NetworkSection,
     SimulateSection,
     Spec,
+    SpectralBoxSection,
 )
 from zihdesign.spec._toml import dump_spec_toml
 
@@ -19,6 +20,7 @@ __all__ = [
     "NetworkSection",
     "SimulateSection",
     "Spec",
+    "SpectralBoxSection",
     "dump_spec_toml",
     "load_spec",
     "spec_hash",

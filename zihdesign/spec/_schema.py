@@ -18,6 +18,7 @@ __all__ = [
     "NetworkSection",
     "SimulateSection",
     "Spec",
+    "SpectralBoxSection",
     "TuningSection",
 ]
 
@@ -40,24 +41,55 @@ class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
+class SpectralBoxSection(_Section):
+    """``[graph] spectral_box``: every graph of N agents with lambda2 >= lambda2_min,
+    lambda_N <= lambda_max_max and d* <= max_degree_max (docs/families.md)."""
+
+    N: StrictInt
+    lambda2_min: Number
+    lambda_max_max: Number
+    max_degree_max: Number
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        if self.N < 2:
+            raise ValueError(f"@N must be an integer >= 2 (agents), got {self.N}")
+        for key in ("lambda2_min", "lambda_max_max", "max_degree_max"):
+            v = getattr(self, key)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"@{key} must be a finite number > 0, got {v}")
+        if self.lambda2_min > self.lambda_max_max:
+            raise ValueError(
+                f"@lambda2_min = {self.lambda2_min} exceeds lambda_max_max = "
+                f"{self.lambda_max_max} (lambda2 <= lambda_N)"
+            )
+        return self
+
+
 class GraphSection(_Section):
-    """``[graph]``: exactly one of ``edges``, ``adjacency`` or ``family``."""
+    """``[graph]``: exactly one of ``edges``, ``adjacency``, ``family`` or ``spectral_box``."""
 
     edges: list[list[Number]] | None = None
     adjacency: list[list[Number]] | None = None
     family: str | None = None
+    spectral_box: SpectralBoxSection | None = None
     n: StrictInt | list[StrictInt] | None = None
     seed: StrictInt | None = None
     radius: Number | None = None
 
     @model_validator(mode="after")
     def _one_source(self):
-        given = [k for k in ("edges", "adjacency", "family") if getattr(self, k) is not None]
+        given = [
+            k for k in ("edges", "adjacency", "family", "spectral_box")
+            if getattr(self, k) is not None
+        ]
         if len(given) != 1:
             raise ValueError(
-                "give exactly one of edges, adjacency or family"
+                "give exactly one of edges, adjacency, family or spectral_box"
                 + (f" (got {', '.join(given)})" if given else "")
             )
+        if self.spectral_box is not None and self.n is not None:
+            raise ValueError("a spectral box gives its N itself; remove n")
         if self.family is None and any(v is not None for v in (self.seed, self.radius)):
             raise ValueError('seed and radius belong to family = "random-geometric"')
         if self.family is None and self.n is not None and self.adjacency is not None:

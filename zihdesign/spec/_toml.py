@@ -70,6 +70,8 @@ def _value(v: Any, where: str) -> str:
         return _float(v)
     if isinstance(v, str):
         return _string(v)
+    if isinstance(v, BaseModel):  # a nested section, e.g. [graph] spectral_box
+        v = _section(v)
     if isinstance(v, Mapping):
         items = [
             f"{_key(k, where)} = {_value(x, f'{where}.{k}')}" for k, x in v.items() if x is not None

@@ -431,6 +431,12 @@ def certify(
     n, ds = spectrum.n, spectrum.max_degree
     conds: list[Condition] = []
     notes: list[str] = []
+    if spectrum.method == "box":
+        notes.append(
+            f"spectral box: certified for every graph of N = {n} agents with lambda2 >= "
+            f"{spectrum.lambda2_bounds[0]:.10g}, lambda_N <= {spectrum.lambda_max_bounds[1]:.10g} "
+            f"and d* <= {ds:.10g} (docs/families.md)"
+        )
 
     def add(*a, **kw):
         conds.append(_decide(*a, spectrum=spectrum, x=x, **kw))

@@ -30,7 +30,7 @@ from zihdesign.workflow._blocks import (
 )
 from zihdesign.workflow._horizon import Horizon, horizon_of
 from zihdesign.workflow._native import to_spec
-from zihdesign.workflow._problem import Problem, build_graph
+from zihdesign.workflow._problem import Problem, box_spectrum, build_graph
 from zihdesign.workflow._reporting import report_inputs
 from zihdesign.workflow._trust import Trust, recheck, recheck_family, validate
 
@@ -94,6 +94,8 @@ def _family_at_hand(block, spec, graph, spectrum):
     if isinstance(spec, Problem):
         if spec.family is not None and spec.family.k == k:
             return spec.family
+        if not spec.has_graph:
+            return None
         return link_failure_family(spec.graph, k, spectrum=spec.spectrum)
     if graph is None:
         return None
@@ -403,7 +405,10 @@ class Design:
         if isinstance(spec, Problem):
             fresh_spectrum = spec.spectrum  # solved when the problem was built
         elif graph is None and spec is not None:
-            graph = build_graph(to_spec(spec).graph)
+            section = to_spec(spec).graph
+            fresh_spectrum = box_spectrum(section)  # a spectral box: no graph to build
+            if fresh_spectrum is None:
+                graph = build_graph(section)
         if graph is not None and fresh_spectrum is None:
             fresh_spectrum = graph.spectrum()
         trust, cert = recheck(d, params, spectrum, stored, fresh_spectrum=fresh_spectrum)

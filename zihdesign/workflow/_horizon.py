@@ -344,9 +344,12 @@ def horizon_of(problem, design, *, tolerance: float | None = None, dos=None) -> 
     if not linear and design.eso is not None:
         eps = design.eso.to_dict().get("eps")
         floor = math.sqrt(float(eps)) if eps else None
+    # a link-failure design's horizon holds for every member: the bound grows as lambda2
+    # falls and lambda_N rises, so it is taken at the worst member's lambda2 (the envelope)
+    spectrum = problem.design_spectrum if problem.family is not None else design.spectrum
     return predict_horizon(
         design.parameters,
-        design.spectrum,
+        spectrum,
         tolerance=float(tol),
         canonical=problem.canonical if linear else None,
         initial=problem.initial if linear else None,

@@ -131,6 +131,18 @@ def synthesized_design(
         **fx,
     )
     params, cert, solver = syn.parameters, syn.certificate, syn.solver
+    if problem.spectrum.method == "box" and problem.theorem != "1":
+        # eps0 of (98) is each graph's own over a box (1 - (1-gamma1)/(c T lambda2)): the
+        # certificate decides the implied one at every point, so none is recorded
+        params = replace(params, eps0=None)
+        cert = certify(
+            params,
+            problem.spectrum,
+            theorem=problem.theorem,
+            C_h_true=problem.C_h_true,
+            C_h_source=problem.C_h_source,
+            margin=margin,
+        )
     if problem.family is not None:
         # designed against the family's envelope; the design's own certificate is the
         # full graph's, and the family certificate checks every member (in _make_design).
@@ -147,9 +159,8 @@ def synthesized_design(
             margin=margin,
         )
         solver = {**solver, "designed_for": "the link-failure family's envelope spectrum"}
-    out = _make_design(
-        problem, params, cert, syn.synthesized, solver, argv, syn.objective, margin
-    )
+    synthesized = tuple(n for n in syn.synthesized if n != "eps0" or params.eps0 is not None)
+    out = _make_design(problem, params, cert, synthesized, solver, argv, syn.objective, margin)
     if problem.family is not None and not out.certified:
         raise SolverError(
             "the design synthesized for the link-failure family's envelope failed a member "
@@ -168,7 +179,7 @@ def _check_tuning(problem: Problem, budget: Budget) -> None:
     budget.tuning(
         runs=int(tun.runs),
         steps=float(steps),
-        agents=problem.graph.n,
+        agents=problem.spectrum.n,
         states=problem.states_per_agent,
         grid=1 if given_eps else len(tun.eps_grid),
     )

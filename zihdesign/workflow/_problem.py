@@ -36,8 +36,10 @@ from zihdesign.workflow._native import spec_or_keywords, to_spec
 
 __all__ = [
     "DEFAULT_STEPS",
+    "BoxGraph",
     "Problem",
     "as_problem",
+    "box_spectrum",
     "build_graph",
     "build_problem",
     "ch_bound",
@@ -50,6 +52,47 @@ __all__ = [
 DEFAULT_STEPS = 400
 
 
+class BoxGraph:
+    """``Problem.graph`` of a spec that gives ``[graph] spectral_box``: no concrete graph.
+
+    The design and its certificate need only the box's spectrum; everything that needs
+    one graph (simulation, eps tuning, campaigns, drawing it) reaches for an attribute
+    of it and gets a :class:`~zihdesign.errors.SpecError` naming ``graph.spectral_box``
+    instead of a design for a graph that was never given.
+    """
+
+    def __init__(self, spectrum: Spectrum) -> None:
+        object.__setattr__(self, "_spectrum", spectrum)
+
+    def __getattr__(self, name: str):
+        raise _no_graph(object.__getattribute__(self, "_spectrum"))
+
+    def __bool__(self) -> bool:
+        return False
+
+    def __repr__(self) -> str:
+        return f"BoxGraph({object.__getattribute__(self, '_spectrum')!r})"
+
+
+def _no_graph(s: Spectrum) -> SpecError:
+    return SpecError(
+        f"[graph] spectral_box stands for every graph of N = {s.n} agents with lambda2 >= "
+        f"{s.lambda2:g}, lambda_N <= {s.lambda_max:g}, d* <= {s.max_degree:g}, not for one: "
+        "simulations, eps tuning, campaigns and graph drawings need a concrete graph "
+        "(give edges, adjacency or family)",
+        field="graph.spectral_box",
+    )
+
+
+def box_spectrum(section) -> Spectrum | None:
+    """The spectral box of a ``[graph]`` section (None when it gives a concrete graph)."""
+    b = getattr(section, "spectral_box", None)
+    if b is None:
+        return None
+    return Spectrum.box(b.N, float(b.lambda2_min), float(b.lambda_max_max),
+                        float(b.max_degree_max))
+
+
 @dataclass(frozen=True, eq=False)
 class Problem:
     """Everything a spec determines before any synthesis, built once by :func:`build_problem`.
@@ -57,9 +100,11 @@ class Problem:
     Attributes
     ----------
     spec : Spec
-    graph : Graph
+    graph : Graph or BoxGraph
+        A :class:`BoxGraph` (any use of it is a SpecError) for ``[graph] spectral_box``.
     spectrum : Spectrum
-        lambda2, lambda_N, d* of ``graph`` (the one eigensolve).
+        lambda2, lambda_N, d* of ``graph`` (the one eigensolve), or the spectral box
+        (``method = "box"``).
     plant : LinearPlant or StrictFeedbackPlant or None
         A strict-feedback plant carries its normal form (32), derived when it was built.
     canonical : object or None
@@ -88,7 +133,7 @@ class Problem:
     """
 
     spec: Spec
-    graph: Graph
+    graph: Graph | BoxGraph
     spectrum: Spectrum
     plant: Any
     canonical: Any
@@ -102,6 +147,11 @@ class Problem:
     dos_table: dict = field(default_factory=lambda: {"model": "none"})
     budget: Budget = field(default_factory=Budget, repr=False)
     family: LinkFailureFamily | None = None
+
+    @property
+    def has_graph(self) -> bool:
+        """False for ``[graph] spectral_box``: no concrete graph to simulate or draw."""
+        return not isinstance(self.graph, BoxGraph)
 
     @property
     def design_spectrum(self) -> Spectrum:
@@ -216,13 +266,24 @@ def with_link_failures(problem: Problem, k: int | None) -> Problem:
             f"must be an integer >= 0 (edges that may fail), got {k!r}",
             field="design.tolerate_link_failures",
         )
+    _no_failures_in_a_box(problem.spectrum, int(k))
     design = problem.spec.design.model_copy(update={"tolerate_link_failures": int(k)})
     spec = problem.spec.model_copy(update={"design": design})
     return replace(problem, spec=spec, family=_family(problem.graph, int(k), problem.spectrum))
 
 
 def _family(graph: Graph, k: int, spectrum: Spectrum) -> LinkFailureFamily | None:
+    _no_failures_in_a_box(spectrum, k)
     return None if k == 0 else link_failure_family(graph, k, spectrum=spectrum)
+
+
+def _no_failures_in_a_box(spectrum: Spectrum, k: int) -> None:
+    if k and spectrum.method == "box":
+        raise SpecError(
+            "a spectral box has no edges to fail; lower its lambda2_min instead (every graph "
+            "left by the failures must lie in the box)",
+            field="design.tolerate_link_failures",
+        )
 
 
 def dos_model(table: Mapping[str, Any] | None, *, where: str = "dos") -> tuple[DosModel, dict]:
@@ -249,8 +310,17 @@ def _largest_index(edges) -> tuple[float, int]:
 
 
 def build_graph(section, *, max_memory: Budget | str | int | None = None) -> Graph:
-    """The graph of a ``[graph]`` section (its size checked against the budget first)."""
+    """The graph of a ``[graph]`` section (its size checked against the budget first).
+
+    Raises
+    ------
+    SpecError
+        The section gives a spectral box: no concrete graph (field ``graph.spectral_box``).
+    """
     budget = Budget.of(max_memory)
+    box = box_spectrum(section)
+    if box is not None:
+        raise _no_graph(box)
     if section.edges is not None:
         n = section.n if isinstance(section.n, int) else None
         # an agent index sets N: [[1, 10**15]] would allocate a 10^15-agent Laplacian
@@ -356,8 +426,12 @@ def _build(spec: Spec, budget: Budget) -> Problem:
     # certify and design do not sample the attack, but a [dos] they ignore is a mistake
     # the user should hear about before trusting the certificate: built (and checked) here
     dos, dos_table = dos_model(spec.dos)
-    graph = build_graph(spec.graph, max_memory=budget)
-    spectrum = graph.spectrum()
+    spectrum = box_spectrum(spec.graph)
+    if spectrum is not None:
+        graph: Graph | BoxGraph = BoxGraph(spectrum)
+    else:
+        graph = build_graph(spec.graph, max_memory=budget)
+        spectrum = graph.spectrum()
     plant = canonical = None
     ptype = None
     if spec.plant is not None:
@@ -368,7 +442,7 @@ def _build(spec: Spec, budget: Budget) -> Problem:
         elif ptype == "strict-feedback":
             from zihdesign.plant._strict_feedback import StrictFeedbackPlant
 
-            plant = StrictFeedbackPlant.from_table(spec.plant, n_agents=graph.n, where="plant")
+            plant = StrictFeedbackPlant.from_table(spec.plant, n_agents=spectrum.n, where="plant")
         else:
             raise SpecError(
                 f"unknown plant type {ptype!r}; valid: linear, strict-feedback", field="plant.type"
@@ -386,7 +460,7 @@ def _build(spec: Spec, budget: Budget) -> Problem:
     r = None
     if plant is not None:
         r = plant.r if ptype == "linear" else plant.relative_degree
-    k, k_choice = _gains(spec, ptype, r, canonical, graph.n)
+    k, k_choice = _gains(spec, ptype, r, canonical, spectrum.n)
     if r is None and k:
         r = len(k) + 1
     if r is not None and k and len(k) != r - 1:
@@ -395,7 +469,7 @@ def _build(spec: Spec, budget: Budget) -> Problem:
         )
     initial = (
         InitialSet.from_section(
-            spec.initial, n_agents=graph.n, n_states=_initial_dim(plant, ptype, r)
+            spec.initial, n_agents=spectrum.n, n_states=_initial_dim(plant, ptype, r)
         )
         if spec.initial is not None
         else InitialSet()

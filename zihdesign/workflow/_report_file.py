@@ -79,11 +79,14 @@ def report_design_json(
     problem = build_problem(spec) if verify else None
     graph = None
     if problem is not None:
-        graph = problem.graph
+        graph = problem.graph if problem.has_graph else None
     elif spec is not None:
-        graph = build_graph(load_spec(spec).graph)
+        section = load_spec(spec).graph
+        # a spectral box has no graph to draw; Design.from_dict checks the box itself
+        graph = build_graph(section) if section.spectral_box is None else None
     try:
-        d = Design.from_dict(raw, spec=problem, graph=graph)
+        boxed = problem is None and spec is not None and graph is None  # a spectral box
+        d = Design.from_dict(raw, spec=spec if boxed else problem, graph=graph)
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         if isinstance(exc, ZihError):
             raise

@@ -60,7 +60,7 @@ def report_inputs(design, *, spec=None, graph=None, pareto=None, problem=None,
         ``graph``, ``graph_source``, ``pareto``, ``pareto_note`` and ``equations``, and
         ``campaign`` when one was given.
     """
-    if graph is None and problem is not None:
+    if graph is None and problem is not None and problem.has_graph:
         graph = problem.graph
         source = "the spec given"
     else:
