@@ -2,11 +2,21 @@
 
 A design "tolerates k link failures" when it is certified for every member of the
 family ``{G - S : S a set of at most k edges of G}``. :func:`link_failure_family`
-enumerates the family (the only route: no monotonicity of the theorems' conditions is
-assumed, each member's own spectrum is computed with :func:`laplacian_spectrum`), after
-checking that the edge connectivity of G exceeds k (otherwise some member is
-disconnected and no design can be certified for it) and that the enumeration fits its
-budget (:data:`MAX_FAMILY_MEMBERS`, :data:`MAX_FAMILY_WORK`) before any member is built.
+takes one of two routes, and records which:
+
+* ``"enumeration"`` (whenever the family fits :data:`MAX_FAMILY_MEMBERS` and
+  :data:`MAX_FAMILY_WORK`, checked before any member is built): after checking that the
+  edge connectivity of G exceeds k (otherwise some member is disconnected and no design
+  can be certified for it), every member's own spectrum is computed with
+  :func:`laplacian_spectrum`; the design is certified against each (no monotonicity of
+  the theorems' conditions is assumed).
+* ``"weyl-box"`` (over the bound): Weyl's inequality gives ``lambda2(G - S) >=
+  lambda2(G) - 2 sum_{e in S} w_e`` (``w_e a_e a_e^T`` has the one nonzero eigenvalue
+  ``2 w_e``), so every member lies in the spectral box ``lambda2 >= lambda2_lo(G) - 2
+  (sum of the k largest weights)``, ``lambda_N <= lambda_N(G)``, ``d* <= d*(G)``, which
+  :func:`~zihdesign.certify` decides soundly (docs/families.md). A positive bound also
+  proves every member connected, so it stands in for the edge-connectivity check; a
+  bound <= 0 is refused.
 
 Removing edges subtracts positive semidefinite terms ``w_e a_e a_e^T`` from the
 Laplacian, so no eigenvalue and no degree can grow: every member has
@@ -36,6 +46,7 @@ __all__ = [
     "edge_connectivity",
     "family_members",
     "link_failure_family",
+    "weyl_lambda2_bound",
 ]
 
 #: Most members a link-failure family is enumerated for (each one an eigensolve and a
@@ -74,16 +85,19 @@ class LinkFailureFamily:
     ----------
     k : int
         Link failures tolerated.
-    edge_connectivity : int
-        Of the full graph (exceeds ``k``).
+    edge_connectivity : int or None
+        Of the full graph (exceeds ``k``); None when not computed (``"weyl-box"`` on a
+        graph of more than 20,000 edges: the positive Weyl bound implies it exceeds k).
     members : int
         ``sum_{j<=k} C(E, j)``, the full graph included.
-    method : str
-        ``"enumeration"``: every member's spectrum was computed.
+    method : {"enumeration", "weyl-box"}
+        ``"enumeration"``: every member's spectrum was computed. ``"weyl-box"``: the
+        members were not enumerated; ``envelope`` is the spectral box that holds them all.
     worst_lambda2 : float
-        The smallest member lambda2 (its estimate).
+        The smallest member lambda2 (its estimate); for ``"weyl-box"`` Weyl's lower bound.
     worst_member : tuple of (int, int)
-        The edges (1-based agents, i < j) whose removal gives it.
+        The edges (1-based agents, i < j) whose removal gives it (``"weyl-box"``: the k
+        heaviest edges, whose weights set the bound).
     envelope : Spectrum
         lambda2 within [min of the members' lower bounds, the full graph's upper bound],
         lambda_N within [min of the members' lower bounds, the full graph's upper bound],
@@ -96,7 +110,7 @@ class LinkFailureFamily:
     """
 
     k: int
-    edge_connectivity: int
+    edge_connectivity: int | None
     members: int
     method: str
     worst_lambda2: float
@@ -121,10 +135,15 @@ class LinkFailureFamily:
     def describe(self) -> str:
         """One line: k, members, the worst lambda2 and the edges that give it."""
         lost = ", ".join(f"({i}, {j})" for i, j in self.worst_member) or "none"
+        conn = "" if self.edge_connectivity is None else f" (edge connectivity {self.edge_connectivity})"
+        if self.method == "weyl-box":
+            return (
+                f"link failures: any {self.k} of the edges{conn}; {self.members} graphs in the "
+                f"spectral box lambda2 >= {self.worst_lambda2:.10g} (Weyl, the weights of {lost})"
+            )
         return (
-            f"link failures: any {self.k} of the edges (edge connectivity "
-            f"{self.edge_connectivity}); {self.members} graphs by {self.method}; worst "
-            f"lambda2 = {self.worst_lambda2:.10g} without {lost}"
+            f"link failures: any {self.k} of the edges{conn}; {self.members} graphs by "
+            f"{self.method}; worst lambda2 = {self.worst_lambda2:.10g} without {lost}"
         )
 
 
@@ -134,12 +153,24 @@ def _check_k(k: object) -> int:
     return int(k)
 
 
-def _weyl_hint(graph: Graph, k: int, spectrum: Spectrum) -> str:
-    # lambda2(G - S) >= lambda2(G) - 2 sum_{e in S} w_e (Weyl; ||w_e a_e a_e^T|| = 2 w_e)
-    w = sorted((e[2] for e in graph.edges()), reverse=True)[:k]
-    bound = spectrum.lambda2_bounds[0] - 2 * sum(w)
-    verdict = "vacuous" if bound <= 0 else "positive, but a box certificate is not implemented"
-    return f"Weyl's bound lambda2 >= lambda2(G) - 2 (sum of the {k} largest weights) = {bound:.6g} is {verdict}"
+def weyl_lambda2_bound(graph: Graph, k: int, spectrum: Spectrum | None = None) -> tuple:
+    """Weyl's lower bound on lambda2 after any k link failures, and the edges behind it.
+
+    ``lambda2(G - S) >= lambda2(G) - lambda_max(L_S) >= lambda2(G) - 2 sum_{e in S} w_e``
+    (Weyl's inequality; ``L_S = sum_{e in S} w_e a_e a_e^T``). The worst S is the k
+    heaviest edges; lambda2(G) is taken at the lower end of its enclosure, and the sum is
+    rounded up by its worst-case float error so the bound is never above the true one.
+
+    Returns
+    -------
+    (float, tuple of (int, int))
+        The bound (<= 0 when vacuous) and the k heaviest edges.
+    """
+    full = graph.spectrum() if spectrum is None else spectrum
+    heavy = sorted(graph.edges(), key=lambda e: -e[2])[: int(k)]
+    total = math.fsum(e[2] for e in heavy)
+    bound = full.lambda2_bounds[0] - 2 * total * (1 + 4 * np.finfo(float).eps)
+    return float(bound), tuple((e[0], e[1]) for e in heavy)
 
 
 def link_failure_family(
@@ -170,9 +201,10 @@ def link_failure_family(
     ------
     GraphError
         ``k`` is not an integer >= 0; the edge connectivity does not exceed ``k`` (some
-        member is disconnected); or the family has more members than the bound, or its
-        enumeration an estimated time over :data:`MAX_FAMILY_WORK` seconds (field
-        ``design.tolerate_link_failures``; checked before any member is built).
+        member is disconnected); or the family is over the enumeration bound (more
+        members than ``max_members``, or an estimated time over :data:`MAX_FAMILY_WORK`
+        seconds; checked before any member is built) and Weyl's bound is vacuous (field
+        ``design.tolerate_link_failures``).
     """
     k = _check_k(k)
     max_members = min(int(max_members), MAX_FAMILY_MEMBERS)
@@ -181,18 +213,20 @@ def link_failure_family(
     n_e = len(edges)
     count = family_members(n_e, k)
     over = count > max_members or _seconds(count, graph.n) > MAX_FAMILY_WORK
-    if over and n_e > _CONNECTIVITY_MAX_EDGES:
-        raise GraphError(_over(count, max_members, graph, k, full), field=_FIELD)
-    lam = edge_connectivity(graph) if k > 0 else n_e
-    if k > 0 and lam <= k:
-        raise GraphError(
-            f"the graph's edge connectivity is {lam}: removing {lam} edge(s) can disconnect "
-            f"it, so no design tolerates {k} link failure(s); tolerate at most {lam - 1} or "
-            "add links",
-            field=_FIELD,
-        )
+    lam = None
+    if k == 0:
+        lam = n_e
+    elif n_e <= _CONNECTIVITY_MAX_EDGES:
+        lam = edge_connectivity(graph)
+        if lam <= k:
+            raise GraphError(
+                f"the graph's edge connectivity is {lam}: removing {lam} edge(s) can "
+                f"disconnect it, so no design tolerates {k} link failure(s); tolerate at most "
+                f"{lam - 1} or add links",
+                field=_FIELD,
+            )
     if over:
-        raise GraphError(_over(count, max_members, graph, k, full), field=_FIELD)
+        return _weyl_family(graph, k, full, count, lam, max_members)
     spectra = [full]
     removed: list[tuple[tuple[int, int], ...]] = [()]
     iu = np.array([e[0] - 1 for e in edges], dtype=np.int64)
@@ -236,15 +270,23 @@ def link_failure_family(
     )
 
 
+def _weyl_family(graph, k, full, count, lam, bound_members) -> LinkFailureFamily:
+    lo, heavy = weyl_lambda2_bound(graph, k, full)
+    if not lo > 0:
+        raise GraphError(
+            f"enumerating {k} link failure(s) needs sum_(j<={k}) C({graph.n_edges}, j) = "
+            f"{count:,} graphs of N = {graph.n}, over the enumeration bound ({bound_members:,} "
+            f"graphs, {MAX_FAMILY_WORK:g} s; this one ~{_seconds(count, graph.n):.3g} s), and "
+            f"Weyl's bound lambda2 >= lambda2(G) - 2 (sum of the {k} largest weights) = "
+            f"{lo:.6g} is vacuous; try a smaller k or a smaller graph",
+            field=_FIELD,
+        )
+    top = full.lambda_max_bounds[1]
+    if lo > top:  # cannot happen for lambda2 <= lambda_N; guards a corrupt spectrum
+        raise GraphError(f"Weyl's bound {lo:g} exceeds lambda_N = {top:g}", field=_FIELD)
+    box = Spectrum.box(graph.n, lo, top, full.max_degree)
+    return LinkFailureFamily(k, lam, count, "weyl-box", lo, heavy, box)
+
+
 def _seconds(count: int, n: int) -> float:
     return count * (_SECONDS_PER_MEMBER + _SECONDS_PER_N3 * float(n) ** 3)
-
-
-def _over(count: int, bound: int, graph: Graph, k: int, full: Spectrum) -> str:
-    return (
-        f"enumerating {k} link failure(s) needs sum_(j<={k}) C({graph.n_edges}, j) = {count:,} "
-        f"graphs of N = {graph.n}, over the enumeration bound ({bound:,} graphs, "
-        f"{MAX_FAMILY_WORK:g} s; this one ~{_seconds(count, graph.n):.3g} s); "
-        f"{_weyl_hint(graph, k, full)}; "
-        "try a smaller k or a smaller graph"
-    )

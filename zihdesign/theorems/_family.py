@@ -43,9 +43,10 @@ class FamilyCertificate:
     certified : bool
         Every member certificate holds (with ``required_margin``).
     checked : int
-        Members certified (all of them).
+        Certificates decided: every member (``"enumeration"``), or 1, the spectral box
+        that holds them all (``"weyl-box"``).
     n_failed : int
-        Members whose certificate fails.
+        Of those, how many fail.
     failed : tuple of dict
         The first :data:`MAX_LISTED_FAILURES` of them: ``removed`` edges and the
         ``equations`` that fail.
@@ -100,6 +101,15 @@ class FamilyCertificate:
             f"family: any {f.get('k')} link failure(s), {self.checked} graphs by "
             f"{f.get('method')}; worst lambda2 = {float(f.get('worst_lambda2', math.nan)):.10g}"
         )
+        if f.get("method") == "weyl-box":
+            head = (
+                f"family: any {f.get('k')} link failure(s), {f.get('members'):,} graphs in the "
+                f"spectral box lambda2 >= {float(f.get('worst_lambda2', math.nan)):.10g} "
+                "(Weyl's bound; not enumerated)"
+            )
+            verdict = "CERTIFIED" if self.certified else "NOT CERTIFIED"
+            fails = ", ".join(self.failed[0].get("equations", [])) if self.failed else ""
+            return f"{head}: box {verdict}" + (f", failing {fails}" if fails else "")
         if self.certified:
             t = self.tightest
             return (
@@ -156,7 +166,12 @@ def certify_family(
     failed: list[dict] = []
     n_failed = 0
     tight: dict = {}
-    for spec, removed in zip(family.spectra, family.removed, strict=True):
+    if family.method == "weyl-box":
+        # not enumerated: one certificate of the spectral box that holds every member
+        pairs = [(family.envelope, family.worst_member)]
+    else:
+        pairs = list(zip(family.spectra, family.removed, strict=True))
+    for spec, removed in pairs:
         cert = certify(p, spec, theorem=theorem, C_h_true=C_h_true, C_h_source=C_h_source,
                        margin=margin)
         if not cert.certified:
@@ -178,7 +193,7 @@ def certify_family(
         family.to_dict(),
         str(theorem),
         n_failed == 0,
-        len(family.spectra),
+        len(pairs),
         n_failed,
         tuple(failed),
         tight,

@@ -16,7 +16,6 @@ import pytest
 
 from zihdesign.errors import GraphError
 from zihdesign.graph import (
-    MAX_FAMILY_MEMBERS,
     Graph,
     edge_connectivity,
     family,
@@ -155,13 +154,38 @@ def test_star_tolerates_none():
     assert link_failure_family(family("star", 5), 0).members == 1
 
 
-def test_over_the_bound_is_refused_before_any_work():
+def test_over_the_bound_weyl_box_holds_every_member():
     g = family("complete", 40)  # 780 edges: 1 + 780 + C(780, 2) = 304,591 graphs
-    with pytest.raises(GraphError, match=r"304,591 graphs.*Weyl's bound") as e:
-        link_failure_family(g, 2)
-    assert str(MAX_FAMILY_MEMBERS) in str(e.value).replace(",", "")
-    # Weyl's figure in the message: lambda2 - 2 (sum of the 2 largest weights) = 40 - 4
-    assert "= 36 is positive" in str(e.value)
+    fam = link_failure_family(g, 2)
+    assert fam.method == "weyl-box" and fam.members == 304_591 and fam.spectra == ()
+    # Weyl: lambda2 - 2 (sum of the 2 largest weights) = 40 - 4, rounded down
+    assert 36 - 1e-12 < fam.worst_lambda2 <= 36
+    env = fam.envelope
+    assert env.method == "box" and env.lambda2_bounds[0] == fam.worst_lambda2
+    assert env.lambda_max_bounds[1] >= 40 and env.max_degree == 39
+    p = synthesize(env, theorem="1", T=0.05, C_h=45.0, K=1).parameters
+    fc = certify_family(p, fam, theorem="1", margin=1e-3)
+    assert fc.certified and fc.checked == 1 and "not enumerated" in fc.describe()
+    # seeded sample of members, each solved here: inside the box and certified
+    rng = np.random.default_rng(14)
+    edges = g.edges()
+    for _ in range(60):
+        drop = set(rng.choice(len(edges), size=int(rng.integers(0, 3)), replace=False).tolist())
+        rest = [e for t, e in enumerate(edges) if t not in drop]
+        ev = np.linalg.eigvalsh(_laplacian(40, rest))
+        assert fam.worst_lambda2 <= ev[1] and ev[-1] <= env.lambda_max_bounds[1]
+        cert = certify(p, Graph.from_edges(rest, n=40).spectrum(), theorem="1", margin=1e-3)
+        assert cert.certified
+
+
+def test_over_the_bound_with_a_vacuous_weyl_bound_is_refused():
+    # the 12-ring has 13 members; with a bound of 5 it must go to Weyl: 0.27 - 2 < 0
+    with pytest.raises(GraphError, match=r"C\(12, j\) = 13 graphs.*is vacuous") as e:
+        link_failure_family(family("ring", 12), 1, max_members=5)
+    assert e.value.field == "design.tolerate_link_failures"
+    # the connectivity check still comes first
+    with pytest.raises(GraphError, match="edge connectivity is 2"):
+        link_failure_family(family("ring", 12), 2, max_members=5)
 
 
 @pytest.mark.parametrize("bad", [-1, 1.5, True, "1"])

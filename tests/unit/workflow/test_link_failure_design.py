@@ -143,3 +143,37 @@ def test_cli(tmp_path, capsys):
     assert err.strip().count("\n") == 0 and "edge connectivity is 2" in err
     code, out, err = _run(capsys, "check", spec, "--tolerate-link-failures", "-3")
     assert code == 2 and "design.tolerate_link_failures" in err and err.strip().count("\n") == 0
+
+
+WEYL = """[graph]
+family = "complete"
+n = 40
+[network]
+T = 0.05
+K = 1
+[initial]
+C_h = 45
+[design]
+theorem = "1"
+tolerate_link_failures = 2
+"""
+
+
+def test_over_the_enumeration_bound_the_weyl_box_certifies(tmp_path):
+    d = z.design(WEYL)
+    assert d.certified and d.family.family["method"] == "weyl-box"
+    assert d.family.family["members"] == 304_591
+    assert d.family.family["envelope"]["method"] == "box"
+    d0 = z.design(WEYL.replace("tolerate_link_failures = 2\n", ""))
+    assert d.parameters.one_minus_gamma1 < d0.parameters.one_minus_gamma1
+    path = tmp_path / "design.json"
+    d.to_json(path)
+    back = z.Design.from_json(path, spec=WEYL)
+    assert back.trust.status == "verified" and "family re-derived" in back.trust.reason
+    # the design for the full graph alone is not certified for the box
+    with_box = z.check(
+        WEYL.replace('theorem = "1"\n', f'theorem = "1"\nc = {d0.parameters.c!r}\n'
+                     f"one_minus_gamma1 = {d0.parameters.one_minus_gamma1!r}\n"
+                     f"beta0 = {d0.parameters.beta0!r}\n")
+    )
+    assert with_box.certificate.certified and not with_box.family.certified
