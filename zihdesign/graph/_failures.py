@@ -52,11 +52,11 @@ __all__ = [
 #: Most members a link-failure family is enumerated for (each one an eigensolve and a
 #: certificate, ~1-3 ms for N <= 50; the bound keeps a request under a minute).
 MAX_FAMILY_MEMBERS = 20_000
-#: Longest estimated enumeration, in seconds: each member costs ~0.7 ms of building,
+#: Longest estimated enumeration, in seconds: each member costs ~0.9 ms of building,
 #: validating and certifying plus its dense eigensolve, ~3e-10 N^3 s (measured: the
-#: 18,146 members of complete(20) with k = 2 took 12 s).
+#: 18,146 members of complete(20) with k = 2 took 12 s to solve, 16.6 s with certificates).
 MAX_FAMILY_WORK = 60.0
-_SECONDS_PER_MEMBER = 7e-4
+_SECONDS_PER_MEMBER = 9e-4
 _SECONDS_PER_N3 = 3e-10
 #: Largest graph whose edge connectivity is computed (networkx max-flow); every larger
 #: graph has more than MAX_FAMILY_MEMBERS one-edge failures, so its family is refused

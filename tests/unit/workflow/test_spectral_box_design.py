@@ -1,9 +1,8 @@
 """``[graph] spectral_box`` through the workflow and the CLI (issue 14, item 2).
 
 A box design must certify every concrete graph whose spectrum lies in the box: checked
-here on every connected 5-agent graph with unit weights (all 21 up to isomorphism are
-among the labelled ones enumerated; each spectrum from numpy's ``eigvalsh``) that falls
-in the box, and on seeded random weighted ones.
+here on every connected labelled 5-agent graph with unit weights that falls in the box
+(each spectrum from numpy's ``eigvalsh``), and on seeded random weighted ones.
 """
 
 from __future__ import annotations
@@ -66,6 +65,7 @@ def test_box_design_certifies_every_graph_in_the_box(boxed):
                 assert cert.certified, (sub, [c.equation for c in cert.failed])
             else:
                 outside += 1
+    assert (inside, outside) == (668, 60)  # of the 728 connected labelled graphs
     rng = np.random.default_rng(14)
     for _ in range(200):
         sub = [pairs[t] for t in rng.permutation(len(pairs))[: rng.integers(4, 11)]]
@@ -76,7 +76,7 @@ def test_box_design_certifies_every_graph_in_the_box(boxed):
             inside += 1
             cert = certify(p, Graph.from_edges(edges, n=5).spectrum(), theorem="3", margin=1e-3)
             assert cert.certified
-    assert inside > 300 and outside > 0  # the star, the ring, the path, K5 and many more
+    assert inside > 668  # and some of the random weighted ones
 
 
 def test_box_round_trips_and_is_checked_against_the_spec(boxed, tmp_path):
