@@ -5,6 +5,7 @@ from zihdesign.graph._failures import (
     LinkFailureFamily,
     edge_connectivity,
     link_failure_family,
+    weyl_lambda2_bound,
 )
 from zihdesign.graph._families import FAMILIES, family
 from zihdesign.graph._graph import Graph
@@ -25,4 +26,5 @@ __all__ = [
     "link_failure_family",
     "plot_graph",
     "validate_laplacian",
+    "weyl_lambda2_bound",
 ]

@@ -8,6 +8,7 @@ from zihdesign.theorems._certify import (
     EsoHeadroom,
     beta0_infimum,
     certify,
+    evaluation_points,
 )
 from zihdesign.theorems._family import FamilyCertificate, certify_family
 
@@ -20,5 +21,6 @@ __all__ = [
     "beta0_infimum",
     "certify",
     "certify_family",
+    "evaluation_points",
     "quantities",
 ]

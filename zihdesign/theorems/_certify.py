@@ -369,6 +369,19 @@ def evaluation_points(spectrum: Spectrum, m: q.Backend = q.FLOAT, x: float = 0.0
     lambda2 and in lambda_N there (``1 - rho_h = min(cT lambda2, 2 - cT lambda_N)``), and
     the two that grow with lambda2 and shrink with lambda_N (the second terms of (28) and
     (134), and the scale of ``gamma1 < 1``) peak on the diagonal at ``cT lambda = 1``.
+
+    Parameters
+    ----------
+    spectrum : Spectrum
+        An enclosed spectrum or a spectral box (:meth:`Spectrum.box`).
+    m : Backend
+        The arithmetic (``quantities.FLOAT`` or an mpmath backend).
+    x : float
+        ``c T`` of the parameter set (0: no diagonal point).
+
+    Returns
+    -------
+    list of (lambda2, lambda_N)
     """
     lo2, hi2 = spectrum.lambda2_bounds
     loN, hiN = spectrum.lambda_max_bounds
