@@ -29,7 +29,7 @@ from zihdesign.workflow import map_tasks
 
 pytestmark = pytest.mark.slow
 
-def _spec(sizes: dict) -> str:
+def _spec_text(sizes: dict) -> str:
     return auv_campaign_spec("AUV campaign cluster test", seed=11, **sizes)
 
 
@@ -49,7 +49,7 @@ def _rows(c) -> pd.DataFrame:
 
 def _spec(tmp: Path, sizes: dict) -> Path:
     p = tmp / f"spec-{sizes['steps']}-{sizes['runs']}.toml"
-    p.write_text(_spec(sizes))
+    p.write_text(_spec_text(sizes))
     return p
 
 

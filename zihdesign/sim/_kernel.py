@@ -77,7 +77,7 @@ def _slot_spread(xb, q, n_ag, sspread, samax):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _above(xb, p, pinv, pabs, pnorm, prow_inv, tol, n_ag, r, sspread,
+def _above(xb, p, pinv, pabs, pnorm, prow_inv, dabs, tol, n_ag, r, sspread,
            samax):  # pragma: no cover - compiled
     # Whether the user's consensus error exceeds tol, decided where possible from the
     # canonical spreads s_m alone: with x = P_inv c and c = P x,
@@ -92,7 +92,15 @@ def _above(xb, p, pinv, pabs, pnorm, prow_inv, tol, n_ag, r, sspread,
         q = p + m
         if q >= r:
             q -= r
-        b = sspread[q] * prow_inv[m]
+        # P P_inv = I + D with D the validated inverse's residual: P x = c + D c, so
+        # s_m <= sum_l |P_ml| error + sum_l |D_ml| s_l
+        defect = 0.0
+        for c in range(r):
+            qc = p + c
+            if qc >= r:
+                qc -= r
+            defect += dabs[m, c] * sspread[qc]
+        b = (sspread[q] - defect) * prow_inv[m]
         if b > lb:
             lb = b
         if samax[q] > cmax:
@@ -154,6 +162,7 @@ def _zih_final(
     sats_att: np.ndarray,
     pinv: np.ndarray,
     pmat: np.ndarray,
+    dabs: np.ndarray,
     tol: float,
     last_above: np.ndarray,
 ) -> None:  # pragma: no cover - compiled; covered through the engine
@@ -219,7 +228,7 @@ def _zih_final(
         if track:
             for q in range(r):
                 _slot_spread(xb, q, n_ag, sspread, samax)
-            if _above(xb, 0, pinv, pabs, pnorm, prow_inv, tol, n_ag, r, sspread, samax):
+            if _above(xb, 0, pinv, pabs, pnorm, prow_inv, dabs, tol, n_ag, r, sspread, samax):
                 above = 0
         n = 0  # executed updates so far (beta(j) = beta_tab[n])
         cum = 0  # successes among attempts 1..j-1
@@ -321,7 +330,8 @@ def _zih_final(
                         e = max(e, sspread[q])
                     if e > tol:
                         above = j + 1
-                elif _above(xb, p, pinv, pabs, pnorm, prow_inv, tol, n_ag, r, sspread, samax):
+                elif _above(xb, p, pinv, pabs, pnorm, prow_inv, dabs, tol, n_ag, r, sspread,
+                            samax):
                     above = j + 1
         for i in range(n_ag):
             for m in range(r):
@@ -344,6 +354,16 @@ def _zih_final(
         diverged_at[run] = div
         # A suppressed success at or after the divergence never happened.
         halted_at[run] = -1 if (div >= 0 and halted >= div) else halted
+
+
+def _inverse_defect(P: np.ndarray, P_inv: np.ndarray) -> np.ndarray:
+    """``|P P_inv - I|`` elementwise, inflated by the rounding of computing it (a bound
+    on the true residual, which the validated coordinate change keeps small)."""
+    P = np.asarray(P, dtype=np.float64)
+    Pi = np.asarray(P_inv, dtype=np.float64)
+    r = P.shape[0]
+    rounding = 4.0 * (r + 1) * np.finfo(float).eps * (np.abs(P) @ np.abs(Pi))
+    return np.ascontiguousarray(np.abs(P @ Pi - np.eye(r)) + rounding)
 
 
 def zih_kernel_final(
@@ -433,6 +453,7 @@ def zih_kernel_final(
         sats_att,
         np.zeros((0, 0)) if track is None else np.ascontiguousarray(track[0], dtype=np.float64),
         np.zeros((0, 0)) if track is None else np.ascontiguousarray(track[1], dtype=np.float64),
+        np.zeros((0, 0)) if track is None else _inverse_defect(track[1], track[0]),
         float(tol),
         last_above,
     )

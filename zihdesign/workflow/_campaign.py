@@ -31,15 +31,26 @@ import tomllib
 
 from zihdesign._core.fmt import Summary
 from zihdesign._core.io import to_jsonable, write_atomic
-from zihdesign.errors import InfeasibleError, SimulationError, SolverError, SpecError
+from zihdesign._version import __version__
+from zihdesign.errors import (
+    InfeasibleError,
+    OutputError,
+    SimulationError,
+    SolverError,
+    SpecError,
+)
 from zihdesign.sim import simulate_feng_ishii, simulate_zih_linear
+from zihdesign.sim._options import CONSENSUS_TOLERANCE_SCALE
 from zihdesign.spec import Spec, dump_spec_toml, load_spec, spec_hash
 from zihdesign.spec._schema import SWEEP_AXES, CampaignSection
 from zihdesign.workflow._campaign_summary import campaign_summary, plot_summary, summary_lines
 from zihdesign.workflow._engine import (
+    MANIFEST_NAME,
     Chunk,
     ChunkRun,
+    chunk_path,
     read_manifest,
+    read_stamped,
     run_chunks,
 )
 from zihdesign.workflow._horizon import auto_steps
@@ -81,6 +92,18 @@ def _initial_set(problem: Problem):
         # Monte-Carlo over the box even for one run (draw() keeps given states then)
         initial = replace(initial, states=None)
     return initial
+
+
+def default_tolerance(problem: Problem) -> float:
+    """A linear campaign's consensus tolerance when none is given: the engine's default
+    ``1e-6 max(1, max |x0|)`` with ``max |x0|`` over the whole initial set (the box's
+    corners, or the given states), the same for every run and chunk."""
+    init = _initial_set(problem)
+    if init.box is not None:
+        scale = float(np.max(np.abs(np.asarray(init.box, dtype=float))))
+    else:
+        scale = float(np.max(np.abs(init.draw(problem.graph.n, 1, np.random.default_rng(0)))))
+    return CONSENSUS_TOLERANCE_SCALE * max(1.0, scale)
 
 
 def _initial_state(problem: Problem, rng: np.random.Generator) -> np.ndarray:
@@ -374,20 +397,46 @@ class Campaign:
         """``out/runs``."""
         return Path(self.out) / "runs"
 
+    def _manifest(self) -> dict:
+        doc = read_manifest(self.runs_dir)
+        if doc is None:
+            raise OutputError(f"no campaign in {self.out} (no runs/manifest.json)", field="out")
+        if not isinstance(doc.get("chunks"), int) or not isinstance(doc.get("meta_sha256"), str):
+            raise OutputError(f"{self.runs_dir / 'manifest.json'} is damaged (no chunk count "
+                              "or stamp)", field="out")
+        return doc
+
     def files(self) -> list[Path]:
-        """The chunk files present under ``out/runs``, in name order."""
-        return sorted(self.runs_dir.glob("chunk-*.parquet"))
+        """The campaign's chunk files present under ``out/runs`` (the manifest's chunk ids
+        only), in chunk order."""
+        doc = self._manifest()
+        paths = (chunk_path(self.runs_dir, i) for i in range(doc["chunks"]))
+        return [p for p in paths if p.exists()]
 
     def runs_table(self):
-        """Every row of the campaign as a pandas DataFrame, sorted by run id."""
-        import pandas as pd
-        import pyarrow.parquet as pq
+        """Every row of the campaign as a pandas DataFrame, sorted by run id.
 
-        tables = [pq.read_table(p).to_pandas() for p in self.files()]
+        Only the manifest's chunks are read, each re-checked against its stamp (this
+        campaign's and its chunk id); a file that fails is left out with a warning, and
+        a run id found twice is an :class:`~zihdesign.errors.OutputError`.
+        """
+        import pandas as pd
+
+        doc = self._manifest()
+        tables = []
+        for i in range(doc["chunks"]):
+            t = read_stamped(chunk_path(self.runs_dir, i), doc["meta_sha256"], i)
+            if t is not None:
+                tables.append(t.to_pandas())
         if not tables:
             return pd.DataFrame({"run": pd.Series([], dtype="int64"),
                                  "point_id": pd.Series([], dtype="int64")})
         rows = pd.concat(tables, ignore_index=True)
+        twice = rows["run"][rows["run"].duplicated()]
+        if len(twice):
+            raise OutputError(f"{self.runs_dir} holds run ids more than once (e.g. "
+                              f"{int(twice.iloc[0])}); run the campaign again into a new "
+                              "folder", field="out")
         return rows.sort_values("run", kind="stable").reset_index(drop=True)
 
     def summary_dict(self) -> dict:
@@ -445,9 +494,16 @@ class Campaign:
         doc = read_manifest(Path(out) / "runs")
         if doc is None:
             raise SimulationError(f"no campaign in {out} (no runs/manifest.json)", field="out")
-        meta = dict(doc["meta"])
+        meta = dict(doc.get("meta") or {})
+        if meta.get("format") != _FORMAT:
+            raise OutputError(f"{Path(out) / 'runs' / MANIFEST_NAME} is not a campaign's "
+                              "manifest", field="out")
         meta["out"] = str(out)
-        return cls.from_dict(meta)
+        try:
+            return cls.from_dict(meta)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise OutputError(f"{Path(out) / 'runs' / MANIFEST_NAME} is damaged ({exc!r} "
+                              "missing or malformed)", field="out") from None
 
     def plot(self, ax=None):
         """Consensus rate with its Wilson 95 % interval against the swept parameter.
@@ -480,6 +536,13 @@ def _settings(spec: Spec, runs, seed, chunk, sweep) -> CampaignSection:
         if v is not None:
             table[key] = v
     if sweep is not None:
+        if not isinstance(sweep, Mapping):
+            raise SpecError(f"must be a table of axis = [values], got {sweep!r}",
+                            field="campaign.sweep")
+        for k, v in sweep.items():
+            if isinstance(v, (str, bytes)) or not hasattr(v, "__iter__"):
+                raise SpecError(f"must be a list of values, got {v!r}",
+                                field=f"campaign.sweep.{k}")
         table["sweep"] = {k: list(v) for k, v in dict(sweep).items()}
     runs_ = table.get("runs", CampaignSection().runs)
     if table.get("chunk") is None and isinstance(runs_, int) and runs_ >= 1:
@@ -612,6 +675,10 @@ def campaign(
         raise SpecError("eps is the ESO gain of strict-feedback agents; this spec's agents "
                         "are linear", field="campaign.sweep.eps")
     tol = tolerance if tolerance is not None else sp.simulate.tolerance
+    if tol is None and not nonlinear:
+        # the engine's default scales with the batch's largest initial state: a chunk's
+        # would depend on which runs share it, so one value for the whole campaign
+        tol = default_tolerance(problem)
     base = tomllib.loads(dump_spec_toml(sp))
     points, payload_points = [], {}
     for pt in campaign_points(settings.sweep):
@@ -627,12 +694,12 @@ def campaign(
             continue
         n = auto_steps(pproblem, d, tolerance=tol) if isinstance(steps, str) \
             else pproblem.steps(steps)
-        # a worker holds one run at a time: its pattern and state, summaries only (and a
-        # strict-feedback run's outputs at every attempt, for its time to consensus)
-        pproblem.budget.simulation(steps=int(n), runs=1, agents=pproblem.graph.n,
+        # a worker holds one chunk at a time: its patterns and states, summaries only (and
+        # strict-feedback runs' outputs at every attempt, for their time to consensus)
+        pproblem.budget.simulation(steps=int(n), runs=settings.chunk, agents=pproblem.graph.n,
                                    states=pproblem.states_per_agent,
                                    recorded_instants=int(n) + 1 if nonlinear else 2,
-                                   recorded_runs=1, field="simulate.steps")
+                                   recorded_runs=settings.chunk, field="simulate.steps")
         record.update(certified=True, steps=int(n), parameters=d.parameters.to_dict()
                       if hasattr(d.parameters, "to_dict") else None)
         points.append(record)
@@ -667,6 +734,8 @@ def campaign(
         "tolerance": tol,
         "points": points,
         "streams": "SeedSequence(seed, spawn_key=(i, 0)) DoS, (i, 1) initial states",
+        # rows of two code versions must not mix under --resume
+        "zihdesign": __version__,
     }
     payload = {"seed": settings.seed, "baseline": baseline is not None, "tolerance": tol,
                "points": payload_points}

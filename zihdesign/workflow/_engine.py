@@ -51,6 +51,7 @@ __all__ = [
     "meta_hash",
     "read_chunk",
     "read_manifest",
+    "read_stamped",
     "run_chunks",
 ]
 
@@ -65,6 +66,8 @@ CONNECT_TIMEOUT = 10.0
 RETRIES = 2
 #: The manifest of a chunked run, inside ``OUT/runs/``.
 MANIFEST_NAME = "manifest.json"
+#: Seconds between rewrites of the manifest while chunks arrive (and one at the end).
+MANIFEST_EVERY = 2.0
 _MANIFEST_FORMAT = "zihdesign-chunks"
 _META_KEY = b"zihdesign.meta"
 _CHUNK_KEY = b"zihdesign.chunk"
@@ -149,6 +152,15 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
                 client = Client(cluster, timeout=timeout)
             else:
                 client = Client(address, timeout=timeout)
+                try:
+                    # a scheduler without workers would take the tasks and never run them
+                    client.wait_for_workers(1, timeout=STARTUP_TIMEOUT)
+                except TimeoutError:
+                    client.close(timeout=10)
+                    raise SimulationError(
+                        f"the scheduler at {address} has no workers (none joined within "
+                        f"{STARTUP_TIMEOUT:g} s); start one with `dask worker {address} "
+                        "--nthreads 1`", field="scheduler") from None
         except OSError as exc:  # includes the TimeoutError of an unreachable scheduler
             if cluster is not None:
                 cluster.close()
@@ -201,10 +213,11 @@ def map_tasks(
     """
     tasks = list(tasks)
     workers = _check_workers(workers)
-    address = _scheduler(scheduler)
+    local = _in_process(workers, scheduler)  # before the environment's scheduler counts
+    address = None if local else _scheduler(scheduler)
     results: list[Any] = [None] * len(tasks)
     with bar(desc or "tasks", len(tasks), progress=progress) as b:
-        if _in_process(workers, address) or not tasks:
+        if local or not tasks:
             for i, t in enumerate(tasks):
                 results[i] = func(t)
                 b.advance()
@@ -328,6 +341,9 @@ def read_manifest(folder: str | Path) -> dict | None:
         raise OutputError(f"{path} is not a readable manifest ({exc})", field="resume") from None
     if not isinstance(doc, dict) or doc.get("format") != _MANIFEST_FORMAT:
         raise OutputError(f"{path} is not a zihdesign chunk manifest", field="resume")
+    if not isinstance(doc.get("meta", {}), dict) or not isinstance(doc.get("done", {}), dict):
+        raise OutputError(f"{path} is damaged (its meta or done entries are not tables)",
+                          field="resume")
     return doc
 
 
@@ -349,6 +365,26 @@ def _parquet_bytes(table, meta_digest: str, chunk_id: int) -> bytes:
     sink = pa.BufferOutputStream()
     pq.write_table(table.replace_schema_metadata(md), sink)
     return sink.getvalue().to_pybytes()
+
+
+def read_stamped(path: str | Path, meta_digest: str, chunk_id: int):
+    """The table of a chunk file stamped for ``meta_digest`` and ``chunk_id``, or None
+    (with the reason in a warning) when it is missing, damaged or another job's."""
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    if not path.exists():
+        return None
+    try:
+        table = pq.read_table(path)
+    except Exception as exc:  # pyarrow raises several types for damaged files
+        warn(f"{path} is damaged ({type(exc).__name__}); its rows are left out")
+        return None
+    md = table.schema.metadata or {}
+    if md.get(_META_KEY) != meta_digest.encode() or md.get(_CHUNK_KEY) != str(chunk_id).encode():
+        warn(f"{path} was written for another campaign or chunk; its rows are left out")
+        return None
+    return table
 
 
 def read_chunk(path: str | Path, chunk: Chunk, meta_digest: str, *, run_column: str = "run"):
@@ -492,6 +528,13 @@ def run_chunks(
         raise SimulationError("chunk ids must be unique", field="chunk")
     folder = prepare_out(out_dir, what="out")
     _prepare(folder, meta, digest, resume)
+    mine = {chunk_path(folder, i).name for i in ids}
+    for stale in sorted(folder.glob("chunk-*.parquet")):
+        if stale.name not in mine:
+            # only reachable with resume (otherwise _prepare refused the folder): a file
+            # no chunk of this job will write must not be read back as one of its rows
+            warn(f"{stale} is not a chunk of this campaign; removing it")
+            stale.unlink()
     done: dict[int, dict] = {}
     kept: list[int] = []
     todo: list[Chunk] = []
@@ -507,9 +550,12 @@ def run_chunks(
     computed = [0]
     total = sum(len(c.runs) for c in chunks)
 
+    saved = [time.monotonic()]
+
     def save_manifest() -> None:
         write_atomic(folder / MANIFEST_NAME,
                      json.dumps(_manifest_doc(meta, digest, chunks, done), indent=1))
+        saved[0] = time.monotonic()
 
     def finish(c: Chunk, result: Any, b, started: float) -> None:
         table = _to_table(result)
@@ -522,18 +568,34 @@ def run_chunks(
         write_atomic(chunk_path(folder, c.id), _parquet_bytes(table, digest, c.id))
         done[c.id] = {"rows": table.num_rows}
         written.append(c.id)
-        save_manifest()
+        if time.monotonic() - saved[0] >= MANIFEST_EVERY:
+            save_manifest()
         computed[0] += len(c.runs)
         rate = computed[0] / max(time.perf_counter() - started, 1e-9)
         b.advance(len(c.runs), description=f"{desc} ({rate:,.1f} runs/s)")
 
     save_manifest()
-    address = _scheduler(scheduler)
     workers = _check_workers(workers)
+    local = _in_process(workers, scheduler)  # before the environment's scheduler counts
+    address = None if local else _scheduler(scheduler)
+    with contextlib.ExitStack() as stack:
+        # the manifest is rewritten at most every MANIFEST_EVERY seconds while chunks
+        # arrive (a full rewrite per chunk is quadratic in the chunk count) and always at
+        # the end, also on an interrupt; a resume trusts the checked files, not it
+        stack.callback(save_manifest)
+        _run_todo(func, payload, todo, chunks, done, desc, total, progress, local, workers,
+                  address, digest, finish)
+    files = tuple(chunk_path(folder, i) for i in ids)
+    return ChunkRun(folder, files, tuple(written), tuple(kept), total,
+                    time.perf_counter() - t0, computed[0])
+
+
+def _run_todo(func, payload, todo, chunks, done, desc, total, progress, local, workers,
+              address, digest, finish) -> None:
     with bar(desc, total, progress=progress) as b:
         b.advance(sum(len(c.runs) for c in chunks if c.id in done))
         started = time.perf_counter()
-        if _in_process(workers, address) or not todo:
+        if local or not todo:
             for c in todo:
                 finish(c, func(payload, c), b, started)
         else:
@@ -560,6 +622,3 @@ def run_chunks(
                     # chunks are on disk already
                     with contextlib.suppress(Exception):
                         client.cancel([f for f in futures if not f.done()], force=True)
-    files = tuple(chunk_path(folder, i) for i in ids)
-    return ChunkRun(folder, files, tuple(written), tuple(kept), total,
-                    time.perf_counter() - t0, computed[0])

@@ -24,6 +24,7 @@ from zihdesign._core.progress import track
 from zihdesign._core.warnings import warn
 from zihdesign.errors import SimulationError, SpecError
 from zihdesign.sim import LinearSimulation, simulate_feng_ishii, simulate_zih_linear
+from zihdesign.sim._options import CONSENSUS_TOLERANCE_SCALE
 from zihdesign.spec import Spec
 from zihdesign.workflow._horizon import AUTO_SAFETY, auto_steps, short_horizon_message
 from zihdesign.workflow._make import synthesized_design
@@ -359,6 +360,10 @@ def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progres
     p = design.parameters
     x0 = problem.initial.draw(problem.graph.n, runs, rng)
     r = x0.shape[2]
+    if tol is None:
+        # the engine's default over the whole batch, not per chunk of 100 runs: a run's
+        # consensus flag must not depend on which runs share its chunk
+        tol = CONSENSUS_TOLERANCE_SCALE * max(1.0, float(np.max(np.abs(x0))))
     # every run is recorded on the same instants (every ``every``-th attempt)
     record = "full" if every == 1 else every
     bcfg = None

@@ -84,3 +84,38 @@ def test_a_diverged_run_has_no_consensus_attempt():
 def test_track_consensus_is_validated():
     with pytest.raises(SimulationError, match=r"simulate\.track_consensus"):
         SimOptions(track_consensus="yes")
+
+
+def test_the_kernels_bounds_never_overrule_the_exact_error_for_an_inexact_inverse():
+    """P_inv a validated but inexact inverse (P P_inv != I): the canonical lower bound
+    alone would call an attempt above tolerance that the exact error (the numpy
+    reference's) puts below it; the residual term in the bound keeps them equal."""
+    from zihdesign.sim._kernel import _above, _inverse_defect, _spread
+
+    P = np.diag([1.0, 3.0])
+    P_inv = np.diag([1.0, 0.3333333333])
+    tol = 1e-3
+    rng = np.random.default_rng(0)
+    pabs = np.abs(P_inv)
+    pnorm = float(pabs.sum(axis=1).max())
+    prow_inv = 1.0 / np.abs(P).sum(axis=1)
+    dabs = _inverse_defect(P, P_inv)
+    hits = 0
+    for trial in range(200):
+        n_ag = 5
+        xb = rng.normal(0.0, 1.0, size=(2, n_ag)) * 1e-4
+        # canonical spread 3 tol (1 + d): the user spread 0.9999999999 (1 + d) tol sits
+        # right at tol for d up to ~1e-10
+        xb[1] *= 3 * tol * (1 + rng.uniform(-2e-10, 2e-10)) / np.ptp(xb[1])
+        xb[0] *= 0.5 * tol / np.ptp(xb[0])
+        sspread = np.ptp(xb, axis=1).astype(float)
+        samax = np.abs(xb).max(axis=1)
+        for p in (0, 1):
+            exact = _spread(xb, p, P_inv, n_ag, 2) > tol
+            # sspread and samax are per ring-buffer slot, whatever p is
+            fast = _above(xb, p, P_inv, pabs, pnorm, prow_inv, dabs, tol, n_ag, 2, sspread,
+                          samax)
+            assert fast == exact, trial
+            hits += _above(xb, p, P_inv, pabs, pnorm, prow_inv, 0 * dabs, tol, n_ag, 2,
+                           sspread, samax) != exact
+    assert hits > 0  # without the residual term the bound does overrule the exact error

@@ -67,6 +67,23 @@ def test_rows_do_not_depend_on_chunk_size(spec_path, reference, tmp_path):
     assert ref["success_fraction"].nunique() > 1
 
 
+def test_consensus_flags_and_times_do_not_depend_on_chunk_size(spec_path, tmp_path):
+    """Long enough to reach consensus: the tolerance is one value for the campaign (the
+    engine's default would scale with each chunk's largest initial state)."""
+    tabs = [_rows(z.campaign(spec_path, out=tmp_path / f"c{chunk}", workers=1, runs=6,
+                             chunk=chunk, steps=3000))
+            for chunk in (1, 6)]
+    pd.testing.assert_frame_equal(tabs[0], tabs[1])
+    reached = tabs[0]["consensus_reached"]
+    assert reached.any() and (tabs[0].loc[reached, "attempts_to_consensus"] > 0).all()
+    doc = json.loads((tmp_path / "c1" / "campaign.json").read_text())
+    # 1e-6 max(1, max |x0|) over the box [0, 100]^3
+    assert doc["summary"]["points"][0]["zihdesign"]["runs"] == 6
+    assert z.Campaign.load(tmp_path / "c1").to_dict()["points"]
+    manifest = json.loads((tmp_path / "c1" / "runs" / "manifest.json").read_text())
+    assert manifest["meta"]["tolerance"] == pytest.approx(1e-4)
+
+
 def test_each_row_is_a_literal_single_run_with_its_own_stream(spec_path, reference):
     rows = reference.runs_table().set_index("run")
     d = z.design(spec_path)
@@ -81,6 +98,7 @@ def test_each_row_is_a_literal_single_run_with_its_own_stream(spec_path, referen
             problem.canonical, p.k, problem.graph.laplacian, x0_user=x0, success=success,
             T=p.T, c=p.c, gamma1=p.gamma1, one_minus_gamma1=p.one_minus_gamma1,
             beta0=p.beta0, K=p.K, record="summary", track_consensus=True,
+            consensus_tolerance=1e-6 * 100,  # the campaign's: over the box [0, 100]^3
         )
         row = rows.loc[i]
         assert row["attempts_to_consensus"] == res.consensus_attempt[0]
@@ -297,3 +315,39 @@ def socket_port():
             yield s.getsockname()[1]
 
     return bound()
+
+
+@pytest.mark.filterwarnings("ignore:.*not this chunk's result")
+def test_foreign_chunk_files_are_never_read_as_rows(spec_path, tmp_path):
+    """Another campaign's leftovers in the folder (its manifest deleted) are removed on
+    --resume, and runs_table reads only this campaign's stamped chunks."""
+    out = tmp_path / "o"
+    z.campaign(spec_path, out=out, workers=1, runs=12, chunk=3)
+    (out / "runs" / "manifest.json").unlink()
+    with pytest.warns(UserWarning, match="not a chunk of this campaign"):
+        c = z.campaign(spec_path, out=out, workers=1, runs=6, chunk=3, resume=True)
+    assert sorted(c.runs_table()["run"]) == list(range(6))
+    assert len(c.files()) == 2 and c.summary_dict()["runs"] == 6
+
+
+def test_hostile_manifests_and_sweeps_are_one_typed_error(spec_path, tmp_path):
+    out = tmp_path / "o"
+    z.campaign(spec_path, out=out, workers=1, runs=4, chunk=2)
+    man = out / "runs" / "manifest.json"
+    doc = json.loads(man.read_text())
+    doc["meta"] = [1, 2]
+    man.write_text(json.dumps(doc))
+    with pytest.raises(OutputError, match="damaged"):
+        z.Campaign.load(out)
+    doc.pop("meta")
+    man.write_text(json.dumps(doc))
+    with pytest.raises(OutputError, match="not a campaign"):
+        z.Campaign.load(out)
+    with pytest.raises(SpecError, match="list of values") as err:
+        z.campaign(spec_path, out=tmp_path / "s", workers=1, sweep={"K": 2})
+    assert err.value.field == "campaign.sweep.K"
+
+
+def test_workers_1_stays_in_process_whatever_the_environment_says(monkeypatch):
+    monkeypatch.setenv("ZIHDESIGN_SCHEDULER", "tcp://127.0.0.1:9")  # nothing listens
+    assert map_tasks(_square, [2, 3], workers=1) == [4, 9]
