@@ -191,6 +191,7 @@ _FLAG_FIELDS = {
     "--scheduler": ("scheduler",),
     "--record": ("simulate.record",),
     "--verify": ("verify",),
+    "--target": ("export.target",),
 }
 
 
@@ -689,6 +690,36 @@ def report(
                          "files": [str(p) for p in files]})
         else:
             _wrote(files)
+
+
+@app.command()
+def export(
+    design_json: Annotated[Path, typer.Argument(help="A design.json written by `zihdesign design`.")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="Output folder of the library.")],
+    target: Annotated[str, typer.Option("--target", help="What to write: c (a C99 library of one agent, its Makefile and, for linear designs, the host program zih_sim).")] = "c",
+    allow_uncertified: Annotated[bool, typer.Option("--allow-uncertified", help="Export a design whose certificate does not hold (or a forged design.json).")] = False,
+    wait: WaitOpt = False,
+    quiet: QuietOpt = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Export each agent's protocol as a dependency-free C99 library (docs/deploy.md).
+
+    Writes zih_agent.h, zih_agent.c, zih_sim.c (linear designs), zih_test.c, a Makefile
+    (`make`, `make check`), README.md and export.json into OUT.
+    """
+    with _guard(design_json):
+        with _out_lock(out, wait):
+            d, ex = z.workflow.export_design_json(design_json, out, target=target,
+                                                  allow_uncertified=allow_uncertified)
+        files = [out / f for f in (*ex.files, "export.json")]
+        if as_json:
+            _print_json({"design": d.name, "certified": d.certified, "export": ex.to_dict(),
+                         "files": [str(p) for p in files]})
+            return
+        _echo(f"{ex.kind} agent library: N = {ex.n_agents}, r = {ex.order}, K = {ex.K}, "
+              f"{ex.bits} bits a symbol, {ex.datagram_bytes}-byte datagrams ({d.status}); "
+              f"build it with `make -C {out}`")
+        _wrote(files)
 
 
 @app.command("normal-form")

@@ -18,6 +18,7 @@ from zihdesign.workflow._campaign import Campaign, campaign, campaign_points, ru
 from zihdesign.workflow._campaign_summary import campaign_summary
 from zihdesign.workflow._design import Design
 from zihdesign.workflow._engine import Chunk, ChunkRun, map_tasks, run_chunks
+from zihdesign.workflow._export_file import export_design_json
 from zihdesign.workflow._horizon import Horizon
 from zihdesign.workflow._margins import MarginStudy, empirical_margins
 from zihdesign.workflow._report_file import report_design_json
@@ -50,6 +51,7 @@ __all__ = [
     "design",
     "dos_level_sweep",
     "empirical_margins",
+    "export_design_json",
     "feng_ishii_level_bound",
     "map_tasks",
     "normal_form",

@@ -28,6 +28,7 @@ from zihdesign.workflow._blocks import (
     SolverInfo,
     VerificationRecord,
 )
+from zihdesign.workflow._export import export_design
 from zihdesign.workflow._horizon import Horizon, horizon_of
 from zihdesign.workflow._native import to_spec
 from zihdesign.workflow._problem import Problem, build_graph
@@ -520,6 +521,40 @@ class Design:
                                problem=problem if problem is not None else self.problem,
                                campaign=campaign)
         return write_report(self, path, **{**inputs, **kw})  # what the caller gave wins
+
+    def export_c(self, directory: str | Path, *, allow_uncertified: bool = False):
+        """Write one agent's protocol as a self-contained C99 library into ``directory``.
+
+        The files are ``zih_agent.h`` (the design constants, the agent struct, no malloc,
+        no mutable global, no I/O), ``zih_agent.c`` (encoder, decoders, scaling table,
+        holding rule, consensus input and, for linear designs, the agent's plant model),
+        ``zih_sim.c`` (linear designs: the whole network on standard input/output),
+        ``zih_test.c``, a ``Makefile`` (``make``, ``make check``), a ``README.md`` with
+        the call sequence, and ``export.json`` listing their sha256. The C performs the
+        Python simulator's float64 operations in the same order (docs/deploy.md).
+
+        Parameters
+        ----------
+        directory : str or Path
+            The output folder (created; the set is published atomically).
+        allow_uncertified : bool
+            Export a design whose certificate does not hold (or a forged design.json).
+
+        Returns
+        -------
+        CExport
+            The files written and the library's constants.
+
+        Raises
+        ------
+        SpecError
+            The design is not certified (field ``export.status``), its K needs more than
+            :data:`~zihdesign.codegen.BITS_MAX` bits (``export.K``), or its scaling table
+            would be too long (``export.gamma1``).
+        OutputError
+            The folder cannot be written.
+        """
+        return export_design(self, directory, allow_uncertified=allow_uncertified)
 
     def _repr_html_(self) -> str:
         return render_html(self)

@@ -1,0 +1,240 @@
+"""The exported C library of linear designs against the Python simulator (issue 13, item 2).
+
+Each design is exported, compiled with the system C compiler and run through its host
+program ``zih_sim`` over 10,000 attempts under a bounded and a sustained DoS pattern
+(seeded); the symbols of every executed attempt must be the Python run's ``codes`` and
+the final states must agree to 1e-12 relative. The designs: the AUV of Section V-B with
+K = 1 and K = 1600, and a fourth-order plant given in non-canonical coordinates on a
+12-agent ring made through the native-input API (networkx graph, python-control plant).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import re
+import subprocess
+
+import control
+import networkx as nx
+import numpy as np
+import pytest
+from conftest import TIMEOUT, executed, make, run_sim, sim_input
+from paper_data import EXAMPLES
+
+import zihdesign as z
+from zihdesign.codegen import write_c_library
+from zihdesign.dos import BoundedLosses, SustainedAttack
+from zihdesign.protocol import log_zoom_rate, scaling
+from zihdesign.sim import simulate_zih_linear
+
+STEPS = 10_000
+
+
+def _fourth_order_ring():
+    """A 4th-order unstable plant in coordinates x = T x_c (so P != I) on a 12-ring."""
+    rng = np.random.default_rng(3)
+    A = np.zeros((4, 4))
+    A[:3, 1:] = np.eye(3)
+    A[3] = -np.poly([1.02, 0.98, 0.9, 0.7])[:0:-1]
+    B = np.array([[0.0], [0.0], [0.0], [1.0]])
+    Tm = np.eye(4) + 0.3 * rng.standard_normal((4, 4))
+    plant = control.ss(np.linalg.solve(Tm, A @ Tm), np.linalg.solve(Tm, B), np.eye(4),
+                       np.zeros((4, 1)), dt=1.0)
+    x0 = rng.uniform(-5.0, 5.0, (12, 4))
+    return z.design(graph=nx.cycle_graph(12), plant=plant, network={"T": 1.0, "K": 3},
+                    initial={"states": x0}), x0
+
+
+def _design(name: str):
+    if name == "auv-k1":
+        d = z.design(EXAMPLES / "auv_k1.toml")
+    elif name == "auv-k1600":
+        d = z.design(EXAMPLES / "design_vb_k1600.toml")
+    else:
+        d, x0 = _fourth_order_ring()
+        return d, x0
+    return d, np.asarray(d.problem.initial.states, dtype=float)
+
+
+@pytest.fixture(scope="module", params=["auv-k1", "auv-k1600", "ring12-order4"])
+def built(request, tmp_path_factory):
+    design, x0 = _design(request.param)
+    assert design.certified
+    folder = tmp_path_factory.mktemp(request.param)
+    design.export_c(folder)
+    make(folder, "zih_sim", "libzih_agent.so")
+    return request.param, design, x0, folder
+
+
+def _python_run(design, x0, success):
+    p = design.parameters
+    pr = design.problem
+    return simulate_zih_linear(pr.canonical, p.k, pr.graph.laplacian, x0_user=x0, T=p.T,
+                               c=p.c, gamma1=p.gamma1, one_minus_gamma1=p.one_minus_gamma1,
+                               beta0=p.beta0, K=p.K, success=success, record="full")
+
+
+def _pattern(kind: str, T: float, seed: int) -> np.ndarray:
+    if kind == "bounded":
+        model = BoundedLosses(max_consecutive=4, mode="random", p=0.5)
+    else:
+        model = SustainedAttack(attack=(0.0, 95.0), free=(0.0, 5.0))
+    return model.sample_run(STEPS + 1, T=T, rng=np.random.default_rng(seed))
+
+
+def _compare(sim, sym, states, enc, exact=False):
+    ex = executed(sim)
+    n_lines = STEPS if sim.diverged_at[0] < 0 else int(sim.diverged_at[0]) - 1
+    assert sym.shape[0] == n_lines
+    codes = np.asarray(sim.codes)[:, 0, :]  # (steps+1, N), attempt 0 first
+    rows = np.flatnonzero(ex[1 : n_lines + 1]) + 1
+    assert rows.size > 0
+    np.testing.assert_array_equal(sym[rows - 1], codes[rows])
+    ref = np.asarray(sim.final_state)[0]
+    scale = float(np.max(np.abs(ref)))
+    np.testing.assert_allclose(states, ref, rtol=1e-12, atol=1e-12 * scale)
+    # the encoder's state is canonical (no coordinate change): equal bit for bit, and
+    # beta(n) says how many updates were executed (the resolution floor)
+    np.testing.assert_array_equal(enc[:, 0], np.full(enc.shape[0], sim.final_beta[0]))
+    np.testing.assert_array_equal(enc[:, 1], np.asarray(sim.final_chi)[0])
+    if exact:  # P = I: the coordinate change is exact too
+        np.testing.assert_array_equal(states, ref)
+
+
+@pytest.mark.parametrize("dos", ["bounded", "sustained"])
+def test_symbols_and_final_states_equal_the_simulator(built, dos):
+    name, design, x0, folder = built
+    success = _pattern(dos, design.parameters.T, seed=11)
+    sim = _python_run(design, x0, success)
+    sym, states, enc = run_sim(folder / "zih_sim", x0, success)
+    _compare(sim, sym, states, enc, exact=design.problem.canonical.is_identity)
+    if name == "auv-k1" and dos == "bounded":
+        # ~5,000 successes pass this design's resolution floor (nmax ~ 4,000): the floor
+        # is part of what is compared
+        assert sim.halted_at[0] > 0
+
+
+def test_divergence_guard_stops_where_the_simulator_does(tmp_path):
+    """Gains k with A~ of (132) unstable (eigenvalues +-sqrt(3)): x grows past 1e150 while h
+    converges; the C agent stops at the simulator's attempt with its state."""
+    d = z.design(EXAMPLES / "auv_k1.toml")
+    pr = d.problem
+    params = d.parameters.replace(k=(-3.0, 0.0))
+    write_c_library(tmp_path, params, pr.graph.laplacian, canonical=pr.canonical)
+    make(tmp_path, "zih_sim")
+    x0 = np.asarray(pr.initial.states, dtype=float)
+    success = np.ones(STEPS + 1, dtype=bool)
+    p = params
+    with pytest.warns(UserWarning, match="not Schur stable"):
+        sim = simulate_zih_linear(pr.canonical, p.k, pr.graph.laplacian, x0_user=x0, T=p.T,
+                                  c=p.c, gamma1=p.gamma1, one_minus_gamma1=p.one_minus_gamma1,
+                                  beta0=p.beta0, K=p.K, success=success, record="full")
+    assert 0 < sim.diverged_at[0] < STEPS
+    sym, states, enc = run_sim(tmp_path / "zih_sim", x0, success)
+    _compare(sim, sym, states, enc, exact=True)
+
+
+def test_beta_table_is_numpys_scaling_exactly(tmp_path):
+    """The hex literals of the table read back to numpy's beta(n), bit for bit."""
+    d = z.design(EXAMPLES / "auv_k1.toml")
+    d.export_c(tmp_path)
+    src = (tmp_path / "zih_agent.c").read_text()
+    body = re.search(r"ZIH_BETA_TAB\[ZIH_BETA_TABLE_LEN\] = \{(.*?)\};", src, re.S).group(1)
+    tab = np.array([float.fromhex(t) for t in body.replace("\n", " ").split(",")])
+    p = d.parameters
+    ref = scaling(p.beta0, log_zoom_rate(p.one_minus_gamma1), np.arange(tab.shape[0]))
+    np.testing.assert_array_equal(tab, ref)
+    # the table ends one past the last beta(n) >= 1e-290 (the engine's lowest floor)
+    assert tab[-2] >= 1e-290 > tab[-1]
+
+
+def _lib(folder):
+    lib = ctypes.CDLL(str(folder / "libzih_agent.so"))
+    lib.zih_agent_size.restype = ctypes.c_size_t
+    lib.zih_agent_init.argtypes = [ctypes.c_void_p, ctypes.c_int,
+                                   ctypes.POINTER(ctypes.c_double), ctypes.c_long]
+    lib.zih_agent_symbol.argtypes = [ctypes.c_void_p]
+    lib.zih_agent_symbol.restype = ctypes.c_long
+    lib.zih_agent_attempt.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.POINTER(ctypes.c_long)]
+    lib.zih_agent_state.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_double)]
+    lib.zih_h_of_user.argtypes = [ctypes.POINTER(ctypes.c_double)]
+    lib.zih_h_of_user.restype = ctypes.c_double
+    lib.zih_resolution_nmax.argtypes = [ctypes.c_double]
+    lib.zih_resolution_nmax.restype = ctypes.c_long
+    lib.zih_pack.argtypes = [ctypes.c_char_p, ctypes.c_ulong, ctypes.c_int, ctypes.c_long]
+    lib.zih_pack.restype = ctypes.c_size_t
+    lib.zih_unpack.argtypes = [ctypes.c_char_p, ctypes.c_size_t, ctypes.POINTER(ctypes.c_ulong),
+                               ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_long)]
+    return lib
+
+
+def test_ctypes_agents_exchanging_datagrams_equal_the_simulator(built):
+    """The contract API through ctypes, each symbol sent through zih_pack/zih_unpack."""
+    _, design, x0, folder = built
+    lib = _lib(folder)
+    n, r = x0.shape
+    steps = 600
+    success = _pattern("bounded", design.parameters.T, seed=5)[: steps + 1]
+    xs = [(ctypes.c_double * r)(*row) for row in x0]
+    nmax = lib.zih_resolution_nmax(max(abs(lib.zih_h_of_user(x)) for x in xs))
+    size = lib.zih_agent_size()
+    agents = [(ctypes.c_double * (size // 8 + 1))() for _ in range(n)]  # 8-byte aligned
+    for i in range(n):
+        assert lib.zih_agent_init(agents[i], i, xs[i], nmax) == 0
+    nb = [[lib.zih_agent_neighbour(i, j) for j in range(lib.zih_agent_degree(i))]
+          for i in range(n)]
+    L = np.asarray(design.problem.graph.laplacian.toarray() if hasattr(
+        design.problem.graph.laplacian, "toarray") else design.problem.graph.laplacian)
+    assert nb == [sorted(np.flatnonzero((L[i] != 0) & (np.arange(n) != i)).tolist())
+                  for i in range(n)]
+    dgram = int(re.search(r"#define ZIH_DATAGRAM_BYTES (\d+)",
+                          (folder / "zih_agent.h").read_text()).group(1))
+    assert dgram == 6 + (design.parameters.bits + 7) // 8
+    sym = np.zeros((steps, n), dtype=np.int64)
+    buf = ctypes.create_string_buffer(dgram)
+    for k in range(1, steps + 1):
+        wire = {}
+        for i in range(n):
+            q = lib.zih_agent_symbol(agents[i])
+            sym[k - 1, i] = q
+            assert lib.zih_pack(buf, k, i, q) == dgram
+            at, snd, got = ctypes.c_ulong(), ctypes.c_int(), ctypes.c_long()
+            assert lib.zih_unpack(buf.raw, dgram, ctypes.byref(at), ctypes.byref(snd),
+                                  ctypes.byref(got)) == 0
+            assert (at.value, snd.value) == (k, i)
+            wire[i] = got.value
+        if k == steps:
+            break
+        for i in range(n):
+            recv = (ctypes.c_long * max(1, len(nb[i])))(*[wire[j] for j in nb[i]])
+            lib.zih_agent_attempt(agents[i], int(success[k]), recv)
+    out = np.zeros((n, r))
+    for i in range(n):
+        x = (ctypes.c_double * r)()
+        lib.zih_agent_state(agents[i], x)
+        out[i] = list(x)
+    sim = _python_run(design, x0, success)
+    ex = executed(sim)
+    rows = np.flatnonzero(ex[1:]) + 1
+    np.testing.assert_array_equal(sym[rows - 1], np.asarray(sim.codes)[rows, 0, :])
+    ref = np.asarray(sim.final_state)[0]
+    np.testing.assert_allclose(out, ref, rtol=1e-12, atol=1e-12 * float(np.max(np.abs(ref))))
+
+
+def test_make_check_and_the_sanitized_host(tmp_path):
+    """``make check`` (strict warnings as errors, ASan + UBSan, the C round-trip test) and
+    zih_sim built with the sanitizers reproduce the simulator too."""
+    d = z.design(EXAMPLES / "auv_k1.toml")
+    d.export_c(tmp_path)
+    proc = make(tmp_path, "check")
+    assert proc.stdout.count("zih_test: ok") == 2
+    x0 = np.asarray(d.problem.initial.states, dtype=float)
+    success = _pattern("sustained", d.parameters.T, seed=2)[:2001]
+    sim = _python_run(d, x0, success)
+    proc = subprocess.run([str(tmp_path / "zih_sim_san")],
+                          input=sim_input(x0, success), capture_output=True, text=True,
+                          timeout=TIMEOUT)
+    assert proc.returncode == 0 and "runtime error" not in proc.stderr, proc.stderr
+    got = np.array([[float(v) for v in ln.split()] for ln in proc.stdout.splitlines()])
+    ref = np.asarray(sim.final_state)[0]
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12 * float(np.max(np.abs(ref))))
