@@ -396,22 +396,35 @@ right-aligned in {(p.bits + 7) // 8} big-endian byte(s), the bits above it zero.
 
 
 def _eso_readme(model: AgentModel) -> str:
-    return """
+    eso = model.eso or {}
+    return f"""
 ## Call sequence (strict-feedback designs)
 
 The library is the sampled controller of one agent: the extended state observer (10)
-with its saturation M, fed the measured output ``y = x_1``, and the protocol on
-``h`` of the ESO's estimates. Per sampling instant t = kT:
+(eps = {eso.get("eps")!r}, saturation bounds M = {list(eso.get("M", ()))!r}) fed the
+measured output ``y = x_1``, the saturated estimates, h-bar (36), the encoder (37) with
+the scaling (40) floored at sqrt(eps), the decoders (38) and the input (39). The ESO
+runs `ZIH_ESO_STEPS` = {eso.get("steps")} steps per sampling interval
+(`ZIH_ESO_DT` = {eso.get("dt")!r} s); each step is exact for y and u held over it.
 
 ```c
 zih_agent a;
-zih_controller_init(&a, id, z0, nmax);          /* ESO initial state, floor */
-for (k = 0; ; ++k) {
-    zih_controller_measure(&a, y);               /* y(kT): the ESO state at t = kT */
-    long q = zih_agent_symbol(&a);               /* k >= 1: encode h(k) - chi(k-1) */
-    /* exchange symbols as for linear designs */
-    zih_agent_attempt(&a, success, neighbour_symbols);   /* k >= 1 */
-    double u = zih_controller_input(&a);         /* hold u on [kT, (k+1)T) */
-}
+zih_controller_init(&a, id, NULL);               /* ESO state 0, chi = 0, beta = beta0 */
+for (k = 0; ; ++k) {{                             /* t = kT */
+    if (k >= 1) {{
+        long q = zih_agent_symbol(&a);           /* (37) at h-bar(kT) */
+        /* send q (zih_pack), receive the neighbours' symbols (zih_unpack) */
+        zih_agent_attempt(&a, success, neighbour_symbols);  /* chi, beta; v = -c (L chi)_i */
+    }}
+    for (s = 0; s < ZIH_ESO_STEPS; ++s) {{        /* until (k+1)T */
+        double u = zih_controller_input(&a);     /* apply u to the plant over ZIH_ESO_DT */
+        zih_controller_eso_step(&a, y_measured);
+    }}
+}}
 ```
+
+After a failed attempt the consensus term is 0 until the next attempt that gets
+through (the holding rule); chi and beta hold. `zih_controller_set_eso` replaces the
+ESO state (a host with an observer of its own; the equivalence test gives it the
+Python simulator's estimates).
 """

@@ -116,9 +116,8 @@ typedef struct {
     )
     if not linear:
         out.append(
-            """    double z[ZIH_R + 1]; /* ESO state (10): estimates of x_1..x_r and the extended state */
-    double u;           /* the input computed at the last attempt */
-    double xi;          /* the consensus term accumulated into the input */
+            """    double rho_hat[ZIH_R + 1]; /* ESO (10): estimates of rho_1..rho_r and of F */
+    double v;           /* consensus term -c (L chi)_i of (39), held until the next attempt */
 """
         )
     out.append(
@@ -128,38 +127,48 @@ typedef struct {
         + c_double(model.divergence_threshold)
         + """
 
-/* The contract (linear designs): see README.md for the call sequence. */
-int  zih_agent_init(zih_agent *a, int id, const double x0_user[ZIH_R], long nmax);
-int  zih_agent_degree(int id);
+/* The contract: see README.md for the call sequence. */
+"""
+        + ("int  zih_agent_init(zih_agent *a, int id, const double x0_user[ZIH_R], long nmax);\n"
+           if linear else "")
+        + """int  zih_agent_degree(int id);
 int  zih_agent_neighbour(int id, int j);
 long zih_agent_symbol(const zih_agent *a);
 void zih_agent_attempt(zih_agent *a, int success, const long *neighbour_symbols);
-void zih_agent_state(const zih_agent *a, double x_user[ZIH_R]);
-size_t zih_pack(unsigned char *buf, unsigned long attempt, int sender, long symbol);
+"""
+        + ("void zih_agent_state(const zih_agent *a, double x_user[ZIH_R]);\n" if linear else "")
+        + """size_t zih_pack(unsigned char *buf, unsigned long attempt, int sender, long symbol);
 int  zih_unpack(const unsigned char *buf, size_t len, unsigned long *attempt,
                 int *sender, long *symbol);
 
 /* Helpers. */
-double zih_h_of_user(const double x_user[ZIH_R]);  /* h(0) of a user-coordinate state */
-long zih_resolution_nmax(double max_abs_h0);  /* the engine's floor for max_i |h_i(0)| */
-int  zih_agent_diverged(const zih_agent *a);
+"""
+        + ("double zih_h_of_user(const double x_user[ZIH_R]);  /* h(0) of a user-coordinate state */\n"
+           "long zih_resolution_nmax(double max_abs_h0);  /* the engine's floor for max_i |h_i(0)| */\n"
+           if linear else "")
+        + """int  zih_agent_diverged(const zih_agent *a);
 int  zih_agent_halted(const zih_agent *a);    /* 1 once the floor suppresses updates */
 double zih_agent_beta(const zih_agent *a);    /* beta(n) */
 double zih_agent_h(const zih_agent *a);
 double zih_agent_chi(const zih_agent *a);
 unsigned long zih_agent_attempts(const zih_agent *a);
 size_t zih_agent_size(void);                  /* sizeof(zih_agent), for ctypes hosts */
-double zih_beta(long n);                      /* beta(n) from the table (n clamped) */
+double zih_beta(long n);                      /* linear: beta(n) from the table (n clamped) */
 """
     )
     if not linear:
         out.append(
             """
-/* Strict-feedback designs: the sampled controller (ESO (10) + protocol (36)-(39)). */
-int  zih_controller_init(zih_agent *a, int id, const double z0[ZIH_R + 1], long nmax);
-int  zih_controller_measure(zih_agent *a, double y);   /* y = x_1 at this instant */
-double zih_controller_input(const zih_agent *a);         /* u held until the next instant */
-void zih_controller_eso_state(const zih_agent *a, double z[ZIH_R + 1]);
+/* Strict-feedback designs: the sampled controller, ESO (10) + protocol (36)-(40). */
+#define ZIH_ESO_STEPS """ + str(eso["steps"]) + """ /* ESO steps per sampling interval */
+#define ZIH_ESO_DT """ + c_double(eso["dt"]) + """ /* one ESO step, s (""" + repr(eso["dt"]) + """) */
+int  zih_controller_init(zih_agent *a, int id, const double rho_hat0[ZIH_R + 1]);
+     /* rho_hat0 NULL: 0, as the simulator starts the ESO */
+void zih_controller_eso_step(zih_agent *a, double y);  /* y = x_1 held over ZIH_ESO_DT */
+void zih_controller_set_eso(zih_agent *a, const double rho_hat[ZIH_R + 1]);
+void zih_controller_eso_state(const zih_agent *a, double rho_hat[ZIH_R + 1]);
+double zih_controller_h_bar(const zih_agent *a); /* h-bar (36) of the saturated estimates */
+double zih_controller_input(const zih_agent *a); /* u (39) now: -k.rho_bar_2..r - rho_bar_r+1 + v */
 """
         )
     out.append("\n#endif /* ZIH_AGENT_H */\n")
@@ -193,7 +202,8 @@ def _tables(model: AgentModel) -> str:
 
     P = ", ".join(c_double(v) for row in model.P for v in row)
     P_inv = ", ".join(c_double(v) for row in model.P_inv for v in row)
-    return f"""/* cT L by rows in CSR index order (the engine's coupling_operator), the slot of
+    what = "cT L" if model.kind == "linear" else "L"
+    return f"""/* {what} by rows in CSR index order (the engine's coupling_operator), the slot of
    each entry: -1 the agent itself, else its position among the agent's neighbours. */
 static const int ZIH_ROW_PTR[ZIH_N + 1] = {{
 {ints(row_ptr)}
@@ -211,7 +221,11 @@ static const int ZIH_NB_PTR[ZIH_N + 1] = {{
 static const int ZIH_NB_ID[{max(1, len(nb_ids))}] = {{
 {ints(nb_ids)}
 }};
-/* x_c = P x and x = P_inv x_c, row-major (the gains k of (16) are inlined below). */
+""" + (_linear_tables(model, P, P_inv) if model.kind == "linear" else "")
+
+
+def _linear_tables(model: AgentModel, P: str, P_inv: str) -> str:
+    return f"""/* x_c = P x and x = P_inv x_c, row-major (the gains k of (16) are inlined below). */
 static const double ZIH_P[ZIH_R * ZIH_R] = {{ {P} }};
 static const double ZIH_P_INV[ZIH_R * ZIH_R] = {{ {P_inv} }};
 /* beta(n) = beta0 exp(n log gamma1), n = 0..ZIH_BETA_TABLE_LEN-1, computed by numpy. */
@@ -268,17 +282,6 @@ def agent_source(model: AgentModel, info: dict[str, str]) -> str:
 #define ZIH_RES_ULPS {c_double(model.resolution_ulps)}
 #define ZIH_BETA_FLOOR {c_double(model.beta_floor)}
 
-double zih_beta(long n)
-{{
-    if (n < 0) {{
-        n = 0;
-    }}
-    if (n >= ZIH_BETA_TABLE_LEN) {{
-        n = ZIH_BETA_TABLE_LEN - 1;
-    }}
-    return ZIH_BETA_TAB[n];
-}}
-
 static double zih_quantize(double nu)
 {{
     double q = floor(fabs(nu) + ZIH_HALF_DOWN);
@@ -312,6 +315,41 @@ int zih_agent_neighbour(int id, int j)
         return ZIH_EID;
     }}
     return ZIH_NB_ID[ZIH_NB_PTR[id] + j];
+}}
+
+int zih_agent_diverged(const zih_agent *a) {{ return a->diverged; }}
+int zih_agent_halted(const zih_agent *a) {{ return a->successes > a->nmax + 1 ? 1 : 0; }}
+double zih_agent_h(const zih_agent *a) {{ return a->h; }}
+double zih_agent_chi(const zih_agent *a) {{ return a->chi; }}
+unsigned long zih_agent_attempts(const zih_agent *a) {{ return a->attempt; }}
+size_t zih_agent_size(void) {{ return sizeof(zih_agent); }}
+
+/* Whether this attempt is executed: it got through and the floor is not reached. */
+static int zih_executes(zih_agent *a, int success)
+{{
+    int ex = 0;
+    if (success) {{
+        ex = a->successes <= a->nmax;
+        a->successes += 1;
+    }}
+    return ex;
+}}
+"""
+    ]
+    if linear:
+        parts.append(
+            f"""
+double zih_agent_beta(const zih_agent *a) {{ return zih_beta(a->n); }}
+
+double zih_beta(long n)
+{{
+    if (n < 0) {{
+        n = 0;
+    }}
+    if (n >= ZIH_BETA_TABLE_LEN) {{
+        n = ZIH_BETA_TABLE_LEN - 1;
+    }}
+    return ZIH_BETA_TAB[n];
 }}
 
 double zih_h_of_user(const double x_user[ZIH_R])
@@ -359,14 +397,6 @@ long zih_resolution_nmax(double max_abs_h0)
     return lo;
 }}
 
-int zih_agent_diverged(const zih_agent *a) {{ return a->diverged; }}
-int zih_agent_halted(const zih_agent *a) {{ return a->successes > a->nmax + 1 ? 1 : 0; }}
-double zih_agent_beta(const zih_agent *a) {{ return zih_beta(a->n); }}
-double zih_agent_h(const zih_agent *a) {{ return a->h; }}
-double zih_agent_chi(const zih_agent *a) {{ return a->chi; }}
-unsigned long zih_agent_attempts(const zih_agent *a) {{ return a->attempt; }}
-size_t zih_agent_size(void) {{ return sizeof(zih_agent); }}
-
 long zih_agent_symbol(const zih_agent *a)
 {{
     /* The encoder at the coming attempt: nu = (h - chi) / beta(n). */
@@ -394,21 +424,6 @@ static void zih_update(zih_agent *a, const long *neighbour_symbols)
     a->h -= acc;
 }}
 
-/* Whether this attempt is executed: it got through and the floor is not reached. */
-static int zih_executes(zih_agent *a, int success)
-{{
-    int ex = 0;
-    if (success) {{
-        ex = a->successes <= a->nmax;
-        a->successes += 1;
-    }}
-    return ex;
-}}
-"""
-    ]
-    if linear:
-        parts.append(
-            f"""
 /* (128): x_l(k+1) = x_{{l+1}}(k), x_r(k+1) = h(k+1) - sum_l k_l x_l(k+1), then the guard. */
 static void zih_plant_step(zih_agent *a)
 {{
@@ -491,8 +506,193 @@ void zih_agent_state(const zih_agent *a, double x_user[ZIH_R])
 }}
 """
         )
+    else:
+        parts.append(_controller_source(model))
     parts.append(_wire_source(model))
     return "".join(parts)
+
+
+def _controller_source(model: AgentModel) -> str:
+    """The strict-feedback agent: ESO (10), saturation, h-bar (36), encoder (37) with the
+    floored scaling (40), decoders (38), and the input (39), in the simulator's order."""
+    eso = model.eso or {}
+    r = model.r
+    n = r + 1
+    phi = c_doubles(eso["Phi"])
+    gy = ", ".join(c_double(v) for v in eso["Gamma_y"])
+    gu = ", ".join(c_double(v) for v in eso["Gamma_u"])
+    sc = ", ".join(c_double(v) for v in eso["sc"])
+    inv_sc = ", ".join(c_double(1.0 / v) for v in eso["sc"])
+    M = ", ".join(c_double(v) for v in eso["M"])
+    kk = ", ".join(c_double(v) for v in model.k) or "0x0p+0"
+    # h-bar = k_1 rb_1 + ... + k_(r-1) rb_(r-1) + rb_r and the sum in u, term by term
+    # from the first as the simulator's dot product (casadi) does
+    hbar = "    acc = 0.0;\n" + "".join(
+        f"    acc += ZIH_KG[{m}] * rb[{m}];\n" for m in range(r - 1))
+    hbar += f"    return acc + rb[{r - 1}];\n"
+    udot = "    acc = 0.0;\n" + "".join(
+        f"    acc += ZIH_KG[{m}] * rb[{m + 1}];\n" for m in range(r - 1))
+    return f"""
+/* ESO (10) in the scaled coordinates xi_j = eps^(j-1) rho_hat_j, one exact step of
+   ZIH_ESO_DT with y and u held: xi+ = Phi xi + Gamma_y y + Gamma_u u (scipy's expm). */
+static const double ZIH_PHI[{n * n}] = {{
+{phi}
+}};
+static const double ZIH_GAMMA_Y[{n}] = {{ {gy} }};
+static const double ZIH_GAMMA_U[{n}] = {{ {gu} }};
+static const double ZIH_SC[{n}] = {{ {sc} }};     /* rho_hat_j = sc_j xi_j, sc_j = eps^-(j-1) */
+static const double ZIH_INV_SC[{n}] = {{ {inv_sc} }};
+static const double ZIH_M[{n}] = {{ {M} }};       /* saturation bounds of rho_hat */
+static const double ZIH_KG[{max(1, r - 1)}] = {{ {kk} }};  /* k_1..k_(r-1) */
+#define ZIH_C {c_double(model.params.c)}
+#define ZIH_BETA0 {c_double(model.params.beta0)}
+#define ZIH_LOG_RATE {c_double(model.log_rate)}
+#define ZIH_SQRT_EPS {c_double(eso["sqrt_eps"])}
+#define ZIH_NL_THRESHOLD {c_double(eso["threshold"])}
+
+/* (40): beta after n zooms, max(beta0 exp(n log gamma1), sqrt(eps)), exp of the C library
+   as in the simulator's compiled code. */
+double zih_beta(long n)
+{{
+    return fmax(ZIH_BETA0 * exp((double)n * ZIH_LOG_RATE), ZIH_SQRT_EPS);
+}}
+
+/* beta of the coming attempt: beta0 before the first (not floored), (40) after. */
+double zih_agent_beta(const zih_agent *a)
+{{
+    return a->attempt == 0 ? ZIH_BETA0 : zih_beta(a->n);
+}}
+
+static void zih_saturate(const zih_agent *a, double rb[ZIH_R + 1])
+{{
+    int j;
+    for (j = 0; j <= ZIH_R; ++j) {{
+        rb[j] = fmin(fmax(a->rho_hat[j], -ZIH_M[j]), ZIH_M[j]);
+    }}
+}}
+
+double zih_controller_h_bar(const zih_agent *a)
+{{
+    double rb[ZIH_R + 1];
+    double acc;
+    zih_saturate(a, rb);
+{hbar}}}
+
+double zih_controller_input(const zih_agent *a)
+{{
+    double rb[ZIH_R + 1];
+    double acc;
+    zih_saturate(a, rb);
+{udot}    return -acc - rb[ZIH_R] + a->v;
+}}
+
+int zih_controller_init(zih_agent *a, int id, const double rho_hat0[ZIH_R + 1])
+{{
+    int j;
+    if (a == NULL) {{
+        return ZIH_EARG;
+    }}
+    if (id < 0 || id >= ZIH_N) {{
+        return ZIH_EID;
+    }}
+    for (j = 0; rho_hat0 != NULL && j <= ZIH_R; ++j) {{
+        if (!(fabs(rho_hat0[j]) <= DBL_MAX)) {{
+            return ZIH_ESTATE;
+        }}
+    }}
+    a->id = id;
+    a->degree = ZIH_NB_PTR[id + 1] - ZIH_NB_PTR[id];
+    a->p = 0;
+    a->diverged = 0;
+    a->n = 0;
+    a->successes = 0;
+    a->nmax = (long)ZIH_NO_FLOOR; /* (40) floors beta at sqrt(eps) instead */
+    a->attempt = 0;
+    for (j = 0; j < ZIH_R; ++j) {{
+        a->xb[j] = 0.0;
+    }}
+    a->h = 0.0;
+    a->chi = 0.0;
+    for (j = 0; j < ZIH_NB_CAP; ++j) {{
+        a->chi_nb[j] = 0.0;
+    }}
+    for (j = 0; j <= ZIH_R; ++j) {{
+        a->rho_hat[j] = rho_hat0 == NULL ? 0.0 : rho_hat0[j];
+    }}
+    a->v = 0.0; /* -c L chi(0) = 0 */
+    return ZIH_OK;
+}}
+
+void zih_controller_set_eso(zih_agent *a, const double rho_hat[ZIH_R + 1])
+{{
+    int j;
+    for (j = 0; j <= ZIH_R; ++j) {{
+        a->rho_hat[j] = rho_hat[j];
+    }}
+}}
+
+void zih_controller_eso_state(const zih_agent *a, double rho_hat[ZIH_R + 1])
+{{
+    int j;
+    for (j = 0; j <= ZIH_R; ++j) {{
+        rho_hat[j] = a->rho_hat[j];
+    }}
+}}
+
+void zih_controller_eso_step(zih_agent *a, double y)
+{{
+    double xi[ZIH_R + 1];
+    double u = zih_controller_input(a);
+    int i, j;
+    for (j = 0; j <= ZIH_R; ++j) {{
+        xi[j] = a->rho_hat[j] * ZIH_INV_SC[j];
+    }}
+    for (i = 0; i <= ZIH_R; ++i) {{
+        double acc = 0.0;
+        for (j = 0; j <= ZIH_R; ++j) {{
+            acc += ZIH_PHI[i * (ZIH_R + 1) + j] * xi[j];
+        }}
+        a->rho_hat[i] = ZIH_SC[i] * (acc + ZIH_GAMMA_Y[i] * y + ZIH_GAMMA_U[i] * u);
+    }}
+}}
+
+long zih_agent_symbol(const zih_agent *a)
+{{
+    /* (37): the argument (h-bar(kT) - chi((k-1)T)) / beta((k-1)T) */
+    double nu = (zih_controller_h_bar(a) - a->chi) / zih_agent_beta(a);
+    return zih_symbol_of(zih_quantize(nu));
+}}
+
+void zih_agent_attempt(zih_agent *a, int success, const long *neighbour_symbols)
+{{
+    int j, jj;
+    if (a->diverged) {{
+        return;
+    }}
+    if (zih_executes(a, success)) {{
+        double bb = zih_agent_beta(a);
+        double q = zih_quantize((zih_controller_h_bar(a) - a->chi) / bb);
+        double acc = 0.0;
+        a->chi = a->chi + bb * q;
+        for (j = 0; j < a->degree; ++j) {{
+            a->chi_nb[j] = a->chi_nb[j] + bb * (double)neighbour_symbols[j];
+        }}
+        a->n += 1;
+        /* (39): v = -c (L chi)_i, held until the next attempt */
+        for (jj = ZIH_ROW_PTR[a->id]; jj < ZIH_ROW_PTR[a->id + 1]; ++jj) {{
+            int s = ZIH_ROW_SLOT[jj];
+            acc += ZIH_ROW_COEF[jj] * (s < 0 ? a->chi : a->chi_nb[s]);
+        }}
+        a->v = -ZIH_C * acc;
+    }} else {{
+        a->v = 0.0; /* the holding rule: no consensus action after a failed attempt */
+    }}
+    a->attempt += 1;
+    if (!(fabs(a->chi) <= ZIH_NL_THRESHOLD)) {{
+        a->diverged = 1;
+    }}
+}}
+"""
 
 
 def _wire_source(model: AgentModel) -> str:

@@ -76,13 +76,16 @@ class AgentModel:
     cT : float
         ``c T``, folded into the coupling rows.
     rows : tuple of tuple of (int, float)
-        Agent i's CSR row of ``cT L``: (column, coefficient) in index order.
+        Agent i's CSR row of ``cT L`` (linear designs; of ``L`` for strict-feedback
+        ones, whose input is ``-c (L chi)_i``): (column, coefficient) in index order.
     k : tuple of float
         ``k_1..k_{r-1}`` of (16) (linear designs; ``k_r = 1``).
     P, P_inv : tuple of tuple of float
         ``x_c = P x`` and back (linear designs).
     beta : tuple of float
-        ``beta(n)``, ``n = 0..len-1`` (numpy's ``exp``).
+        ``beta(n)``, ``n = 0..len-1`` (numpy's ``exp``; linear designs: strict-feedback
+        agents compute ``max(beta0 exp(n log gamma1), sqrt(eps))`` with the C library's
+        ``exp``, as the simulator's compiled code does).
     log_rate : float
         ``log gamma1``.
     params : ProtocolParameters
@@ -198,17 +201,10 @@ class AgentModel:
             raise SpecError(f"must be > 0, got {params.beta0!r}", field=_field("beta0"))
         lap = validate_laplacian(laplacian, field=_field("laplacian"))
         # The engine's operator and coupling calls, so the rows are its CSR rows.
-        M = coupling_operator(lap.operator(0), params.c * params.T)
-        rows = tuple(
-            tuple(
-                (int(M.indices[jj]), float(M.data[jj]))
-                for jj in range(int(M.indptr[i]), int(M.indptr[i + 1]))
-            )
-            for i in range(lap.n)
-        )
+        rows = _rows(coupling_operator(lap.operator(0), params.c * params.T))
         lg = log_zoom_rate(params.one_minus_gamma1)
-        beta = _beta_table(params.beta0, lg)
         if canonical is not None:
+            beta = _beta_table(params.beta0, lg)
             missing = [a for a in ("a", "P", "P_inv") if not hasattr(canonical, a)]
             if missing:
                 raise SpecError(f"the canonical form needs a, P and P_inv; missing "
@@ -225,9 +221,21 @@ class AgentModel:
         assert eso is not None
         r = int(eso["r"])
         k = _finite_array(params.k, "parameters.k", (r - 1,))
+        # the strict-feedback input (39) is -c (L chi)_i: L's own rows, c applied after
+        rows_l = _rows(lap.operator(0))
         eye = tuple(tuple(1.0 if i == j else 0.0 for j in range(r)) for i in range(r))
         return cls("strict-feedback", lap.n, r, params.K, params.bits, params.c * params.T,
-                   rows, tuple(float(v) for v in k), eye, eye, beta, lg, params, dict(eso))
+                   rows_l, tuple(float(v) for v in k), eye, eye, (params.beta0, params.beta0),
+                   lg, params, dict(eso))
+
+
+def _rows(M: Any) -> tuple[tuple[tuple[int, float], ...], ...]:
+    """The CSR rows of ``M`` as (column, value) in index order."""
+    return tuple(
+        tuple((int(M.indices[jj]), float(M.data[jj]))
+              for jj in range(int(M.indptr[i]), int(M.indptr[i + 1])))
+        for i in range(M.shape[0])
+    )
 
 
 def _mat(m: np.ndarray) -> tuple[tuple[float, ...], ...]:

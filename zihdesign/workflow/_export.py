@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from zihdesign.codegen import CExport, write_c_library
+from zihdesign.codegen import CExport, eso_inputs, write_c_library
 from zihdesign.errors import SpecError
 from zihdesign.workflow._problem import as_problem
 
@@ -60,8 +60,14 @@ def export_design(
     if problem.canonical is not None:
         return write_c_library(directory, design.parameters, problem.graph.laplacian,
                                canonical=problem.canonical, info=info)
-    raise SpecError(
-        "strict-feedback designs are exported with their ESO settings; this design has none",
-        field="design.json:eso",
-    )
+    if design.eso is None:
+        raise SpecError(
+            "a strict-feedback design is exported with its ESO settings (eps, l, M); this "
+            "design.json has none: make it with zihdesign design, which tunes eps",
+            field="design.json:eso",
+        )
+    st = design.eso.settings.check(problem.plant.relative_degree)
+    eso = eso_inputs(eps=st.eps, l=st.l, M=st.M, T=design.parameters.T)
+    return write_c_library(directory, design.parameters, problem.graph.laplacian, eso=eso,
+                           info=info)
 
