@@ -59,6 +59,7 @@ def agent_header(model: AgentModel, info: dict[str, str]) -> str:
         f"""#ifndef ZIH_AGENT_H
 #define ZIH_AGENT_H
 
+#include <limits.h>
 #include <stddef.h>
 
 #define ZIH_N {model.n}          /* agents in the designed network */
@@ -73,7 +74,8 @@ def agent_header(model: AgentModel, info: dict[str, str]) -> str:
 #define ZIH_T {c_double(model.params.T)} /* sampling period, s ({model.params.T!r}) */
 #define ZIH_BETA_TABLE_LEN {len(model.beta)}
 #define ZIH_NMAX_LIMIT {model.nmax_limit}L /* largest resolution floor served by the table */
-#define ZIH_NO_FLOOR 4611686018427387904.0 /* 2^62: the Python engine's "no floor" */
+#define ZIH_NO_FLOOR LONG_MAX /* nmax of "no resolution floor" (the engine's 2^62 or more) */
+#define ZIH_HAS_FLOOR {1 if model.kind == "linear" and model.log_rate < 0 else 0} /* gamma1 < 1: beta(n) falls, the table ends at the floor */
 """
     )
     if not linear:
@@ -318,7 +320,7 @@ int zih_agent_neighbour(int id, int j)
 }}
 
 int zih_agent_diverged(const zih_agent *a) {{ return a->diverged; }}
-int zih_agent_halted(const zih_agent *a) {{ return a->successes > a->nmax + 1 ? 1 : 0; }}
+int zih_agent_halted(const zih_agent *a) {{ return a->successes - 1 > a->nmax ? 1 : 0; }}
 double zih_agent_h(const zih_agent *a) {{ return a->h; }}
 double zih_agent_chi(const zih_agent *a) {{ return a->chi; }}
 unsigned long zih_agent_attempts(const zih_agent *a) {{ return a->attempt; }}
@@ -373,8 +375,8 @@ long zih_resolution_nmax(double max_abs_h0)
        max(RESOLUTION_ULPS eps max|h(0)| / (K + 1/2), BETA_FLOOR), -1 if none. */
     double fl;
     long lo, hi;
-    if (ZIH_BETA_TAB[0] == ZIH_BETA_TAB[ZIH_BETA_TABLE_LEN - 1]) {{
-        return (long)ZIH_NO_FLOOR; /* gamma1 = 1: no floor */
+    if (!ZIH_HAS_FLOOR) {{
+        return ZIH_NO_FLOOR; /* gamma1 = 1: no floor */
     }}
     fl = ZIH_RES_ULPS * DBL_EPSILON * max_abs_h0 / ((double)ZIH_K + 0.5);
     if (!(fl >= ZIH_BETA_FLOOR)) {{
@@ -462,7 +464,7 @@ int zih_agent_init(zih_agent *a, int id, const double x0_user[ZIH_R], long nmax)
     a->successes = 0;
     /* the table serves every floor the engine computes; a larger nmax (the engine's
        "no floor") is the same floor once beta(n) is below BETA_FLOOR */
-    a->nmax = nmax > ZIH_NMAX_LIMIT && ZIH_NMAX_LIMIT >= -1 ? ZIH_NMAX_LIMIT : nmax;
+    a->nmax = ZIH_HAS_FLOOR && nmax > ZIH_NMAX_LIMIT ? ZIH_NMAX_LIMIT : nmax;
     a->attempt = 0;
     for (c = 0; c < ZIH_R; ++c) {{
         double acc = 0.0;
@@ -606,7 +608,7 @@ int zih_controller_init(zih_agent *a, int id, const double rho_hat0[ZIH_R + 1])
     a->diverged = 0;
     a->n = 0;
     a->successes = 0;
-    a->nmax = (long)ZIH_NO_FLOOR; /* (40) floors beta at sqrt(eps) instead */
+    a->nmax = ZIH_NO_FLOOR; /* (40) floors beta at sqrt(eps) instead */
     a->attempt = 0;
     for (j = 0; j < ZIH_R; ++j) {{
         a->xb[j] = 0.0;

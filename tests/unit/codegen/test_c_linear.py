@@ -238,3 +238,27 @@ def test_make_check_and_the_sanitized_host(tmp_path):
     got = np.array([[float(v) for v in ln.split()] for ln in proc.stdout.splitlines()])
     ref = np.asarray(sim.final_state)[0]
     np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12 * float(np.max(np.abs(ref))))
+
+
+def test_gamma1_one_has_no_floor(tmp_path):
+    """gamma1 = 1 (uncertified: beta never zooms): no resolution floor, as in the engine."""
+    d = z.design(EXAMPLES / "auv_k1.toml")
+    pr = d.problem
+    params = d.parameters.replace(one_minus_gamma1=0.0)
+    write_c_library(tmp_path, params, pr.graph.laplacian, canonical=pr.canonical)
+    header = (tmp_path / "zih_agent.h").read_text()
+    assert "#define ZIH_HAS_FLOOR 0" in header and "#define ZIH_BETA_TABLE_LEN 2" in header
+    make(tmp_path, "zih_sim")
+    x0 = np.asarray(pr.initial.states, dtype=float)
+    success = _pattern("bounded", params.T, seed=3)[:2001]
+    p = params
+    sim = simulate_zih_linear(pr.canonical, p.k, pr.graph.laplacian, x0_user=x0, T=p.T, c=p.c,
+                              gamma1=1.0, beta0=p.beta0, K=p.K,
+                              success=success, record="full")
+    assert sim.halted_at[0] < 0
+    sym, states, enc = run_sim(tmp_path / "zih_sim", x0, success)
+    ex = executed(sim)
+    rows = np.flatnonzero(ex[1:]) + 1
+    np.testing.assert_array_equal(sym[rows - 1], np.asarray(sim.codes)[rows, 0, :])
+    np.testing.assert_array_equal(states, np.asarray(sim.final_state)[0])
+    np.testing.assert_array_equal(enc[:, 1], np.asarray(sim.final_chi)[0])
