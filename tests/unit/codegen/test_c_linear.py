@@ -262,3 +262,28 @@ def test_gamma1_one_has_no_floor(tmp_path):
     np.testing.assert_array_equal(sym[rows - 1], np.asarray(sim.codes)[rows, 0, :])
     np.testing.assert_array_equal(states, np.asarray(sim.final_state)[0])
     np.testing.assert_array_equal(enc[:, 1], np.asarray(sim.final_chi)[0])
+
+
+def test_the_wire_format_examples_of_the_docs(built):
+    """docs/wire-format.md's datagrams (and a 3-bit one), packed and unpacked."""
+    name, _, _, folder = built
+    lib = _lib(folder)
+    cases = {"auv-k1": [(1, 0, 0, "00000001000000"), (2, 3, 1, "00000002000301"),
+                        (258, 4, -1, "00000102000403")],
+             "auv-k1600": [(258, 4, -1600, "000001020004" + "09c0")],
+             "ring12-order4": [(258, 11, -1, "00000102000b07"), (7, 2, 3, "00000007000203")]}[name]
+    for attempt, sender, symbol, hexa in cases:
+        buf = ctypes.create_string_buffer(len(hexa) // 2)
+        assert lib.zih_pack(buf, attempt, sender, symbol) == len(hexa) // 2
+        assert buf.raw.hex() == hexa
+        at, snd, got = ctypes.c_ulong(), ctypes.c_int(), ctypes.c_long()
+        assert lib.zih_unpack(bytes.fromhex(hexa), len(hexa) // 2, ctypes.byref(at),
+                              ctypes.byref(snd), ctypes.byref(got)) == 0
+        assert (at.value, snd.value, got.value) == (attempt, sender, symbol)
+    # the most negative two's complement code is never a symbol: refused
+    bits = {"auv-k1": 2, "auv-k1600": 12, "ring12-order4": 3}[name]
+    code = 1 << (bits - 1)
+    raw = bytes.fromhex("000000010000") + code.to_bytes((bits + 7) // 8, "big")
+    at, snd, got = ctypes.c_ulong(), ctypes.c_int(), ctypes.c_long()
+    assert lib.zih_unpack(raw, len(raw), ctypes.byref(at), ctypes.byref(snd),
+                          ctypes.byref(got)) == -6  # ZIH_ESYMBOL
