@@ -378,7 +378,8 @@ printf '%s\\n' "N r steps" "x_11 ... x_1r" ... "s_1 ... s_steps" | ./zih_sim [-s
 ```
 
 It prints the N final states, one agent per line, `%.17g`; with `-s`, first the symbols
-of every attempt (`s k q_0 ... q_{N-1}`).
+of every attempt (`s k q_0 ... q_{N-1}`) and after the states one line `b i beta chi`
+per agent (beta(n) and chi after the last attempt).
 """
     else:
         text += _eso_readme(model)

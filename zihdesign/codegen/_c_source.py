@@ -40,8 +40,10 @@ def _comment_block(model: AgentModel, info: dict[str, str]) -> str:
         f"T = {p.T!r} s, c = {p.c!r}, K = {p.K} ({p.levels} levels, {p.bits} bits), "
         f"beta0 = {p.beta0!r},",
         f"1 - gamma1 = {p.one_minus_gamma1!r}, k = {list(p.k)!r}",
-        f"beta table: n = 0..{len(model.beta) - 1} (numpy's exp; ends past beta < "
-        f"{model.beta_floor:g})",
+        (f"beta table: n = 0..{len(model.beta) - 1} (numpy's exp; ends past beta < "
+         f"{model.beta_floor:g})") if model.kind == "linear" else
+        ("scaling (40): max(beta0 exp(n log gamma1), sqrt(eps)), the C library's exp as in "
+         "the simulator's compiled code"),
         "",
         "Call sequence: README.md. Wire format: zih_pack / zih_unpack, docs/wire-format.md.",
     ]
@@ -63,7 +65,7 @@ def agent_header(model: AgentModel, info: dict[str, str]) -> str:
 #include <stddef.h>
 
 #define ZIH_N {model.n}          /* agents in the designed network */
-#define ZIH_R {model.r}          /* plant order */
+#define ZIH_R {model.r}          /* plant order{"" if linear else " (relative degree r of (1))"} */
 #define ZIH_K {model.K}L         /* quantizer range: symbols in -ZIH_K..ZIH_K */
 #define ZIH_BITS {model.bits}       /* bits of one symbol on the wire */
 #define ZIH_MAX_DEGREE {model.max_degree} /* most neighbours of any agent */
@@ -126,7 +128,9 @@ typedef struct {
         """} zih_agent;
 
 #define ZIH_DIVERGENCE_THRESHOLD """
-        + c_double(model.divergence_threshold)
+        + c_double(model.divergence_threshold if linear else eso["threshold"])
+        + (" /* |x| above it stops a linear agent */" if linear
+           else " /* |chi| above it stops the controller (the simulator's guard) */")
         + """
 
 /* The contract: see README.md for the call sequence. */
@@ -155,7 +159,11 @@ double zih_agent_h(const zih_agent *a);
 double zih_agent_chi(const zih_agent *a);
 unsigned long zih_agent_attempts(const zih_agent *a);
 size_t zih_agent_size(void);                  /* sizeof(zih_agent), for ctypes hosts */
-double zih_beta(long n);                      /* linear: beta(n) from the table (n clamped) */
+"""
+        + ("double zih_beta(long n);                      /* beta(n) from the table (n clamped) */\n"
+           if linear else
+           "double zih_beta(long n);                      /* (40) after n zooms: max(beta0 gamma1^n, sqrt(eps)) */\n")
+        + """
 """
     )
     if not linear:
@@ -550,7 +558,6 @@ static const double ZIH_KG[{max(1, r - 1)}] = {{ {kk} }};  /* k_1..k_(r-1) */
 #define ZIH_BETA0 {c_double(model.params.beta0)}
 #define ZIH_LOG_RATE {c_double(model.log_rate)}
 #define ZIH_SQRT_EPS {c_double(eso["sqrt_eps"])}
-#define ZIH_NL_THRESHOLD {c_double(eso["threshold"])}
 
 /* (40): beta after n zooms, max(beta0 exp(n log gamma1), sqrt(eps)), exp of the C library
    as in the simulator's compiled code. */
@@ -690,7 +697,7 @@ void zih_agent_attempt(zih_agent *a, int success, const long *neighbour_symbols)
         a->v = 0.0; /* the holding rule: no consensus action after a failed attempt */
     }}
     a->attempt += 1;
-    if (!(fabs(a->chi) <= ZIH_NL_THRESHOLD)) {{
+    if (!(fabs(a->chi) <= ZIH_DIVERGENCE_THRESHOLD)) {{
         a->diverged = 1;
     }}
 }}

@@ -287,3 +287,20 @@ def test_the_wire_format_examples_of_the_docs(built):
     at, snd, got = ctypes.c_ulong(), ctypes.c_int(), ctypes.c_long()
     assert lib.zih_unpack(raw, len(raw), ctypes.byref(at), ctypes.byref(snd),
                           ctypes.byref(got)) == -6  # ZIH_ESYMBOL
+
+
+def test_init_and_table_lookups_refuse_bad_arguments(built):
+    """The negative codes of zih_agent.h: bad id, nmax < -1, a non-finite state."""
+    _, _, x0, folder = built
+    lib = _lib(folder)
+    n, r = x0.shape
+    a = (ctypes.c_double * (lib.zih_agent_size() // 8 + 1))()
+    x = (ctypes.c_double * r)(*x0[0])
+    assert lib.zih_agent_init(a, n, x, 10) == -1  # ZIH_EID
+    assert lib.zih_agent_init(a, -1, x, 10) == -1
+    assert lib.zih_agent_init(a, 0, x, -2) == -2  # ZIH_ENMAX
+    bad = (ctypes.c_double * r)(*([float("nan")] + [0.0] * (r - 1)))
+    assert lib.zih_agent_init(a, 0, bad, 10) == -3  # ZIH_ESTATE
+    assert lib.zih_agent_init(a, 0, x, -1) == 0  # nmax = -1: no update is ever executed
+    assert lib.zih_agent_degree(n) == -1 and lib.zih_agent_neighbour(0, n) == -1
+    assert lib.zih_pack(ctypes.create_string_buffer(16), 1 << 32, 0, 0) == 0
