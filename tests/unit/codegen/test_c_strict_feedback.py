@@ -76,7 +76,7 @@ def _agent(lib):
 
 
 def _simulate(d):
-    from zihdesign.sim._nonlinear import simulate_zih_nonlinear
+    from zihdesign.sim import simulate_zih_nonlinear  # loads casadi (optional, skipped above)
 
     pr = d.problem
     x0, z0 = initial_states(pr, 1, np.random.default_rng(4))
