@@ -304,3 +304,16 @@ def test_init_and_table_lookups_refuse_bad_arguments(built):
     assert lib.zih_agent_init(a, 0, x, -1) == 0  # nmax = -1: no update is ever executed
     assert lib.zih_agent_degree(n) == -1 and lib.zih_agent_neighbour(0, n) == -1
     assert lib.zih_pack(ctypes.create_string_buffer(16), 1 << 32, 0, 0) == 0
+
+
+def test_the_makefile_undoes_fast_math_and_fma_given_in_cflags(tmp_path):
+    """``make CFLAGS="-O3 -ffast-math -march=native"`` still reproduces the simulator bit for
+    bit: ZIHFLAGS (-ffp-contract=off -fno-fast-math) come after CFLAGS."""
+    d = z.design(EXAMPLES / "auv_k1.toml")
+    d.export_c(tmp_path)
+    make(tmp_path, "zih_sim", "CFLAGS=-O3 -ffast-math -march=native")
+    x0 = np.asarray(d.problem.initial.states, dtype=float)
+    success = _pattern("bounded", d.parameters.T, seed=11)
+    sim = _python_run(d, x0, success)
+    sym, states, enc = run_sim(tmp_path / "zih_sim", x0, success)
+    _compare(sim, sym, states, enc, exact=True)
