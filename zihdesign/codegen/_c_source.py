@@ -136,6 +136,8 @@ typedef struct {
 /* The contract: see README.md for the call sequence. */
 """
         + ("int  zih_agent_init(zih_agent *a, int id, const double x0_user[ZIH_R], long nmax);\n"
+           "int  zih_agent_init_canonical(zih_agent *a, int id, const double x0_canonical[ZIH_R],\n"
+           "                              long nmax);  /* x_c = P x given by the host */\n"
            if linear else "")
         + """int  zih_agent_degree(int id);
 int  zih_agent_neighbour(int id, int j);
@@ -150,6 +152,7 @@ int  zih_unpack(const unsigned char *buf, size_t len, unsigned long *attempt,
 /* Helpers. */
 """
         + ("double zih_h_of_user(const double x_user[ZIH_R]);  /* h(0) of a user-coordinate state */\n"
+           "double zih_h_of_canonical(const double x_canonical[ZIH_R]);  /* h of a canonical state */\n"
            "long zih_resolution_nmax(double max_abs_h0);  /* the engine's floor for max_i |h_i(0)| */\n"
            if linear else "")
         + """int  zih_agent_diverged(const zih_agent *a);
@@ -364,10 +367,15 @@ double zih_beta(long n)
     return ZIH_BETA_TAB[n];
 }}
 
+double zih_h_of_canonical(const double xc[ZIH_R])
+{{
+    double hv;
+{_h_of(model, "xc")}    return hv;
+}}
+
 double zih_h_of_user(const double x_user[ZIH_R])
 {{
     double xc[ZIH_R];
-    double hv;
     int c, m;
     for (c = 0; c < ZIH_R; ++c) {{
         double acc = 0.0;
@@ -376,7 +384,7 @@ double zih_h_of_user(const double x_user[ZIH_R])
         }}
         xc[c] = acc;
     }}
-{_h_of(model, "xc")}    return hv;
+    return zih_h_of_canonical(xc);
 }}
 
 long zih_resolution_nmax(double max_abs_h0)
@@ -448,11 +456,23 @@ static void zih_plant_step(zih_agent *a)
     }}
 }}
 
-int zih_agent_init(zih_agent *a, int id, const double x0_user[ZIH_R], long nmax)
+static void zih_to_canonical(const double x_user[ZIH_R], double xc[ZIH_R])
+{{
+    int c, m;
+    for (c = 0; c < ZIH_R; ++c) {{
+        double acc = 0.0;
+        for (m = 0; m < ZIH_R; ++m) {{
+            acc += ZIH_P[c * ZIH_R + m] * x_user[m];
+        }}
+        xc[c] = acc;
+    }}
+}}
+
+int zih_agent_init_canonical(zih_agent *a, int id, const double x0_canonical[ZIH_R], long nmax)
 {{
     double hv;
-    int c, m;
-    if (a == NULL || x0_user == NULL) {{
+    int m;
+    if (a == NULL || x0_canonical == NULL) {{
         return ZIH_EARG;
     }}
     if (id < 0 || id >= ZIH_N) {{
@@ -462,7 +482,7 @@ int zih_agent_init(zih_agent *a, int id, const double x0_user[ZIH_R], long nmax)
         return ZIH_ENMAX;
     }}
     for (m = 0; m < ZIH_R; ++m) {{
-        if (!(fabs(x0_user[m]) <= DBL_MAX)) {{
+        if (!(fabs(x0_canonical[m]) <= DBL_MAX)) {{
             return ZIH_ESTATE;
         }}
     }}
@@ -476,12 +496,8 @@ int zih_agent_init(zih_agent *a, int id, const double x0_user[ZIH_R], long nmax)
        "no floor") is the same floor once beta(n) is below BETA_FLOOR */
     a->nmax = ZIH_HAS_FLOOR && nmax > ZIH_NMAX_LIMIT ? ZIH_NMAX_LIMIT : nmax;
     a->attempt = 0;
-    for (c = 0; c < ZIH_R; ++c) {{
-        double acc = 0.0;
-        for (m = 0; m < ZIH_R; ++m) {{
-            acc += ZIH_P[c * ZIH_R + m] * x0_user[m];
-        }}
-        a->xb[c] = acc;
+    for (m = 0; m < ZIH_R; ++m) {{
+        a->xb[m] = x0_canonical[m];
     }}
 {_h_of(model, "a->xb")}    a->h = hv;
     a->chi = 0.0;
@@ -491,6 +507,22 @@ int zih_agent_init(zih_agent *a, int id, const double x0_user[ZIH_R], long nmax)
     /* instant 0 (v_0 = 0): nothing is quantized, u(0) = 0 keeps h(1) = h(0) */
     zih_plant_step(a);
     return ZIH_OK;
+}}
+
+int zih_agent_init(zih_agent *a, int id, const double x0_user[ZIH_R], long nmax)
+{{
+    double xc[ZIH_R];
+    int m;
+    if (a == NULL || x0_user == NULL) {{
+        return ZIH_EARG;
+    }}
+    for (m = 0; m < ZIH_R; ++m) {{
+        if (!(fabs(x0_user[m]) <= DBL_MAX)) {{
+            return ZIH_ESTATE;
+        }}
+    }}
+    zih_to_canonical(x0_user, xc);
+    return zih_agent_init_canonical(a, id, xc, nmax);
 }}
 
 void zih_agent_attempt(zih_agent *a, int success, const long *neighbour_symbols)

@@ -42,11 +42,11 @@ def sim_input(x0: np.ndarray, success: np.ndarray) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run_sim(program: Path, x0: np.ndarray,
-            success: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Run ``program -s``: symbols (steps, N) for attempts 1..steps, final states (N, r),
-    and (N, 2) final ``beta(n)`` and ``chi`` of each agent."""
-    proc = subprocess.run([str(program), "-s"], input=sim_input(x0, success),
+def run_sim(program: Path, x0: np.ndarray, success: np.ndarray,
+            *flags: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Run ``program -s [flags]``: symbols (steps, N) for attempts 1..steps, final states
+    (N, r), and (N, 2) final ``beta(n)`` and ``chi`` of each agent."""
+    proc = subprocess.run([str(program), "-s", *flags], input=sim_input(x0, success),
                           capture_output=True, text=True, timeout=TIMEOUT)
     assert proc.returncode == 0, proc.stderr
     sym, states, enc = [], [], []

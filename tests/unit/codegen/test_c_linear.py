@@ -317,3 +317,68 @@ def test_the_makefile_undoes_fast_math_and_fma_given_in_cflags(tmp_path):
     sim = _python_run(d, x0, success)
     sym, states, enc = run_sim(tmp_path / "zih_sim", x0, success)
     _compare(sim, sym, states, enc, exact=True)
+
+
+class _Canonical:
+    """A canonical form given by hand: ``x_c = P x``."""
+
+    def __init__(self, a, P):
+        self.a = np.asarray(a, dtype=float)
+        self.P = np.asarray(P, dtype=float)
+        self.P_inv = np.linalg.inv(self.P)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_networks_plants_and_parameters(tmp_path, seed):
+    """Seeded random cases (weighted random graphs, orders 1-5 with zero gains, K up to
+    10^6, coordinate changes), uncertified on purpose: the C must follow the engine
+    wherever it goes over 3,000 attempts (cases 0 and 2 reach the resolution floor).
+
+    The initial states are given in canonical coordinates (``zih_sim -c``): numpy's
+    ``x @ P.T`` (BLAS) and the C's index-order sum may differ in the last bit, which an
+    unstable closed loop like these amplifies into other symbols (docs/deploy.md)."""
+    import warnings
+
+    import scipy.sparse as sp
+
+    from zihdesign.parameters import ProtocolParameters
+    from zihdesign.sim import simulate_zih_canonical
+
+    rng = np.random.default_rng(100 + seed)
+    n = int(rng.integers(3, 9))
+    r = [1, 2, 3, 4, 5, 3][seed]
+    W = np.triu(rng.uniform(0.2, 2.0, (n, n)) * (rng.random((n, n)) < 0.5), 1)
+    W[np.arange(n - 1), np.arange(1, n)] = rng.uniform(0.5, 1.5, n - 1)  # a path: connected
+    W = W + W.T
+    L = sp.csr_array(np.diag(W.sum(axis=1)) - W)
+    k = rng.uniform(-0.6, 0.6, r - 1)
+    k[rng.random(r - 1) < 0.3] = 0.0
+    a = rng.uniform(-0.5, 0.5, r)
+    P = np.eye(r) + (0.0 if seed == 0 else 0.4) * rng.standard_normal((r, r))
+    canon = _Canonical(a, P)
+    K = int([1, 3, 1600, 10**6, 7, 2][seed])
+    params = ProtocolParameters(T=float(rng.uniform(0.1, 1.0)), K=K,
+                                c=float(rng.uniform(0.01, 0.3)),
+                                one_minus_gamma1=float(rng.uniform(0.005, 0.05)),
+                                beta0=float(rng.uniform(1.0, 50.0)), C_h=1.0, k=tuple(k))
+    write_c_library(tmp_path, params, L, canonical=canon)
+    make(tmp_path, "zih_sim")
+    xc0 = rng.uniform(-20.0, 20.0, (n, r))
+    success = BoundedLosses(max_consecutive=6, mode="random", p=0.6).sample_run(
+        3001, T=params.T, rng=np.random.default_rng(seed))
+    p = params
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # an unstable A~ is warned about; it is the point
+        sim = simulate_zih_canonical(a, p.k, L, x0=xc0, T=p.T, c=p.c, gamma1=p.gamma1,
+                                     one_minus_gamma1=p.one_minus_gamma1, beta0=p.beta0,
+                                     K=p.K, success=success, record="full")
+    sym, states, enc = run_sim(tmp_path / "zih_sim", xc0, success, "-c")
+    ex = executed(sim)
+    last = 3000 if sim.diverged_at[0] < 0 else int(sim.diverged_at[0]) - 1
+    assert sym.shape[0] == last
+    rows = np.flatnonzero(ex[1 : last + 1]) + 1
+    np.testing.assert_array_equal(sym[rows - 1], np.asarray(sim.codes)[rows, 0, :])
+    np.testing.assert_array_equal(enc[:, 1], np.asarray(sim.final_chi)[0])
+    np.testing.assert_array_equal(enc[:, 0], np.full(n, sim.final_beta[0]))
+    ref = np.asarray(sim.final_state)[0] @ canon.P_inv.T  # canonical -> user
+    np.testing.assert_allclose(states, ref, rtol=1e-12, atol=1e-12 * float(np.abs(ref).max()))
