@@ -343,7 +343,9 @@ same order (doubles evaluated in binary64: `FLT_EVAL_METHOD` is checked at compi
 
 ## What the host supplies
 
-- its id `0..ZIH_N-1` and its initial state in the user's coordinates;
+- its id `0..ZIH_N-1` and its initial state in the user's coordinates (or, with
+  `zih_agent_init_canonical`, in the canonical ones, ``x_c = P x``, computed by the host:
+  bit-equal to a Python simulation started from the same canonical state);
 - the resolution floor `nmax`: the Python simulator computes it from the largest
   ``|h_i(0)|`` over all agents, `nmax = zih_resolution_nmax(max_i |zih_h_of_user(x_i(0))|)`;
   a host that cannot know every agent's initial state passes
