@@ -341,6 +341,9 @@ No `malloc`, no mutable global, no I/O in the library: an agent is one fixed-siz
 never `-ffast-math`: the library performs the Python engine's float64 operations in the
 same order (doubles evaluated in binary64: `FLT_EVAL_METHOD` is checked at compile time).
 
+"""
+    if linear:
+        text += f"""
 ## What the host supplies
 
 - its id `0..ZIH_N-1` and its initial state in the user's coordinates (or, with
@@ -357,7 +360,6 @@ same order (doubles evaluated in binary64: `FLT_EVAL_METHOD` is checked at compi
 A network where attempt k fails for one agent fails for all (DoS blocks the channel):
 every agent must pass the same success flag, or the decoders drift apart.
 """
-    if linear:
         text += """
 ## Call sequence (linear designs)
 
@@ -420,6 +422,10 @@ measured output ``y = x_1``, the saturated estimates, h-bar (36), the encoder (3
 the scaling (40) floored at sqrt(eps), the decoders (38) and the input (39). The ESO
 runs `ZIH_ESO_STEPS` = {eso.get("steps")} steps per sampling interval
 (`ZIH_ESO_DT` = {eso.get("dt")!r} s); each step is exact for y and u held over it.
+
+What the host supplies: the agent's id `0..ZIH_N-1`; at each ESO step the measured
+output y; at each attempt whether it got through (the same for every agent: DoS blocks
+the channel) and the neighbours' symbols, ordered as `zih_agent_neighbour(id, 0..degree-1)`.
 
 ```c
 zih_agent a;
