@@ -91,7 +91,7 @@ class AgentModel:
     params : ProtocolParameters
     eso : dict or None
         Strict-feedback designs: ``eps``, ``l``, ``M``, ``k`` and the sampling of the
-        controller (see :mod:`zihdesign.codegen._c_eso`).
+        controller (:func:`zihdesign.codegen.eso_inputs`).
     """
 
     kind: str
@@ -170,7 +170,7 @@ class AgentModel:
             A linear plant's canonical form: attributes ``a``, ``P`` and ``P_inv``
             (``x_c = P x``). Exactly one of ``canonical`` and ``eso`` is given.
         eso : dict, optional
-            A strict-feedback design's controller (:func:`zihdesign.codegen._c_eso.eso_inputs`).
+            A strict-feedback design's controller (:func:`zihdesign.codegen.eso_inputs`).
 
         Raises
         ------

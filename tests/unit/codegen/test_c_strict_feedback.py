@@ -194,3 +194,20 @@ def test_scaling_is_floored_at_sqrt_eps(exported):
     ref = [max(p.beta0 * math.exp(n * lg), floor) for n in range(3000)]  # libm's exp too
     assert got == ref
     assert got[-1] == floor and got[0] == p.beta0
+
+
+def test_cli_exports_the_design_json_of_a_strict_feedback_design(exported, tmp_path):
+    from typer.testing import CliRunner
+
+    from zihdesign.cli import app
+
+    d, _, folder = exported
+    d.to_json(tmp_path / "design.json")
+    res = CliRunner().invoke(app, ["export", str(tmp_path / "design.json"), "-o",
+                                   str(tmp_path / "agent")])
+    assert res.exit_code == 0, res.output
+    assert res.output.startswith("strict-feedback agent library: N = 5, r = 3, K = 1")
+    assert not (tmp_path / "agent" / "zih_sim.c").exists()
+    # the same library as Design.export_c of the design in memory
+    for name in ("zih_agent.h", "zih_agent.c", "Makefile"):
+        assert (tmp_path / "agent" / name).read_text() == (folder / name).read_text()
