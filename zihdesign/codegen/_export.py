@@ -11,6 +11,7 @@ from zihdesign._core.io import lock, stage
 from zihdesign._version import __version__
 from zihdesign.codegen._c_files import makefile, readme, sim_source, test_source
 from zihdesign.codegen._c_source import agent_header, agent_source
+from zihdesign.codegen._c_udp import udp_agent_source
 from zihdesign.codegen._model import AgentModel
 from zihdesign.errors import SpecError
 from zihdesign.parameters import ProtocolParameters
@@ -53,7 +54,8 @@ def c_library(
     -------
     dict
         ``zih_agent.h``, ``zih_agent.c``, ``zih_test.c``, ``Makefile``, ``README.md`` and,
-        for linear designs, ``zih_sim.c``.
+        for linear designs, ``zih_sim.c`` and ``zih_agent_udp.c`` (one agent as a process
+        on a UDP socket, ``zihdesign loopback``).
 
     Raises
     ------
@@ -76,6 +78,7 @@ def c_library(
     }
     if model.kind == "linear":
         files["zih_sim.c"] = sim_source(model)
+        files["zih_agent_udp.c"] = udp_agent_source(model)
     return files
 
 

@@ -17,7 +17,8 @@ from zihdesign.parameters import ProtocolParameters
 
 runner = CliRunner()
 
-FILES = ("zih_agent.h", "zih_agent.c", "zih_test.c", "Makefile", "README.md", "zih_sim.c")
+FILES = ("zih_agent.h", "zih_agent.c", "zih_test.c", "Makefile", "README.md", "zih_sim.c",
+         "zih_agent_udp.c")
 
 
 @pytest.fixture(scope="module")
