@@ -26,6 +26,8 @@ _LAZY = {
     "Campaign": ".workflow._campaign",
     "campaign": ".workflow._campaign",
     "Horizon": ".workflow._horizon",
+    "LoopbackResult": ".workflow._loopback",
+    "loopback": ".workflow._loopback",
     "Graph": ".graph",
     "Spectrum": ".graph",
     "family": ".graph",
@@ -60,6 +62,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from zihdesign.workflow._campaign import Campaign, campaign
     from zihdesign.workflow._design import Design
     from zihdesign.workflow._horizon import Horizon
+    from zihdesign.workflow._loopback import LoopbackResult, loopback
     from zihdesign.workflow._margins import MarginStudy, empirical_margins
     from zihdesign.workflow._problem import Problem, build_problem
     from zihdesign.workflow._results import Verification
@@ -95,6 +98,7 @@ __all__ = [
     "Graph",
     "Horizon",
     "InfeasibleError",
+    "LoopbackResult",
     "MarginStudy",
     "ParetoTable",
     "Problem",
@@ -117,6 +121,7 @@ __all__ = [
     "empirical_margins",
     "family",
     "load_spec",
+    "loopback",
     "normal_form",
     "pareto",
     "pareto_table",

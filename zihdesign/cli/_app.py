@@ -184,8 +184,11 @@ def _origin(filename: str) -> str:
 #: max_memory keep their library names (a K range or budget refused as a request).
 _FLAG_FIELDS = {
     "--runs": ("simulate.runs", "campaign.runs"),
-    "--steps": ("simulate.steps",),
+    "--steps": ("simulate.steps", "loopback.steps"),
     "--seed": ("simulate.seed", "campaign.seed"),
+    "--dos": ("loopback.dos",),
+    "--attempt-timeout": ("loopback.attempt_timeout",),
+    "--timeout": ("loopback.timeout",),
     "--chunk": ("campaign.chunk",),
     "--workers": ("workers",),
     "--scheduler": ("scheduler",),
@@ -720,6 +723,44 @@ def export(
               f"{ex.bits} bits a symbol, {ex.datagram_bytes}-byte datagrams ({d.status}); "
               f"build it with `make -C {out}`")
         _wrote(files)
+
+
+@app.command()
+def loopback(
+    design_json: Annotated[Path, typer.Argument(help="A design.json of a linear design (`zihdesign design`).")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="Output folder: loopback.json and the built agent/.")],
+    steps: Annotated[int | None, typer.Option("--steps", help="Attempts, 1..100000 (default 400).")] = None,
+    dos: Annotated[str | None, typer.Option("--dos", help="A [dos] table replacing the spec's, as TOML inline-table text, e.g. 'model = \"bounded\", max_consecutive = 4, mode = \"random\", p = 0.5'.")] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Seed of the DoS pattern and initial states (as `zihdesign simulate --seed`).")] = None,
+    attempt_timeout: Annotated[float, typer.Option("--attempt-timeout", help="Seconds a process waits for the next message before the run stops.")] = 5.0,
+    timeout: Annotated[float | None, typer.Option("--timeout", help="Seconds the whole run may take (default 60 + steps x 0.055).")] = None,
+    allow_uncertified: Annotated[bool, typer.Option("--allow-uncertified", help="Run a design whose certificate does not hold.")] = False,
+    wait: WaitOpt = False,
+    quiet: QuietOpt = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Run the exported C agents as separate processes over UDP on 127.0.0.1 through a jammer.
+
+    Exports and builds the agent program into OUT/agent (a C compiler is needed), starts
+    one process per agent and a relay that drops the datagrams of the attempts the DoS
+    pattern jams, and writes OUT/loopback.json with equals_simulation: whether the final
+    states equal `zihdesign simulate` on the same pattern (docs/deploy.md, "Loopback").
+    Exit 1 when they do not.
+    """
+    with _guard(design_json):
+        with _out_lock(out, wait):
+            res = z.loopback(design_json, out, steps=steps, dos=dos, seed=seed,
+                                      attempt_timeout=attempt_timeout, timeout=timeout,
+                                      allow_uncertified=allow_uncertified)
+        path = out / "loopback.json"
+        if as_json:
+            _print_json({"loopback": res.to_dict(), "files": [str(path)]})
+        else:
+            _echo(res.summary())
+            _wrote([path])
+    if not res.equals_simulation:
+        _say("error: the loopback run does not equal the simulation (see loopback.json)")
+        raise typer.Exit(EXIT_INTERNAL)
 
 
 @app.command("normal-form")

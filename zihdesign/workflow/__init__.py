@@ -20,6 +20,7 @@ from zihdesign.workflow._design import Design
 from zihdesign.workflow._engine import Chunk, ChunkRun, map_tasks, run_chunks
 from zihdesign.workflow._export_file import export_design_json
 from zihdesign.workflow._horizon import Horizon
+from zihdesign.workflow._loopback import LoopbackResult, loopback
 from zihdesign.workflow._margins import MarginStudy, empirical_margins
 from zihdesign.workflow._report_file import report_design_json
 from zihdesign.workflow._reporting import report_inputs
@@ -37,6 +38,7 @@ __all__ = [
     "EsoBlock",
     "GainsBlock",
     "Horizon",
+    "LoopbackResult",
     "MarginStudy",
     "Problem",
     "Provenance",
@@ -53,6 +55,7 @@ __all__ = [
     "empirical_margins",
     "export_design_json",
     "feng_ishii_level_bound",
+    "loopback",
     "map_tasks",
     "normal_form",
     "pareto",

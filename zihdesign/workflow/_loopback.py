@@ -33,7 +33,7 @@ import numpy as np
 from zihdesign._core.io import lock, prepare_out, read_json, to_jsonable, write_atomic
 from zihdesign._core.warnings import ZihWarning
 from zihdesign.codegen._c_udp import LOOPBACK_MAX_STEPS
-from zihdesign.errors import SimulationError, SpecError
+from zihdesign.errors import SimulationError, SpecError, ZihError
 from zihdesign.workflow._design import Design
 from zihdesign.workflow._export import _problem as _recorded_problem
 from zihdesign.workflow._export import export_design
@@ -210,6 +210,43 @@ def _check_number(value: Any, name: str, lo: float, hi: float, *, integer: bool)
         raise SimulationError(f"must be {kind} in {lo:g}..{hi:g}, got {value!r}",
                               field=f"loopback.{name}")
     return int(value) if integer else float(value)
+
+
+def _dos_table(dos: Any) -> dict | None:
+    """``dos`` as a ``[dos]`` table: a mapping, or TOML inline-table text (braces optional),
+    e.g. ``model = "bounded", max_consecutive = 4``."""
+    if dos is None:
+        return None
+    if isinstance(dos, Mapping):
+        return dict(dos)
+    if isinstance(dos, str):
+        import tomllib  # the standard library's parser: data only, nothing is evaluated
+
+        text = dos.strip()
+        if not (text.startswith("{") and text.endswith("}")):
+            text = "{" + text + "}"
+        try:
+            return dict(tomllib.loads(f"dos = {text}")["dos"])
+        except (tomllib.TOMLDecodeError, TypeError, ValueError) as exc:
+            raise SpecError(
+                f"not a TOML inline table ({exc}); e.g. "
+                "'model = \"bounded\", max_consecutive = 4, mode = \"random\", p = 0.5'",
+                field="loopback.dos",
+            ) from None
+    raise SpecError(f"must be a [dos] table or its TOML text, got {type(dos).__name__}",
+                    field="loopback.dos")
+
+
+def _spec_with(toml_text: str, dos: dict | None) -> str | dict:
+    """The design's recorded spec, its ``[dos]`` table replaced by ``dos`` if given: what
+    ``zihdesign simulate`` would run with that table in the file."""
+    if dos is None:
+        return toml_text
+    import tomllib
+
+    spec = tomllib.loads(toml_text)
+    spec["dos"] = dos
+    return spec
 
 
 def _pattern_summary(ok: np.ndarray) -> dict[str, int]:
@@ -393,7 +430,7 @@ def loopback(
     out: str | Path,
     *,
     steps: int | None = None,
-    dos: Mapping | None = None,
+    dos: Mapping | str | None = None,
     seed: int | None = None,
     attempt_timeout: float = 5.0,
     grace: float = 0.005,
@@ -421,8 +458,9 @@ def loopback(
         Output folder (``loopback.json`` and ``agent/``).
     steps : int, optional
         Attempts, ``1..100000`` (default 400).
-    dos : mapping, optional
-        A ``[dos]`` table replacing the spec's (e.g. ``{"model": "bounded", ...}``).
+    dos : mapping or str, optional
+        A ``[dos]`` table replacing the spec's (e.g. ``{"model": "bounded", ...}``), or
+        its TOML inline-table text (``'model = "bounded", max_consecutive = 4'``).
     seed : int, optional
         Seed of the DoS pattern and the initial states, as ``zihdesign simulate --seed``.
     attempt_timeout : float
@@ -464,9 +502,7 @@ def loopback(
     grace = _check_number(grace, "grace", 0.0, 1.0, integer=False)
     total = 60.0 + steps * (grace + 0.05) if timeout is None else timeout
     total = _check_number(total, "timeout", 0.1, 86400.0, integer=False)
-    if dos is not None and not isinstance(dos, Mapping):
-        raise SimulationError(f"must be a table ({{'model': ...}}), got {dos!r}",
-                              field="loopback.dos")
+    dos = _dos_table(dos)
     if not isinstance(design, Design):
         design = Design.from_json(design)
     problem = _recorded_problem(design)
@@ -486,16 +522,21 @@ def loopback(
         with warnings.catch_warnings():
             # "consensus not reached": a short run is the point here, not a finding
             warnings.simplefilter("ignore", ZihWarning)
-            v = simulate(design.spec_toml(), design=design, steps=steps, runs=1, seed=seed,
-                         dos=None if dos is None else dict(dos), record="final")
+            try:
+                v = simulate(_spec_with(design.spec_toml(), dos), design=design, steps=steps,
+                             runs=1, seed=seed, record="final")
+            except ZihError as exc:
+                if dos is None or not str(exc.field or "").startswith("dos"):
+                    raise
+                # the table came from the caller: name the option, then the spec's field
+                raise SpecError(str(exc), field="loopback.dos") from None
         res = v.result
         success = np.asarray(res.success, dtype=bool)[0]
         ok = success[1 : steps + 1]
         x0 = np.asarray(res.x, dtype=float)[0, 0]
         ref = np.asarray(res.final_state, dtype=float)[0]
-        ex = export_design(design, out / "agent", allow_uncertified=allow_uncertified)
-        _build(out / "agent", cc)
-        nmax, nbs = _library_tables(out / "agent" / "libzih_agent.so", x0)
+        agent = out / "agent"
+        fresh = not agent.exists()
         procs = _Processes()
         previous = None
         if threading.current_thread() is threading.main_thread():
@@ -503,19 +544,27 @@ def loopback(
                 # the CLI installs its own; a library caller gets the cleanup too
                 previous = signal.signal(signal.SIGTERM, _on_sigterm)
         tmp = Path(tempfile.mkdtemp(prefix="zih-loopback-"))
+        done = False
         try:
-            counts, outs, wall = _run(procs, tmp, out / "agent" / "zih_agent_udp", n, steps,
-                                      nmax, x0, nbs, ok, ex.datagram_bytes,
-                                      attempt_timeout, grace, total)
-        finally:
+            ex = export_design(design, agent, allow_uncertified=allow_uncertified)
+            _build(agent, cc)
+            nmax, nbs = _library_tables(agent / "libzih_agent.so", x0)
+            counts, outs, wall = _run(procs, tmp, agent / "zih_agent_udp", n, steps, nmax, x0,
+                                      nbs, ok, ex.datagram_bytes, attempt_timeout, grace,
+                                      total)
             procs.close()
+            result = _result(out, design, ex, steps, v.dos, ok, nbs, counts, outs, ref, wall,
+                             {"attempt_timeout": attempt_timeout, "grace": grace,
+                              "total_timeout": total})
+            write_atomic(out / LOOPBACK_JSON, json.dumps(result.to_dict(), indent=2) + "\n")
+            done = True
+        finally:
+            procs.close()  # kill and reap whatever still runs, on any exit from the block
             shutil.rmtree(tmp, ignore_errors=True)
+            if not done and fresh:  # a failed run leaves no half-made folder behind
+                shutil.rmtree(agent, ignore_errors=True)
             if previous is not None:
                 signal.signal(signal.SIGTERM, previous)
-        result = _result(out, design, ex, steps, v.dos, ok, nbs, counts, outs, ref, wall,
-                         {"attempt_timeout": attempt_timeout, "grace": grace,
-                          "total_timeout": total})
-        write_atomic(out / LOOPBACK_JSON, json.dumps(result.to_dict(), indent=2) + "\n")
     return result
 
 
