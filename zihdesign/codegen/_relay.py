@@ -1,8 +1,9 @@
 """The jammer/relay process of ``zihdesign loopback`` (docs/deploy.md, "Loopback").
 
-Run as ``python -m zihdesign.codegen._relay FD`` with its configuration as one JSON
+Run as ``python -m zihdesign.codegen._relay FD [LABEL]`` with its configuration as one JSON
 object on standard input; ``FD`` is a UDP socket bound to 127.0.0.1 that the parent
-created (so the parent knows the port before any agent starts). The relay waits for the
+created (so the parent knows the port before any agent starts); ``LABEL`` (the run's
+output folder) only names the process in ``ps``. The relay waits for the
 hello of every agent, then drives the attempts in lock-step: it opens attempt k with a
 tick to every agent, collects the N datagrams of attempt k (one per agent, the wire
 format of docs/wire-format.md), drops them all when the DoS pattern jams attempt k and
@@ -121,7 +122,7 @@ def relay(sock: socket.socket, cfg: dict[str, Any]) -> dict[str, Any]:
 
 
 def main(argv: list[str]) -> int:
-    """Entry point: ``argv = [FD]``, the configuration on standard input."""
+    """Entry point: ``argv = [FD, LABEL]``, the configuration on standard input."""
     try:
         fd = int(argv[0])
         cfg = json.loads(sys.stdin.read())

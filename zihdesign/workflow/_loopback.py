@@ -372,8 +372,8 @@ def _on_sigterm(signum: int, frame: Any) -> None:
     raise SystemExit(128 + signum)
 
 
-def _run(procs: _Processes, tmp: Path, exe: Path, n: int, steps: int, nmax: int,
-         x0: np.ndarray, nbs: list[list[int]], ok: np.ndarray, datagram_bytes: int,
+def _run(procs: _Processes, tmp: Path, label: str, exe: Path, n: int, steps: int,
+         nmax: int, x0: np.ndarray, nbs: list[list[int]], ok: np.ndarray, datagram_bytes: int,
          attempt_timeout: float, grace: float, total: float) -> tuple[dict, list[str], float]:
     t0 = time.monotonic()
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -385,7 +385,7 @@ def _run(procs: _Processes, tmp: Path, exe: Path, n: int, steps: int, nmax: int,
                "attempt_timeout": attempt_timeout, "startup_timeout": STARTUP_TIMEOUT,
                "total_timeout": total}
         relay = procs.start("relay", [sys.executable, "-m", "zihdesign.codegen._relay",
-                                      str(sock.fileno())], tmp / "relay.err",
+                                      str(sock.fileno()), label], tmp / "relay.err",
                             stdin=subprocess.PIPE, pass_fds=(sock.fileno(),))
         assert relay.stdin is not None
         relay.stdin.write(json.dumps(cfg).encode())
@@ -485,7 +485,7 @@ def loopback(
     Raises
     ------
     SpecError
-        The design is not certified (``export.status``) or not linear
+        The design is not certified (``loopback.status``) or not linear
         (``loopback.plant``).
     SimulationError
         A limit is out of range (``loopback.steps``, ``loopback.agents``, ...) — checked
@@ -505,6 +505,13 @@ def loopback(
     dos = _dos_table(dos)
     if not isinstance(design, Design):
         design = Design.from_json(design)
+    if not allow_uncertified and (not design.certified or design.trust.forged):
+        status = "forged" if design.trust.forged else design.status
+        raise SpecError(
+            f"the design is {status} ({design.trust.reason or design.certificate.theorem}); "
+            "run it anyway with allow_uncertified=True (--allow-uncertified)",
+            field="loopback.status",
+        )
     problem = _recorded_problem(design)
     if problem.canonical is None:
         raise SpecError(
@@ -549,9 +556,9 @@ def loopback(
             ex = export_design(design, agent, allow_uncertified=allow_uncertified)
             _build(agent, cc)
             nmax, nbs = _library_tables(agent / "libzih_agent.so", x0)
-            counts, outs, wall = _run(procs, tmp, agent / "zih_agent_udp", n, steps, nmax, x0,
-                                      nbs, ok, ex.datagram_bytes, attempt_timeout, grace,
-                                      total)
+            counts, outs, wall = _run(procs, tmp, str(out), agent / "zih_agent_udp", n, steps,
+                                      nmax, x0, nbs, ok, ex.datagram_bytes, attempt_timeout,
+                                      grace, total)
             procs.close()
             result = _result(out, design, ex, steps, v.dos, ok, nbs, counts, outs, ref, wall,
                              {"attempt_timeout": attempt_timeout, "grace": grace,
