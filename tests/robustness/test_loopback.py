@@ -29,6 +29,7 @@ from _cli import EXAMPLES, ROOT, env, run_inprocess
 
 import zihdesign as z
 from zihdesign._core.warnings import ZihWarning
+from zihdesign.dos import BoundedLosses
 from zihdesign.errors import SimulationError, SpecError
 from zihdesign.sim import simulate_zih_linear
 
@@ -289,3 +290,53 @@ def test_uncertified_and_strict_feedback_designs_are_refused(tmp_path):
     with pytest.raises(SpecError, match=r"loopback\.plant"):
         z.loopback(z.design(nl), tmp_path / "b", steps=10)
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_twelve_agent_ring_in_non_canonical_coordinates(tmp_path):
+    """A 4th-order plant given in coordinates x = T x_c (P != I) on a 12-agent ring, made
+    through the native-input API: the agents' user-coordinate states agree with the
+    engine to 1e-9 (the coordinate change is summed in index order, numpy's product is
+    not: last bits may differ, symbols may not)."""
+    if shutil.which("cc") is None or shutil.which("make") is None:
+        pytest.skip("no C compiler or make: .ci/run installs gcc and make")
+    control = pytest.importorskip("control")
+    nx = pytest.importorskip("networkx")
+    rng = np.random.default_rng(3)
+    A = np.zeros((4, 4))
+    A[:3, 1:] = np.eye(3)
+    A[3] = -np.poly([1.02, 0.98, 0.9, 0.7])[:0:-1]
+    B = np.array([[0.0], [0.0], [0.0], [1.0]])
+    Tm = np.eye(4) + 0.3 * rng.standard_normal((4, 4))
+    plant = control.ss(np.linalg.solve(Tm, A @ Tm), np.linalg.solve(Tm, B), np.eye(4),
+                       np.zeros((4, 1)), dt=1.0)
+    x0 = rng.uniform(-5.0, 5.0, (12, 4))
+    d = z.design(graph=nx.cycle_graph(12), plant=plant, network={"T": 1.0, "K": 3},
+                 initial={"states": x0})
+    assert d.certified and not d.problem.canonical.is_identity
+    res = z.loopback(d, tmp_path / "lb", steps=STEPS, dos=BOUNDED, seed=5)
+
+    success = BoundedLosses(max_consecutive=4, mode="random", p=0.5).sample_batch(
+        1, STEPS + 1, T=1.0, rng=np.random.default_rng([5, 0]))[0]
+    assert res.pattern["successes"] == int(np.count_nonzero(success[1:]))
+    p, pr = d.parameters, d.problem
+    eng = simulate_zih_linear(pr.canonical, p.k, pr.graph.laplacian, x0_user=x0, T=p.T,
+                              c=p.c, gamma1=p.gamma1, one_minus_gamma1=p.one_minus_gamma1,
+                              beta0=p.beta0, K=p.K, success=success, record="summary")
+    ref = np.asarray(eng.final_state)[0]
+    got = np.array(res.final_states)
+    assert np.max(np.abs(got - ref)) <= 1e-9 * np.max(np.abs(ref))
+    assert res.equals_simulation
+    ring = [[i + 1, (i + 1) % 12 + 1] for i in range(12)]
+    exp = _expected_counts(success[1:], ring, 12)
+    assert (res.datagrams["sent"], res.datagrams["dropped"], res.datagrams["delivered"]) == (
+        exp["sent"], exp["dropped"], exp["delivered"])
+    assert res.payload_bits == 3
+
+
+def test_agent_cap_is_checked_before_anything_starts(auv_json, tmp_path, monkeypatch):
+    from zihdesign.workflow import _loopback
+
+    monkeypatch.setattr(_loopback, "LOOPBACK_MAX_AGENTS", 4)
+    with pytest.raises(SimulationError, match=r"loopback\.agents: 5 agents"):
+        z.loopback(auv_json, tmp_path / "lb", steps=10)
+    assert not (tmp_path / "lb").exists()
