@@ -24,6 +24,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import psutil  # a test dependency (pyproject [test]; distributed needs it too)
 import pytest
 from _cli import EXAMPLES, ROOT, env, run_inprocess
 
@@ -32,8 +33,6 @@ from zihdesign._core.warnings import ZihWarning
 from zihdesign.dos import BoundedLosses
 from zihdesign.errors import SimulationError, SpecError
 from zihdesign.sim import simulate_zih_linear
-
-psutil = pytest.importorskip("psutil")
 
 STEPS = 300
 #: The spec's edges (1-based), read here from the file rather than from the library.
