@@ -258,10 +258,20 @@ def test_cli_signal_stops_every_process(auv_json, tmp_path, sig, code):
     assert not out.exists()  # a stopped run leaves nothing: the folder was made by it
 
 
+def _uncertified(tmp_path: Path) -> Path:
+    text = (EXAMPLES / "auv_k1.toml").read_text().replace(
+        "k = [-0.25, 0.0]", "k = [-0.25, 0.0]\nc = 0.5\ngamma1 = 0.5\nbeta0 = 100.0")
+    d = z.check(text)
+    assert not d.certified
+    d.to_json(tmp_path / "uncertified.json")
+    return tmp_path / "uncertified.json"
+
+
 def test_bad_inputs_are_one_line_and_exit_2(auv_json, tmp_path, capfd):
     out = tmp_path / "lb"
     cases = [
         ([tmp_path / "missing.json"], "missing.json"),
+        ([_uncertified(tmp_path)], "--allow-uncertified"),
         ([auv_json, "--steps", "0"], "--steps"),
         ([auv_json, "--steps", "100001"], "--steps"),
         ([auv_json, "--attempt-timeout", "0"], "--attempt-timeout"),

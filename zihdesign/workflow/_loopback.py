@@ -388,8 +388,15 @@ def _run(procs: _Processes, tmp: Path, label: str, exe: Path, n: int, steps: int
                                       str(sock.fileno()), label], tmp / "relay.err",
                             stdin=subprocess.PIPE, pass_fds=(sock.fileno(),))
         assert relay.stdin is not None
-        relay.stdin.write(json.dumps(cfg).encode())
-        relay.stdin.close()
+        try:
+            relay.stdin.write(json.dumps(cfg).encode())
+            relay.stdin.close()
+        except OSError:  # it died before reading its configuration
+            relay.wait(timeout=10)
+            raise SimulationError(
+                f"the relay did not start (exit {relay.returncode}: "
+                f"{_last_line(tmp / 'relay.err') or 'no message'})", field="loopback.process",
+            ) from None
     finally:
         sock.close()  # the relay holds its copy
     ms = [str(max(1, round(1e3 * attempt_timeout))), str(round(1e3 * grace)),
