@@ -368,6 +368,15 @@ class _Processes:
                 pass
 
 
+def _child_env() -> dict[str, str]:
+    """The relay's environment: this very zihdesign first on its path, however the parent
+    found it (an installed package, a checkout on PYTHONPATH, a test's sys.path)."""
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parents[2])  # the folder holding zihdesign/
+    env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
+    return env
+
+
 def _on_sigterm(signum: int, frame: Any) -> None:
     raise SystemExit(128 + signum)
 
@@ -386,7 +395,7 @@ def _run(procs: _Processes, tmp: Path, label: str, exe: Path, n: int, steps: int
                "total_timeout": total}
         relay = procs.start("relay", [sys.executable, "-m", "zihdesign.codegen._relay",
                                       str(sock.fileno()), label], tmp / "relay.err",
-                            stdin=subprocess.PIPE, pass_fds=(sock.fileno(),))
+                            stdin=subprocess.PIPE, pass_fds=(sock.fileno(),), env=_child_env())
         assert relay.stdin is not None
         try:
             relay.stdin.write(json.dumps(cfg).encode())
