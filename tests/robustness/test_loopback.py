@@ -258,6 +258,29 @@ def test_cli_signal_stops_every_process(auv_json, tmp_path, sig, code):
     assert not out.exists()  # a stopped run leaves nothing: the folder was made by it
 
 
+def test_done_when_export_make_loopback_with_the_built_agent(auv_json, tmp_path, capfd):
+    """The issue's command chain, the loopback running the library the user built."""
+    agent, out = tmp_path / "agent", tmp_path / "lb"
+    assert run_inprocess(["export", auv_json, "-o", agent], capfd).code == 0
+    subprocess.run(["make", "-s", "-C", str(agent)], check=True, capture_output=True,
+                   timeout=300)
+    assert (agent / "zih_agent_udp").is_file()
+    res = run_inprocess(["loopback", auv_json, "-o", out, "--steps", "400", "--agent", agent],
+                        capfd)
+    assert res.code == 0, res.stderr
+    assert "equals the simulation: yes" in res.stdout
+    doc = json.loads((out / "loopback.json").read_text())
+    assert doc["equals_simulation"] is True and doc["steps"] == 400
+    assert doc["agent_directory"] == str(agent) and not (out / "agent").exists()
+    # a library that is not this design's export is refused before anything starts
+    with open(agent / "zih_agent.c", "a") as f:
+        f.write("/* edited */\n")
+    res = run_inprocess(["loopback", auv_json, "-o", tmp_path / "lb2", "--agent", agent],
+                        capfd)
+    assert res.code == 2 and "--agent" in res.stderr and "zih_agent.c differs" in res.stderr
+    assert not (tmp_path / "lb2").exists()
+
+
 def _uncertified(tmp_path: Path) -> Path:
     text = (EXAMPLES / "auv_k1.toml").read_text().replace(
         "k = [-0.25, 0.0]", "k = [-0.25, 0.0]\nc = 0.5\ngamma1 = 0.5\nbeta0 = 100.0")

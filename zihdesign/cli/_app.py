@@ -189,6 +189,7 @@ _FLAG_FIELDS = {
     "--dos": ("loopback.dos",),
     "--attempt-timeout": ("loopback.attempt_timeout",),
     "--timeout": ("loopback.timeout",),
+    "--agent": ("loopback.agent",),
     "--chunk": ("campaign.chunk",),
     "--workers": ("workers",),
     "--scheduler": ("scheduler",),
@@ -734,6 +735,7 @@ def loopback(
     seed: Annotated[int | None, typer.Option("--seed", help="Seed of the DoS pattern and initial states (as `zihdesign simulate --seed`).")] = None,
     attempt_timeout: Annotated[float, typer.Option("--attempt-timeout", help="Seconds a process waits for the next message before the run stops.")] = 5.0,
     timeout: Annotated[float | None, typer.Option("--timeout", help="Seconds the whole run may take (default 60 + steps x 0.055).")] = None,
+    agent: Annotated[Path | None, typer.Option("--agent", help="Run the library exported into this folder by `zihdesign export` (checked to be this design's; `make` brings it up to date) instead of exporting into OUT/agent.")] = None,
     allow_uncertified: Annotated[bool, typer.Option("--allow-uncertified", help="Run a design whose certificate does not hold.")] = False,
     wait: WaitOpt = False,
     quiet: QuietOpt = False,
@@ -750,8 +752,8 @@ def loopback(
     with _guard(design_json):
         with _out_lock(out, wait):
             res = z.loopback(design_json, out, steps=steps, dos=dos, seed=seed,
-                                      attempt_timeout=attempt_timeout, timeout=timeout,
-                                      allow_uncertified=allow_uncertified)
+                             attempt_timeout=attempt_timeout, timeout=timeout,
+                             agent=agent, allow_uncertified=allow_uncertified)
         path = out / "loopback.json"
         if as_json:
             _print_json({"loopback": res.to_dict(), "files": [str(path)]})

@@ -105,6 +105,9 @@ class LoopbackResult:
         Seconds from the first process start to the last exit.
     limits : dict
         ``attempt_timeout``, ``grace``, ``total_timeout`` (seconds) of the run.
+    agent_directory : str
+        The folder of the library and the agent program that ran (``out/agent``, or
+        the ``agent`` folder given).
     """
 
     directory: str
@@ -124,6 +127,7 @@ class LoopbackResult:
     equals_simulation: bool
     wall_time: float
     limits: dict = field(default_factory=dict)
+    agent_directory: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (the content of ``loopback.json``)."""
@@ -146,6 +150,7 @@ class LoopbackResult:
             "equals_simulation": self.equals_simulation,
             "wall_time": self.wall_time,
             "limits": dict(self.limits),
+            "agent_directory": self.agent_directory,
         }
 
     @classmethod
@@ -171,6 +176,7 @@ class LoopbackResult:
                 equals_simulation=bool(d["equals_simulation"]),
                 wall_time=float(d["wall_time"]),
                 limits=dict(d.get("limits") or {}),
+                agent_directory=str(d.get("agent_directory", "")),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise SpecError(f"malformed loopback record ({exc})", field=LOOPBACK_JSON) from None
@@ -283,6 +289,22 @@ def _build(folder: Path, cc: str | None) -> None:
         tail = (proc.stderr.strip().splitlines() or ["(no message)"])[-1]
         raise SimulationError(f"make zih_agent_udp failed in {folder}: {tail}",
                               field="loopback.build")
+
+
+def _same_export(design: Any, folder: Path, tmp: Path, allow_uncertified: bool) -> Any:
+    """The export in ``folder``, after checking that its files are this design's."""
+    ref = export_design(design, tmp / "export", allow_uncertified=allow_uncertified)
+    for name in ref.files:
+        mine = folder / name
+        try:
+            same = mine.read_bytes() == (tmp / "export" / name).read_bytes()
+        except OSError:
+            same = False
+        if not same:
+            how = "differs" if mine.exists() else "is missing"
+            raise SpecError(f"{folder} is not this design's export ({name} {how}); export "
+                            "it again with zihdesign export", field="loopback.agent")
+    return ref
 
 
 def _library_tables(so: Path, x0: np.ndarray) -> tuple[int, list[list[int]]]:
@@ -452,6 +474,7 @@ def loopback(
     grace: float = 0.005,
     timeout: float | None = None,
     cc: str | None = None,
+    agent: str | Path | None = None,
     allow_uncertified: bool = False,
 ) -> LoopbackResult:
     """Run the exported agents as separate processes over UDP on 127.0.0.1, through a jammer.
@@ -490,6 +513,10 @@ def loopback(
         ``60 + steps * (grace + 0.05)``).
     cc : str, optional
         The C compiler (default ``$CC`` or ``cc``).
+    agent : str or Path, optional
+        Use this folder's export (``zihdesign export`` of the same design, built or
+        not: ``make`` brings it up to date) instead of exporting into ``out/agent``. Its
+        files must be the ones this design exports, byte for byte.
     allow_uncertified : bool
         Run a design whose certificate does not hold.
 
@@ -519,6 +546,10 @@ def loopback(
     total = 60.0 + steps * (grace + 0.05) if timeout is None else timeout
     total = _check_number(total, "timeout", 0.1, 86400.0, integer=False)
     dos = _dos_table(dos)
+    agent_dir = None if agent is None else Path(agent)
+    if agent_dir is not None and not (agent_dir / "export.json").is_file():
+        raise SpecError(f"{agent_dir} holds no export.json: give a folder written by "
+                        "zihdesign export", field="loopback.agent")
     if not isinstance(design, Design):
         design = Design.from_json(design)
     if not allow_uncertified and (not design.certified or design.trust.forged):
@@ -558,8 +589,8 @@ def loopback(
         ok = success[1 : steps + 1]
         x0 = np.asarray(res.x, dtype=float)[0, 0]
         ref = np.asarray(res.final_state, dtype=float)[0]
-        agent = out / "agent"
-        fresh = not agent.exists()
+        agent = out / "agent" if agent_dir is None else agent_dir
+        fresh = agent_dir is None and not agent.exists()
         procs = _Processes()
         previous = None
         if threading.current_thread() is threading.main_thread():
@@ -569,7 +600,10 @@ def loopback(
         tmp = Path(tempfile.mkdtemp(prefix="zih-loopback-"))
         done = False
         try:
-            ex = export_design(design, agent, allow_uncertified=allow_uncertified)
+            if agent_dir is None:
+                ex = export_design(design, agent, allow_uncertified=allow_uncertified)
+            else:
+                ex = _same_export(design, agent, tmp, allow_uncertified)
             _build(agent, cc)
             nmax, nbs = _library_tables(agent / "libzih_agent.so", x0)
             counts, outs, wall = _run(procs, tmp, str(out), agent / "zih_agent_udp", n, steps,
@@ -578,7 +612,7 @@ def loopback(
             procs.close()
             result = _result(out, design, ex, steps, v.dos, ok, nbs, counts, outs, ref, wall,
                              {"attempt_timeout": attempt_timeout, "grace": grace,
-                              "total_timeout": total})
+                              "total_timeout": total}, agent)
             write_atomic(out / LOOPBACK_JSON, json.dumps(result.to_dict(), indent=2) + "\n")
             done = True
         finally:
@@ -593,7 +627,7 @@ def loopback(
 
 def _result(out: Path, design: Any, ex: Any, steps: int, dos: dict, ok: np.ndarray,
             nbs: list[list[int]], counts: dict, outs: list[str], ref: np.ndarray,
-            wall: float, limits: dict) -> LoopbackResult:
+            wall: float, limits: dict, agent: Path) -> LoopbackResult:
     n, r = ref.shape
     flags = "".join("1" if s else "0" for s in ok)
     agents = []
@@ -642,4 +676,5 @@ def _result(out: Path, design: Any, ex: Any, steps: int, dos: dict, ok: np.ndarr
         equals_simulation=equal,
         wall_time=wall,
         limits=limits,
+        agent_directory=str(agent),
     )
