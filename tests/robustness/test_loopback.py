@@ -12,10 +12,13 @@ left. Bad inputs are refused in one line before any process starts.
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import shutil
 import signal
+import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -372,3 +375,72 @@ def test_agent_cap_is_checked_before_anything_starts(auv_json, tmp_path, monkeyp
     with pytest.raises(SimulationError, match=r"loopback\.agents: 5 agents"):
         z.loopback(auv_json, tmp_path / "lb", steps=10)
     assert not (tmp_path / "lb").exists()
+
+
+def test_agent_program_decides_only_from_what_it_received(auv_json, tmp_path):
+    """zih_agent_udp against a scripted relay: attempt 1 brings every neighbour's symbol
+    (got through), attempt 2 three of four plus a stale copy of attempt 1 (held),
+    attempt 3 nothing (held). Its symbols and final state are those of the library
+    driven directly through ctypes with the same inputs."""
+    agent = tmp_path / "agent"
+    z.Design.from_json(auv_json).export_c(agent)
+    subprocess.run(["make", "-s", "-C", str(agent)], check=True, capture_output=True,
+                   timeout=300)
+    x0 = [57.55, 181.56, 113.06]  # agent 0, the star's centre: neighbours 1..4
+    nmax = 4000
+
+    def ctrl(kind: bytes, k: int) -> bytes:
+        return b"ZIHL" + kind + b"\0\0\0" + struct.pack(">II", k, 0)
+
+    def datagram(k: int, sender: int, q: int) -> bytes:  # K = 1: 2 bits, one byte
+        return struct.pack(">IH", k, sender) + bytes([q & 0b11])
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(10)
+    proc = subprocess.Popen(
+        [str(agent / "zih_agent_udp"), "0", str(sock.getsockname()[1]), str(nmax), "3",
+         "5000", "5", "20000", *map(repr, x0)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    sent = {1: [1, -1, 0, 1], 2: [1, 1, -1]}
+    symbols = []
+    try:
+        hello, addr = sock.recvfrom(64)
+        assert hello[:5] == b"ZIHLH"
+        for k in (1, 2, 3):
+            sock.sendto(ctrl(b"T", k), addr)
+            data, _ = sock.recvfrom(64)
+            assert len(data) == 7 and struct.unpack(">IH", data[:6]) == (k, 0)
+            symbols.append({0: 0, 1: 1, 3: -1}[data[6]])
+            for j, q in enumerate(sent.get(k, []), start=1):
+                sock.sendto(datagram(k, j, q), addr)
+            if k == 2:
+                sock.sendto(datagram(1, 4, 1), addr)  # attempt 1's, late: never used
+        sock.sendto(ctrl(b"E", 3), addr)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        sock.close()
+    assert proc.returncode == 0, err
+    rep = dict(line.split(" ", 1) for line in out.strip().splitlines())
+    assert rep["decisions"] == "100"
+    assert (rep["received"], rep["stale"], rep["successes"]) == ("7", "1", "1")
+
+    lib = ctypes.CDLL(str(agent / "libzih_agent.so"))
+    lib.zih_agent_size.restype = ctypes.c_size_t
+    lib.zih_agent_symbol.restype = ctypes.c_long
+    a = ctypes.create_string_buffer(lib.zih_agent_size())
+    dbl3 = ctypes.c_double * 3
+    assert lib.zih_agent_init(a, 0, dbl3(*x0), ctypes.c_long(nmax)) == 0
+    want = []
+    for k, success in ((1, 1), (2, 0)):
+        want.append(lib.zih_agent_symbol(a))
+        syms = (ctypes.c_long * 4)(*(sent[1] if k == 1 else [0, 0, 0, 0]))
+        lib.zih_agent_attempt(a, success, syms)
+    want.append(lib.zih_agent_symbol(a))
+    state = dbl3()
+    lib.zih_agent_state(a, state)
+    assert symbols == want
+    assert [float(v) for v in rep["state"].split()] == list(state)
