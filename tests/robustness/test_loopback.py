@@ -444,3 +444,20 @@ def test_agent_program_decides_only_from_what_it_received(auv_json, tmp_path):
     lib.zih_agent_state(a, state)
     assert symbols == want
     assert [float(v) for v in rep["state"].split()] == list(state)
+
+
+def test_sanitized_agents_run_clean(auv_json, tmp_path, capfd):
+    """The agent programs built with AddressSanitizer and UBSan (aborting on the first
+    report) run a bounded-DoS loopback to the simulation's states: an out-of-bounds
+    access or undefined behaviour in zih_agent_udp.c would stop the run."""
+    agent = tmp_path / "agent"
+    z.Design.from_json(auv_json).export_c(agent)
+    # the shared library stays unsanitized: it is loaded into this Python process
+    subprocess.run(["make", "-s", "-C", str(agent), "libzih_agent.so"], check=True,
+                   capture_output=True, timeout=300)
+    subprocess.run(["make", "-s", "-C", str(agent), "zih_agent_udp",
+                    "CFLAGS=-O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all"],
+                   check=True, capture_output=True, timeout=300)
+    assert b"__asan_init" in (agent / "zih_agent_udp").read_bytes()  # it is the sanitized build
+    res = z.loopback(auv_json, tmp_path / "lb", steps=STEPS, dos=BOUNDED, agent=agent)
+    assert res.equals_simulation and res.agent_directory == str(agent)
