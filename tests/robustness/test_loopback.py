@@ -461,3 +461,15 @@ def test_sanitized_agents_run_clean(auv_json, tmp_path, capfd):
     assert b"__asan_init" in (agent / "zih_agent_udp").read_bytes()  # it is the sanitized build
     res = z.loopback(auv_json, tmp_path / "lb", steps=STEPS, dos=BOUNDED, agent=agent)
     assert res.equals_simulation and res.agent_directory == str(agent)
+
+
+def test_total_deadline_stops_the_run(auv_json, tmp_path):
+    """5,000 jammed-heavy attempts need ~25 s; a 1.5 s total bound stops every process
+    (each bounds itself by it) and the call raises a typed error."""
+    out = tmp_path / "lb"
+    t0 = time.monotonic()
+    with pytest.raises(SimulationError, match=r"deadline|within 1\.5 s"):
+        z.loopback(auv_json, out, steps=5000, timeout=1.5)
+    assert time.monotonic() - t0 < 60
+    _assert_clean(out, set())
+    assert not (out / "loopback.json").exists() and not (out / "agent").exists()
