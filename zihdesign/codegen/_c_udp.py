@@ -125,10 +125,12 @@ static long receive(const zih_lb *s, unsigned char *buf, size_t cap, long ms)
     ssize_t n;
     p.fd = s->fd;
     p.events = POLLIN;
-    p.revents = 0;
-    rc = poll(&p, 1, (int)ms);
+    do { /* a signal that interrupts the wait is not the relay's silence */
+        p.revents = 0;
+        rc = poll(&p, 1, (int)ms);
+    } while (rc < 0 && errno == EINTR);
     if (rc < 0) {
-        return errno == EINTR ? 0 : -1;
+        return -1;
     }
     if (rc == 0) {
         return 0;
