@@ -78,8 +78,8 @@ def _no_graph(s: Spectrum) -> SpecError:
     return SpecError(
         f"[graph] spectral_box stands for every graph of N = {s.n} agents with lambda2 >= "
         f"{s.lambda2:g}, lambda_N <= {s.lambda_max:g}, d* <= {s.max_degree:g}, not for one: "
-        "simulations, eps tuning, campaigns and graph drawings need a concrete graph "
-        "(give edges, adjacency or family)",
+        "simulations, eps tuning, campaigns, C exports and graph drawings need a concrete "
+        "graph (give edges, adjacency or family)",
         field="graph.spectral_box",
     )
 

@@ -140,3 +140,9 @@ def test_cli(tmp_path, capsys):
     assert "(box)" in out and "spectral box: certified for every graph of N = 5" in out
     code, out, err = _run(capsys, "simulate", spec, "-o", tmp_path / "sim")
     assert code == 2 and err.strip().count("\n") == 0 and "graph.spectral_box" in err
+    # a box design has no graph to export agents for
+    code, out, err = _run(capsys, "design", spec, "-o", tmp_path / "out", "--quiet")
+    assert code == 0
+    code, out, err = _run(capsys, "export", tmp_path / "out" / "design.json", "-o",
+                          tmp_path / "c")
+    assert code == 2 and err.strip().count("\n") == 0 and "C exports" in err
