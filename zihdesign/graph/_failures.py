@@ -227,6 +227,8 @@ def link_failure_family(
             )
     if over:
         return _weyl_family(graph, k, full, count, lam, max_members)
+    # the members are solved as the full graph was (a given spectrum: the default choice)
+    method = full.method if full.method in ("dense", "sparse") else "auto"
     spectra = [full]
     removed: list[tuple[tuple[int, int], ...]] = [()]
     iu = np.array([e[0] - 1 for e in edges], dtype=np.int64)
@@ -242,7 +244,7 @@ def link_failure_family(
                 shape=(graph.n, graph.n),
             )
             member = Graph(a, f"{graph.name} minus {j} edge(s)", _FIELD)
-            spectra.append(laplacian_spectrum(member, method=full.method))
+            spectra.append(laplacian_spectrum(member, method=method))
             removed.append(tuple((edges[t][0], edges[t][1]) for t in subset))
     worst = min(range(len(spectra)), key=lambda i: spectra[i].lambda2)
     envelope = Spectrum(
