@@ -184,13 +184,18 @@ def _origin(filename: str) -> str:
 #: max_memory keep their library names (a K range or budget refused as a request).
 _FLAG_FIELDS = {
     "--runs": ("simulate.runs", "campaign.runs"),
-    "--steps": ("simulate.steps",),
+    "--steps": ("simulate.steps", "loopback.steps"),
     "--seed": ("simulate.seed", "campaign.seed"),
+    "--dos": ("loopback.dos",),
+    "--attempt-timeout": ("loopback.attempt_timeout",),
+    "--timeout": ("loopback.timeout",),
+    "--agent": ("loopback.agent",),
     "--chunk": ("campaign.chunk",),
     "--workers": ("workers",),
     "--scheduler": ("scheduler",),
     "--record": ("simulate.record",),
     "--verify": ("verify",),
+    "--target": ("export.target",),
 }
 
 
@@ -386,6 +391,15 @@ def design(
             "0 = the supremum).",
         ),
     ] = None,
+    tolerate: Annotated[
+        int | None,
+        typer.Option(
+            "--tolerate-link-failures",
+            help="Certify for every graph left by removing any K edges (default "
+            "design.tolerate_link_failures = 0; docs/families.md).",
+            metavar="K",
+        ),
+    ] = None,
     optimize_weights: Annotated[
         bool,
         typer.Option(
@@ -416,6 +430,7 @@ def design(
                     verify=verify,
                     objective=objective,
                     margin=margin,
+                    tolerate_link_failures=tolerate,
                     optimize_weights=optimize_weights,
                     argv=["zihdesign", *sys.argv[1:]],
                     max_memory=max_memory,
@@ -463,6 +478,15 @@ def _report_files(paths: dict) -> list:
 def certify(
     spec: SpecArg,
     as_json: Annotated[bool, typer.Option("--json", help="Print the certificate as JSON.")] = False,
+    tolerate: Annotated[
+        int | None,
+        typer.Option(
+            "--tolerate-link-failures",
+            help="Certify for every graph left by removing any K edges (default "
+            "design.tolerate_link_failures = 0; docs/families.md).",
+            metavar="K",
+        ),
+    ] = None,
     quiet: QuietOpt = False,
 ) -> None:
     """Check the parameters the spec gives; exit 0 if certified, 3 if a condition fails.
@@ -471,11 +495,17 @@ def certify(
     """
     with _guard(spec):
         with _quiet():
-            d = z.check(spec, argv=["zihdesign", *sys.argv[1:]])
+            d = z.check(
+                spec, tolerate_link_failures=tolerate, argv=["zihdesign", *sys.argv[1:]]
+            )
         if as_json:
-            _print_json(d.to_dict()["certificate"])
+            doc = d.to_dict()
+            _print_json(doc["certificate"] if d.family is None else
+                        {**doc["certificate"], "family": doc["family"]})
         else:
             _echo(d.certificate.table())
+            if d.family is not None:
+                _echo(d.family.describe())
         raise typer.Exit(0 if d.certified else EXIT_NOT_CERTIFIED)
 
 
@@ -699,6 +729,75 @@ def report(
                          "files": [str(p) for p in files]})
         else:
             _wrote(files)
+
+
+@app.command()
+def export(
+    design_json: Annotated[Path, typer.Argument(help="A design.json written by `zihdesign design`.")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="Output folder of the library.")],
+    target: Annotated[str, typer.Option("--target", help="What to write: c (a C99 library of one agent, its Makefile and, for linear designs, the host program zih_sim).")] = "c",
+    allow_uncertified: Annotated[bool, typer.Option("--allow-uncertified", help="Export a design whose certificate does not hold (or a forged design.json).")] = False,
+    wait: WaitOpt = False,
+    quiet: QuietOpt = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Export each agent's protocol as a dependency-free C99 library (docs/deploy.md).
+
+    Writes zih_agent.h, zih_agent.c, zih_sim.c (linear designs), zih_test.c, a Makefile
+    (`make`, `make check`), README.md and export.json into OUT.
+    """
+    with _guard(design_json):
+        with _out_lock(out, wait):
+            d, ex = z.workflow.export_design_json(design_json, out, target=target,
+                                                  allow_uncertified=allow_uncertified)
+        files = [out / f for f in (*ex.files, "export.json")]
+        if as_json:
+            _print_json({"design": d.name, "certified": d.certified, "export": ex.to_dict(),
+                         "files": [str(p) for p in files]})
+            return
+        _echo(f"{ex.kind} agent library: N = {ex.n_agents}, r = {ex.order}, K = {ex.K}, "
+              f"{ex.bits} bits a symbol, {ex.datagram_bytes}-byte datagrams ({d.status}); "
+              f"build it with `make -C {out}`")
+        _wrote(files)
+
+
+@app.command()
+def loopback(
+    design_json: Annotated[Path, typer.Argument(help="A design.json of a linear design (`zihdesign design`).")],
+    out: Annotated[Path, typer.Option("-o", "--out", help="Output folder: loopback.json and the built agent/.")],
+    steps: Annotated[int | None, typer.Option("--steps", help="Attempts, 1..100000 (default 400).")] = None,
+    dos: Annotated[str | None, typer.Option("--dos", help="A [dos] table replacing the spec's, as TOML inline-table text, e.g. 'model = \"bounded\", max_consecutive = 4, mode = \"random\", p = 0.5'.")] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Seed of the DoS pattern and initial states (as `zihdesign simulate --seed`).")] = None,
+    attempt_timeout: Annotated[float, typer.Option("--attempt-timeout", help="Seconds a process waits for the next message before the run stops.")] = 5.0,
+    timeout: Annotated[float | None, typer.Option("--timeout", help="Seconds the whole run may take (default 60 + steps x 0.055).")] = None,
+    agent: Annotated[Path | None, typer.Option("--agent", help="Run the library exported into this folder by `zihdesign export` (checked to be this design's; `make` brings it up to date) instead of exporting into OUT/agent.")] = None,
+    allow_uncertified: Annotated[bool, typer.Option("--allow-uncertified", help="Run a design whose certificate does not hold.")] = False,
+    wait: WaitOpt = False,
+    quiet: QuietOpt = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Run the exported C agents as separate processes over UDP on 127.0.0.1 through a jammer.
+
+    Exports and builds the agent program into OUT/agent (a C compiler is needed), starts
+    one process per agent and a relay that drops the datagrams of the attempts the DoS
+    pattern jams, and writes OUT/loopback.json with equals_simulation: whether the final
+    states equal `zihdesign simulate` on the same pattern (docs/deploy.md, "Loopback").
+    Exit 1 when they do not.
+    """
+    with _guard(design_json):
+        with _out_lock(out, wait):
+            res = z.loopback(design_json, out, steps=steps, dos=dos, seed=seed,
+                             attempt_timeout=attempt_timeout, timeout=timeout,
+                             agent=agent, allow_uncertified=allow_uncertified)
+        path = out / "loopback.json"
+        if as_json:
+            _print_json({"loopback": res.to_dict(), "files": [str(path)]})
+        else:
+            _echo(res.summary())
+            _wrote([path])
+    if not res.equals_simulation:
+        _say("error: the loopback run does not equal the simulation (see loopback.json)")
+        raise typer.Exit(EXIT_INTERNAL)
 
 
 @app.command("normal-form")

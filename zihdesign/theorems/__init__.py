@@ -8,14 +8,19 @@ from zihdesign.theorems._certify import (
     EsoHeadroom,
     beta0_infimum,
     certify,
+    evaluation_points,
 )
+from zihdesign.theorems._family import FamilyCertificate, certify_family
 
 __all__ = [
     "THEOREMS",
     "Certificate",
     "Condition",
     "EsoHeadroom",
+    "FamilyCertificate",
     "beta0_infimum",
     "certify",
+    "certify_family",
+    "evaluation_points",
     "quantities",
 ]

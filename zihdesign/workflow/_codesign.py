@@ -208,6 +208,7 @@ def codesign(
     margin: float | None = None,
     max_degree: float | None = None,
     weight_bounds: tuple[float, float] | None = None,
+    tolerate_link_failures: int | None = None,
     argv: list[str] | None = None,
     max_memory: Budget | str | int | None = None,
     progress: bool = False,
@@ -232,6 +233,9 @@ def codesign(
         Overrides ``[design] max_degree``: the per-agent weighted-degree budget.
     weight_bounds : (lo, hi), optional
         Overrides ``[design] weight_bounds``.
+    tolerate_link_failures : int, optional
+        Must be 0 (or left out with ``[design] tolerate_link_failures = 0``): co-design
+        is not combined with link-failure families.
     argv : list of str, optional
         The command (recorded in design.json).
     max_memory : int or str, optional
@@ -254,12 +258,28 @@ def codesign(
         Neither the co-designed nor the uniform weights have a certified design.
     """
     if not isinstance(spec, Problem):
-        # refuse an SDP too large before the spectrum of its graph is computed
         spec = to_spec(spec)
+        if spec.graph.spectral_box is not None:
+            raise SpecError(
+                "a spectral box has no edges whose weights could be chosen; give the edges",
+                field="graph.spectral_box",
+            )
+        # refuse an SDP too large before the spectrum of its graph is computed
         graph = build_graph(spec.graph, max_memory=max_memory)
         check_codesign_size(graph.n, graph.n_edges)
     problem = as_problem(spec, max_memory=max_memory)
     d = problem.spec.design
+    k = tolerate_link_failures if tolerate_link_failures is not None else (
+        d.tolerate_link_failures
+    )
+    if k or problem.family is not None:
+        # the candidates are scored on the full graph's spectrum, not on a family's
+        # envelope: combining the two is not done (docs/codesign.md, limits)
+        raise SpecError(
+            'weights = "optimize" is not combined with link failures: co-design first, then '
+            "certify the co-designed spec (Design.spec_toml()) with --tolerate-link-failures",
+            field="design.tolerate_link_failures",
+        )
     if d.c is not None:
         raise SpecError(
             "weights = \"optimize\" chooses the weights' scale, which c absorbs: remove "

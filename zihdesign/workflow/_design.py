@@ -14,12 +14,12 @@ from zihdesign._core.io import check_outputs, parse_json, read_json, write_atomi
 from zihdesign._version import __version__
 from zihdesign.dos import make_dos_model
 from zihdesign.errors import GraphError, SpecError
-from zihdesign.graph import Graph, Spectrum
+from zihdesign.graph import Graph, Spectrum, link_failure_family
 from zihdesign.parameters import ProtocolParameters
 from zihdesign.report import plot_design, render_html, write_report
 from zihdesign.sim._interface import run_figures
 from zihdesign.spec import MAX_SPEC_BYTES, dump_spec_toml
-from zihdesign.theorems import Certificate
+from zihdesign.theorems import Certificate, FamilyCertificate
 from zihdesign.workflow._blocks import (
     ChBound,
     EsoBlock,
@@ -29,11 +29,12 @@ from zihdesign.workflow._blocks import (
     VerificationRecord,
     codesign_lines,
 )
+from zihdesign.workflow._export import export_design
 from zihdesign.workflow._horizon import Horizon, horizon_of
 from zihdesign.workflow._native import to_spec
-from zihdesign.workflow._problem import Problem, build_graph
+from zihdesign.workflow._problem import Problem, box_spectrum, build_graph
 from zihdesign.workflow._reporting import report_inputs
-from zihdesign.workflow._trust import Trust, recheck, validate
+from zihdesign.workflow._trust import Trust, recheck, recheck_family, validate
 
 __all__ = ["Design"]
 
@@ -96,6 +97,25 @@ def _stored_graph(block: Mapping) -> Graph:
         raise SpecError(msg, field=where) from None
 
 
+def _family_at_hand(block, spec, graph, spectrum):
+    """The link-failure family a loaded ``family`` block claims, rebuilt from the graph
+    at hand (None without a graph, or when the block's k is malformed: validated later)."""
+    if not isinstance(block, Mapping):
+        return None
+    k = block.get("k")
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        return None
+    if isinstance(spec, Problem):
+        if spec.family is not None and spec.family.k == k:
+            return spec.family
+        if not spec.has_graph:
+            return None
+        return link_failure_family(spec.graph, k, spectrum=spec.spectrum)
+    if graph is None:
+        return None
+    return link_failure_family(graph, k, spectrum=spectrum)
+
+
 @dataclass(frozen=True, eq=False, init=False)
 class Design:
     """A protocol design: certified parameters with everything needed to trust them.
@@ -142,6 +162,9 @@ class Design:
     problem : Problem or None
         The problem the design was made from in this session (not serialized): the
         report draws its graph and later simulations reuse it.
+    family : FamilyCertificate or None
+        ``[design] tolerate_link_failures = k``: the verdict on every graph left by at
+        most k link failures (design.json ``family``); :attr:`certified` needs it too.
 
     Notes
     -----
@@ -168,6 +191,7 @@ class Design:
     version: str
     trust: Trust = field(repr=False, compare=False)
     problem: Any = field(repr=False, compare=False)
+    family: FamilyCertificate | None = None
 
     def __init__(
         self,
@@ -192,6 +216,7 @@ class Design:
         trust: Trust | None = None,
         problem: Any = None,
         simulation: Any = None,
+        family: FamilyCertificate | Mapping | None = None,
     ) -> None:
         blocks: dict[str, Any] = {
             "gains": gains,
@@ -199,6 +224,7 @@ class Design:
             "objective": objective,
             "normal_form": normal_form,
             "eso": eso,
+            "family": family,
         }
         rest = dict(other or {})
         for key, value in (extras or {}).items():
@@ -227,6 +253,7 @@ class Design:
         put(self, "version", str(version))
         put(self, "trust", trust or Trust("computed", "made in this session by zihdesign"))
         put(self, "problem", problem)
+        put(self, "family", _block(blocks["family"], FamilyCertificate, "family"))
 
     @property
     def extras(self) -> dict[str, Any]:
@@ -242,6 +269,8 @@ class Design:
             out["normal_form"] = dict(self.normal_form)
         if self.eso is not None:
             out["eso"] = self.eso.to_dict()
+        if self.family is not None:
+            out["family"] = self.family.to_dict()
         out.update(self.other)
         return out
 
@@ -252,8 +281,8 @@ class Design:
 
     @property
     def certified(self) -> bool:
-        """Whether the certificate holds."""
-        return self.certificate.certified
+        """Whether the certificate holds (and, for a family design, every member's)."""
+        return self.certificate.certified and (self.family is None or self.family.certified)
 
     @property
     def status(self) -> str:
@@ -398,13 +427,19 @@ class Design:
         if isinstance(spec, Problem):
             fresh_spectrum = spec.spectrum  # solved when the problem was built
         elif graph is None and spec is not None:
-            graph = build_graph(to_spec(spec).graph)
+            section = to_spec(spec).graph
+            fresh_spectrum = box_spectrum(section)  # a spectral box: no graph to build
+            if fresh_spectrum is None:
+                graph = build_graph(section)
         if graph is None and fresh_spectrum is None and d["graph"].get("edges") is not None:
             # a co-designed graph travels with its weights: recompute its spectrum
             graph = _stored_graph(d["graph"])
         if graph is not None and fresh_spectrum is None:
             fresh_spectrum = graph.spectrum()
         trust, cert = recheck(d, params, spectrum, stored, fresh_spectrum=fresh_spectrum)
+        trust, family = recheck_family(
+            d, params, trust, family=_family_at_hand(d.get("family"), spec, graph, fresh_spectrum)
+        )
         verification = d.get("verification")
         if verification is not None and not isinstance(verification, Mapping):
             raise SpecError(
@@ -421,9 +456,11 @@ class Design:
             SolverInfo.from_dict(d.get("solver") or {}),
             d.get("plant"),
             verification,
-            {k: v for k, v in d.items() if k not in _TOP_KEYS},
+            # the family block is the re-derived one (or the checked claim), never the raw
+            {k: v for k, v in d.items() if k not in _TOP_KEYS and k != "family"},
             str(d.get("zihdesign_version", __version__)),
             trust=trust,
+            family=family,
         )
 
     @classmethod
@@ -497,6 +534,8 @@ class Design:
         if isinstance(codesign, Mapping):
             lines += codesign_lines(codesign)
         lines.append(self.certificate.table())
+        if self.family is not None:
+            lines.append(self.family.describe())
         if self.trust.forged:
             # a loaded design.json whose stored certificate does not match: say it first
             lines.insert(1, f"FORGED/UNVERIFIED: {self.trust.reason}")
@@ -547,6 +586,40 @@ class Design:
                                problem=problem if problem is not None else self.problem,
                                campaign=campaign)
         return write_report(self, path, **{**inputs, **kw})  # what the caller gave wins
+
+    def export_c(self, directory: str | Path, *, allow_uncertified: bool = False):
+        """Write one agent's protocol as a self-contained C99 library into ``directory``.
+
+        The files are ``zih_agent.h`` (the design constants, the agent struct, no malloc,
+        no mutable global, no I/O), ``zih_agent.c`` (encoder, decoders, scaling table,
+        holding rule, consensus input and, for linear designs, the agent's plant model),
+        ``zih_sim.c`` (linear designs: the whole network on standard input/output),
+        ``zih_test.c``, a ``Makefile`` (``make``, ``make check``), a ``README.md`` with
+        the call sequence, and ``export.json`` listing their sha256. The C performs the
+        Python simulator's float64 operations in the same order (docs/deploy.md).
+
+        Parameters
+        ----------
+        directory : str or Path
+            The output folder (created; the set is published atomically).
+        allow_uncertified : bool
+            Export a design whose certificate does not hold (or a forged design.json).
+
+        Returns
+        -------
+        CExport
+            The files written and the library's constants.
+
+        Raises
+        ------
+        SpecError
+            The design is not certified (field ``export.status``), its K needs more than
+            :data:`~zihdesign.codegen.BITS_MAX` bits (``export.K``), or its scaling table
+            would be too long (``export.gamma1``).
+        OutputError
+            The folder cannot be written.
+        """
+        return export_design(self, directory, allow_uncertified=allow_uncertified)
 
     def _repr_html_(self) -> str:
         return render_html(self)

@@ -11,11 +11,11 @@ import math
 from dataclasses import replace
 
 from zihdesign._core.budget import Budget
-from zihdesign.errors import SpecError
+from zihdesign.errors import SolverError, SpecError
 from zihdesign.parameters import ProtocolParameters
 from zihdesign.spec import dump_spec_toml, spec_hash
 from zihdesign.synthesis import DEFAULT_MARGIN, synthesize
-from zihdesign.theorems import certify
+from zihdesign.theorems import certify, certify_family
 from zihdesign.workflow._blocks import ChBound, EsoBlock, GainsBlock, Provenance, SolverInfo
 from zihdesign.workflow._design import Design
 from zihdesign.workflow._problem import Problem
@@ -53,9 +53,20 @@ def _make_design(
     solver: dict,
     argv: list[str] | None,
     objective: dict | None = None,
+    margin: float = 0.0,
 ) -> Design:
     given = problem.spec.initial.C_h if problem.spec.initial else None
     k_choice = problem.k_choice
+    family = None
+    if problem.family is not None:
+        family = certify_family(
+            params,
+            problem.family,
+            theorem=problem.theorem,
+            C_h_true=problem.C_h_true,
+            C_h_source=problem.C_h_source,
+            margin=margin,
+        )
     return Design(
         problem.spec.name,
         problem.spectrum,
@@ -77,6 +88,7 @@ def _make_design(
             spec_hash(problem.spec), argv, spec_toml=dump_spec_toml(problem.spec)
         ),
         problem=problem,
+        family=family,
     )
 
 
@@ -99,10 +111,44 @@ def synthesized_design(
 ) -> Design:
     """What :func:`zihdesign.design` returns before any verification (see there)."""
     _refuse_optimize(problem)
-    syn = synthesis_on(problem, problem.spectrum, objective=objective, margin=margin)
-    out = _make_design(
-        problem, syn.parameters, syn.certificate, syn.synthesized, syn.solver, argv, syn.objective
-    )
+    margin = _design_margin(problem.spec.design, margin)
+    syn = synthesis_on(problem, problem.design_spectrum, objective=objective, margin=margin)
+    params, cert, solver = syn.parameters, syn.certificate, syn.solver
+    if problem.spectrum.method == "box" and problem.theorem != "1":
+        # eps0 of (98) is each graph's own over a box (1 - (1-gamma1)/(c T lambda2)): the
+        # certificate decides the implied one at every point, so none is recorded
+        params = replace(params, eps0=None)
+        cert = certify(
+            params,
+            problem.spectrum,
+            theorem=problem.theorem,
+            C_h_true=problem.C_h_true,
+            C_h_source=problem.C_h_source,
+            margin=margin,
+        )
+    if problem.family is not None:
+        # designed against the family's envelope; the design's own certificate is the
+        # full graph's, and the family certificate checks every member (in _make_design).
+        # Theorems 2/3: eps0 of (98) depends on each graph's lambda2 (a given eps0 is the
+        # worst member's), so none is recorded: each graph is certified with its own.
+        if problem.theorem != "1":
+            params = replace(params, eps0=None)
+        cert = certify(
+            params,
+            problem.spectrum,
+            theorem=problem.theorem,
+            C_h_true=problem.C_h_true,
+            C_h_source=problem.C_h_source,
+            margin=margin,
+        )
+        solver = {**solver, "designed_for": "the link-failure family's envelope spectrum"}
+    synthesized = tuple(n for n in syn.synthesized if n != "eps0" or params.eps0 is not None)
+    out = _make_design(problem, params, cert, synthesized, solver, argv, syn.objective, margin)
+    if problem.family is not None and not out.certified:
+        raise SolverError(
+            "the design synthesized for the link-failure family's envelope failed a member "
+            f"certificate ({out.family.describe()}); status unknown"
+        )
     out = _with_eso(problem, out, progress=progress)
     return out
 
@@ -153,7 +199,7 @@ def _check_tuning(problem: Problem, budget: Budget) -> None:
     budget.tuning(
         runs=int(tun.runs),
         steps=float(steps),
-        agents=problem.graph.n,
+        agents=problem.spectrum.n,
         states=problem.states_per_agent,
         grid=1 if given_eps else len(tun.eps_grid),
     )
@@ -219,4 +265,7 @@ def checked_design(problem: Problem, *, argv: list[str] | None = None) -> Design
         C_h_source=problem.C_h_source,
         margin=0.0 if margin is None else float(margin),
     )
-    return _with_eso(problem, _make_design(problem, params, cert, (), {}, argv), tune=False)
+    out = _make_design(
+        problem, params, cert, (), {}, argv, margin=0.0 if margin is None else float(margin)
+    )
+    return _with_eso(problem, out, tune=False)

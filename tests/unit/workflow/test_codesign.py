@@ -259,3 +259,14 @@ def test_report_key_table_names_the_weights(tmp_path):
         rep = build_report(r.design, **z.workflow.report_inputs(r.design, problem=r.design.problem))
     for text in (rep.html, rep.markdown):
         assert "link weights" in text and "1.856" in text
+
+
+def test_not_combined_with_link_failures_or_a_box():
+    with pytest.raises(SpecError, match=r"design\.tolerate_link_failures"):
+        z.design(spec_of(RING8), optimize_weights=True, tolerate_link_failures=1)
+    with pytest.raises(SpecError, match=r"design\.tolerate_link_failures"):
+        z.codesign(spec_of(RING8, tolerate_link_failures=1))
+    box = spec_of(BARBELL, weights="optimize") | {"graph": {"spectral_box": {
+        "N": 5, "lambda2_min": 1.0, "lambda_max_max": 5.0, "max_degree_max": 4.0}}}
+    with pytest.raises(SpecError, match=r"graph\.spectral_box"):
+        z.design(box)
