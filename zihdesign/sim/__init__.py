@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 
 from zihdesign.protocol import bits_per_sample, consensus_limit, quantize
 from zihdesign.sim._baseline import simulate_feng_ishii
+from zihdesign.sim._beyond import BeyondSimulation, simulate_zih_beyond, union_links
 from zihdesign.sim._interface import (
     SIGNALS,
     SimulationResult,
@@ -69,6 +70,7 @@ def __dir__() -> list[str]:
 
 __all__ = [
     "DIVERGENCE_THRESHOLD",
+    "BeyondSimulation",
     "SIGNALS",
     "SUMMARY_KEYS",
     "LinearSimulation",
@@ -82,10 +84,12 @@ __all__ = [
     "quantize",
     "run_figures",
     "simulate_feng_ishii",
+    "simulate_zih_beyond",
     "simulate_zih_canonical",
     "simulate_zih_linear",
     "simulate_zih_nonlinear",
     "simulate_zih_nonlinear_batch",
+    "union_links",
     "to_mat",
     "to_pandas",
     "to_xarray",

@@ -76,6 +76,9 @@ class GraphSection(_Section):
     n: StrictInt | list[StrictInt] | None = None
     seed: StrictInt | None = None
     radius: Number | None = None
+    #: A switching topology (not covered by Theorems 1-3; checked by the workflow,
+    #: docs/beyond.md): ``{graphs = [[edges], ...], mode = "cycle" | "random", seed}``.
+    switching: dict[str, Any] | None = None
 
     @model_validator(mode="after")
     def _one_source(self):

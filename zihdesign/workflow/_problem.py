@@ -32,6 +32,7 @@ from zihdesign.graph import Graph, LinkFailureFamily, Spectrum, family, link_fai
 from zihdesign.plant._initial import InitialSet, sup_abs_linear_over_box
 from zihdesign.plant._linear import LinearPlant, warn_if_trivial
 from zihdesign.spec import Spec
+from zihdesign.workflow._beyond import BeyondSetup, beyond_setup
 from zihdesign.workflow._native import spec_or_keywords, to_spec
 
 __all__ = [
@@ -147,6 +148,9 @@ class Problem:
     dos_table: dict = field(default_factory=lambda: {"model": "none"})
     budget: Budget = field(default_factory=Budget, repr=False)
     family: LinkFailureFamily | None = None
+    #: ``[dos] per_link`` / ``[graph] switching`` (not covered by Theorems 1-3), checked;
+    #: None when the spec asks for neither (docs/beyond.md).
+    beyond: BeyondSetup | None = None
 
     @property
     def has_graph(self) -> bool:
@@ -294,7 +298,10 @@ def dos_model(table: Mapping[str, Any] | None, *, where: str = "dos") -> tuple[D
     """
     if table is None:
         return NoDos(), {"model": "none"}
-    return make_dos_model(dict(table), where=where), dict(table)
+    # ``per_link`` says how the model is drawn (once per link, docs/beyond.md), not
+    # which model: the model never sees it, the recorded table keeps it
+    model = {k: v for k, v in dict(table).items() if k != "per_link"}
+    return make_dos_model(model, where=where), dict(table)
 
 
 def _largest_index(edges) -> tuple[float, int]:
@@ -499,6 +506,7 @@ def _build(spec: Spec, budget: Budget) -> Problem:
         dos_table,
         budget,
         _family(graph, spec.design.tolerate_link_failures, spectrum),
+        beyond_setup(spec, graph),
     )
 
 

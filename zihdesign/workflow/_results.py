@@ -36,6 +36,7 @@ from zihdesign.sim._interface import (
     upgrade_summary,
 )
 from zihdesign.sim._nonlinear_result import residual_consensus_error
+from zihdesign.sim._beyond import not_covered_line
 
 if TYPE_CHECKING:
     from zihdesign.workflow._design import Design
@@ -449,6 +450,8 @@ class Verification(TimeResponseExports):
         lines = [f"design: {self.design!r}",
                  *summary_lines(out, T=float(self.design.parameters.T),
                                 steps=self.dos.get("steps"))]
+        if out.get("covered_by_theorems") is False:  # per-link DoS, switching graphs
+            lines.insert(1, not_covered_line(out))
         return Summary(out, lines)
 
     def to_dict(self) -> dict[str, Any]:

@@ -11,6 +11,7 @@ baseline on exactly the same patterns and initial states, and packages the resul
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import replace as _replace
 import itertools
 import math
 from collections.abc import Mapping
@@ -26,6 +27,7 @@ from zihdesign.errors import SimulationError, SpecError
 from zihdesign.sim import LinearSimulation, simulate_feng_ishii, simulate_zih_linear
 from zihdesign.sim._options import CONSENSUS_TOLERANCE_SCALE
 from zihdesign.spec import Spec
+from zihdesign.workflow._beyond import check_linear, draw_beyond, run_beyond
 from zihdesign.workflow._horizon import AUTO_SAFETY, auto_steps, short_horizon_message
 from zihdesign.workflow._make import synthesized_design
 from zihdesign.workflow._native import spec_or_keywords
@@ -192,6 +194,10 @@ def simulate(
     base_seed = int(seed if seed is not None else sim.seed)
     dos_seed = int(spec.dos.get("seed", base_seed)) if (spec.dos and seed is None) else base_seed
     T = problem.T
+    if problem.beyond is not None:  # per-link DoS / switching: not covered (docs/beyond.md)
+        return _simulate_beyond(problem, design, runs=runs, steps=steps, dos_seed=dos_seed,
+                                base_seed=base_seed, tol=tolerance if tolerance is not None
+                                else sim.tolerance, baseline=baseline, every=every)
     success = _batch(problem.dos, runs, steps, T, np.random.default_rng([dos_seed, 0]))
     x_rng = np.random.default_rng([base_seed, 1])
     tol = tolerance if tolerance is not None else sim.tolerance
@@ -388,3 +394,41 @@ def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progres
     trace = result.run(0) if runs > 1 else result
     bl_trace = None if bl is None else (bl.run(0) if runs > 1 else bl)
     return result, bl, trace, bl_trace
+
+
+def _simulate_beyond(problem, design, *, runs, steps, dos_seed, base_seed, tol, baseline,
+                     every):
+    """:func:`simulate` of a spec with ``[dos] per_link`` or ``[graph] switching``.
+
+    Streams: the network-wide pattern from ``default_rng([dos_seed, 0])`` (as without
+    the extension), link e's from ``[dos_seed, 0, e + 1]``, the random switching from
+    ``[switching seed or seed, 2]``, the initial states from ``[seed, 1]``.
+    """
+    setup = problem.beyond
+    check_linear(problem, baseline)
+    sw_seed = setup.seed if setup.seed is not None else base_seed
+
+    def rng_of(key):
+        if key == 2:
+            return np.random.default_rng([sw_seed, 2])
+        return np.random.default_rng([dos_seed, *((key,) if key == 0 else key)])
+
+    success, gidx = draw_beyond(setup, problem.dos, runs=runs, steps=steps, T=problem.T,
+                                rng_of=rng_of)
+    x0 = problem.initial.draw(problem.graph.n, runs, np.random.default_rng([base_seed, 1]))
+    if tol is None:  # one tolerance for the whole batch, as _simulate_linear
+        tol = CONSENSUS_TOLERANCE_SCALE * max(1.0, float(np.max(np.abs(x0))))
+    record = "full" if every == 1 else every
+    result = run_beyond(problem, design.parameters, x0, success, gidx, record=record,
+                        tol=tol)
+    result = _replace(result, batched=runs > 1)
+    trace = result.run(0) if runs > 1 else result
+    dos_info = {
+        **problem.dos_table,
+        "seed": dos_seed,
+        "runs": runs,
+        "steps": steps,
+        "initial_states_seed": base_seed,
+        "beyond": setup.to_dict(),
+    }
+    return Verification(design, result, None, trace, None, dos_info)
