@@ -44,6 +44,8 @@ from zihdesign.sim._options import CONSENSUS_TOLERANCE_SCALE
 from zihdesign.spec import Spec, dump_spec_toml, load_spec, spec_hash
 from zihdesign.spec._schema import SWEEP_AXES, CampaignSection
 from zihdesign.workflow._campaign_summary import campaign_summary, plot_summary, summary_lines
+from zihdesign.sim._beyond import not_covered_line
+from zihdesign.workflow._beyond import beyond_point, beyond_rows, check_linear
 from zihdesign.workflow._engine import (
     MANIFEST_NAME,
     Chunk,
@@ -261,6 +263,10 @@ def simulate_runs(problem: Problem, params, *, seed: int, runs, steps: int,
                                   "(eps, l, M)", field="eso")
         return _nonlinear_rows(problem, params, eso, seed=seed, idx=idx, steps=steps,
                                tolerance=tolerance)
+    if problem.beyond is not None:  # per-link DoS / switching (docs/beyond.md)
+        return beyond_rows(problem, params, seed=seed, idx=idx, steps=steps,
+                           tolerance=tolerance, streams=_beyond_stream,
+                           initial_state=_initial_state)
     patterns, states = [], []
     for i in idx:
         dos_rng, x_rng = run_streams(seed, i)
@@ -321,6 +327,13 @@ def simulate_runs(problem: Problem, params, *, seed: int, runs, steps: int,
             row["baseline_wall_time"] = b_wall
         rows.append(row)
     return rows
+
+
+def _beyond_stream(seed: int, run: int, key) -> np.random.Generator:
+    """Run ``run``'s stream ``key`` of an extension: ``SeedSequence(seed, spawn_key=(run,
+    *key))`` (key 0 and 1 are :func:`run_streams`' DoS and initial-state streams)."""
+    key = (key,) if isinstance(key, int) else tuple(key)
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run, *key)))
 
 
 # one Problem per worker process and point spec: the chunk payload carries TOML text,
@@ -448,7 +461,11 @@ class Campaign:
     def summary(self) -> Summary:
         """The printable :class:`~zihdesign._core.fmt.Summary` of :meth:`summary_dict`
         (a mapping with the same keys: ``s["points"][i]["consensus_rate"]``)."""
-        return summary_lines(self.summary_dict(), title=repr(self))
+        s = summary_lines(self.summary_dict(), title=repr(self))
+        off = [p for p in self.points if p.get("covered_by_theorems") is False]
+        if off:  # per-link DoS / switching: say it before any rate
+            s = Summary(s.to_dict(), [not_covered_line(off[0]), *s.lines], title=repr(self))
+        return s
 
     def write_summary(self, summary: Mapping[str, Any] | None = None) -> Path:
         """Write ``out/campaign.json`` atomically: :meth:`to_dict` (the manifest's
@@ -702,6 +719,9 @@ def campaign(
                                    recorded_runs=settings.chunk, field="simulate.steps")
         record.update(certified=True, steps=int(n), parameters=d.parameters.to_dict()
                       if hasattr(d.parameters, "to_dict") else None)
+        if pproblem.beyond is not None:  # the certificate does not cover these runs
+            check_linear(pproblem, baseline)
+            record.update(beyond_point(pproblem))
         points.append(record)
         text = dump_spec_toml(pspec)
         payload_points[pt["point_id"]] = {
