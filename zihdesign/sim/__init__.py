@@ -70,9 +70,9 @@ def __dir__() -> list[str]:
 
 __all__ = [
     "DIVERGENCE_THRESHOLD",
-    "BeyondSimulation",
     "SIGNALS",
     "SUMMARY_KEYS",
+    "BeyondSimulation",
     "LinearSimulation",
     "NonlinearModel",
     "NonlinearSimOptions",
@@ -89,9 +89,9 @@ __all__ = [
     "simulate_zih_linear",
     "simulate_zih_nonlinear",
     "simulate_zih_nonlinear_batch",
-    "union_links",
     "to_mat",
     "to_pandas",
     "to_xarray",
+    "union_links",
     "upgrade_summary",
 ]

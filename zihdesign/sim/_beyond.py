@@ -55,6 +55,7 @@ from zihdesign.sim._validate import (
     _record_steps,
     _scalar,
     _states,
+    _success,
     _vector,
 )
 
@@ -537,8 +538,6 @@ def simulate_zih_beyond(
         S = np.concatenate([np.ones((Se.shape[0], 1), bool), Se[:, 1:].any(axis=2)], axis=1)
         batched_s = np.asarray(success).ndim == 3
     else:
-        from zihdesign.sim._validate import _success
-
         S, batched_s = _success(success)
         Se = None
     X0u, batched_x = _states(x0_user, "x0_user", N, r)

@@ -40,12 +40,12 @@ from zihdesign.errors import (
     SpecError,
 )
 from zihdesign.sim import simulate_feng_ishii, simulate_zih_linear
+from zihdesign.sim._beyond import not_covered_line
 from zihdesign.sim._options import CONSENSUS_TOLERANCE_SCALE
 from zihdesign.spec import Spec, dump_spec_toml, load_spec, spec_hash
 from zihdesign.spec._schema import SWEEP_AXES, CampaignSection
-from zihdesign.workflow._campaign_summary import campaign_summary, plot_summary, summary_lines
-from zihdesign.sim._beyond import not_covered_line
 from zihdesign.workflow._beyond import beyond_point, beyond_rows, check_linear
+from zihdesign.workflow._campaign_summary import campaign_summary, plot_summary, summary_lines
 from zihdesign.workflow._engine import (
     MANIFEST_NAME,
     Chunk,

@@ -21,6 +21,7 @@ import numpy as np
 from zihdesign._core.fmt import Summary
 from zihdesign._core.io import check_outputs, lock, read_json, read_verified, stage, to_jsonable
 from zihdesign.errors import OutputError, SimulationError
+from zihdesign.sim._beyond import not_covered_line
 from zihdesign.sim._interface import (
     LINEAR_SHARED,
     NONLINEAR_SHARED,
@@ -36,7 +37,6 @@ from zihdesign.sim._interface import (
     upgrade_summary,
 )
 from zihdesign.sim._nonlinear_result import residual_consensus_error
-from zihdesign.sim._beyond import not_covered_line
 
 if TYPE_CHECKING:
     from zihdesign.workflow._design import Design

@@ -11,10 +11,10 @@ baseline on exactly the same patterns and initial states, and packages the resul
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import replace as _replace
 import itertools
 import math
 from collections.abc import Mapping
+from dataclasses import replace as _replace
 from pathlib import Path
 from typing import Any
 

@@ -282,7 +282,7 @@ def test_bad_inputs_are_typed_errors_naming_the_argument():
     bad0[0, 0, 1] = False
     with pytest.raises(SimulationError, match="attempt 0"):
         simulate_zih_beyond(CANON, K_AUV_GAINS, STAR, per_link=True, success=bad0, **kw)
-    with pytest.raises(SimulationError, match="0..1") as e:
+    with pytest.raises(SimulationError, match=r"0\.\.1") as e:
         simulate_zih_beyond(CANON, K_AUV_GAINS, [STAR, STAR], success=S[:, :, 0],
                             graph_index=np.full(11, 2), **kw)
     assert e.value.field.endswith("graph_index")
