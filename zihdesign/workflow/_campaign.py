@@ -143,7 +143,9 @@ def _point_spec(base: dict, values: Mapping[str, Any]) -> Spec:
         elif axis == "eps":
             design["eps"] = v
         elif axis == "dos_level":
-            d["dos"] = dos_level_table(v)
+            # a per-link spec stays per-link: the level is then each link's loss rate
+            per_link = (base.get("dos") or {}).get("per_link")
+            d["dos"] = dos_level_table(v) | ({"per_link": per_link} if per_link else {})
     d["network"] = net
     d["design"] = design
     return load_spec(d)
