@@ -68,6 +68,12 @@ class BeyondSetup:
         """Whether the attempts switch graphs."""
         return self.mode != "fixed"
 
+    def kind(self) -> str:
+        """``"per-link DoS"``, ``"switching topology"`` or both, for messages."""
+        parts = (["per-link DoS"] if self.per_link else []) + (
+            ["switching topology"] if self.switching else [])
+        return " and ".join(parts)
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (simulation.json's ``dos.beyond``, campaign points)."""
         return {"per_link": self.per_link, "switching": self.mode if self.switching else None,

@@ -507,6 +507,11 @@ class Design:
                 line += f"; fewest levels with gamma1 <= {obj['gamma1_max']:g}"
             lines.append(line)
         lines.append(self.certificate.table())
+        beyond = getattr(self.problem, "beyond", None)
+        if beyond is not None:  # docs/beyond.md: simulated, never certified
+            lines.append(f"NOT covered: the certificate is the one of [graph] under a "
+                         f"network-wide attack; the spec's {beyond.kind()} is not covered "
+                         "by Theorems 1-3 (simulate or campaign it: docs/beyond.md)")
         if self.family is not None:
             lines.append(self.family.describe())
         if self.trust.forged:

@@ -121,6 +121,9 @@ def test_certificate_is_the_given_graphs():
     with_ext = z.design(_spec(switching=SWITCH)).parameters
     without = z.design(_spec(per_link=False)).parameters
     assert with_ext == without
+    text = str(z.design(_spec(switching=SWITCH)).summary())
+    assert "per-link DoS and switching topology is not covered by Theorems 1-3" in text
+    assert "NOT covered" not in str(z.design(_spec(per_link=False)).summary())
 
 
 @pytest.mark.parametrize(("switching", "per_link", "field"), [
