@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from zihdesign.errors import GraphError, SpecError
+from zihdesign.errors import GraphError, SimulationError, SpecError
 from zihdesign.graph import Graph
 from zihdesign.sim._beyond import (
     NOT_COVERED,
@@ -32,8 +32,8 @@ from zihdesign.sim._beyond import (
     union_links,
 )
 
-__all__ = ["BeyondSetup", "beyond_point", "beyond_rows", "beyond_setup", "draw_beyond",
-           "run_beyond", "variant_of"]
+__all__ = ["BeyondSetup", "beyond_point", "beyond_rows", "beyond_setup", "check_patterns",
+           "draw_beyond", "run_beyond", "variant_of"]
 
 _MODES = ("cycle", "random")
 _SWITCHING_KEYS = ("graphs", "mode", "seed")
@@ -143,6 +143,20 @@ def _switching(sw: Any, n: int) -> tuple[list[Graph], str, int | None]:
             raise SpecError(str(exc).removeprefix(f"{exc.field}: "), field=field) from None
         graphs.append(G)
     return graphs, mode, seed
+
+
+def check_patterns(problem: Any, *, runs: int, steps: int) -> int:
+    """Refuse, before anything is drawn, per-link patterns and graph indices over the
+    problem's memory budget: ``E`` bytes per run and attempt per link (held three times:
+    drawn, stacked, transposed) and 8 for the graph index. Returns the bytes."""
+    setup = problem.beyond
+    per = 3.0 * (setup.links if setup.per_link else 0) + 8.0
+    need = per * float(runs) * (float(steps) + 1)
+    problem.budget.memory(
+        "simulate.steps",
+        f"per-link patterns of {setup.links} links x {runs:,} runs x {steps + 1:,} attempts",
+        need, "use fewer steps or runs (or --max-memory)", error=SimulationError)
+    return int(need)
 
 
 # ============================================================================ drawing

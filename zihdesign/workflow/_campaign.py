@@ -44,7 +44,7 @@ from zihdesign.sim._beyond import not_covered_line
 from zihdesign.sim._options import CONSENSUS_TOLERANCE_SCALE
 from zihdesign.spec import Spec, dump_spec_toml, load_spec, spec_hash
 from zihdesign.spec._schema import SWEEP_AXES, CampaignSection
-from zihdesign.workflow._beyond import beyond_point, beyond_rows, check_linear
+from zihdesign.workflow._beyond import beyond_point, beyond_rows, check_linear, check_patterns
 from zihdesign.workflow._campaign_summary import campaign_summary, plot_summary, summary_lines
 from zihdesign.workflow._engine import (
     MANIFEST_NAME,
@@ -723,6 +723,7 @@ def campaign(
                       if hasattr(d.parameters, "to_dict") else None)
         if pproblem.beyond is not None:  # the certificate does not cover these runs
             check_linear(pproblem, baseline)
+            check_patterns(pproblem, runs=settings.chunk, steps=int(n))
             record.update(beyond_point(pproblem))
         points.append(record)
         text = dump_spec_toml(pspec)

@@ -27,7 +27,7 @@ from zihdesign.errors import SimulationError, SpecError
 from zihdesign.sim import LinearSimulation, simulate_feng_ishii, simulate_zih_linear
 from zihdesign.sim._options import CONSENSUS_TOLERANCE_SCALE
 from zihdesign.spec import Spec
-from zihdesign.workflow._beyond import check_linear, draw_beyond, run_beyond
+from zihdesign.workflow._beyond import check_linear, check_patterns, draw_beyond, run_beyond
 from zihdesign.workflow._horizon import AUTO_SAFETY, auto_steps, short_horizon_message
 from zihdesign.workflow._make import synthesized_design
 from zihdesign.workflow._native import spec_or_keywords
@@ -406,6 +406,7 @@ def _simulate_beyond(problem, design, *, runs, steps, dos_seed, base_seed, tol, 
     """
     setup = problem.beyond
     check_linear(problem, baseline)
+    check_patterns(problem, runs=runs, steps=steps)
     sw_seed = setup.seed if setup.seed is not None else base_seed
 
     def rng_of(key):

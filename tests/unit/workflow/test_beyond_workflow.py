@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 import zihdesign as z
 from zihdesign.cli import app
-from zihdesign.errors import SpecError
+from zihdesign.errors import SimulationError, SpecError
 from zihdesign.spec import dump_spec_toml, load_spec, spec_hash
 from zihdesign.workflow._campaign import simulate_runs
 from zihdesign.workflow._problem import as_problem
@@ -149,6 +149,13 @@ def test_bad_extension_keys_are_spec_errors_naming_the_field(switching, per_link
     assert res.exit_code == 2, res.output
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and field in lines[0]
+
+
+def test_per_link_patterns_over_the_budget_are_refused_before_drawing():
+    # 4 links x 3 bytes + 8 per run and attempt: 20 x 1,000,001 x 1000 runs = 20 GB
+    with pytest.raises(SimulationError, match="per-link patterns of 4 links") as e:
+        z.simulate(_spec(), runs=1000, steps=1_000_000, record="final", max_memory="8GiB")
+    assert e.value.field == "simulate.steps"
 
 
 def test_baseline_is_refused_beside_an_extension():
