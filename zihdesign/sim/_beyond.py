@@ -153,8 +153,16 @@ class BeyondSimulation(LinearSimulation):
 
 def not_covered_line(s: dict[str, Any]) -> str:
     """The line every output of an extension starts with."""
-    return (f"NOT covered by Theorems 1-3 ({s.get('variant')}): "
+    line = (f"NOT covered by Theorems 1-3 ({s.get('variant')}): "
             f"{s.get('not_covered_reason')}; the design's certificate does not apply")
+    frac, longest = s.get("link_success_fraction"), s.get("longest_link_loss_run")
+    if frac is not None and longest is not None:
+        # "successful" below counts attempts where some link delivered: say the links'
+        if isinstance(frac, list):
+            frac, longest = float(np.mean(frac)), max(longest)
+        line += (f"; links delivered {frac:.3f} of their attempts, longest loss run of a "
+                 f"link {longest}")
+    return line
 
 
 # ============================================================================ links
