@@ -191,3 +191,13 @@ def test_cli_simulate_and_campaign_print_the_flag(tmp_path):
                               "--workers", "1", "--json"])
     doc = json.loads(res.output)
     assert doc["campaign"]["points"][0]["covered_by_theorems"] is False
+
+
+def test_a_dos_level_sweep_of_a_per_link_spec_stays_per_link(tmp_path):
+    c = z.campaign(_spec(), out=tmp_path / "c", runs=3, workers=1, steps=400,
+                   sweep={"dos_level": [0.0, 0.6]})
+    rows = c.runs_table()
+    assert set(rows["variant"]) == {"per-link"}
+    frac = rows.groupby("point_id")["link_success_fraction"].mean()
+    assert frac[0] == 1.0 and 0.3 < frac[1] < 0.5  # each link loses 60 % of its attempts
+    assert all(p["covered_by_theorems"] is False for p in c.points)
