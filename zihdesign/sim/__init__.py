@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 
 from zihdesign.protocol import bits_per_sample, consensus_limit, quantize
 from zihdesign.sim._baseline import simulate_feng_ishii
+from zihdesign.sim._beyond import BeyondSimulation, simulate_zih_beyond, union_links
 from zihdesign.sim._interface import (
     SIGNALS,
     SimulationResult,
@@ -71,6 +72,7 @@ __all__ = [
     "DIVERGENCE_THRESHOLD",
     "SIGNALS",
     "SUMMARY_KEYS",
+    "BeyondSimulation",
     "LinearSimulation",
     "NonlinearModel",
     "NonlinearSimOptions",
@@ -82,6 +84,7 @@ __all__ = [
     "quantize",
     "run_figures",
     "simulate_feng_ishii",
+    "simulate_zih_beyond",
     "simulate_zih_canonical",
     "simulate_zih_linear",
     "simulate_zih_nonlinear",
@@ -89,5 +92,6 @@ __all__ = [
     "to_mat",
     "to_pandas",
     "to_xarray",
+    "union_links",
     "upgrade_summary",
 ]

@@ -534,6 +534,11 @@ class Design:
         if isinstance(codesign, Mapping):
             lines += codesign_lines(codesign)
         lines.append(self.certificate.table())
+        beyond = getattr(self.problem, "beyond", None)
+        if beyond is not None:  # docs/beyond.md: simulated, never certified
+            lines.append(f"NOT covered: the certificate is the one of [graph] under a "
+                         f"network-wide attack; the spec's {beyond.kind()} is not covered "
+                         "by Theorems 1-3 (simulate or campaign it: docs/beyond.md)")
         if self.family is not None:
             lines.append(self.family.describe())
         if self.trust.forged:

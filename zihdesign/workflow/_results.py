@@ -21,6 +21,7 @@ import numpy as np
 from zihdesign._core.fmt import Summary
 from zihdesign._core.io import check_outputs, lock, read_json, read_verified, stage, to_jsonable
 from zihdesign.errors import OutputError, SimulationError
+from zihdesign.sim._beyond import not_covered_line
 from zihdesign.sim._interface import (
     LINEAR_SHARED,
     NONLINEAR_SHARED,
@@ -449,6 +450,8 @@ class Verification(TimeResponseExports):
         lines = [f"design: {self.design!r}",
                  *summary_lines(out, T=float(self.design.parameters.T),
                                 steps=self.dos.get("steps"))]
+        if out.get("covered_by_theorems") is False:  # per-link DoS, switching graphs
+            lines.insert(1, not_covered_line(out))
         return Summary(out, lines)
 
     def to_dict(self) -> dict[str, Any]:
