@@ -6,7 +6,8 @@ the two figures of docs/beyond.md:
 * ``docs/figures/beyond-per-link.png``: consensus and saturation rates against the loss
   probability, per-link against network-wide losses of the same probability, on the
   paper's star (examples/auv_k1.toml) and on the 5-cycle, i.i.d. (Bernoulli) and
-  bursty (Gilbert-Elliott) losses;
+  bursty (Gilbert-Elliott) losses, with the Feng-Ishii baseline of the paper (network-
+  wide, on the star) beside them;
 * ``docs/figures/beyond-switching.png``: the same rates when the attempts switch at
   random between the star and the complete graph with weight w on every link.
 
@@ -37,6 +38,12 @@ K5 = [[i, j] for i in range(1, 6) for j in range(i + 1, 6)]
 LEVELS = [0.5, 0.8, 0.9, 0.95, 0.98]
 BURSTS = [10, 30, 100]  # mean length of a bad (jammed) period, in attempts
 WEIGHTS = [1, 5, 10, 20, 30, 40]
+#: the baseline breaks near 0.07 (the paper; Remark 8: 0.063): levels around it too
+BASELINE_LEVELS = [0.0, 0.04, 0.08, 0.12, 0.2, 0.5, 0.8, 0.9, 0.95, 0.98]
+#: the baseline's horizon: its common mode grows like A^k (spectral radius 1.087), so its
+#: consensus is judged relative to the state after 200 attempts (as dos_level_sweep does);
+#: 60,000 attempts would overflow
+BASELINE_STEPS = 200
 
 
 def _base() -> dict:
@@ -86,6 +93,33 @@ def per_link_study(tmp: Path, runs: int, steps: int) -> dict:
     return res
 
 
+def _baseline_rates(camp) -> list[dict]:
+    rows = camp.runs_table()
+    return [{"point_id": int(pid), "runs": len(g),
+             "consensus_rate": float(g["baseline_consensus_reached"].mean()),
+             "saturation_rate": float((g["baseline_saturations"] > 0).mean())}
+            for pid, g in rows.groupby("point_id")]
+
+
+def baseline_study(tmp: Path, runs: int, steps: int) -> dict:
+    """The Feng-Ishii baseline (the paper's AUV values: K = 1600, 3 x 12 = 36 bits a link
+    and attempt) on the star under the network-wide attacks of the study: it is defined
+    for one graph under a network-wide attack, so it has no per-link or switching run."""
+    res: dict = {}
+    spec = tomllib.loads((ROOT / "examples" / "auv_k1.toml").read_text())
+    camp = z.campaign(spec, out=tmp / "bl-bern", runs=runs, chunk=runs, workers=1,
+                      steps=steps, sweep={"dos_level": BASELINE_LEVELS}, seed=0,
+                      baseline="feng-ishii")
+    res["bern"] = [dict(r, p=BASELINE_LEVELS[r["point_id"]]) for r in _baseline_rates(camp)]
+    for burst in BURSTS:
+        spec["dos"] = {"model": "gilbert-elliott", "p_gb": 1.0 / (4 * burst),
+                       "p_bg": 1.0 / burst}
+        camp = z.campaign(spec, out=tmp / f"bl-ge{burst}", runs=runs, chunk=runs, workers=1,
+                          steps=steps, seed=0, baseline="feng-ishii")
+        res[f"ge{burst}"] = [dict(r, burst=burst) for r in _baseline_rates(camp)]
+    return res
+
+
 def switching_study(tmp: Path, runs: int, steps: int) -> dict:
     res: dict = {}
     for w in WEIGHTS:
@@ -115,6 +149,11 @@ def draw(data: dict, out: Path) -> list[Path]:
                     color=color, marker="o", label=f"{label}: consensus")
             ax.plot([p["p"] for p in pts], [p["saturation_rate"] for p in pts], ls,
                     color=color, marker="x", alpha=0.5, label=f"{label}: saturated")
+    bl = data.get("baseline")
+    if bl:
+        ax.plot([p["p"] for p in bl["bern"]], [p["consensus_rate"] for p in bl["bern"]], ":",
+                color="k", marker="s", label="Feng-Ishii baseline (36 bits), star, "
+                "network-wide: consensus")
     ax.set_xlabel("loss probability p (Bernoulli, per link or network-wide)")
     ax.set_ylabel("fraction of runs")
     ax.set_title("i.i.d. losses")
@@ -129,6 +168,10 @@ def draw(data: dict, out: Path) -> list[Path]:
                     label=f"{label}: consensus")
             ax.plot(BURSTS, [p["saturation_rate"] for p in pts], ls, color=color,
                     marker="x", alpha=0.5, label=f"{label}: saturated")
+    if bl:
+        pts = [bl[f"ge{b}"][0] for b in BURSTS]
+        ax.plot(BURSTS, [p["consensus_rate"] for p in pts], ":", color="k", marker="s",
+                label="Feng-Ishii baseline, star, network-wide: consensus")
     ax.set_xscale("log")
     ax.set_xlabel("mean burst length (attempts), Gilbert-Elliott, 20 % jammed")
     ax.set_title("bursty losses")
@@ -167,6 +210,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         data = {"runs": args.runs, "steps": args.steps,
                 "per_link": per_link_study(Path(tmp), args.runs, args.steps),
+                "baseline": baseline_study(Path(tmp), args.runs, BASELINE_STEPS),
                 "switching": switching_study(Path(tmp), args.runs, args.steps // 3)}
     data["seconds"] = time.perf_counter() - t0
     (args.out / "beyond-study.json").write_text(json.dumps(data, indent=1) + "\n")
