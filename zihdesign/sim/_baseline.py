@@ -82,9 +82,9 @@ def simulate_feng_ishii(
         Feedback gain of (130). The paper's AUV values are
         ``[0.0720, -0.4426, 0.4029]``.
     gamma1 : float
-        Zoom-in rate on successful attempts, ``0 < gamma1 <= 1`` (AUV: 0.9).
+        Zoom-in rate on successful attempts, ``0 < gamma1 < 1`` (125) (AUV: 0.9).
     gamma2 : float
-        Zoom-out rate on failed attempts, ``gamma2 >= 1`` (AUV: 4.8).
+        Zoom-out rate on failed attempts, ``gamma2 > 1`` (125) (AUV: 4.8).
     beta0 : float
         ``beta(0) > 0`` (AUV: 100).
     K : int
@@ -120,11 +120,12 @@ def simulate_feng_ishii(
     Bv = _vector(B, "B", r)
     kc = _vector(Kc, "Kc", r)
     lap = _laplacian(laplacian)
-    g1 = _scalar(gamma1, "gamma1", low=0.0, high=1.0, closed_high=True)
+    # (125): 0 < gamma1 < 1 < gamma2, as the spec schema's [baseline] table demands
+    g1 = _scalar(gamma1, "gamma1", low=0.0, high=1.0)
     g2 = _scalar(gamma2, "gamma2", low=0.0)
-    if g2 < 1.0:
+    if not g2 > 1.0:
         raise SimulationError(
-            f"the zoom-out rate must be >= 1 (paper: gamma2 > 1), got {g2!r}", field=_f("gamma2")
+            f"the zoom-out rate must be > 1 ((125): gamma2 > 1), got {g2!r}", field=_f("gamma2")
         )
     b0 = _scalar(beta0, "beta0")
     k_lev = _check_levels(K)

@@ -37,6 +37,7 @@ from zihdesign.sim._interface import (
     upgrade_summary,
 )
 from zihdesign.sim._nonlinear_result import residual_consensus_error
+from zihdesign.theorems import BaselineCheck
 
 if TYPE_CHECKING:
     from zihdesign.workflow._design import Design
@@ -315,6 +316,9 @@ class Verification(TimeResponseExports):
     baseline_trace : SimulationResult or None
     dos : dict
         The attack model's table and the seeds used.
+    baseline_check : BaselineCheck or None
+        The baseline's ``[baseline]`` table against the conditions the paper restates
+        (:func:`~zihdesign.theorems.check_baseline`), when the baseline was run.
     """
 
     design: Design
@@ -323,6 +327,7 @@ class Verification(TimeResponseExports):
     trace: SimulationResult
     baseline_trace: SimulationResult | None
     dos: dict
+    baseline_check: BaselineCheck | None = None
 
     # the interface (zihdesign.sim._interface) ---------------------------------------------
     @property
@@ -370,7 +375,8 @@ class Verification(TimeResponseExports):
         check_run(i, self.runs)
         one = self.result.run(i)
         bl = None if self.baseline is None else self.baseline.run(i)
-        return Verification(self.design, one, bl, one, bl, {**self.dos, "run": i, "runs": 1})
+        return Verification(self.design, one, bl, one, bl, {**self.dos, "run": i, "runs": 1},
+                            self.baseline_check)
 
     def _export_attrs(self) -> dict[str, Any]:
         """The design essentials for the exports' attributes (netCDF-safe later)."""
@@ -447,9 +453,13 @@ class Verification(TimeResponseExports):
             b = self.baseline.summary(batched=True).to_dict()
             b["scheme"] = "feng-ishii"
             out["baseline"] = b
+        if self.baseline_check is not None:
+            out["baseline_check"] = self.baseline_check.to_dict()
         lines = [f"design: {self.design!r}",
                  *summary_lines(out, T=float(self.design.parameters.T),
                                 steps=self.dos.get("steps"))]
+        if self.baseline_check is not None:
+            lines += self.baseline_check.lines()
         if out.get("covered_by_theorems") is False:  # per-link DoS, switching graphs
             lines.insert(1, not_covered_line(out))
         return Summary(out, lines)

@@ -27,6 +27,7 @@ from zihdesign.errors import SimulationError, SpecError
 from zihdesign.sim import LinearSimulation, simulate_feng_ishii, simulate_zih_linear
 from zihdesign.sim._options import CONSENSUS_TOLERANCE_SCALE
 from zihdesign.spec import Spec
+from zihdesign.theorems import BaselineCheck, check_baseline
 from zihdesign.workflow._beyond import check_linear, check_patterns, draw_beyond, run_beyond
 from zihdesign.workflow._horizon import AUTO_SAFETY, auto_steps, short_horizon_message
 from zihdesign.workflow._make import _refuse_optimize, synthesized_design
@@ -37,6 +38,7 @@ from zihdesign.workflow._results import Verification
 
 __all__ = [
     "AUTO_RECORD_BYTES",
+    "baseline_check",
     "baseline_table",
     "recorded_instants",
     "run_feng_ishii",
@@ -231,7 +233,30 @@ def simulate(
         # only when it explains something: the conservative bound often predicts more
         # than a run needs, and a run that reached consensus needs no hint
         warn(f"consensus not reached in {missed:,} of {runs:,} runs: {short}")
-    return Verification(design, result, bl, trace, bl_trace, dos_info)
+    check = None
+    if bl is not None:  # the failed fraction of attempts 1..steps, mean over the runs
+        check = baseline_check(problem, observed=1.0 - float(np.mean(success[:, 1:])))
+    return Verification(design, result, bl, trace, bl_trace, dos_info, check)
+
+
+def baseline_check(problem, observed: float | None = None) -> BaselineCheck:
+    """The spec's ``[baseline]`` table against the conditions the paper restates.
+
+    Remark 8's DoS level is the attack model's long-run failed fraction, when the model
+    has one (``1 - success_fraction(T)``); without one that row is left out.
+    """
+    bcfg = baseline_table(problem, problem.plant.A.shape[0])
+    frac = None if problem.dos is None else problem.dos.success_fraction(problem.T)
+    return check_baseline(
+        problem.plant.A,
+        problem.plant.B,
+        problem.graph.laplacian,
+        Kc=bcfg.Kc,
+        gamma1=float(bcfg.gamma1),
+        gamma2=float(bcfg.gamma2),
+        dos_level=None if frac is None else 1.0 - float(frac),
+        observed_level=observed,
+    )
 
 
 def _record_option(record) -> int | str | None:

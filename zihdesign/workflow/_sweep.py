@@ -11,7 +11,6 @@ initial states and the level's seed; the worker draws the level's DoS patterns f
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -20,6 +19,7 @@ import numpy as np
 from zihdesign._core.plot import ResultPlot, subplots
 from zihdesign.dos import Bernoulli
 from zihdesign.errors import SimulationError
+from zihdesign.theorems import feng_ishii_level_bound
 from zihdesign.workflow._engine import map_tasks
 from zihdesign.workflow._make import synthesized_design
 from zihdesign.workflow._problem import as_problem
@@ -43,12 +43,6 @@ def dos_level_table(level: float, model: str = "bernoulli") -> dict:
     if not 0 <= level < 1:
         raise SimulationError(f"levels must lie in [0, 1), got {level}", field="levels")
     return {"model": "bernoulli", "p": float(level)}
-
-
-def feng_ishii_level_bound(gamma1: float, gamma2: float) -> float:
-    """The tolerable DoS level of Feng and Ishii quoted in Remark 8:
-    1/T_D + T/tau_D < -ln gamma1 / (ln gamma2 - ln gamma1)."""
-    return -math.log(gamma1) / (math.log(gamma2) - math.log(gamma1))
 
 
 @dataclass(frozen=True)
