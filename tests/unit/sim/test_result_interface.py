@@ -180,7 +180,11 @@ def test_verification_summary_prints_what_the_cli_prints(linear, nonlinear):
     s = linear.summary()
     assert s.lines[0] == f"design: {linear.design!r}"
     assert s.lines[1].startswith("attempts 200, successful ")
-    assert s.lines[-1].startswith("baseline feng-ishii: final consensus error ")
+    # the baseline's line, then its check against the paper's conditions (issue 16)
+    at = next(i for i, line in enumerate(s.lines) if line.startswith("baseline feng-ishii: "))
+    assert s.lines[at].startswith("baseline feng-ishii: final consensus error ")
+    assert all(line.startswith(("baseline check", "  * ")) for line in s.lines[at + 1:])
+    assert s["baseline_check"] == linear.baseline_check.to_dict()
     assert s["baseline"]["scheme"] == "feng-ishii" and s["dos"]["steps"] == STEPS
     assert str(nonlinear.summary()).splitlines()[1].startswith("runs: 2, consensus rate ")
 
