@@ -160,3 +160,15 @@ def test_simulate_with_the_baseline_exposes_and_saves_the_check(tmp_path, capsys
     saved = json.loads((tmp_path / "o" / "simulation.json").read_text())
     assert BaselineCheck.from_dict(saved["baseline_check"]) == v.baseline_check
 
+
+
+@pytest.mark.parametrize(("bad", "field"), [({"gamma1": 1.0}, "baseline.gamma1"),
+                                            ({"gamma2": 1.0}, "baseline.gamma2")])
+def test_the_spec_entry_point_refuses_them_too(bad, field):
+    import tomllib
+
+    table = tomllib.loads((EX / "paper_vb_k1600.toml").read_text())
+    table["baseline"] = {**table["baseline"], **bad}
+    with pytest.raises(SpecError) as err:
+        z.simulate(table, baseline="feng-ishii")
+    assert err.value.field == field
