@@ -172,3 +172,17 @@ def test_the_spec_entry_point_refuses_them_too(bad, field):
     with pytest.raises(SpecError) as err:
         z.simulate(table, baseline="feng-ishii")
     assert err.value.field == field
+
+
+def test_a_random_attack_is_checked_at_its_long_run_level():
+    import tomllib
+
+    table = tomllib.loads((EX / "paper_vb_k1600.toml").read_text())
+    table["dos"] = {"model": "bernoulli", "p": 0.08, "seed": 3}
+    v = z.simulate(table, baseline="feng-ishii", runs=4)
+    r8 = _by_eq(v.baseline_check)["Remark 8"][0]
+    # Bernoulli(p): long-run failed fraction p, above Remark 8's 0.0629 for the AUV values
+    assert r8.value == pytest.approx(0.08) and not r8.holds
+    observed = 1.0 - np.mean(v.success[:, 1:])
+    assert f"{observed:.3g}"[:4] in r8.note
+    assert [c.equation for c in v.baseline_check.failed] == ["Remark 8"]
