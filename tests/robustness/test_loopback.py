@@ -30,6 +30,7 @@ import numpy as np
 import psutil  # a test dependency (pyproject [test]; distributed needs it too)
 import pytest
 from _cli import EXAMPLES, ROOT, env, run_inprocess
+from ring_data import fourth_order_ring
 
 import zihdesign as z
 from zihdesign._core.warnings import ZihWarning
@@ -334,19 +335,9 @@ def test_twelve_agent_ring_in_non_canonical_coordinates(tmp_path):
     not: last bits may differ, symbols may not)."""
     if shutil.which("cc") is None or shutil.which("make") is None:
         pytest.skip("no C compiler or make: .ci/run installs gcc and make")
-    control = pytest.importorskip("control")
-    nx = pytest.importorskip("networkx")
-    rng = np.random.default_rng(3)
-    A = np.zeros((4, 4))
-    A[:3, 1:] = np.eye(3)
-    A[3] = -np.poly([1.02, 0.98, 0.9, 0.7])[:0:-1]
-    B = np.array([[0.0], [0.0], [0.0], [1.0]])
-    Tm = np.eye(4) + 0.3 * rng.standard_normal((4, 4))
-    plant = control.ss(np.linalg.solve(Tm, A @ Tm), np.linalg.solve(Tm, B), np.eye(4),
-                       np.zeros((4, 1)), dt=1.0)
-    x0 = rng.uniform(-5.0, 5.0, (12, 4))
-    d = z.design(graph=nx.cycle_graph(12), plant=plant, network={"T": 1.0, "K": 3},
-                 initial={"states": x0})
+    pytest.importorskip("control")
+    pytest.importorskip("networkx")
+    d, x0 = fourth_order_ring()
     assert d.certified and not d.problem.canonical.is_identity
     res = z.loopback(d, tmp_path / "lb", steps=STEPS, dos=BOUNDED, seed=5)
 

@@ -15,7 +15,6 @@ attack; it does not cover the extension, which every output says.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -31,6 +30,7 @@ from zihdesign.sim._beyond import (
     simulate_zih_beyond,
     union_links,
 )
+from zihdesign.workflow._campaign_summary import linear_row
 
 __all__ = ["BeyondSetup", "beyond_point", "beyond_rows", "beyond_setup", "check_patterns",
            "draw_beyond", "run_beyond", "variant_of"]
@@ -235,22 +235,7 @@ def beyond_rows(problem: Any, params: Any, *, seed: int, idx: list[int], steps: 
     wall = (time.perf_counter() - t0) / len(idx)
     rows = []
     for j, run in enumerate(idx):
-        row: dict[str, Any] = {
-            "index": run, "seed": int(seed), "steps": int(steps),
-            "success_fraction": float(1.0 - res.dos_fraction[j]),
-            "longest_loss_run": int(res.max_consecutive_losses[j]),
-            "saturations": int(res.quantizer_saturations[j]),
-            "max_quantizer_argument": float(res.max_quantizer_argument[j]),
-            "final_consensus_error": float(res.final_consensus_error[j]),
-        }
-        for m, v in enumerate(np.asarray(res.final_mean_state[j], float)):
-            row[f"final_mean_state_{m}"] = float(v)
-        row["diverged"] = bool(res.diverged_at[j] >= 0)
-        row["consensus_reached"] = bool(res.consensus_reached[j])
-        att = int(res.consensus_attempt[j])
-        row["attempts_to_consensus"] = att
-        row["time_to_consensus"] = att * float(params.T) if att >= 0 else math.nan
-        row["wall_time"] = wall
+        row = linear_row(res, j, run=run, seed=seed, steps=steps, T=params.T, wall=wall)
         row["covered_by_theorems"] = False
         row["variant"] = res.variant
         if res.link_success_fraction is not None:

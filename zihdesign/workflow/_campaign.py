@@ -45,7 +45,12 @@ from zihdesign.sim._options import CONSENSUS_TOLERANCE_SCALE
 from zihdesign.spec import Spec, dump_spec_toml, load_spec, spec_hash
 from zihdesign.spec._schema import SWEEP_AXES, CampaignSection
 from zihdesign.workflow._beyond import beyond_point, beyond_rows, check_linear, check_patterns
-from zihdesign.workflow._campaign_summary import campaign_summary, plot_summary, summary_lines
+from zihdesign.workflow._campaign_summary import (
+    campaign_summary,
+    linear_row,
+    plot_summary,
+    summary_lines,
+)
 from zihdesign.workflow._engine import (
     MANIFEST_NAME,
     Chunk,
@@ -297,25 +302,7 @@ def simulate_runs(problem: Problem, params, *, seed: int, runs, steps: int,
         b_wall = (time.perf_counter() - t0) / len(idx)
     rows = []
     for j, run in enumerate(idx):
-        row: dict[str, Any] = {
-            "index": run,
-            "seed": int(seed),
-            "steps": int(steps),
-            "success_fraction": float(1.0 - res.dos_fraction[j]),
-            "longest_loss_run": int(res.max_consecutive_losses[j]),
-            "saturations": int(res.quantizer_saturations[j]),
-            "max_quantizer_argument": float(res.max_quantizer_argument[j]),
-            "final_consensus_error": float(res.final_consensus_error[j]),
-        }
-        for m, v in enumerate(np.asarray(res.final_mean_state[j], float)):
-            row[f"final_mean_state_{m}"] = float(v)
-        row["diverged"] = bool(res.diverged_at[j] >= 0)
-        row["consensus_reached"] = bool(res.consensus_reached[j])
-        # from this attempt on the error stays within tolerance (-1: never to the end)
-        att = int(res.consensus_attempt[j])
-        row["attempts_to_consensus"] = att
-        row["time_to_consensus"] = att * float(p.T) if att >= 0 else math.nan
-        row["wall_time"] = wall
+        row = linear_row(res, j, run=run, seed=seed, steps=steps, T=p.T, wall=wall)
         if b is not None:
             scale = max(float(np.max(np.abs(b.final_state[j]))), 1.0)
             rel = float(b.final_consensus_error[j]) / scale

@@ -91,6 +91,33 @@ def wilson_interval(successes: int, runs: int, z: float = WILSON_Z) -> tuple[flo
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def linear_row(res: Any, j: int, *, run: int, seed: int, steps: int, T: float,
+               wall: float) -> dict[str, Any]:
+    """The columns of run ``j`` of a linear zooming-in-and-holding result (a
+    ``LinearSimulation`` simulated with ``track_consensus=True``), as a campaign row
+    (docs/campaign.md lists them)."""
+    row: dict[str, Any] = {
+        "index": run,
+        "seed": int(seed),
+        "steps": int(steps),
+        "success_fraction": float(1.0 - res.dos_fraction[j]),
+        "longest_loss_run": int(res.max_consecutive_losses[j]),
+        "saturations": int(res.quantizer_saturations[j]),
+        "max_quantizer_argument": float(res.max_quantizer_argument[j]),
+        "final_consensus_error": float(res.final_consensus_error[j]),
+    }
+    for m, v in enumerate(np.asarray(res.final_mean_state[j], float)):
+        row[f"final_mean_state_{m}"] = float(v)
+    row["diverged"] = bool(res.diverged_at[j] >= 0)
+    row["consensus_reached"] = bool(res.consensus_reached[j])
+    # from this attempt on the error stays within tolerance (-1: never to the end)
+    att = int(res.consensus_attempt[j])
+    row["attempts_to_consensus"] = att
+    row["time_to_consensus"] = att * float(T) if att >= 0 else math.nan
+    row["wall_time"] = wall
+    return row
+
+
 def _quantiles(values: np.ndarray) -> dict[str, float] | None:
     if values.size == 0:
         return None

@@ -14,12 +14,11 @@ import ctypes
 import re
 import subprocess
 
-import control
-import networkx as nx
 import numpy as np
 import pytest
 from conftest import TIMEOUT, executed, make, run_sim, sim_input
 from paper_data import EXAMPLES
+from ring_data import fourth_order_ring
 
 import zihdesign as z
 from zihdesign.codegen import write_c_library
@@ -31,18 +30,7 @@ STEPS = 10_000
 
 
 def _fourth_order_ring():
-    """A 4th-order unstable plant in coordinates x = T x_c (so P != I) on a 12-ring."""
-    rng = np.random.default_rng(3)
-    A = np.zeros((4, 4))
-    A[:3, 1:] = np.eye(3)
-    A[3] = -np.poly([1.02, 0.98, 0.9, 0.7])[:0:-1]
-    B = np.array([[0.0], [0.0], [0.0], [1.0]])
-    Tm = np.eye(4) + 0.3 * rng.standard_normal((4, 4))
-    plant = control.ss(np.linalg.solve(Tm, A @ Tm), np.linalg.solve(Tm, B), np.eye(4),
-                       np.zeros((4, 1)), dt=1.0)
-    x0 = rng.uniform(-5.0, 5.0, (12, 4))
-    return z.design(graph=nx.cycle_graph(12), plant=plant, network={"T": 1.0, "K": 3},
-                    initial={"states": x0}), x0
+    return fourth_order_ring()
 
 
 def _design(name: str):
