@@ -168,6 +168,7 @@ HEAVY = (
     "networkx",
     "numba",
     "pandas",
+    "pyamg",
     "pyarrow",
     "rich",
     "scipy.io",

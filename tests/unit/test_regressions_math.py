@@ -172,19 +172,18 @@ def test_dense_spectrum_rejects_a_lambda2_lost_in_rounding():
         Graph.from_adjacency(a).spectrum(method="dense")
 
 
-def test_sparse_enclosure_keeps_its_floor():
-    # sparse lambda2: half-width >= 8 sqrt(N) eps 2 d* (d* = 2 on a path)
-    s = family("path", 50).spectrum(method="sparse")
-    floor = 8 * math.sqrt(50) * np.finfo(float).eps * 4
+def test_sparse_enclosure_is_a_rayleigh_bound_above_and_an_inertia_proof_below():
+    # sparse lambda2: the upper end is the Rayleigh quotient plus the floor 8 sqrt(N) eps 2 d*
+    # (d* = 2 on a path), the lower end sigma - err from an inertia count (not the floor)
+    n = 50
+    s = family("path", n).spectrum(method="sparse")
+    floor = 8 * math.sqrt(n) * np.finfo(float).eps * 4
+    lam2 = 4 * math.sin(math.pi / (2 * n)) ** 2
     lo, hi = s.lambda2_bounds
-    # (hi - lo)/2 loses a few ulps of lambda2 ~ 4e-3 to rounding; without the floor the
-    # half-width would be the residual alone, orders of magnitude smaller
-    assert (hi - lo) / 2 >= floor * (1 - 1e-3)
-    # ... and the residual of the converged Ritz vector is far below it: the floor IS the
-    # half-width (a residual computed wrongly, or a larger floor, would widen it)
-    assert (hi - lo) / 2 <= floor * (1 + 1e-3)
-    lam2 = 2 - 2 * math.cos(math.pi / 50)
     assert lo <= lam2 <= hi
+    assert hi - s.lambda2 == pytest.approx(floor, rel=1e-3)
+    assert 0 < lam2 - lo <= 3e-5 * lam2  # proven to ~1e-5 relative (the first step)
+    assert lam2 - lo > floor  # the lower end is not the symmetric floor any more
 
 
 # --------------------------------------------------------------------- h of (2)
@@ -203,7 +202,8 @@ def test_spectrum_method_selection():
     with pytest.raises(GraphError):
         laplacian_spectrum(g, method="lanczos")
     assert laplacian_spectrum(g, dense_max=10).method == "dense"  # N <= dense_max
-    assert laplacian_spectrum(g, dense_max=9).method == "sparse"
+    assert laplacian_spectrum(g, dense_max=9).method == "closed-form"  # a recognised path
+    assert laplacian_spectrum(g, method="sparse").method == "sparse"
     assert laplacian_spectrum(family("path", 3), method="sparse").method == "dense"  # N < 4
 
 

@@ -48,8 +48,9 @@ MAX_DESIGN_JSON_BYTES = 16 * 2**20
 MAX_CHAIN_LENGTH = 32
 #: Most agents of any graph: the sparse spectrum of a 10^6-agent ring takes ~50 s.
 MAX_AGENTS = 1_000_000
-#: Most undirected edges of any graph (a sparse Laplacian with 10^7 edges is ~0.5 GB).
-MAX_EDGES = 10_000_000
+#: Most undirected edges of any graph: a 10^6-agent random geometric graph of average
+#: degree 30 has 1.5e7 (its Laplacian is ~0.4 GB, its spectrum ~3 GB at peak).
+MAX_EDGES = 20_000_000
 #: Bytes per agent and per undirected edge of a graph with its Laplacian and spectrum
 #: (measured: a 10^6-agent ring needs ~1.1 GB in all).
 _BYTES_PER_AGENT = 1_100

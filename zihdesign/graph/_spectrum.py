@@ -1,30 +1,58 @@
 """Laplacian spectrum figures used by the theorems: lambda2, lambda_N and d*.
 
 Each eigenvalue comes with an enclosure ``(lo, hi)`` that the certificates use, so a
-design is checked against the worst case the numerics allow, not only the estimate.
+design is checked against the worst case the numerics allow, not only the estimate
+(docs/spectra.md has the proofs and the measured cost).
 
 * ``dense`` (N <= ``dense_max``): LAPACK ``eigh``. The enclosure half-width is the
   larger of the eigenvector residual and the backward-error floor
-  ``8 * sqrt(N) * eps * ||L||``.
-* ``sparse``: lambda2 by Lanczos on the pseudo-inverse ``L^+`` (applied through a
-  sparse Cholesky-like factorization of the grounded Laplacian, which is positive
-  definite for a connected graph), so the small end of the spectrum is the dominant
-  one and converges fast even when lambda2 / lambda_N ~ 1e-9. lambda_N by Lanczos on L;
-  a Ritz value is a lower bound, and Gershgorin gives the upper bound ``2 d*``.
+  ``8 * sqrt(N) * eps * ||L||``; ``eigh`` returns all N pairs with orthonormal vectors,
+  so each residual bounds the distance to its own eigenvalue.
+* ``closed-form``: rings, paths, stars, complete graphs and rectangular grids with one
+  edge weight are recognised from their sparsity pattern (any labelling for the first
+  four; the row-major labelling of :func:`family` and ``networkx.grid_2d_graph`` for
+  grids), and their eigenvalues are the textbook formulas ``4 w sin^2(.)`` evaluated with
+  ``math.sin`` (no cancellation), enclosed by ``32 eps`` relative.
+* ``sparse`` (proven): lambda2 estimated by Lanczos on the pseudo-inverse ``L^+``
+  (through a sparse factorization of the grounded Laplacian, symmetric MMD ordering); its
+  upper end is the Rayleigh quotient of the Ritz vector (Courant-Fischer: any vector
+  orthogonal to 1 gives an upper bound) and its lower end is PROVEN by Sylvester's law
+  of inertia: ``L - sigma I`` is factorized as ``L D L^T`` with diagonal pivots, and one
+  negative pivot (the eigenvalue 0) means no eigenvalue of L other than 0 lies below
+  sigma, up to the factorization's backward error, which is bounded a posteriori and
+  subtracted. lambda_N: a Rayleigh quotient below, Gershgorin's ``2 d*`` above.
+* ``lobpcg`` (not proven): graphs whose Laplacian has more than ``inertia_max_nnz``
+  nonzeros (the factorization's fill would exceed the time and memory budget): lambda2
+  by LOBPCG preconditioned with smoothed-aggregation multigrid (pyamg); the upper end is
+  proven as above, the lower end is the Kato-Temple bound with the next Ritz value as the
+  gap, which holds only if LOBPCG found the lowest eigenvalues. A certificate on such a
+  spectrum is never ``certified`` (:func:`zihdesign.certify` adds a failing condition
+  that says so).
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import asdict, dataclass
 
 import numpy as np
 import scipy.linalg as sla
+import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from threadpoolctl import threadpool_limits
 
 from zihdesign.errors import GraphError
 
-__all__ = ["Spectrum", "laplacian_spectrum"]
+__all__ = ["INERTIA_MAX_NNZ", "PROVEN_METHODS", "Spectrum", "laplacian_spectrum"]
+
+#: Laplacians with more nonzeros than this get the ``lobpcg`` spectrum (lambda2's lower
+#: end not proven): the inertia factorization of a 10^5-agent random geometric graph of
+#: average degree 30 (3.2e6 nonzeros, 1.7e7 in each factor) took ~5 s; at 3 x 10^5 agents
+#: (9.3e6 nonzeros) it took 27 s and 1.5 GB, and its fill grows like N log N.
+INERTIA_MAX_NNZ = 5_000_000
+#: Spectrum methods whose enclosures are proofs; "box" is a hypothesis the user states.
+PROVEN_METHODS = ("dense", "closed-form", "sparse", "given", "box")
 
 _EPS = np.finfo(float).eps
 
@@ -45,8 +73,9 @@ class Spectrum:
         d*, the largest weighted degree.
     lambda2_bounds, lambda_max_bounds : (float, float)
         Enclosures of the true eigenvalues used by :func:`zihdesign.certify`.
-    method : {"dense", "sparse", "given", "box"}
-        How the eigenvalues were computed; ``"box"`` is a spectral box
+    method : {"dense", "closed-form", "sparse", "lobpcg", "given", "box"}
+        How the eigenvalues were computed (module docstring); ``"lobpcg"`` is the only
+        one whose lambda2 lower end is not proven (:attr:`proven`). ``"box"`` is a spectral box
         (:meth:`box`): every graph of N agents with lambda2 >= lambda2_min,
         lambda_N <= lambda_max_max and d* <= max_degree_max.
     """
@@ -58,6 +87,11 @@ class Spectrum:
     lambda2_bounds: tuple[float, float]
     lambda_max_bounds: tuple[float, float]
     method: str
+
+    @property
+    def proven(self) -> bool:
+        """Whether both enclosures are proofs (every method but ``"lobpcg"``)."""
+        return self.method in PROVEN_METHODS
 
     @classmethod
     def exact(cls, n: int, lambda2: float, lambda_max: float, max_degree: float) -> Spectrum:
@@ -180,13 +214,88 @@ def _dense(graph) -> Spectrum:
     )
 
 
-def _sparse(graph) -> Spectrum:
-    lap = graph.laplacian.tocsc()
+# ------------------------------------------------------------------ closed forms
+_CF_REL = 32 * _EPS  # relative enclosure of a closed form: ~9 eps of rounding, 3x spare
+
+
+def _sin2(x: float) -> float:
+    # 4 w sin^2(x/2) instead of 2 w (1 - cos x): no cancellation when x ~ pi/N is tiny
+    return math.sin(x) ** 2
+
+
+def _grid_shape(adj: sp.csr_array) -> tuple[int, int] | None:
+    """(rows, cols) when ``adj`` is the row-major grid pattern, else None."""
+    n = adj.shape[0]
+    first = adj.indices[adj.indptr[0] : adj.indptr[1]]
+    if first.size != 2 or first[0] != 1:
+        return None
+    cols = int(first[1])
+    if cols < 2 or n % cols or n // cols < 2:
+        return None
+    rows = n // cols
+    idx = np.arange(n)
+    r, c = idx // cols, idx % cols
+    cand = np.stack([idx - cols, idx - 1, idx + 1, idx + cols], axis=1)
+    ok = np.stack([r > 0, c > 0, c < cols - 1, r < rows - 1], axis=1)
+    counts = ok.sum(axis=1)
+    if not np.array_equal(np.diff(adj.indptr), counts):
+        return None
+    if not np.array_equal(adj.indices, cand[ok]):
+        return None
+    return rows, cols
+
+
+def _closed_form(graph) -> Spectrum | None:
+    """The spectrum of a recognised family with one edge weight, else None."""
+    adj = graph.adjacency
     n = graph.n
+    if adj.nnz == 0 or not np.all(adj.data == adj.data[0]):
+        return None
+    w = float(adj.data[0])
+    deg = np.diff(adj.indptr)
+    m = adj.nnz // 2  # the graph is validated: symmetric, no self-loop, connected
+    if m == n * (n - 1) // 2:  # complete: 0 and N w (N - 1 times)
+        l2 = ln = n * w
+    elif m == n - 1 and int(deg.max()) == n - 1 and n >= 3:  # star: 0, w, ..., N w
+        l2, ln = w, n * w
+    elif m == n and np.all(deg == 2):  # a connected 2-regular graph is the cycle C_N
+        l2, ln = 4 * w * _sin2(math.pi / n), 4 * w * _sin2(math.pi * (n // 2) / n)
+    elif m == n - 1 and int(deg.max()) <= 2:  # a tree of degree <= 2 is the path P_N
+        l2, ln = 4 * w * _sin2(math.pi / (2 * n)), 4 * w * _sin2(math.pi * (n - 1) / (2 * n))
+    else:
+        shape = _grid_shape(adj)
+        if shape is None:
+            return None
+        a, b = shape  # P_a x P_b: sums of the two paths' eigenvalues 4 w sin^2(pi k / 2a)
+        l2 = 4 * w * _sin2(math.pi / (2 * max(a, b)))
+        ln = 4 * w * (_sin2(math.pi * (a - 1) / (2 * a)) + _sin2(math.pi * (b - 1) / (2 * b)))
+    ds = graph.max_degree
+    enc = lambda v: (v * (1 - _CF_REL), v * (1 + _CF_REL))  # noqa: E731
+    lo_n, hi_n = enc(ln)
+    return Spectrum(n, l2, ln, ds, enc(l2), (lo_n, min(hi_n, 2 * ds)), "closed-form")
+
+
+# ------------------------------------------------------------------ sparse, proven
+def _floor(n: int, ds: float) -> float:
+    """Rounding floor of a Rayleigh quotient of L: ``8 sqrt(N) eps 2 d*``."""
+    return 8.0 * math.sqrt(n) * _EPS * 2 * ds
+
+
+def _rayleigh(lap, x: np.ndarray) -> tuple[float, float]:
+    """Rayleigh quotient and residual norm of ``x`` (normalised here)."""
+    x = x / np.linalg.norm(x)
+    lx = lap @ x
+    rq = float(x @ lx)
+    return rq, float(np.linalg.norm(lx - rq * x))
+
+
+def _lambda2_shift_invert(lap, n: int, rng) -> tuple[float, float]:
+    """(Rayleigh quotient, residual) of the Ritz vector of lambda2 by Lanczos on L^+."""
     # Ground the last agent: L_g is symmetric positive definite for a connected graph.
     lg = lap[: n - 1, : n - 1].tocsc()
     try:
-        solve = spla.factorized(lg)
+        lu = spla.splu(lg, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                       options={"SymmetricMode": True})
     except RuntimeError as exc:  # pragma: no cover - singular only if disconnected
         raise GraphError(
             f"grounded Laplacian could not be factorized: {exc}", field="graph"
@@ -196,83 +305,237 @@ def _sparse(graph) -> Spectrum:
         b = np.asarray(b, dtype=float).ravel()
         b = b - b.mean()
         y = np.empty(n)
-        y[: n - 1] = solve(b[: n - 1])
+        y[: n - 1] = lu.solve(b[: n - 1])
         y[n - 1] = 0.0
         return y - y.mean()
 
     op = spla.LinearOperator((n, n), matvec=pinv_apply, dtype=float)
-    rng = np.random.default_rng(0)
     v0 = rng.standard_normal(n)
     v0 -= v0.mean()
-    theta, vec = spla.eigsh(op, k=1, which="LA", v0=v0, tol=1e-15, ncv=min(n - 1, 40))
-    x = vec[:, 0] / np.linalg.norm(vec[:, 0])
-    lam2 = float(1.0 / theta[0])
-    # Rayleigh quotient on L itself and its residual give an enclosure of lambda2
-    # (the residual bounds the distance to an eigenvalue; the Ritz vector is
-    # orthogonal to 1 so that eigenvalue is lambda2 or above, hence lo uses it).
-    lx = lap @ x
-    rq = float(x @ lx)
-    res = float(np.linalg.norm(lx - rq * x))
-    half = max(res, 8.0 * np.sqrt(n) * _EPS * 2 * graph.max_degree)
-    lam2 = rq
-    lo2, hi2 = rq - half, rq + half
-    if lo2 <= 0:
-        # the residual bound is too weak to be useful; fall back to the relative error of
-        # the factorized solve, which is what limits the Lanczos value
-        lo2 = lam2 * (1 - 1e-8)
-        hi2 = lam2 * (1 + 1e-8)
-    # ARPACK stalls on the continuum at the top of ring/grid spectra, so a fixed
-    # Lanczos run gives a Ritz value (a lower bound) and Gershgorin the upper bound.
-    # With n steps the Krylov space is all of R^n and the Ritz value is lambda_N itself;
-    # n - 1 steps left it 0.48 low on the 4-node path.
-    lamn = _lanczos_max(lap, rng.standard_normal(n), steps=min(n, 80))
-    hin = 2.0 * graph.max_degree
-    return Spectrum(n, lam2, lamn, graph.max_degree, (lo2, hi2), (lamn, max(hin, lamn)), "sparse")
+    _, vec = spla.eigsh(op, k=1, which="LA", v0=v0, tol=1e-15, ncv=min(n - 1, 40))
+    x = vec[:, 0] - vec[:, 0].mean()
+    return _rayleigh(lap, x)
 
 
-def _lanczos_max(a, v: np.ndarray, steps: int) -> float:
-    """Largest Ritz value of ``steps`` Lanczos steps (full reorthogonalization)."""
-    q = np.zeros((steps + 1, v.size))
-    q[0] = v / np.linalg.norm(v)
-    alpha = np.zeros(steps)
-    beta = np.zeros(steps)
-    m = steps
-    for j in range(steps):
-        w = a @ q[j]
-        alpha[j] = q[j] @ w
-        w -= q[: j + 1].T @ (q[: j + 1] @ w)
-        w -= q[: j + 1].T @ (q[: j + 1] @ w)
-        beta[j] = np.linalg.norm(w)
-        if beta[j] < 1e-12:
-            m = j + 1
+def _inertia_below(lap, sigma: float, ds: float) -> tuple[int, float]:
+    """(number of eigenvalues of L below ``sigma``, the bound on its error), or (-1, nan).
+
+    ``L - sigma I`` is factorized with diagonal pivots in a symmetric ordering,
+    ``P (L - sigma I) P^T = L~ U~``. With ``D = diag(U~)`` the symmetric matrix
+    ``L~ D L~^T`` is congruent to D, so it has exactly as many negative eigenvalues as D
+    has negative entries (Sylvester), and it differs from ``P (L - sigma I) P^T`` by
+    ``E = Delta - L~ (U~ - D L~^T)``, where ``|Delta| <= gamma_N |L~| |U~|`` is the LU
+    backward error (Higham, Thm 9.3). E is symmetric, so ``||E||_2 <= ||E||_inf``, which
+    is bounded by two products with the ones vector; Weyl then moves every eigenvalue by
+    at most that bound. The entries of ``L - sigma I`` themselves carry one rounding each.
+    """
+    n = lap.shape[0]
+    a = (lap - sigma * sp.identity(n, format="csr")).tocsc()
+    try:
+        lu = spla.splu(a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                       options={"SymmetricMode": True})
+    except RuntimeError:  # an exactly zero pivot: sigma hit an eigenvalue
+        return -1, math.nan
+    if not np.array_equal(lu.perm_r, lu.perm_c):  # a row interchange: not congruent
+        return -1, math.nan
+    lo, up = lu.L, lu.U  # CSC; products with a vector need no conversion
+    d = up.diagonal()
+    if not np.all(np.isfinite(d)) or np.any(d == 0) or not np.all(lo.diagonal() == 1):
+        return -1, math.nan
+    ones = np.ones(n)
+    gamma = n * _EPS / (1 - n * _EPS)
+    abs_lo = abs(lo)
+    t1 = float(np.max(abs_lo @ (abs(up) @ ones)))
+    # F = U - D L^T in U's CSC layout: column j of D L^T is row j of L scaled by d, so
+    # with L in CSR the two share U's pattern (symmetric pivoting keeps it symmetric)
+    lr = lo.tocsr()
+    lr.sort_indices()
+    up.sort_indices()
+    if np.array_equal(lr.indptr, up.indptr) and np.array_equal(lr.indices, up.indices):
+        fdata = np.abs(up.data - d[lr.indices] * lr.data)
+        f_ones = sp.csc_array((fdata, up.indices, up.indptr), shape=up.shape) @ ones
+    else:  # pragma: no cover - a pattern SuperLU has not produced here
+        f_ones = abs(up - sp.diags_array(d) @ lr.T.tocsc()) @ ones
+    t2 = float(np.max(abs_lo @ f_ones))
+    del lu, lr
+    # 1 + 1e-6: the rounding of the two bound products themselves (relative ~n_row eps)
+    err = (gamma * t1 + t2) * (1 + 1e-6) + 2 * _EPS * (2 * ds + abs(sigma))
+    return int(np.count_nonzero(d < 0)), err
+
+
+def _lambda2_proven(lap, n: int, ds: float, rng) -> tuple[float, float, float]:
+    """(estimate, proven lower end, proven upper end) of lambda2."""
+    rq, res = _lambda2_shift_invert(lap, n, rng)
+    floor = _floor(n, ds)
+    hi = rq + floor
+    # sigma just below the estimate. The error bound grows like 1/(lambda2 - sigma) as the
+    # pivots do (measured: err * (lambda2 - sigma) ~ const), so after a first proof one
+    # more factorization at the balancing step sqrt(err * step) maximises sigma - err. The
+    # first step, 1e-5 lambda2, leaves err below step / 4 on the graphs measured, so one
+    # factorization proves lambda2 to ~1e-5 relative.
+    # If a proof fails (sigma on an eigenvalue, a row interchange) step down 16x.
+    step = max(2 * res, 1e-5 * rq, 2 * floor)
+    best = -math.inf
+    tried = 0
+    while tried < 8 and rq - step > 0:
+        tried += 1
+        sigma = rq - step
+        count, err = _inertia_below(lap, sigma, ds)
+        if count > 1:  # an eigenvalue other than 0 below sigma: Lanczos missed lambda2
+            raise GraphError(
+                f"the Lanczos estimate lambda2 ~ {rq:.6g} is not the second eigenvalue "
+                f"({count - 1} eigenvalues lie below {sigma:.6g}); the enclosure cannot be "
+                "proven; use method='dense' for N <= 20000",
+                field="graph",
+            )
+        if count == 1 and sigma - err > best:
+            improved = best > -math.inf
+            best = sigma - err
+            balance = math.sqrt(err * step)
+            # refactorize only when the first step is far from balanced (err > 4 step)
+            if improved or balance < 2 * step:
+                break
+            step = balance
+            continue
+        if count == 1:  # the balancing step did no better than the first
             break
-        q[j + 1] = w / beta[j]
-    t = np.diag(alpha[:m]) + np.diag(beta[: m - 1], 1) + np.diag(beta[: m - 1], -1)
-    return float(np.linalg.eigvalsh(t)[-1])
+        step *= 16
+    if best > 0:
+        return rq, best, hi
+    raise GraphError(
+        f"lambda2 ~ {rq:.3g} could not be proven positive by an inertia count; the graph "
+        "is too weakly connected for a certificate",
+        field="graph",
+    )
 
 
-def laplacian_spectrum(graph, *, method: str = "auto", dense_max: int = 2000) -> Spectrum:
+def _lambda_max_lower(lap, n: int, rng) -> float:
+    """A Rayleigh quotient of L near lambda_N (any vector's is <= lambda_N).
+
+    Restarted Lanczos (ARPACK, 24 vectors: memory 24 N, no full reorthogonalisation of
+    a long basis) with a bounded number of restarts; when it does not converge (a
+    continuum at the top of the spectrum) a short LOBPCG run gives the vector instead.
+    """
+    v0 = rng.standard_normal(n)
+    try:
+        _, vec = spla.eigsh(lap, k=1, which="LA", v0=v0, tol=1e-12, ncv=min(n - 1, 24),
+                            maxiter=300)
+        x = vec[:, 0]
+    except spla.ArpackNoConvergence:
+        with warnings.catch_warnings():  # not converging is fine: any vector gives a bound
+            warnings.simplefilter("ignore", UserWarning)
+            _, vec = spla.lobpcg(lap, v0[:, None], largest=True, tol=1e-9, maxiter=80)
+        x = vec[:, 0]
+    rq, _ = _rayleigh(lap, x)
+    return rq
+
+
+# ------------------------------------------------------------ very large, not proven
+def _lambda2_lobpcg(lap, n: int, ds: float, rng) -> tuple[float, float, float]:
+    """(estimate, Kato-Temple lower end, proven upper end) of lambda2 by AMG-LOBPCG."""
+    import pyamg  # deferred: only the very large graphs need it
+
+    ml = pyamg.smoothed_aggregation_solver(lap.tocsr(), symmetry="symmetric", max_coarse=500)
+    # a block of 2 beside the constraint 1: Ritz values of lambda2 and lambda3 (a block of
+    # 3 cost 1.6x the time on a 3 x 10^5 random geometric graph for the same residual)
+    x0 = rng.standard_normal((n, 2))
+    ones = np.ones((n, 1))
+    with warnings.catch_warnings():  # the residuals below say how far it got
+        warnings.simplefilter("ignore", UserWarning)
+        vals, vecs = spla.lobpcg(lap, x0, M=ml.aspreconditioner(cycle="V"), Y=ones,
+                                 largest=False, tol=1e-7, maxiter=60)
+    order = np.argsort(vals)
+    x = vecs[:, order[0]] - vecs[:, order[0]].mean()
+    rq, res = _rayleigh(lap, x)
+    x3 = vecs[:, order[1]] - vecs[:, order[1]].mean()
+    rq3, res3 = _rayleigh(lap, x3)
+    floor = _floor(n, ds)
+    gap = (rq3 - res3) - rq  # lambda3 >= rq3 - res3 is ASSUMED (no eigenvalue missed)
+    lo = rq - res**2 / gap if gap > 0 else rq - res
+    return rq, max(lo - floor, 0.0), rq + floor
+
+
+def _sparse(graph, inertia_max_nnz: int) -> Spectrum:
+    lap = graph.laplacian.tocsr()
+    n, ds = graph.n, graph.max_degree
+    rng = np.random.default_rng(0)
+    # one BLAS thread: the work is sparse and latency-bound, and on a 2-core machine
+    # shared with other jobs OpenBLAS threads made a 10^5 ring 1.86x slower (issue 15)
+    with threadpool_limits(limits=1, user_api="blas"):
+        if lap.nnz <= inertia_max_nnz:
+            lam2, lo2, hi2 = _lambda2_proven(lap, n, ds, rng)
+            method = "sparse"
+        else:
+            lam2, lo2, hi2 = _lambda2_lobpcg(lap, n, ds, rng)
+            method = "lobpcg"
+        if lo2 <= 0:
+            raise GraphError(
+                f"lambda2 = {lam2:.3g} cannot be told apart from 0 in double precision; "
+                "the graph is too weakly connected for a certificate",
+                field="graph",
+            )
+        lamn = _lambda_max_lower(lap, n, rng)
+    lo_n = max(lamn - _floor(n, ds), lam2)
+    hin = 2.0 * ds  # Gershgorin
+    return Spectrum(n, lam2, max(lamn, lam2), ds, (lo2, hi2), (min(lo_n, hin), hin), method)
+
+
+def laplacian_spectrum(
+    graph,
+    *,
+    method: str = "auto",
+    dense_max: int = 2000,
+    inertia_max_nnz: int = INERTIA_MAX_NNZ,
+) -> Spectrum:
     """Compute lambda2, lambda_N and d* of a graph's Laplacian with enclosures.
 
     Parameters
     ----------
     graph : Graph
         A validated (connected, undirected) graph.
-    method : {"auto", "dense", "sparse"}
-        ``auto`` picks ``dense`` for N <= ``dense_max``.
+    method : {"auto", "dense", "closed-form", "sparse"}
+        ``auto``: ``dense`` for N <= ``dense_max``; above it the closed form when the graph
+        is a recognised family (ring, path, star, complete, grid with one weight), else
+        ``sparse``. ``closed-form`` raises a :class:`GraphError` for any other graph.
+        ``sparse`` gives ``lobpcg`` (lambda2's lower end not proven) when the Laplacian
+        has more than ``inertia_max_nnz`` nonzeros.
     dense_max : int
         Threshold for ``auto``.
+    inertia_max_nnz : int
+        Largest Laplacian (nonzeros) whose lambda2 is proven by an inertia count.
 
     Returns
     -------
     Spectrum
+
+    Raises
+    ------
+    GraphError
+        An unknown method, ``closed-form`` on an unrecognised graph, or a lambda2 that
+        cannot be told apart from 0.
     """
-    if method not in ("auto", "dense", "sparse"):
+    valid = ("auto", "dense", "closed-form", "sparse")
+    if method not in valid:
         raise GraphError(
-            f"unknown spectrum method {method!r}; valid: auto, dense, sparse", field="method"
+            f"unknown spectrum method {method!r}; valid: {', '.join(valid)}", field="method"
         )
+    if method == "closed-form":
+        s = _closed_form(graph)
+        if s is None:
+            raise GraphError(
+                f"{graph.name} is not a recognised family (ring, path, star, complete, grid "
+                "with one edge weight); use method='auto'",
+                field="method",
+            )
+        return s
     if method == "auto":
-        method = "dense" if graph.n <= dense_max else "sparse"
+        if graph.n <= dense_max:
+            method = "dense"
+        else:
+            s = _closed_form(graph)
+            if s is not None:
+                return s
+            method = "sparse"
     if method == "sparse" and graph.n < 4:
         method = "dense"
-    return _dense(graph) if method == "dense" else _sparse(graph)
+    return _dense(graph) if method == "dense" else _sparse(graph, inertia_max_nnz)

@@ -290,6 +290,7 @@ class Certificate:
 # (value, bound); the relation tells how to compare them.
 _Eval = Callable[[q.Backend, float, float], tuple]
 _PROOFS = "zihdesign: docs/proofs.md"
+_PROOFS_SPECTRA = "zihdesign: docs/spectra.md"
 
 
 def _margin(rel: str, value, bound):
@@ -646,6 +647,30 @@ def certify(
         )
         if not ok:
             notes.append(note)
+    if not spectrum.proven:
+        # the conditions above were evaluated at the enclosure's corners, but the lower
+        # end of lambda2's enclosure is an estimate, not a proof: never certified on it
+        note = (
+            f"lambda2 >= {spectrum.lambda2_bounds[0]:.10g} is not proven (method "
+            f"{spectrum.method!r}: the Kato-Temple bound assumes LOBPCG found the lowest "
+            "eigenvalues); a graph whose Laplacian fits the inertia budget is proven "
+            "(zihdesign.graph.laplacian_spectrum, inertia_max_nnz; docs/spectra.md)"
+        )
+        conds.append(
+            Condition(
+                "lambda2 enclosure proven (inertia count)",
+                "A1",
+                spectrum.lambda2_bounds[0],
+                spectrum.lambda2_bounds[0],
+                ">=",
+                math.nan,
+                False,
+                "float64",
+                note,
+                _PROOFS_SPECTRA,
+            )
+        )
+        notes.append(note)
     head = _headroom(p, spectrum, x) if theorem in ("1", "2") else None
     certified = all(c.meets(margin) for c in conds)
     return Certificate(

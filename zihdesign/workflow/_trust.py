@@ -23,7 +23,7 @@ __all__ = ["RTOL", "Trust", "check_spectrum", "recheck", "validate"]
 #: (both come from the same float64 formulas, so honest files agree to rounding).
 RTOL = 1e-9
 _SPECTRUM_RTOL = 1e-9
-_METHODS = ("dense", "sparse", "given", "box")
+_METHODS = ("dense", "closed-form", "sparse", "lobpcg", "given", "box")
 
 
 def _condition_keys() -> set[str]:

@@ -60,9 +60,15 @@ def test_sparse_spectrum_matches_dense_and_closed_form():
 
 
 def test_auto_switches_to_sparse_above_dense_max():
+    # a recognised family takes its closed form above dense_max; any other graph, sparse
     s = family("path", 50).spectrum(dense_max=10)
+    assert s.method == "closed-form"
+    assert abs(s.lambda2 - path_l2(50)) <= 1e-12 * path_l2(50)
+    g = family("random-geometric", 60, seed=3, radius=0.3)
+    s = g.spectrum(dense_max=10)
+    d = g.spectrum(method="dense")
     assert s.method == "sparse"
-    assert abs(s.lambda2 - path_l2(50)) <= 1e-9 * path_l2(50)
+    assert abs(s.lambda2 - d.lambda2) <= 1e-9 * d.lambda2
 
 
 def test_constructors_agree():
