@@ -38,6 +38,8 @@ _LAZY = {
     "Verification": ".workflow._results",
     "DosSweep": ".workflow._sweep",
     "dos_level_sweep": ".workflow._sweep",
+    "BaselineTuning": ".workflow._baseline_tune",
+    "tune_baseline": ".workflow._baseline_tune",
     "MarginStudy": ".workflow._margins",
     "empirical_margins": ".workflow._margins",
     "simulate": ".workflow._simulate",
@@ -61,6 +63,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from zihdesign.synthesis import ParetoTable, pareto_table, synthesize
     from zihdesign.theorems import Certificate, Condition, certify
     from zihdesign.workflow._api import check, design, normal_form, pareto
+    from zihdesign.workflow._baseline_tune import BaselineTuning, tune_baseline
     from zihdesign.workflow._campaign import Campaign, campaign
     from zihdesign.workflow._codesign import Codesign, codesign
     from zihdesign.workflow._design import Design
@@ -93,6 +96,7 @@ def __dir__() -> list[str]:
 
 
 __all__ = [
+    "BaselineTuning",
     "Campaign",
     "Certificate",
     "Codesign",
@@ -132,4 +136,5 @@ __all__ = [
     "pareto_table",
     "simulate",
     "synthesize",
+    "tune_baseline",
 ]

@@ -584,6 +584,17 @@ def simulate(
     ] = None,
     record: Record = None,
     max_memory: MaxMemory = None,
+    tune_baseline: Annotated[
+        bool,
+        typer.Option("--tune-baseline", help="Also search the baseline's gamma2, K and Kc "
+                     "under the [dos] attack ([baseline.tune]) and run the best point "
+                     "(simulation.json's baseline_tuned)."),
+    ] = False,
+    equal_bits: Annotated[
+        bool,
+        typer.Option("--equal-bits", help="Give the baseline zihdesign's bits per link and "
+                     "attempt (its K the largest with r ceil(log2(2K+1)) <= them)."),
+    ] = False,
     wait: WaitOpt = False,
     quiet: QuietOpt = False,
     as_json: JsonOpt = False,
@@ -608,6 +619,8 @@ def simulate(
                     progress=not quiet,
                     record=record,
                     max_memory=max_memory,
+                    tune_baseline=tune_baseline,
+                    equal_bits=equal_bits,
                 )
             paths = v.save(out)
         if as_json:

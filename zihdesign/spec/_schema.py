@@ -11,6 +11,7 @@ from zihdesign._core.budget import EPS_FLOOR, MAX_PARETO_K, RTOL_FLOOR
 
 __all__ = [
     "BaselineSection",
+    "BaselineTuneSection",
     "CampaignSection",
     "DesignSection",
     "GraphSection",
@@ -356,6 +357,74 @@ class SimulateSection(_Section):
         return self
 
 
+#: Most points of a ``[baseline.tune]`` grid (gamma2 x K x Kc; each is a batch of runs).
+MAX_TUNE_POINTS = 1024
+#: Most runs per point of a ``[baseline.tune]`` grid.
+MAX_TUNE_RUNS = 1000
+#: The default gamma2 axis, in multiples of ``max(1, rho(A))``: just above the rate the
+#: agents' dynamics need, up to three times it (the paper's 4.8 is 4.4 rho(A) for AUVs).
+TUNE_GAMMA2_FACTORS = (1.02, 1.05, 1.1, 1.2, 1.35, 1.6, 2.0, 3.0)
+#: The default K axis of the tuning grid.
+TUNE_K = (25, 50, 100, 200, 400, 800, 1600)
+
+
+class BaselineTuneSection(_Section):
+    """``[baseline.tune]``: the grid :func:`~zihdesign.tune_baseline` searches.
+
+    Every key is optional: ``gamma2`` defaults to multiples of ``max(1, rho(A))`` just
+    above it, ``K`` to 25..1600, ``Kc_poles`` to none (the table's ``Kc`` only), ``runs``
+    to 1 for a deterministic attack (8 for a random one), ``min_rate`` to 1 (a point
+    counts only when every run reaches consensus without saturating).
+    """
+
+    gamma2: list[Number] | None = None
+    K: list[StrictInt] | None = None
+    Kc_poles: list[list[Number]] | None = None
+    runs: StrictInt | None = None
+    min_rate: Number = 1.0
+    steps: StrictInt | None = None
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        if self.gamma2 is not None:
+            if not self.gamma2:
+                raise ValueError("@gamma2 must be a non-empty list")
+            bad = [g for g in self.gamma2 if not (math.isfinite(g) and g > 1)]
+            if bad:
+                raise ValueError(f"@gamma2 must hold zoom-out rates > 1, got {_clip(bad)}")
+        if self.K is not None:
+            if not self.K:
+                raise ValueError("@K must be a non-empty list")
+            bad = [k for k in self.K if not 1 <= k <= MAX_K]
+            if bad:
+                raise ValueError(f"@K must hold integers in 1..{MAX_K}, got {_clip(bad)}")
+        if self.Kc_poles is not None:
+            for j, poles in enumerate(self.Kc_poles):
+                if not poles or any(not (math.isfinite(v) and abs(v) < 1) for v in poles):
+                    raise ValueError(
+                        f"@Kc_poles[{j}] must be a non-empty list of real poles with "
+                        f"|p| < 1, got {_clip(poles)}"
+                    )
+                if len(set(poles)) != len(poles):
+                    raise ValueError(
+                        f"@Kc_poles[{j}] must hold distinct poles (one input), got {_clip(poles)}"
+                    )
+        if self.runs is not None and not 1 <= self.runs <= MAX_TUNE_RUNS:
+            raise ValueError(f"@runs must lie in 1..{MAX_TUNE_RUNS}, got {self.runs}")
+        if not 0 < self.min_rate <= 1:
+            raise ValueError(f"@min_rate must lie in (0, 1], got {self.min_rate}")
+        if self.steps is not None and self.steps < 1:
+            raise ValueError(f"@steps must be >= 1, got {self.steps}")
+        points = (len(self.gamma2 or TUNE_GAMMA2_FACTORS) * len(self.K or TUNE_K)
+                  * (1 + len(self.Kc_poles or [])))
+        if points > MAX_TUNE_POINTS:
+            raise ValueError(
+                f"@gamma2 x K x Kc has {points:,} points > budget {MAX_TUNE_POINTS:,} "
+                "(each is a batch of runs)"
+            )
+        return self
+
+
 class BaselineSection(_Section):
     """``[baseline]``: the Feng-Ishii zooming-in/zooming-out scheme (124), (125), (130)."""
 
@@ -365,6 +434,7 @@ class BaselineSection(_Section):
     gamma2: Number
     beta0: Number
     K: StrictInt
+    tune: BaselineTuneSection | None = None
 
     @model_validator(mode="after")
     def _ranges(self):

@@ -6,6 +6,13 @@ take either a spec or that problem and work on it.
 """
 
 from zihdesign.workflow._api import Problem, build_problem, check, design, normal_form, pareto
+from zihdesign.workflow._baseline_tune import (
+    BaselinePoint,
+    BaselineTuning,
+    equal_bits_K,
+    place_baseline_gain,
+    tune_baseline,
+)
 from zihdesign.workflow._blocks import (
     ChBound,
     EsoBlock,
@@ -30,6 +37,8 @@ from zihdesign.workflow._sweep import DosSweep, dos_level_sweep, feng_ishii_leve
 from zihdesign.workflow._verify import Verification
 
 __all__ = [
+    "BaselinePoint",
+    "BaselineTuning",
     "Campaign",
     "ChBound",
     "Chunk",
@@ -56,15 +65,18 @@ __all__ = [
     "design",
     "dos_level_sweep",
     "empirical_margins",
+    "equal_bits_K",
     "export_design_json",
     "feng_ishii_level_bound",
     "loopback",
     "map_tasks",
     "normal_form",
     "pareto",
+    "place_baseline_gain",
     "report_design_json",
     "report_inputs",
     "run_chunks",
     "run_streams",
     "simulate",
+    "tune_baseline",
 ]

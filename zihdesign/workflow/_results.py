@@ -294,6 +294,27 @@ class SavedSimulation(TimeResponseExports):
             attrs = None
         return dict(attrs or {"T": self.dt})
 
+def _tuned_line(b: dict) -> str:
+    """The tuned baseline's outcome in the form of summary_lines' baseline line."""
+    err = b.get("final_consensus_error")
+    err = max(err) if isinstance(err, list) else err
+    ok = b.get("consensus_reached")
+    ok = sum(bool(v) for v in ok) if isinstance(ok, list) else ok
+    runs = b.get("runs", 1)
+    return (f"tuned baseline feng-ishii: final consensus error "
+            f"{'-' if err is None else format(err, '.6g')}, consensus in {ok} of {runs} "
+            f"run(s), bits per link per attempt {b.get('bits_per_link_per_attempt')}")
+
+
+def _bits_line(bits: dict) -> str:
+    """Bits per link and attempt of each scheme (simulation.json ``bits``)."""
+    parts = [f"zihdesign {bits['zih']}", f"baseline {bits['baseline']} (K = {bits['baseline_K']})"]
+    if "baseline_tuned" in bits:
+        parts.append(f"tuned baseline {bits['baseline_tuned']} (K = {bits['baseline_tuned_K']})")
+    return ("bits per link per attempt" + (" (equal bits)" if bits.get("equal_bits") else "")
+            + ": " + ", ".join(parts))
+
+
 @dataclass(frozen=True, eq=False)
 class Verification(TimeResponseExports):
     """A design simulated under attack; itself a :class:`SimulationResult`.
@@ -319,6 +340,16 @@ class Verification(TimeResponseExports):
     baseline_check : BaselineCheck or None
         The baseline's ``[baseline]`` table against the conditions the paper restates
         (:func:`~zihdesign.theorems.check_baseline`), when the baseline was run.
+    baseline_tuned : SimulationResult or None
+        The tuned baseline (the best point of ``baseline_tuning``) on the same patterns
+        and initial states, when ``tune_baseline`` found one.
+    baseline_tuned_trace : SimulationResult or None
+        Its run 0.
+    baseline_tuning : BaselineTuning or None
+        The search (grid, best point, runner-up), when ``tune_baseline`` was asked.
+    bits : dict or None
+        Bits per link and attempt of each scheme that ran (``zih``, ``baseline``,
+        ``baseline_tuned``), the baselines' K and whether ``equal_bits`` was asked.
     """
 
     design: Design
@@ -328,6 +359,10 @@ class Verification(TimeResponseExports):
     baseline_trace: SimulationResult | None
     dos: dict
     baseline_check: BaselineCheck | None = None
+    baseline_tuned: SimulationResult | None = None
+    baseline_tuned_trace: SimulationResult | None = None
+    baseline_tuning: Any = None
+    bits: dict | None = None
 
     # the interface (zihdesign.sim._interface) ---------------------------------------------
     @property
@@ -375,8 +410,9 @@ class Verification(TimeResponseExports):
         check_run(i, self.runs)
         one = self.result.run(i)
         bl = None if self.baseline is None else self.baseline.run(i)
+        tl = None if self.baseline_tuned is None else self.baseline_tuned.run(i)
         return Verification(self.design, one, bl, one, bl, {**self.dos, "run": i, "runs": 1},
-                            self.baseline_check)
+                            self.baseline_check, tl, tl, self.baseline_tuning, self.bits)
 
     def _export_attrs(self) -> dict[str, Any]:
         """The design essentials for the exports' attributes (netCDF-safe later)."""
@@ -455,11 +491,29 @@ class Verification(TimeResponseExports):
             out["baseline"] = b
         if self.baseline_check is not None:
             out["baseline_check"] = self.baseline_check.to_dict()
+        if self.baseline_tuning is not None:
+            tb: dict[str, Any] = {}
+            if self.baseline_tuned is not None:
+                tb = self.baseline_tuned.summary(batched=True).to_dict()
+                tb["scheme"] = "feng-ishii"
+            best = self.baseline_tuning.best_point
+            tb["parameters"] = (None if best is None else best.table(
+                self.baseline_tuning.gamma1, self.baseline_tuning.beta0))
+            tb["tuning"] = self.baseline_tuning.to_dict()
+            out["baseline_tuned"] = tb
+        if self.bits is not None:
+            out["bits"] = dict(self.bits)
         lines = [f"design: {self.design!r}",
                  *summary_lines(out, T=float(self.design.parameters.T),
                                 steps=self.dos.get("steps"))]
         if self.baseline_check is not None:
             lines += self.baseline_check.lines()
+        if self.baseline_tuning is not None:
+            lines += self.baseline_tuning.lines()
+        if self.baseline_tuned is not None:
+            lines.append(_tuned_line(out["baseline_tuned"]))
+        if self.bits is not None:
+            lines.append(_bits_line(self.bits))
         if out.get("covered_by_theorems") is False:  # per-link DoS, switching graphs
             lines.insert(1, not_covered_line(out))
         return Summary(out, lines)

@@ -24,10 +24,13 @@ from zihdesign._core.budget import Budget
 from zihdesign._core.progress import track
 from zihdesign._core.warnings import warn
 from zihdesign.errors import SimulationError, SpecError
+from zihdesign.protocol import bits_per_sample
 from zihdesign.sim import LinearSimulation, simulate_feng_ishii, simulate_zih_linear
 from zihdesign.sim._options import CONSENSUS_TOLERANCE_SCALE
 from zihdesign.spec import Spec
 from zihdesign.theorems import BaselineCheck, check_baseline
+from zihdesign.workflow._baseline_tune import baseline_table, equal_bits_K
+from zihdesign.workflow._baseline_tune import tune_baseline as _tune_baseline
 from zihdesign.workflow._beyond import check_linear, check_patterns, draw_beyond, run_beyond
 from zihdesign.workflow._horizon import AUTO_SAFETY, auto_steps, short_horizon_message
 from zihdesign.workflow._make import _refuse_optimize, synthesized_design
@@ -82,6 +85,9 @@ def simulate(
     dos: Mapping | None = None,
     simulate: Mapping | None = None,
     tuning: Mapping | None = None,
+    tune_baseline: bool = False,
+    equal_bits: bool = False,
+    workers: int | None = 1,
 ) -> Verification:
     """Simulate a spec's design under its ``[dos]`` attack.
 
@@ -138,6 +144,18 @@ def simulate(
     name, graph, network, T, K, levels, bits, plant, initial, dos, simulate, tuning : optional
         The rest of the spec in keyword form, as in :func:`~zihdesign.design` (docs/api.md,
         "Native inputs"); giving both ``spec`` and keywords is a :class:`SpecError`.
+    tune_baseline : bool
+        Also search the baseline's gamma2, K and Kc under the spec's DoS model
+        (:func:`~zihdesign.tune_baseline`, ``[baseline.tune]``) and run the best point
+        on the same patterns and initial states: simulation.json's ``baseline_tuned``
+        block (implies ``baseline="feng-ishii"``).
+    equal_bits : bool
+        Give the baseline(s) the bits per link and attempt of zihdesign's design: K is
+        :func:`~zihdesign.workflow.equal_bits_K` of ``ceil(log2(2K + 1))`` of the
+        design's K (implies ``baseline="feng-ishii"``); simulation.json's ``bits``
+        block gives each scheme's bits.
+    workers : int or None
+        Workers of the tuning search (1: this process; see :func:`~zihdesign.tune_baseline`).
 
     Raises
     ------
@@ -152,6 +170,8 @@ def simulate(
         design = None
     if baseline_table_ is not None:
         baseline = baseline_table_.get("scheme", "feng-ishii")
+    if (tune_baseline or equal_bits) and not baseline:
+        baseline = "feng-ishii"
     spec = spec_or_keywords(
         spec, "simulate", name=name, graph=graph, network=network, T=T, K=K, levels=levels,
         bits=bits, plant=plant, initial=initial, design=design_table, dos=dos,
@@ -214,9 +234,36 @@ def simulate(
         "steps": steps,
         "initial_states_seed": base_seed,
     }
+    tuning_ = None
+    bits = None
     if ptype == "linear":
+        overrides = _baseline_overrides(problem, design, baseline, equal_bits)
+        tuned_cfg = None
+        if tune_baseline:
+            tspec = baseline_table(problem, problem.plant.A.shape[0]).tune
+            tuning_ = _tune_baseline(
+                problem, design=design, seed=seed, equal_bits=equal_bits, workers=workers,
+                steps=steps if tspec is None or tspec.steps is None else None,
+                progress=progress,
+            )
+            if tuning_.best_point is None:
+                warn(tuning_.lines()[0] + ": no tuned baseline to run")
+            else:
+                tuned_cfg = baseline_table(problem, problem.plant.A.shape[0]).model_copy(
+                    update=tuning_.baseline_table())
         out = _simulate_linear(problem, design, success, runs, x_rng, tol, baseline, progress,
-                               every)
+                               every, overrides=overrides, tuned_cfg=tuned_cfg)
+        if baseline:
+            r = problem.plant.A.shape[0]
+            bits = {
+                "equal_bits": bool(equal_bits),
+                "zih": bits_per_sample(int(design.parameters.K)),
+                "baseline": r * bits_per_sample(int(overrides.get("K", problem.spec.baseline.K))),
+                "baseline_K": int(overrides.get("K", problem.spec.baseline.K)),
+            }
+            if tuned_cfg is not None:
+                bits["baseline_tuned"] = r * bits_per_sample(int(tuned_cfg.K))
+                bits["baseline_tuned_K"] = int(tuned_cfg.K)
     elif ptype == "strict-feedback":
         if baseline:
             raise SpecError(
@@ -227,7 +274,8 @@ def simulate(
         )
     else:
         raise SpecError("simulation needs a [plant] (linear or strict-feedback)", field="plant")
-    result, bl, trace, bl_trace = out
+    result, bl, trace, bl_trace = out[:4]
+    tuned, tuned_trace = out[4:6] if len(out) > 4 else (None, None)
     missed = int(np.size(result.consensus_reached) - np.count_nonzero(result.consensus_reached))
     if short is not None and missed:
         # only when it explains something: the conservative bound often predicts more
@@ -236,7 +284,17 @@ def simulate(
     check = None
     if bl is not None:  # the failed fraction of attempts 1..steps, mean over the runs
         check = baseline_check(problem, observed=1.0 - float(np.mean(success[:, 1:])))
-    return Verification(design, result, bl, trace, bl_trace, dos_info, check)
+    return Verification(design, result, bl, trace, bl_trace, dos_info, check,
+                        baseline_tuned=tuned, baseline_tuned_trace=tuned_trace,
+                        baseline_tuning=tuning_, bits=bits)
+
+
+def _baseline_overrides(problem, design, baseline, equal_bits: bool) -> dict:
+    """``{"K": K}`` of the paper's baseline at zihdesign's bits (``equal_bits``), else ``{}``."""
+    if not (baseline and equal_bits):
+        return {}
+    r = problem.plant.A.shape[0]
+    return {"K": equal_bits_K(bits_per_sample(int(design.parameters.K)), r)}
 
 
 def baseline_check(problem, observed: float | None = None) -> BaselineCheck:
@@ -371,26 +429,12 @@ def run_feng_ishii(problem, bcfg, x0, success, *, record="full", tol=None):
     )
 
 
-def baseline_table(problem, r: int):
-    """The spec's ``[baseline]`` table, checked against the plant's order."""
-    bcfg = problem.spec.baseline
-    if bcfg is None:
-        raise SpecError(
-            "the feng-ishii baseline needs a [baseline] table with Kc, gamma1, "
-            "gamma2, beta0, K (the paper's AUV values: Kc = [0.0720, -0.4426, "
-            "0.4029], gamma1 = 0.9, gamma2 = 4.8, beta0 = 100, K = 1600)",
-            field="baseline",
-        )
-    if len(bcfg.Kc) != r:
-        raise SpecError(f"Kc needs {r} entries, got {len(bcfg.Kc)}", field="baseline.Kc")
-    return bcfg
-
-
 def _without_attempt_stats(res):
     return dataclasses.replace(res, max_argument_per_attempt=None, saturations_per_attempt=None)
 
 
-def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progress, every):
+def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progress, every, *,
+                     overrides=None, tuned_cfg=None):
     p = design.parameters
     x0 = problem.initial.draw(problem.graph.n, runs, rng)
     r = x0.shape[2]
@@ -405,7 +449,9 @@ def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progres
         if baseline != "feng-ishii":
             raise SpecError(f"unknown baseline {baseline!r}; valid: feng-ishii", field="baseline")
         bcfg = baseline_table(problem, r)
-    results, bres = [], []
+        if overrides:
+            bcfg = bcfg.model_copy(update=overrides)
+    results, bres, tres = [], [], []
     # a decimated record of many runs keeps no per-attempt statistics: they are (steps+1)
     # x runs whatever the decimation (16 bytes per attempt and run: 6.4 GB for 10,000 x
     # 40,000 of "final"), and nothing at this level reads them
@@ -417,11 +463,16 @@ def _simulate_linear(problem, design, success, runs, rng, tol, baseline, progres
         if bcfg is not None:
             res = run_feng_ishii(problem, bcfg, x0[sl], success[sl], record=record, tol=tol)
             bres.append(_without_attempt_stats(res) if lean else res)
+        if tuned_cfg is not None:
+            res = run_feng_ishii(problem, tuned_cfg, x0[sl], success[sl], record=record, tol=tol)
+            tres.append(_without_attempt_stats(res) if lean else res)
     result = LinearSimulation.concat(results, batched=runs > 1)
     bl = LinearSimulation.concat(bres, batched=runs > 1) if bres else None
+    tl = LinearSimulation.concat(tres, batched=runs > 1) if tres else None
     trace = result.run(0) if runs > 1 else result
     bl_trace = None if bl is None else (bl.run(0) if runs > 1 else bl)
-    return result, bl, trace, bl_trace
+    tl_trace = None if tl is None else (tl.run(0) if runs > 1 else tl)
+    return result, bl, trace, bl_trace, tl, tl_trace
 
 
 def _simulate_beyond(problem, design, *, runs, steps, dos_seed, base_seed, tol, baseline,
