@@ -339,15 +339,24 @@ class _Builder(_PlantSections):
         figs: list[ReportFigure] = []
         notes: list[str] = []
         if v is not None:
-            baseline = v.baseline_trace
+            # the tuned baseline when one was computed: the fairer comparison
+            tuned = getattr(v, "baseline_tuned_trace", None)
+            baseline = tuned if tuned is not None else v.baseline_trace
+            which = _baseline_name(summary.get("baseline_tuned") if tuned is not None else None)
             what = ("δ_i1(kT) = x_i1 − mean_j x_j1" if self._plant_kind() == "linear"
                     else "the outputs y_i(t)")
             cap = (f"Consensus under attack: {what}; failed attempts (DoS) shaded"
-                   + ("; left: the Feng–Ishii baseline on the same attack and initial states."
+                   + (f"; left: {which} on the same attack and initial states."
                       if baseline is not None else "."))
             K = self.d.parameters.K
+
+            def consensus():
+                if tuned is not None:
+                    return v.trace.plot(baseline=tuned)
+                return v.plot()
+
             made = [
-                self.add_figure("consensus", cap, v.plot),
+                self.add_figure("consensus", cap, consensus),
                 self.add_figure("beta", "The scaling function β; under DoS it is held "
                                 "(zooming-in and holding)"
                                 + (" while the baseline's zooms out" if baseline is not None else "")
@@ -523,7 +532,18 @@ _LABELS = {
     "diverged_runs": "diverged runs",
     "mean_dos_fraction": "mean DoS fraction",
 }
-_SKIP = {"dos", "baseline", "aggregate", "scheme", "certified", "runs", "format_version"}
+_SKIP = {"dos", "baseline", "aggregate", "scheme", "certified", "runs", "format_version",
+         "baseline_tuned", "bits"}
+
+
+def _baseline_name(tuned: Any) -> str:
+    """Which baseline a comparison shows: the tuned one (its parameters) or the table's."""
+    if isinstance(tuned, Mapping) and tuned.get("parameters"):
+        p = tuned["parameters"]
+        return (f"the Feng–Ishii baseline tuned under this attack (γ₂ = {fmt(p['gamma2'], 4)}, "
+                f"K = {p['K']}, K_c = [{', '.join(fmt(x, 4) for x in p['Kc'])}]; "
+                "not the [baseline] table's parameters)")
+    return "the Feng–Ishii baseline with the [baseline] table's parameters"
 
 
 def _codesign_text(block: Mapping[str, Any]) -> str:
@@ -564,7 +584,9 @@ def _one_run(s: Any) -> Any:
 
 def _outcome_table(summary: dict) -> Table:
     summary = _one_run(summary)
-    base = _one_run(summary.get("baseline"))
+    tuned = summary.get("baseline_tuned")
+    tuned = tuned if isinstance(tuned, Mapping) and "final_consensus_error" in tuned else None
+    base = _one_run(tuned if tuned is not None else summary.get("baseline"))
     keys = [k for k in _LABELS if k in summary or (base and k in base)]
     keys += [k for k in summary if k not in _LABELS and k not in _SKIP]
     keys = [k for k in keys if k not in _SKIP]
@@ -576,9 +598,14 @@ def _outcome_table(summary: dict) -> Table:
         rows.append(row)
     ours = "zooming-in and holding"
     if base is not None:
-        header = ("figure", ours, "Feng–Ishii baseline")
-        cap = ("Simulation outcome beside the Feng–Ishii zooming-in/zooming-out baseline on the "
-               "same attack and initial states.")
+        header = ("figure", ours, "Feng–Ishii baseline" + (", tuned" if tuned else ""))
+        cap = (f"Simulation outcome beside {_baseline_name(tuned)} (zooming-in/zooming-out) "
+               "on the same attack and initial states.")
+        bits = summary.get("bits")
+        if isinstance(bits, Mapping):
+            theirs = bits.get("baseline_tuned" if tuned else "baseline")
+            cap += (f" Bits per link and attempt: ours {bits.get('zih')}, the baseline's "
+                    f"{theirs}" + (" (equal bits)" if bits.get("equal_bits") else "") + ".")
     else:
         header = ("figure", ours)
         cap = "Simulation outcome."
