@@ -346,15 +346,16 @@ def upgrade_summary(s: Mapping[str, Any]) -> dict[str, Any]:
 
 def run_figures(s: Mapping[str, Any], run: int = 0) -> dict[str, Any]:
     """One run's figures of a simulation.json in either shape: the per-run lists of the
-    batch form indexed at ``run``, the baseline block's too (shared keys and the other
+    batch form indexed at ``run``, the baseline blocks' too (shared keys and the other
     blocks as they are); a one-run summary of format 1 is returned as it is."""
     if "aggregate" not in s:
         return dict(s)
     keep = {*TOP_LEVEL, *(NONLINEAR_SHARED if "horizon" in s else LINEAR_SHARED)}
     out = {k: v if k in keep or not isinstance(v, list) else v[run] for k, v in s.items()}
-    b = s.get("baseline")
-    if isinstance(b, Mapping):
-        out["baseline"] = run_figures(b, run)  # the baseline on the same run
+    for key in ("baseline", "baseline_tuned"):  # the baselines on the same run
+        b = s.get(key)
+        if isinstance(b, Mapping):
+            out[key] = run_figures(b, run)
     return out
 
 
