@@ -10,6 +10,7 @@ characteristic polynomial of A - lambda B Kc against the requested poles.
 from __future__ import annotations
 
 import json
+from html import unescape
 from pathlib import Path
 
 import numpy as np
@@ -255,3 +256,20 @@ def test_the_sweep_runs_the_tuned_baseline_side_by_side():
         dos_level_sweep(EX / "paper_vb_k1600.toml", levels, runs=1, steps=10,
                         tuned={"gamma2": 0.5})
     assert e.value.field == "tuned"
+
+
+# ---------------------------------------------------------------------- the report
+def test_the_report_compares_with_the_tuned_baseline_and_says_so():
+    from zihdesign.report import build_report
+
+    spec = small_grid()
+    v = z.simulate(spec, tune_baseline=True)
+    assert v.baseline_tuned is not None and v.baseline_tuning.best_point.gamma2 == 1.2
+    one = z.sim.run_figures(v.summary())  # run 0 of the tuned block too
+    assert one["baseline_tuned"]["final_consensus_error"] == pytest.approx(
+        float(v.baseline_tuned.final_consensus_error[0]))
+    html = unescape(build_report(v.design, verification=v).html)
+    assert "tuned under this attack (γ₂ = 1.2, K = 1600" in html
+    assert "Bits per link and attempt: ours 12, the baseline's 36" in html
+    plain = build_report(v.design, verification=z.simulate(spec, baseline="feng-ishii")).html
+    assert "the [baseline] table's parameters" in plain and "tuned under" not in plain
