@@ -271,5 +271,6 @@ def test_the_report_compares_with_the_tuned_baseline_and_says_so():
     html = unescape(build_report(v.design, verification=v).html)
     assert "tuned under this attack (γ₂ = 1.2, K = 1600" in html
     assert "Bits per link and attempt: ours 12, the baseline's 36" in html
-    plain = build_report(v.design, verification=z.simulate(spec, baseline="feng-ishii")).html
+    plain = unescape(build_report(v.design,
+                                  verification=z.simulate(spec, baseline="feng-ishii")).html)
     assert "the [baseline] table's parameters" in plain and "tuned under" not in plain
