@@ -274,3 +274,37 @@ def test_the_report_compares_with_the_tuned_baseline_and_says_so():
     plain = unescape(build_report(v.design,
                                   verification=z.simulate(spec, baseline="feng-ishii")).html)
     assert "the [baseline] table's parameters" in plain and "tuned under" not in plain
+
+
+# ---------------------------------------------------------------------- random attacks
+def test_a_random_attack_is_a_campaign_of_seeded_runs_per_point():
+    t = small_grid(gamma2=[1.2, 2.0, 4.8], K=[1600], runs=6, min_rate=0.8, steps=300)
+    t["dos"] = {"model": "bernoulli", "p": 0.05, "seed": 11}
+    tun = z.tune_baseline(t)
+    assert tun.runs == 6 and tun.dos_seed == 11
+    # the same patterns, drawn here from the documented stream, run one by one
+    S = z.dos.Bernoulli(0.05).sample_batch(6, 301, T=1.0, rng=np.random.default_rng([11, 0]))
+    for p in tun.points:
+        ok = []
+        for run in range(6):
+            res = simulate_feng_ishii(A_AUV, B_AUV, star(), Kc=KC_AUV, gamma1=0.9,
+                                      gamma2=p.gamma2, beta0=100.0, K=1600, success=S[run],
+                                      x0=X0_AUV, record="summary",
+                                      consensus_tolerance=tun.consensus_tolerance)
+            ok.append(bool(res.consensus_reached[0]) and res.quantizer_saturations[0] == 0
+                      and res.diverged_at[0] < 0)
+        assert p.consensus_rate == pytest.approx(np.mean(ok))
+        assert p.counts == (np.mean(ok) >= 0.8)
+    # a stated fraction, not all runs: 5 of 6 runs count at min_rate 0.8
+    assert any(0 < p.consensus_rate < 1 and p.counts for p in tun.points)
+    assert not all(p.counts for p in tun.points)
+    # seeded: the same search again gives the same grid
+    assert z.tune_baseline(t) == tun
+
+
+def test_tuning_needs_a_linear_plant_and_a_baseline_table():
+    t = small_grid()
+    del t["baseline"]
+    with pytest.raises(SpecError) as e:
+        z.simulate(t, tune_baseline=True, steps=20)
+    assert e.value.field == "baseline"
