@@ -512,7 +512,8 @@ class Verification(TimeResponseExports):
             lines += self.baseline_tuning.lines()
         if self.baseline_tuned is not None:
             lines.append(_tuned_line(out["baseline_tuned"]))
-        if self.bits is not None:
+        # the baseline's own line gives its bits; the comparison line only when it compares
+        if self.bits is not None and (self.bits.get("equal_bits") or "baseline_tuned" in self.bits):
             lines.append(_bits_line(self.bits))
         if out.get("covered_by_theorems") is False:  # per-link DoS, switching graphs
             lines.insert(1, not_covered_line(out))
