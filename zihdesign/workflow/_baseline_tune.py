@@ -368,6 +368,7 @@ class _PointTask:
     success: np.ndarray
     x0: np.ndarray
     tol: float
+    backend: str = "numpy"
 
 
 def _run_point(task: _PointTask) -> dict[str, Any]:
@@ -376,6 +377,7 @@ def _run_point(task: _PointTask) -> dict[str, Any]:
         problem.plant.A, problem.plant.B, problem.graph.laplacian, Kc=np.asarray(task.Kc),
         gamma1=task.gamma1, gamma2=task.gamma2, beta0=task.beta0, K=task.K,
         success=task.success, x0=task.x0, record="summary", consensus_tolerance=task.tol,
+        backend=task.backend,
     )
     return point_figures(res)
 
@@ -415,6 +417,7 @@ def tune_baseline(
     workers: int | None = 1,
     scheduler: Any = None,
     progress: bool = False,
+    backend: str = "auto",
 ) -> BaselineTuning:
     """Search the Feng-Ishii baseline's gamma2, K and Kc under the spec's DoS model.
 
@@ -438,6 +441,10 @@ def tune_baseline(
     workers, scheduler, progress
         As for :func:`~zihdesign.workflow.dos_level_sweep`: 1 (default) in this process,
         n or None (one per core) on a local Dask cluster, or an existing scheduler.
+    backend : {"auto", "numpy", "numba"}
+        The baseline's engine per point (:func:`~zihdesign.sim.simulate_feng_ishii`):
+        ``"auto"`` (default) the compiled kernel when numba imports, about ten times
+        faster on long horizons and bit-identical to the numpy reference.
 
     Returns
     -------
@@ -517,7 +524,8 @@ def tune_baseline(
             for K in k_axis:
                 meta.append((src, kc, worst, g2, K))
                 tasks.append(_PointTask(ref, len(tasks), g1, g2, b0, K,
-                                        tuple(float(v) for v in kc), success, x0, float(tol)))
+                                        tuple(float(v) for v in kc), success, x0, float(tol),
+                                        backend))
     figs = map_tasks(_run_point, tasks, workers=workers, scheduler=scheduler,
                      progress=progress, desc="baseline tuning")
     min_rate = float(tune.min_rate)

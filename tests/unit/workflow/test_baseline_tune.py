@@ -298,8 +298,9 @@ def test_a_random_attack_is_a_campaign_of_seeded_runs_per_point():
     # a stated fraction, not all runs: 5 of 6 runs count at min_rate 0.8
     assert any(0 < p.consensus_rate < 1 and p.counts for p in tun.points)
     assert not all(p.counts for p in tun.points)
-    # seeded: the same search again gives the same grid
+    # seeded: the same search again gives the same grid, on either engine
     assert z.tune_baseline(t) == tun
+    assert z.tune_baseline(t, backend="numpy") == tun
 
 
 def test_tuning_needs_a_linear_plant_and_a_baseline_table():
