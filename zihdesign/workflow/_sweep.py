@@ -24,6 +24,7 @@ from zihdesign.protocol import bits_per_sample
 from zihdesign.spec import BaselineSection
 from zihdesign.theorems import feng_ishii_level_bound
 from zihdesign.workflow._baseline_tune import BaselineTuning, equal_bits_K, tune_baseline
+from zihdesign.workflow._campaign_summary import PAPER_BASELINE_BREAKDOWN
 from zihdesign.workflow._engine import map_tasks
 from zihdesign.workflow._make import synthesized_design
 from zihdesign.workflow._problem import as_problem
@@ -142,7 +143,7 @@ class DosSweep:
                 + (f", tuned={self.breakdown('tuned')}" if self.tuned is not None else "")
                 + (", equal bits" if self.equal_bits else "") + ")")
 
-    def plot(self, ax=None, *, paper_level: float | None = 0.07):
+    def plot(self, ax=None, *, paper_level: float | None = PAPER_BASELINE_BREAKDOWN):
         """Consensus rate of each scheme against the DoS level, with its bits.
 
         Remark 8's bound for the baseline's (and the tuned baseline's) gamma1, gamma2 is
@@ -153,7 +154,8 @@ class DosSweep:
         ax : matplotlib Axes, optional
             Draw there; a new pyplot figure otherwise.
         paper_level : float or None
-            The paper's observed breakdown of the baseline (None: not drawn).
+            The paper's observed breakdown of the baseline, Section V-B (None: not
+            drawn; the campaign figure marks it on every DoS-level axis too).
 
         Returns
         -------

@@ -309,3 +309,21 @@ def test_tuning_needs_a_linear_plant_and_a_baseline_table():
     with pytest.raises(SpecError) as e:
         z.simulate(t, tune_baseline=True, steps=20)
     assert e.value.field == "baseline"
+
+
+def test_the_sweep_plot_labels_bits_and_marks_both_bounds():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    s = dos_level_sweep(EX / "paper_vb_k1600.toml", [0.0, 0.1], runs=2, steps=60,
+                        tuned={"gamma2": 1.2}, equal_bits=True)
+    p = s.plot()
+    labels = [h.get_label() for h in p.axes[0, 0].get_legend().legend_handles]
+    assert "zooming-in and holding (12 bits)" in labels
+    assert "Feng-Ishii baseline, [baseline] table (12 bits)" in labels
+    assert "Feng-Ishii baseline, tuned (gamma2 = 1.2) (12 bits)" in labels
+    # Remark 8 in closed form: -ln gamma1 / (ln gamma2 - ln gamma1)
+    r8 = -np.log(0.9) / (np.log(1.2) - np.log(0.9))
+    assert f"Remark 8 bound, tuned ({r8:.3g})" in labels
+    assert "paper's observed breakdown (~0.07)" in labels
+    p.close()
