@@ -1,6 +1,6 @@
 """The three-way comparison of docs/baseline.md: zihdesign, the paper's baseline, a tuned one.
 
-``python benchmarks/study_baseline.py`` (about 20 s on one core) tunes the Feng-Ishii
+``python benchmarks/study_baseline.py`` (about 7 s on one core) tunes the Feng-Ishii
 baseline on ``examples/auv_bursts.toml`` (bursts of 4 losses every 25 attempts), then
 runs the DoS-level sweep (Bernoulli losses) for the three schemes at the paper's bits and
 at equal bits, and writes ``docs/figures/baseline-comparison.png`` and
