@@ -595,6 +595,11 @@ def simulate(
         typer.Option("--equal-bits", help="Give the baseline zihdesign's bits per link and "
                      "attempt (its K the largest with r ceil(log2(2K+1)) <= them)."),
     ] = False,
+    workers: Annotated[
+        int | None,
+        typer.Option("--workers", help="Dask worker processes of the --tune-baseline search "
+                     "(default 1: in-process)."),
+    ] = 1,
     wait: WaitOpt = False,
     quiet: QuietOpt = False,
     as_json: JsonOpt = False,
@@ -621,6 +626,7 @@ def simulate(
                     max_memory=max_memory,
                     tune_baseline=tune_baseline,
                     equal_bits=equal_bits,
+                    workers=workers,
                 )
             paths = v.save(out)
         if as_json:
