@@ -204,7 +204,7 @@ CASES = [
         '[graph]\nfamily = "complete"\nn = 100000\n[network]\nT = 1.0\nK = 1\n[initial]\nC_h = 1\n'
         '[design]\nc = 0.1\ngamma1 = 0.9\nbeta0 = 10\ntheorem = "1"\n',
         [],
-        "error: graph.n: undirected edges = 4999950000 > budget 10000000",
+        "error: graph.n: undirected edges = 4999950000 > budget 20000000",
     ),
     (
         "ring-10M",
