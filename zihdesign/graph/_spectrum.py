@@ -443,7 +443,7 @@ def _lambda2_lobpcg(lap, n: int, ds: float, rng) -> tuple[float, float, float]:
     with warnings.catch_warnings():  # the residuals below say how far it got
         warnings.simplefilter("ignore", UserWarning)
         vals, vecs = spla.lobpcg(lap, x0, M=ml.aspreconditioner(cycle="V"), Y=ones,
-                                 largest=False, tol=1e-7, maxiter=60)
+                                 largest=False, tol=1e-6, maxiter=60)
     order = np.argsort(vals)
     x = vecs[:, order[0]] - vecs[:, order[0]].mean()
     rq, res = _rayleigh(lap, x)
