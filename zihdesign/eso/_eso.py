@@ -124,23 +124,47 @@ def _kk(k, r: int) -> np.ndarray:
     return np.append(kk, 1.0)
 
 
+_EVAL_BLOCK = 1 << 20  # samples per vectorised evaluation: bounds the temporaries (8 MB each)
+
+
 def _w_ranges(plant, horizon: float, T: float) -> np.ndarray:
+    """Per agent, ``[min, max]`` of each ``w(t, i)`` over the sampled ``[0, horizon]``.
+
+    The laws are evaluated with numpy over all samples at once (the same sympy trees the
+    CasADi functions are lowered from, by the same node-by-node translation), in blocks of
+    agents that keep the temporaries under ``_EVAL_BLOCK`` values.
+    """
+    from zihdesign.plant._lowering import numpy_eval
+
     N = plant.n_agents
     nw = len(plant.disturbances)
     if nw == 0:
         return np.zeros((N, 0, 2))
-    fn = plant.casadi_functions()["w"]
     n_t = max(_W_GRID_MIN, math.ceil(8 * horizon / T) + 1)
     t = np.linspace(0.0, horizon, n_t)
     P = np.asarray(plant.parameter_values, dtype=float).reshape(N, -1)
-    fmap = fn.map(n_t)
+    syms = plant.symbols
+    psyms = [syms[s] for s in plant.parameter_names]
     out = np.zeros((N, nw, 2))
-    for i in range(N):
-        vals = np.asarray(
-            fmap(t[None, :], np.full((1, n_t), i + 1.0), np.repeat(P[i][:, None], n_t, axis=1))
-        ).reshape(nw, n_t)
-        out[i, :, 0] = vals.min(axis=1)
-        out[i, :, 1] = vals.max(axis=1)
+    t_block = max(1, min(n_t, _EVAL_BLOCK))
+    a_block = max(1, _EVAL_BLOCK // t_block)
+    for a0 in range(0, N, a_block):
+        rows = slice(a0, min(N, a0 + a_block))
+        n_a = rows.stop - rows.start
+        lo = np.full((n_a, nw), np.inf)
+        hi = np.full((n_a, nw), -np.inf)
+        for t0 in range(0, n_t, t_block):
+            tb = t[t0 : t0 + t_block]
+            ia = np.arange(a0 + 1.0, rows.stop + 1.0)[:, None]
+            leaves = {syms["t"]: tb[None, :], syms["i"]: ia}
+            leaves.update({ps: P[rows, k][:, None] for k, ps in enumerate(psyms)})
+            for j, expr in enumerate(plant.signal_expressions):
+                vals = numpy_eval(expr, leaves, (n_a, tb.size))
+                # np.minimum/np.maximum propagate a NaN sample, as one min over all would
+                lo[:, j] = np.minimum(lo[:, j], vals.min(axis=1))
+                hi[:, j] = np.maximum(hi[:, j], vals.max(axis=1))
+        out[rows, :, 0] = lo
+        out[rows, :, 1] = hi
     return out
 
 
@@ -270,7 +294,23 @@ def _F_functions(plant):
     p = ca.SX.sym("p", npar)
     expr = fn(v[:r], v[r : r + nz], v[r + nz :], p)
     expr = expr if isinstance(expr, ca.SX) else ca.SX(expr)
-    return v, p, expr, ca.Function("Fv", [v, p], [expr])
+    return v, p, expr
+
+
+def _F_values(plant, X: np.ndarray, prm: np.ndarray) -> np.ndarray:
+    """F(rho, z, w, p) at the rows ``X = [rho, z, w]`` for one agent's parameters ``prm``.
+
+    Vectorised numpy over all rows at once, walking the same sympy tree the CasADi NLP is
+    lowered from (``plant/_lowering.py``: one translation of each node type for both).
+    """
+    from zihdesign.plant._lowering import numpy_eval
+
+    syms = plant.symbols
+    names = [f"rho{j + 1}" for j in range(plant.relative_degree)]
+    names += [*plant.zero_states, *plant.disturbances]
+    leaves = {syms[nm]: X[:, k] for k, nm in enumerate(names)}
+    leaves.update({syms[nm]: float(v) for nm, v in zip(plant.parameter_names, prm, strict=True)})
+    return numpy_eval(plant.F, leaves, (X.shape[0],))
 
 
 def sup_abs_F(
@@ -296,7 +336,7 @@ def sup_abs_F(
     cache = _cache if _cache is not None else {}
     if "F" not in cache:
         cache["F"] = _F_functions(plant)
-    v, p, expr, Fv = cache["F"]
+    v, p, expr = cache["F"]
     box = np.vstack([np.asarray(b, dtype=float).reshape(-1, 2) for b in (rho_box, z_box, w_box)])
     n = box.shape[0]
     prm = np.asarray(params if params is not None else [], dtype=float).ravel()
@@ -307,9 +347,7 @@ def sup_abs_F(
         corners = np.array(np.meshgrid(*[box[j] for j in range(n)], indexing="ij"))
         pts.append(corners.reshape(n, -1).T)
     X = np.vstack(pts)
-    m = X.shape[0]
-    vals = np.asarray(Fv.map(m)(X.T, np.repeat(prm[:, None], m, axis=1))).ravel()
-    absv = np.abs(vals)
+    absv = np.abs(_F_values(plant, X, prm))
     best = int(np.argmax(absv))
     sup, arg = float(absv[best]), X[best].copy()
     if "solvers" not in cache:
@@ -332,16 +370,21 @@ def sup_abs_F(
         *X[order[: max(1, starts // 2)]],
         *(lo + (hi - lo) * rng.random((max(0, starts - 1 - starts // 2), n))),
     ]
+    found = []
     for _s, solver in cache["solvers"].items():
         for x0 in x_starts:
             try:
                 sol = solver(x0=x0, lbx=lo, ubx=hi, p=prm)
             except RuntimeError:  # pragma: no cover - IPOPT failure: keep the samples
                 continue
-            x = np.clip(np.asarray(sol["x"]).ravel(), lo, hi)
-            val = abs(float(np.asarray(Fv(x, prm)).ravel()[0]))
+            found.append(np.clip(np.asarray(sol["x"]).ravel(), lo, hi))
+    if found:
+        # the IPOPT points are valued like the samples (one vectorised evaluation)
+        Xs = np.vstack(found)
+        vals = np.abs(_F_values(plant, Xs, prm))
+        for x, val in zip(Xs, vals, strict=True):
             if math.isfinite(val) and val > sup:
-                sup, arg = val, x
+                sup, arg = float(val), x
     out: dict[str, Any] = {
         "sup": sup,
         "argmax": arg.tolist(),
