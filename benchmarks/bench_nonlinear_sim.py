@@ -1,4 +1,35 @@
-"""Benchmark of the compiled nonlinear closed-loop simulator (not a test).
+"""Benchmark of the nonlinear path: the CLI end to end, and the compiled simulator (not a test).
+
+**CLI target (the default run; issue 15 item 3).** The paper's Section V-A example
+(``examples/paper_va_nonlinear_k1.toml``: the paper's K = 1 design, its ESO settings
+eps = 0.01, l = (4, 6, 4, 1), M = (10, 10, 10, 100), ~95 % DoS) over a 30 s horizon
+(``steps = 600``), with the initial box [0, 2] instead of [0, 5] (with the paper's M most
+draws from [0, 5] diverge near t = 15 s and the run would stop early; see below).  Timed:
+
+* ``zihdesign simulate SPEC -q`` as a subprocess, start-up included (interpreter, imports,
+  spec, synthesis, ESO bounds, simulation, the three files with the figure), the compiled
+  model already in the cache (median of --reps runs); and once with an empty cache
+  directory (the cold compile, also printed on its own from the library);
+* a numpy RK4 reference of the same closed loop (the plant, the ESO (10) with its
+  saturations, the protocol; numpy right-hand side vectorised over the agents) with the
+  fixed step T / n, n = 5, 10, 20, ... halved until its error is at most the CLI's or a
+  run passes --cap seconds.  Fixed-step RK4 converges only at first order on this loop
+  (the saturations of the peaking rho_hat put kinks in the right-hand side that a fixed
+  step does not locate), so an as accurate step is out of reach: the slowest run tried,
+  though less accurate, bounds the time of an as accurate one from below and the ratio
+  is printed as "at least";
+* scipy ``solve_ivp`` (LSODA and Radau, restarted at every sampling instant) at the loosest
+  rtol of 1e-6 .. 1e-10 that is at least as accurate as the CLI (a run past --cap seconds
+  is stopped and gives a lower bound the same way).
+
+Errors are ``max |x - x_ref|`` over every sampling instant of the 30 s, x_ref being this
+simulator with 80 coarse / 6400 fine substeps per interval (cross-checked against its
+other discretisation, method="direct" with 3200 substeps, over the first 2 s).  All use
+the CLI's initial states and DoS pattern, read back from the library run of the same
+spec (whose trajectories are checked equal to the CLI's file).  The ratio is the other
+method's time over the CLI's.
+
+**Library figures (``--library``).** The original benchmark of the compiled simulator:
 
 Scenario: Section V-A's agents (18), N = 5 on the star graph, the low-quantization-level
 design of Section V-A (K = 1, c = 0.5, gamma1 = 0.9975, beta0 = 35, T = 0.05,
@@ -24,16 +55,20 @@ Measured:
      that is at least as accurate; the speed-up is their ratio (a scipy run past --cap
      seconds is stopped and gives a lower bound).
 
-Run:  python benchmarks/bench_nonlinear_sim.py [--reps 3] [--short 2] [--quick]
+Run:  python benchmarks/bench_nonlinear_sim.py [--reps 3] [--quick] [--library [--short 2]]
+("--quick": the CLI and the RK4 reference only, fewer repetitions, no scipy).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import resource
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 import tracemalloc
 from pathlib import Path
@@ -45,6 +80,8 @@ from scipy.integrate import solve_ivp
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from zihdesign.sim import NonlinearModel, simulate_zih_nonlinear
+
+ROOT = Path(__file__).resolve().parents[1]
 
 N = 5
 T = 0.05
@@ -141,7 +178,13 @@ def scipy_closed_loop(
     k,
     l,  # noqa: E741
     M,
+    n_sub: int = 0,
 ):
+    """x at every sampling instant, shape (steps + 1, N, 3), or None past the deadline.
+
+    ``method`` is a solve_ivp method (restarted at every sampling instant) or ``"RK4"``:
+    classical RK4 with ``n_sub`` fixed steps of ``T / n_sub`` per interval.
+    """
     p1, p2, p3 = params.T
     idx = np.arange(1, N + 1)
     k1, k2 = k
@@ -178,12 +221,23 @@ def scipy_closed_loop(
     for kk in range(len(success) - 1):
         v = -c * (L @ chi) if success[kk] else np.zeros(N)
         try:
-            sol = solve_ivp(
-                rhs, (kk * T, (kk + 1) * T), Y, method=method, rtol=rtol, atol=atol, args=(v,)
-            )
+            if method == "RK4":
+                h = T / n_sub
+                for q in range(n_sub):
+                    t = kk * T + q * h
+                    k1_ = rhs(t, Y, v)
+                    k2_ = rhs(t + h / 2, Y + (h / 2) * k1_, v)
+                    k3_ = rhs(t + h / 2, Y + (h / 2) * k2_, v)
+                    k4_ = rhs(t + h, Y + h * k3_, v)
+                    Y = Y + (h / 6) * (k1_ + 2 * k2_ + 2 * k3_ + k4_)
+            else:
+                sol = solve_ivp(
+                    rhs, (kk * T, (kk + 1) * T), Y, method=method, rtol=rtol, atol=atol,
+                    args=(v,),
+                )
+                Y = sol.y[:, -1]
         except _Deadline:
             return None
-        Y = sol.y[:, -1]
         if success[kk + 1]:
             rb = np.clip(Y.reshape(8, N)[4:], -Mv, Mv)
             nu = (k1 * rb[0] + k2 * rb[1] + rb[2] - chi) / beta
@@ -205,17 +259,8 @@ def timed(fn, reps):
     return statistics.median(times), out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--reps", type=int, default=3)
-    ap.add_argument("--horizon", type=float, default=3000.0)
-    ap.add_argument("--short", type=float, default=2.0)
-    ap.add_argument("--methods", default="LSODA,BDF", help="scipy methods to try")
-    ap.add_argument("--cap", type=float, default=120.0, help="wall-time cap per scipy run")
-    ap.add_argument("--cache-dir", default=None)
-    ap.add_argument("--quick", action="store_true", help="skip the scipy comparison")
-    args = ap.parse_args()
-
+def library_section(args) -> None:
+    """The compiled simulator alone: 3000 s, memory, and a short horizon against scipy."""
     model = paper_model()
     L = star()
     x0, z0 = initial(model)
@@ -355,6 +400,198 @@ def main() -> None:
             f"fastest scipy at equal accuracy: {best[1]} rtol {best[2]:.0e}, "
             f"{best[3]:.1f} s -> speed-up {best[3] / t_ours:.0f}x"
         )
+
+
+# --------------------------------------------------------------------------------------
+# the CLI end to end against numpy RK4 and scipy (issue 15 item 3)
+# --------------------------------------------------------------------------------------
+
+SPEC_SRC = ROOT / "examples" / "paper_va_nonlinear_k1.toml"
+CLI_STEPS = 600  # 30 s at T = 0.05
+
+
+def cli_spec(folder: Path) -> Path:
+    """The paper's V-A K = 1 spec over 30 s with the initial box [0, 2] (module docstring)."""
+    import re
+
+    text = SPEC_SRC.read_text()
+    text, n_box = re.subn(r"(?m)^box = .*$", "box = [[0, 2], [0, 2], [0, 2], [0, 2]]", text)
+    text, n_steps = re.subn(r"(?m)^steps = .*$", f"steps = {CLI_STEPS}", text)
+    if n_box != 1 or n_steps != 1:
+        raise SystemExit(f"{SPEC_SRC} changed: cannot set its box and steps")
+    path = folder / "paper_va_nonlinear_k1_30s.toml"
+    path.write_text(text)
+    return path
+
+
+def run_cli(spec: Path, out: Path, cache_dir: Path) -> float:
+    """Wall time of ``python -m zihdesign simulate SPEC -o OUT -q`` (a fresh process)."""
+    env = dict(os.environ, ZIHDESIGN_CACHE_DIR=str(cache_dir))
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
+    cmd = [sys.executable, "-m", "zihdesign", "simulate", str(spec), "-o", str(out), "-q"]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{proc.stderr}")
+    return wall
+
+
+def cli_section(args) -> None:
+    import zihdesign as z
+
+    reps = 2 if args.quick else args.reps
+    with tempfile.TemporaryDirectory(prefix="zih_bench_nl_") as tmp:
+        tmp = Path(tmp)
+        spec = cli_spec(tmp)
+        warm_cache, cold_cache = tmp / "cache", tmp / "cache_cold"
+        # 1. the library run of the same spec in an empty cache: the cold compile of the
+        #    very model the CLI compiles (same source, same hash), and the run's data
+        os.environ["ZIHDESIGN_CACHE_DIR"] = str(warm_cache)
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the spec's own M_4 warning, printed by the CLI
+            lib = z.simulate(spec)
+        res = lib.trace.results[0]
+        md = res.metadata
+        print(
+            f"cold compile of the spec's model: {md['compile_seconds']:.2f} s "
+            f"({md['compiler']}; codegen and set-up {md['build_seconds'] - md['compile_seconds']:.2f}"
+            f" s more); cached as {Path(md['cache_path']).name} (key: SHA-256 of the source)"
+        )
+        # 2. the CLI: once with an empty cache, then warm
+        t_cold = run_cli(spec, tmp / "out_cold", cold_cache)
+        walls = [run_cli(spec, tmp / f"out_{i}", warm_cache) for i in range(reps)]
+        t_cli = statistics.median(walls)
+        with np.load(tmp / "out_0" / "trajectories.npz") as f:
+            x_cli = np.moveaxis(f["states"][0], -1, 0)  # (steps + 1, N, r)
+        same = float(np.max(np.abs(x_cli - res.x)))
+        print(
+            f"CLI `zihdesign simulate` (30 s horizon, start-up included): cold cache "
+            f"{t_cold:.2f} s, warm median {t_cli:.2f} s of {reps} ({', '.join(f'{w:.2f}' for w in walls)})"
+        )
+        print(f"CLI trajectories vs the library run of the same spec: max |dx| = {same:.1e}")
+
+    prm = res.params
+    L = np.asarray(prm["laplacian"], dtype=float)
+    design = {k: prm[k] for k in ("T", "c", "gamma1", "beta0", "K", "eps", "k", "l", "M")}
+    design["k"], design["M"] = tuple(design["k"]), tuple(design["M"])
+    x0, z0, success = res.x[0], res.z[0], np.asarray(res.success, dtype=bool)
+    model = paper_model()
+    t0 = time.perf_counter()
+    ref = simulate_zih_nonlinear(
+        model, L, success=success, x0=x0, z0=z0, substeps=(6400, 80), **design
+    )
+    t_ref = time.perf_counter() - t0
+    x_ref = ref.x
+    err_cli = float(np.max(np.abs(x_cli - x_ref)))
+    k2 = round(2.0 / design["T"])
+    cross = simulate_zih_nonlinear(
+        model, L, success=success[: k2 + 1], x0=x0, z0=z0, method="direct", substeps=3200,
+        **design,
+    )
+    print(
+        "reference check: method='direct' (3200 substeps) over the first 2 s: "
+        f"max |x difference| = {np.max(np.abs(cross.x - x_ref[: k2 + 1])):.1e}"
+    )
+    print(
+        f"reference: this simulator, substeps 6400 fine / 80 coarse ({t_ref:.1f} s); "
+        f"CLI error max |x - x_ref| = {err_cli:.2e}"
+    )
+    print(
+        f"DoS fraction {1 - success[1:].mean():.3f}, eps = {design['eps']:g}, "
+        f"final max|y_i - y_j| {res.summary()['final_consensus_error']:.3g}"
+    )
+    print()
+    head = f"{'method':<28}{'setting':>14}{'max|x - x_ref|':>16}{'time [s]':>10}{'x CLI':>9}"
+    print(head)
+    print(f"{'zihdesign simulate (CLI)':<28}{'warm cache':>14}{err_cli:>16.2e}{t_cli:>10.2f}{1:>9.1f}")
+    rows = {}
+    # fixed-step RK4 converges only at first order here: the saturations of rho_hat (the
+    # peaking) put kinks in the right-hand side that a fixed step cannot locate, so the
+    # step is halved until the error is the CLI's or a run passes --cap; every run tried
+    # and not as accurate bounds the time of an as accurate one from below
+    n_sub, slowest = 5, 0.0
+    while True:
+        t0 = time.perf_counter()
+        xs = scipy_closed_loop(
+            model.params, L, success, x0, z0, method="RK4", rtol=0, atol=0, n_sub=n_sub,
+            deadline=t0 + args.cap, **design,
+        )
+        t_s = time.perf_counter() - t0
+        slowest = max(slowest, t_s)
+        if xs is None:
+            print(f"{'numpy RK4':<28}{f'h = T/{n_sub}':>14}{'(stopped)':>16}{t_s:>10.1f}"
+                  f"{t_s / t_cli:>8.1f}+  (--cap {args.cap:g} s)")
+            rows["numpy RK4"] = ("lower bound", n_sub, slowest)
+            break
+        err = float(np.max(np.abs(xs - x_ref)))
+        ok = err <= err_cli
+        print(f"{'numpy RK4':<28}{f'h = T/{n_sub}':>14}{err:>16.2e}{t_s:>10.2f}"
+              f"{t_s / t_cli:>9.1f}{'  <- as accurate' if ok else ''}")
+        if ok:
+            rows["numpy RK4"] = ("equal", n_sub, t_s)
+            break
+        n_sub *= 2
+    if not args.quick:
+        for method in ("LSODA", "Radau"):
+            slowest = 0.0
+            for rtol in (1e-6, 1e-7, 1e-8, 1e-9, 1e-10):
+                t0 = time.perf_counter()
+                xs = scipy_closed_loop(
+                    model.params, L, success, x0, z0, method=method, rtol=rtol,
+                    atol=rtol * 1e-2, deadline=t0 + args.cap, **design,
+                )
+                t_s = time.perf_counter() - t0
+                slowest = max(slowest, t_s)
+                if xs is None:
+                    print(f"{'scipy solve_ivp ' + method:<28}{f'rtol {rtol:.0e}':>14}"
+                          f"{'(stopped)':>16}{t_s:>10.1f}{t_s / t_cli:>8.1f}+  (--cap {args.cap:g} s)")
+                    rows[method] = ("lower bound", rtol, slowest)
+                    break
+                err = float(np.max(np.abs(xs - x_ref)))
+                ok = err <= err_cli
+                print(f"{'scipy solve_ivp ' + method:<28}{f'rtol {rtol:.0e}':>14}{err:>16.2e}"
+                      f"{t_s:>10.2f}{t_s / t_cli:>9.1f}{'  <- as accurate' if ok else ''}")
+                if ok:
+                    rows[method] = ("equal", rtol, t_s)
+                    break
+    print()
+    for name, row in rows.items():
+        kind, _setting, t_s = row
+        more = "more than " if kind == "lower bound" else ""
+        print(f"{name} at matched accuracy: {more}{t_s / t_cli:.1f}x the CLI's time"
+              + (" (no run tried was as accurate: the slowest one tried)" if more else ""))
+    rk = rows.get("numpy RK4")
+    if rk is not None:
+        ratio = rk[2] / t_cli
+        more = "at least " if rk[0] == "lower bound" else ""
+        verdict = "met" if ratio >= 10 else f"NOT met (short by {10 / ratio:.2f}x)"
+        print(f"target (CLI >= 10x numpy RK4 at matched accuracy): {more}{ratio:.1f}x, {verdict}")
+    cold = md["compile_seconds"]
+    print(f"target (one cold compile < 1.5 s, or once per model hash): {cold:.2f} s, "
+          f"{'under 1.5 s' if cold < 1.5 else 'over 1.5 s, done once per model hash (cached)'}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--library", action="store_true",
+                    help="the compiled simulator's own figures (3000 s, memory, short horizon)")
+    ap.add_argument("--horizon", type=float, default=3000.0)
+    ap.add_argument("--short", type=float, default=2.0)
+    ap.add_argument("--methods", default="LSODA,BDF", help="scipy methods to try (--library)")
+    ap.add_argument("--cap", type=float, default=120.0, help="wall-time cap per scipy run")
+    ap.add_argument("--cache-dir", default=None)
+    ap.add_argument("--quick", action="store_true", help="fewer repetitions, no scipy")
+    args = ap.parse_args()
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start "
+          "(a shared machine: figures are indicative)")
+    if args.library:
+        library_section(args)
+    else:
+        cli_section(args)
 
 
 if __name__ == "__main__":
