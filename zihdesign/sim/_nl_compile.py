@@ -8,6 +8,7 @@ only module of the package that renames files outside :mod:`zihdesign._core.io`.
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import os
 import shutil
@@ -18,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import casadi as ca
+import numpy as np
 
 from zihdesign._core.warnings import warn
 from zihdesign.errors import SimulationError
@@ -110,8 +112,103 @@ def _compile_functions(
             return fallback(f"compilation failed: {exc}")
     info["compile_seconds"] = time.perf_counter() - t1
     try:
-        info["funcs"] = {nm: ca.external(nm, str(so_path)) for nm in names}
+        lib = _load_library(so_path)
+        info["funcs"] = {
+            fn.name(): _DirectFunction(lib, fn) if _dense(fn) else ca.external(fn.name(), str(so_path))
+            for fn in funcs
+        }
     except Exception as exc:  # pragma: no cover - broken cache entry
         return fallback(f"could not load {so_path}: {exc}")
     info["backend"] = "c"
     return info
+
+
+# --------------------------------------------------------------------------------------
+# calling the compiled functions on numpy buffers
+# --------------------------------------------------------------------------------------
+
+_CASADI_INT = ctypes.c_longlong  # the generated code's casadi_int (checked on loading)
+_PTRS = ctypes.POINTER(ctypes.c_void_p)
+
+
+def _load_library(so_path: Path) -> ctypes.CDLL:
+    lib = ctypes.CDLL(str(so_path))
+    # the sizes the C file was generated with: casadi_int = long long, casadi_real = double
+    for what, want in (("casadi_int_size", ctypes.sizeof(_CASADI_INT)), ("casadi_real_size", 8)):
+        fn = getattr(lib, f"zih_nl_{what}", None)
+        if fn is not None:
+            fn.restype = ctypes.c_int
+            got = fn()
+            if got != want:
+                raise SimulationError(f"{so_path}: {what} {got}, expected {want}", field="backend")
+    return lib
+
+
+def _dense(fn: ca.Function) -> bool:
+    return all(fn.sparsity_in(i).is_dense() for i in range(fn.n_in())) and all(
+        fn.sparsity_out(i).is_dense() for i in range(fn.n_out())
+    )
+
+
+class _DirectFunction:
+    """A compiled CasADi function called through ctypes on numpy buffers.
+
+    ``casadi.external`` converts every numpy argument to a ``DM`` and every result back
+    (per call, element by element in the interpreter's sight of it): in the simulation
+    loop that conversion was a quarter of the time.  Here each argument is handed to the
+    generated C entry point ``name(arg, res, iw, w, mem)`` as a pointer to its
+    column-major float64 buffer and each result is written straight into a new
+    Fortran-ordered numpy array of the function's output shape.  Only functions whose
+    inputs and outputs are all dense are wrapped (their buffers are the matrices
+    themselves); the work vectors are allocated per call, so threads may share one.
+    Called like the CasADi function: positional arguments, one array for one output,
+    else a tuple.
+    """
+
+    def __init__(self, lib: ctypes.CDLL, fn: ca.Function) -> None:
+        name = fn.name()
+        self.name = name
+        self._fn = getattr(lib, name)
+        self._fn.restype = ctypes.c_int
+        self._fn.argtypes = [_PTRS, _PTRS, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+        work = getattr(lib, f"{name}_work")
+        work.restype = ctypes.c_int
+        sizes = [_CASADI_INT() for _ in range(4)]
+        if work(*(ctypes.byref(v) for v in sizes)) != 0:
+            raise SimulationError(f"{name}_work failed", field="backend")
+        self._n_arg, self._n_res, self._n_iw, self._n_w = (int(v.value) for v in sizes)
+        self._in = [(fn.size1_in(i), fn.size2_in(i)) for i in range(fn.n_in())]
+        self._out = [(fn.size1_out(i), fn.size2_out(i)) for i in range(fn.n_out())]
+
+    def _buffer(self, i: int, a: Any) -> np.ndarray:
+        n1, n2 = self._in[i]
+        arr = np.asarray(a, dtype=float)
+        if arr.size == n1 * n2 and (arr.ndim < 2 or n1 == 1 or n2 == 1 or arr.shape == (n1, n2)):
+            return np.asfortranarray(arr.reshape(n1, n2))  # vectors in either orientation
+        raise SimulationError(
+            f"internal: argument {i} of {self.name} has shape {arr.shape}, expected {(n1, n2)}",
+            field="backend",
+        )
+
+    def __call__(self, *args: Any) -> Any:
+        if len(args) != len(self._in):
+            raise SimulationError(
+                f"internal: {self.name} takes {len(self._in)} arguments, got {len(args)}",
+                field="backend",
+            )
+        bufs = [self._buffer(i, a) for i, a in enumerate(args)]  # kept alive during the call
+        outs = [np.empty(shape, order="F") for shape in self._out]
+        arg = (ctypes.c_void_p * max(1, self._n_arg))()
+        res = (ctypes.c_void_p * max(1, self._n_res))()
+        for i, b in enumerate(bufs):
+            arg[i] = b.ctypes.data
+        for j, o in enumerate(outs):
+            res[j] = o.ctypes.data
+        iw = np.empty(max(1, self._n_iw), dtype=np.int64)
+        w = np.empty(max(1, self._n_w))
+        rc = self._fn(
+            ctypes.cast(arg, _PTRS), ctypes.cast(res, _PTRS), iw.ctypes.data, w.ctypes.data, 0
+        )
+        if rc != 0:
+            raise SimulationError(f"compiled {self.name} returned {rc}", field="backend")
+        return outs[0] if len(outs) == 1 else tuple(outs)
