@@ -178,21 +178,21 @@ class NonlinearModel:
         den = 1 + ca.fabs(ca.vertcat(x[0], target))
         fun = ca.Function("nf_res", [x, z, wv, u, p], [ca.fabs(res) / den])
         rng = np.random.default_rng(seed)
-        worst = 0.0
+        # the points drawn in the order of a point-by-point loop, valued in one mapped call
+        cols: list[list[np.ndarray]] = [[], [], [], [], []]
         for m in range(n_points):
             pi = self.params[m % self.n_agents]
             for uu in (-1.3, 2.1):
-                val = fun(
-                    rng.uniform(-scale, scale, r),
-                    rng.uniform(-scale, scale, n_z),
-                    rng.uniform(-scale, scale, n_w),
-                    uu,
-                    pi,
-                )
-                val = np.asarray(val, dtype=float)
-                if np.all(np.isfinite(val)):  # skip points outside the model's domain
-                    worst = max(worst, float(np.max(val)))
-        return worst
+                cols[0].append(rng.uniform(-scale, scale, r))
+                cols[1].append(rng.uniform(-scale, scale, n_z))
+                cols[2].append(rng.uniform(-scale, scale, n_w))
+                cols[3].append(np.array([uu]))
+                cols[4].append(np.asarray(pi, dtype=float).reshape(n_p))
+        n = len(cols[0])
+        args = [np.stack(c, axis=1).reshape(-1, n) for c in cols]
+        vals = np.asarray(fun.map(n)(*args), dtype=float).reshape(-1, n)
+        ok = np.all(np.isfinite(vals), axis=0)  # skip points outside the model's domain
+        return float(np.max(vals[:, ok])) if ok.any() and vals.shape[0] else 0.0
 
     def x_from_rho(self, rho0: Any, *, tol: float = 1e-13, max_iter: int = 60) -> np.ndarray:
         """Invert the normal-form map: ``x`` with ``rho(x, p_i) = rho0[i]`` for every agent.
@@ -213,15 +213,18 @@ class NonlinearModel:
         p = ca.SX.sym("p", self.n_p)
         rv = _call(self.rho, [x, p])[0]
         step = ca.Function("nf_newton", [x, p], [rv, ca.jacobian(rv, x)])
+        mapped = step.map(n)  # every row in one call per Newton iteration
+        Pt = P.T.reshape(-1, n)
         X = flat.copy()
+        r = self.r
         for _ in range(max_iter):
-            worst = 0.0
-            for m in range(n):
-                val, jac = step(X[m], P[m])
-                resid = np.asarray(val).ravel() - flat[m]
-                dx = np.linalg.solve(np.asarray(jac), resid)
-                X[m] -= dx
-                worst = max(worst, float(np.max(np.abs(dx))))
+            val, jac = mapped(X.T, Pt)
+            resid = np.asarray(val).reshape(r, n).T - flat
+            # the mapped Jacobians are side by side: (r, r n), row m's block in columns m r..
+            J = np.asarray(jac).reshape(r, n, r).transpose(1, 0, 2)
+            dx = np.linalg.solve(J, resid[:, :, None])[:, :, 0]
+            X -= dx
+            worst = float(np.max(np.abs(dx)))
             if worst <= tol * (1 + float(np.max(np.abs(X)))):
                 break
         else:
