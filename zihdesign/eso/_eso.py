@@ -28,6 +28,8 @@ found with CasADi/IPOPT from several seeded starts (the box centre, the best of 
 seeded samples and the vertices, random points), maximizing ``F`` and ``-F`` per agent;
 the value reported is *attained*, hence a lower bound of the true supremum, and the
 interval branch and bound of ``plant/_bounds.py`` gives a rigorous upper bound beside it.
+The samples of w and F are valued with vectorised numpy over all samples at once, on the
+sympy trees the CasADi functions are lowered from (``plant/_lowering.py``).
 The chosen M is ``M_margin`` (``[tuning] M_margin``, default 1.2) times the larger of that
 supremum and the simulated envelope (:func:`run_envelope`), i.e. the largest ``|rho_j|`` and
 ``|F|`` seen after the transient in the tuning runs. A given ``[design] M`` is kept, and
