@@ -394,21 +394,33 @@ def sup_abs_F(
         "interval_converged": None,
     }
     if interval:
-        from zihdesign.plant._bounds import bound_over_box
+        _with_interval(plant, [box], [prm], [out], seed)
+    return out
 
-        syms = plant.symbols
-        variables = [syms[f"rho{j + 1}"] for j in range(plant.relative_degree)]
-        variables += [syms[s] for s in plant.zero_states]
-        variables += [syms[s] for s in plant.disturbances]
-        fixed = {syms[s]: float(val) for s, val in zip(plant.parameter_names, prm, strict=True)}
-        b = bound_over_box(
-            plant.F, variables, box, fixed, mode="abs", rtol=1e-3, max_boxes=20_000, seed=seed
-        )
-        out["upper"] = max(b.upper, sup)
+
+def _with_interval(plant, boxes, prms, outs, seed: int) -> None:
+    """Add the interval branch and bound of ``sup |F|`` to results of :func:`sup_abs_F`
+    (in place): ``upper`` (rigorous), ``interval_converged``, and ``sup`` / ``argmax``
+    when the branch and bound attained more. All boxes are bounded in lockstep
+    (``bound_over_boxes``: each exactly as alone, one vectorised evaluation per step)."""
+    from zihdesign.plant._bounds import bound_over_boxes
+
+    syms = plant.symbols
+    variables = [syms[f"rho{j + 1}"] for j in range(plant.relative_degree)]
+    variables += [syms[s] for s in plant.zero_states]
+    variables += [syms[s] for s in plant.disturbances]
+    fixed = [
+        {syms[s]: float(val) for s, val in zip(plant.parameter_names, prm, strict=True)}
+        for prm in prms
+    ]
+    bounds = bound_over_boxes(
+        plant.F, variables, boxes, fixed, mode="abs", rtol=1e-3, max_boxes=20_000, seed=seed
+    )
+    for out, b in zip(outs, bounds, strict=True):
+        out["upper"] = max(b.upper, out["sup"])
         out["interval_converged"] = b.converged
         if b.lower > out["sup"]:
             out["sup"], out["argmax"] = b.lower, list(b.argmax)
-    return out
 
 
 # --------------------------------------------------------------------------- the bounds
@@ -588,14 +600,22 @@ def eso_bounds(
     cache: dict = {}
     sup_init = sup_op = up_op = 0.0
     args = []
+    ops_res = []
     for i in range(plant.n_agents):
         a = sup_abs_F(
             plant, ops.rho_initial, ops.z, ops.w[i], P[i], seed=seed, interval=False, _cache=cache
         )
-        b = sup_abs_F(
-            plant, ops.rho, ops.z, ops.w[i], P[i], seed=seed, interval=interval, _cache=cache
-        )
         sup_init = max(sup_init, a["sup"])
+        ops_res.append(
+            sup_abs_F(plant, ops.rho, ops.z, ops.w[i], P[i], seed=seed, interval=False, _cache=cache)
+        )
+    if interval:  # every agent's branch and bound at once (the same results as one by one)
+        boxes = [
+            np.vstack([np.asarray(b, dtype=float).reshape(-1, 2) for b in (ops.rho, ops.z, ops.w[i])])
+            for i in range(plant.n_agents)
+        ]
+        _with_interval(plant, boxes, list(P), ops_res, seed)
+    for b in ops_res:
         sup_op = max(sup_op, b["sup"])
         up_op = max(up_op, b["upper"] if b["upper"] is not None else math.nan)
         args.append(tuple(b["argmax"]))

@@ -52,6 +52,7 @@ __all__ = [
     "BoxBound",
     "IntervalProgram",
     "bound_over_box",
+    "bound_over_boxes",
     "range_over_box",
     "sup_abs_h_box",
 ]
@@ -447,29 +448,82 @@ def bound_over_box(
     -------
     BoxBound
     """
+    return bound_over_boxes(
+        expr, variables, [box], [fixed or {}], mode=mode, rtol=rtol, atol=atol,
+        max_boxes=max_boxes, batch=batch, samples=samples, seed=seed, polish=polish,
+    )[0]
+
+
+class _RowProgram:
+    """One problem's view of a program whose trailing variables are its fixed values."""
+
+    def __init__(self, prog: IntervalProgram, values: np.ndarray) -> None:
+        self.prog = prog
+        self.values = values
+
+    def point(self, x: np.ndarray) -> list[np.ndarray]:
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        return self.prog.point(np.hstack([x, np.broadcast_to(self.values, (x.shape[0], self.values.size))]))
+
+
+def bound_over_boxes(
+    expr: sympy.Expr,
+    variables: Sequence[sympy.Symbol],
+    boxes: Sequence[Any],
+    fixed: Sequence[Mapping[sympy.Symbol, float]],
+    *,
+    mode: str = "abs",
+    rtol: float = 1e-3,
+    atol: float = 1e-12,
+    max_boxes: int = 200_000,
+    batch: int = 64,
+    samples: int = 256,
+    seed: int = 0,
+    polish: bool = True,
+) -> list[BoxBound]:
+    """:func:`bound_over_box` for several problems at once: one per ``(box, fixed)`` pair.
+
+    The problems share ``expr`` and ``variables`` and differ in their box and in the
+    values of the fixed symbols (e.g. the agents' parameters; every mapping has the same
+    symbols). Each runs its own branch and bound, exactly as :func:`bound_over_box` would
+    (the same samples, polish, heap, splits and stopping rule, hence the same
+    :class:`BoxBound`), but in lockstep: the boxes of all problems still running are
+    enclosed in one vectorised evaluation per step, the fixed values entering the
+    program as degenerate intervals (bit for bit the constants they were).
+    """
     if mode not in ("abs", "max", "min"):
         raise ValueError(f"mode must be 'abs', 'max' or 'min', got {mode!r}")
+    if len(boxes) != len(fixed):
+        raise ValueError(f"needs one fixed mapping per box, got {len(fixed)} for {len(boxes)}")
     variables = tuple(variables)
-    box = np.asarray(box, dtype=float).reshape(len(variables), 2)
-    if not np.all(np.isfinite(box)) or np.any(box[:, 0] > box[:, 1]):
-        raise PlantError(f"a bounding box must be finite with lo <= hi, got {box.tolist()}")
     n = len(variables)
+    keys = tuple(fixed[0]) if fixed else ()
+    for f in fixed:
+        if set(f) != set(keys):
+            raise PlantError("every problem of a batched bound needs the same fixed symbols")
+    B = []
+    for box in boxes:
+        box = np.asarray(box, dtype=float).reshape(n, 2)
+        if not np.all(np.isfinite(box)) or np.any(box[:, 0] > box[:, 1]):
+            raise PlantError(f"a bounding box must be finite with lo <= hi, got {box.tolist()}")
+        B.append(box)
+    F = np.array([[float(f[k]) for k in keys] for f in fixed]).reshape(len(B), len(keys))
     expr = sympy.sympify(expr)
     # the mean-value form needs every partial derivative: estimate their size first
     size = _tree_size(expr)
     est = sum(_occurrences(expr, v) * (size + 4) for v in variables)
     check_derivative(est, "the gradient of a bounded expression", "plant.equations", error=PlantError)
     grads = [sympy.diff(expr, v) for v in variables]
-    prog = IntervalProgram([expr, *grads], variables, fixed)
-    lo0, hi0 = box[:, 0].copy(), box[:, 1].copy()
-    width0 = np.where(hi0 > lo0, hi0 - lo0, 1.0)
+    prog = IntervalProgram([expr, *grads], (*variables, *keys))
 
-    def enclose(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """Upper bound of the objective per box (natural extension ∩ mean-value form)."""
-        outs = prog(lo, hi)
+    def enclose(lo: np.ndarray, hi: np.ndarray, fv: np.ndarray) -> np.ndarray:
+        """Upper bound of the objective per box (natural extension ∩ mean-value form);
+        ``fv`` holds each box's fixed values."""
+        outs = prog(np.hstack([lo, fv]), np.hstack([hi, fv]))
         flo, fhi = outs[0]
         c = 0.5 * (lo + hi)
-        fc = prog(c, c)[0]
+        cf = np.hstack([c, fv])
+        fc = prog(cf, cf)[0]
         mlo, mhi = fc
         for j in range(n):
             g = outs[1 + j]
@@ -481,77 +535,116 @@ def bound_over_box(
         ub = _objective(blo, bhi, mode)
         return np.where(np.isnan(ub), np.inf, ub)
 
-    def values(x: np.ndarray) -> np.ndarray:
-        v = _point_objective(prog.point(x)[0], mode)
+    def values(x: np.ndarray, fv: np.ndarray) -> np.ndarray:
+        v = _point_objective(prog.point(np.hstack([x, fv]))[0], mode)
         return np.where(np.isfinite(v), v, -np.inf)
 
-    # lower bound: vertices, centre, seeded random samples, then a local polish
-    rng = np.random.default_rng(seed)
-    pts = [0.5 * (lo0 + hi0)[None, :], lo0 + (hi0 - lo0) * rng.random((samples, n))]
-    if n <= 10:
-        corners = np.array(np.meshgrid(*[box[j] for j in range(n)], indexing="ij"))
-        pts.append(corners.reshape(n, -1).T)
-    P = np.vstack(pts)
-    V = values(P)
-    best = int(np.argmax(V))
-    lower, arg = float(V[best]), P[best].copy()
-    if polish:
-        lower, arg = _polish(prog, mode, box, P[np.argsort(-V)[:4]], lower, arg)
+    def rows(fv_row: np.ndarray, m: int) -> np.ndarray:
+        return np.broadcast_to(fv_row, (m, fv_row.size))
 
-    heap: list[tuple[float, int, np.ndarray, np.ndarray]] = []
-    counter = 0
-    ub0 = float(enclose(lo0[None, :], hi0[None, :])[0])
-    heapq.heappush(heap, (-ub0, counter, lo0, hi0))
-    n_boxes = 1
-    dropped = -np.inf  # largest upper bound of a box dropped as no better than `lower`
-    converged = False
-    while heap:
-        top = -heap[0][0]
-        tol = max(rtol * abs(lower), atol)
-        if top - lower <= tol:
-            converged = True
-            break
-        if n_boxes >= max_boxes:
-            break
-        take = [heapq.heappop(heap) for _ in range(min(batch, len(heap)))]
-        los = np.array([t[2] for t in take])
-        his = np.array([t[3] for t in take])
-        rel = (his - los) / width0
-        j = np.argmax(rel, axis=1)
-        rows = np.arange(len(take))
-        mid = 0.5 * (los[rows, j] + his[rows, j])
-        l1, h1 = los.copy(), his.copy()
-        h1[rows, j] = mid
-        l2, h2 = los.copy(), his.copy()
-        l2[rows, j] = mid
-        clo = np.vstack([l1, l2])
-        chi = np.vstack([h1, h2])
-        ubs = enclose(clo, chi)
-        n_boxes += clo.shape[0]
-        cv = values(0.5 * (clo + chi))
-        k = int(np.argmax(cv))
-        if cv[k] > lower:
-            lower, arg = float(cv[k]), 0.5 * (clo[k] + chi[k])
-        tol = max(rtol * abs(lower), atol)
-        for q in range(clo.shape[0]):
-            if ubs[q] - lower <= tol:
-                dropped = max(dropped, float(ubs[q]))
+    state = []
+    for q, box in enumerate(B):
+        lo0, hi0 = box[:, 0].copy(), box[:, 1].copy()
+        # lower bound: vertices, centre, seeded random samples, then a local polish
+        rng = np.random.default_rng(seed)
+        pts = [0.5 * (lo0 + hi0)[None, :], lo0 + (hi0 - lo0) * rng.random((samples, n))]
+        if n <= 10:
+            corners = np.array(np.meshgrid(*[box[j] for j in range(n)], indexing="ij"))
+            pts.append(corners.reshape(n, -1).T)
+        P = np.vstack(pts)
+        V = values(P, rows(F[q], P.shape[0]))
+        best = int(np.argmax(V))
+        lower, arg = float(V[best]), P[best].copy()
+        if polish:
+            lower, arg = _polish(
+                _RowProgram(prog, F[q]), mode, box, P[np.argsort(-V)[:4]], lower, arg
+            )
+        ub0 = float(enclose(lo0[None, :], hi0[None, :], F[q][None, :])[0])
+        st = {
+            "width0": np.where(hi0 > lo0, hi0 - lo0, 1.0),
+            "heap": [(-ub0, 0, lo0, hi0)],
+            "counter": 0,
+            "n_boxes": 1,
+            "dropped": -np.inf,  # largest upper bound of a box dropped as no better than lower
+            "converged": False,
+            "done": False,
+            "lower": lower,
+            "arg": arg,
+        }
+        state.append(st)
+
+    while True:
+        # each running problem takes its step's boxes, exactly as it would alone
+        work = []
+        for q, st in enumerate(state):
+            if st["done"]:
                 continue
-            counter += 1
-            heapq.heappush(heap, (-float(ubs[q]), counter, clo[q], chi[q]))
-        if np.all(rel[rows, j] < 1e-15):  # cannot split further
+            heap = st["heap"]
+            if not heap:
+                st["done"] = True
+                continue
+            top = -heap[0][0]
+            tol = max(rtol * abs(st["lower"]), atol)
+            if top - st["lower"] <= tol:
+                st["converged"], st["done"] = True, True
+                continue
+            if st["n_boxes"] >= max_boxes:
+                st["done"] = True
+                continue
+            take = [heapq.heappop(heap) for _ in range(min(batch, len(heap)))]
+            los = np.array([t[2] for t in take])
+            his = np.array([t[3] for t in take])
+            rel = (his - los) / st["width0"]
+            j = np.argmax(rel, axis=1)
+            idx = np.arange(len(take))
+            mid = 0.5 * (los[idx, j] + his[idx, j])
+            l1, h1 = los.copy(), his.copy()
+            h1[idx, j] = mid
+            l2, h2 = los.copy(), his.copy()
+            l2[idx, j] = mid
+            work.append((q, np.vstack([l1, l2]), np.vstack([h1, h2]), bool(np.all(rel[idx, j] < 1e-15))))
+        if not work:
             break
-    upper = max(-heap[0][0] if heap else -np.inf, dropped, lower)
-    if not heap:
-        converged = True
-    return BoxBound(
-        float(upper),
-        float(lower),
-        tuple(float(v) for v in arg),
-        n_boxes,
-        bool(converged),
-        float(rtol),
-    )
+        clo = np.vstack([w[1] for w in work])
+        chi = np.vstack([w[2] for w in work])
+        fv = np.vstack([rows(F[w[0]], w[1].shape[0]) for w in work])
+        ubs_all = enclose(clo, chi, fv)
+        cv_all = values(0.5 * (clo + chi), fv)
+        a = 0
+        for q, wlo, whi, stuck in work:
+            st = state[q]
+            m = wlo.shape[0]
+            ubs, cv = ubs_all[a : a + m], cv_all[a : a + m]
+            a += m
+            st["n_boxes"] += m
+            k = int(np.argmax(cv))
+            if cv[k] > st["lower"]:
+                st["lower"], st["arg"] = float(cv[k]), 0.5 * (wlo[k] + whi[k])
+            tol = max(rtol * abs(st["lower"]), atol)
+            for r_ in range(m):
+                if ubs[r_] - st["lower"] <= tol:
+                    st["dropped"] = max(st["dropped"], float(ubs[r_]))
+                    continue
+                st["counter"] += 1
+                heapq.heappush(st["heap"], (-float(ubs[r_]), st["counter"], wlo[r_], whi[r_]))
+            if stuck:  # cannot split further
+                st["done"] = True
+
+    out = []
+    for st in state:
+        heap, lower = st["heap"], st["lower"]
+        upper = max(-heap[0][0] if heap else -np.inf, st["dropped"], lower)
+        out.append(
+            BoxBound(
+                float(upper),
+                float(lower),
+                tuple(float(v) for v in st["arg"]),
+                st["n_boxes"],
+                bool(st["converged"] or not heap),
+                float(rtol),
+            )
+        )
+    return out
 
 
 def _polish(prog, mode, box, starts, lower, arg):

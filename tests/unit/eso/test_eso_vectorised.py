@@ -107,3 +107,37 @@ def test_sup_F_never_below_the_literal_samples(make):
         at = abs(float(Fn(a[:r], a[r : r + nz], a[r + nz :], P[i])))
         assert at == pytest.approx(got["sup"], rel=RTOL)
         assert np.all(a >= box[:, 0]) and np.all(a <= box[:, 1])
+
+
+@pytest.mark.parametrize("make", PLANTS[:3])
+def test_batched_branch_and_bound_equals_one_problem_at_a_time(make):
+    """bound_over_boxes runs each agent's branch and bound exactly as bound_over_box
+    would alone (same upper, lower, argmax, box count), and eso_bounds's figures equal
+    the per-agent sup_abs_F with its own interval bound."""
+    from zihdesign.eso import eso_bounds
+    from zihdesign.plant._bounds import bound_over_box, bound_over_boxes
+
+    plant = make()
+    syms = plant.symbols
+    r = plant.relative_degree
+    variables = [syms[f"rho{j + 1}"] for j in range(r)]
+    variables += [syms[s] for s in (*plant.zero_states, *plant.disturbances)]
+    P = np.asarray(plant.parameter_values, dtype=float).reshape(plant.n_agents, -1)
+    rng = np.random.default_rng(5)
+    boxes = [np.sort(rng.uniform(-2, 2, (len(variables), 2)), axis=1) for _ in P]
+    fixed = [{syms[s]: float(v) for s, v in zip(plant.parameter_names, row, strict=True)}
+             for row in P]
+    together = bound_over_boxes(plant.F, variables, boxes, fixed, rtol=1e-3, max_boxes=5000)
+    alone = [bound_over_box(plant.F, variables, b, f, rtol=1e-3, max_boxes=5000)
+             for b, f in zip(boxes, fixed, strict=True)]
+    assert together == alone
+    # and through eso_bounds (the operating set's interval upper bound)
+    init = InitialSet(box=np.array([[0.0, 1.0]] * (r + len(plant.zero_states))),
+                      coordinates="normal-form")
+    k = (2.0,) * (r - 1)
+    eb = eso_bounds(plant, init, k, T=0.05, horizon=3.0, warn=False)
+    ops = eb.operating_set
+    per = [sup_abs_F(plant, ops.rho, ops.z, ops.w[i], P[i]) for i in range(plant.n_agents)]
+    assert eb.operating_sup[-1] == max(p["sup"] for p in per)
+    assert eb.operating_upper[-1] == max(p["upper"] for p in per)
+    assert [list(a) for a in eb.argmax_F] == [p["argmax"] for p in per]
