@@ -72,3 +72,18 @@ def test_linear_designs_work_when_casadi_and_sympy_cannot_be_imported():
         env={**__import__("os").environ, "MPLBACKEND": "Agg"},
     )
     assert res.returncode == 0 and res.stdout.strip().endswith("ok"), res.stderr[-3000:]
+
+
+def test_the_nonlinear_simulate_command_loads_only_what_it_uses(tmp_path):
+    """`zihdesign simulate` of the paper's strict-feedback example: sympy (the plant),
+    casadi (the compiled model) and matplotlib (the figure), nothing else heavy."""
+    spec = str(EXAMPLES / "paper_va_nonlinear_k1.toml")
+    code = (
+        "from zihdesign.cli import main\n"
+        "try:\n"
+        f"    main(['simulate', {spec!r}, '--steps', '20', '-o', {str(tmp_path / 'out')!r}, '-q'])\n"
+        "except SystemExit as exc:\n"
+        "    assert not exc.code, exc.code\n"
+    )
+    assert _loaded_after(code) == {"casadi", "sympy", "matplotlib"}
+    assert (tmp_path / "out" / "consensus.png").exists()
