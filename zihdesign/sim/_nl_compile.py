@@ -1,4 +1,5 @@
-"""C code generation and the on-disk cache of compiled nonlinear-simulator libraries.
+"""C code generation, the on-disk cache of compiled nonlinear-simulator libraries, and
+the direct (ctypes) calls of the compiled functions on numpy buffers.
 
 The generated source is keyed by its SHA-256 (with the compiler flags and the CasADi
 version); the library is compiled in a temporary directory next to the cache and moved
@@ -154,8 +155,10 @@ class _DirectFunction:
     """A compiled CasADi function called through ctypes on numpy buffers.
 
     ``casadi.external`` converts every numpy argument to a ``DM`` and every result back
-    (per call, element by element in the interpreter's sight of it): in the simulation
-    loop that conversion was a quarter of the time.  Here each argument is handed to the
+    to numpy on each call, which cost 28 % of the simulation loop (issue 15) and three
+    to eight times the C code's own time for the small per-interval functions (measured
+    on the Section V-A model: ``zih_records0`` 40 us direct against 170 us, ``zih_update``
+    90 against 350, ``zih_piece`` 150 against 240).  Here each argument is handed to the
     generated C entry point ``name(arg, res, iw, w, mem)`` as a pointer to its
     column-major float64 buffer and each result is written straight into a new
     Fortran-ordered numpy array of the function's output shape.  Only functions whose
