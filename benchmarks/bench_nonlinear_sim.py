@@ -503,10 +503,18 @@ def cli_section(args) -> None:
         f"DoS fraction {1 - success[1:].mean():.3f}, eps = {design['eps']:g}, "
         f"final max|y_i - y_j| {res.summary()['final_consensus_error']:.3g}"
     )
+    # the simulator alone (library call, compiled model loaded): the CLI less its start-up,
+    # spec, synthesis, ESO bounds and files
+    t_lib, lib_res = timed(
+        lambda: simulate_zih_nonlinear(model, L, success=success, x0=x0, z0=z0, **design), reps
+    )
+    err_lib = float(np.max(np.abs(lib_res.x - x_ref)))
     print()
     head = f"{'method':<28}{'setting':>14}{'max|x - x_ref|':>16}{'time [s]':>10}{'x CLI':>9}"
     print(head)
     print(f"{'zihdesign simulate (CLI)':<28}{'warm cache':>14}{err_cli:>16.2e}{t_cli:>10.2f}{1:>9.1f}")
+    print(f"{'simulate_zih_nonlinear':<28}{'library call':>14}{err_lib:>16.2e}{t_lib:>10.2f}"
+          f"{t_lib / t_cli:>9.2f}")
     rows = {}
     # fixed-step RK4 converges only at first order here: the saturations of rho_hat (the
     # peaking) put kinks in the right-hand side that a fixed step cannot locate, so the
@@ -563,6 +571,10 @@ def cli_section(args) -> None:
         more = "more than " if kind == "lower bound" else ""
         print(f"{name} at matched accuracy: {more}{t_s / t_cli:.1f}x the CLI's time"
               + (" (no run tried was as accurate: the slowest one tried)" if more else ""))
+    for name, row in rows.items():
+        if row[0] == "equal":
+            print(f"{name} at matched accuracy: {row[2] / t_lib:.1f}x the simulator's own time "
+                  "(library call)")
     rk = rows.get("numpy RK4")
     if rk is not None:
         ratio = rk[2] / t_cli
