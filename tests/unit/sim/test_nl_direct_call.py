@@ -1,5 +1,6 @@
 """The compiled nonlinear-simulator functions are called on numpy buffers (no DM conversion):
-the same numbers as the CasADi virtual machine evaluating the same Function."""
+the same numbers as the CasADi virtual machine evaluating the same Function. And the figure
+of a long run is drawn from decimated data (the CLI's other hot spot)."""
 
 from __future__ import annotations
 
@@ -98,3 +99,46 @@ def test_threads_share_one_function(compiled):
         th.join(timeout=60)
     for j, X in enumerate(inputs):
         np.testing.assert_allclose(results[j], X.T @ X, rtol=1e-13, atol=1e-13)
+
+
+def test_a_long_nonlinear_run_is_drawn_from_decimated_data(tmp_path):
+    """The figure of a 4,000-attempt run draws each curve through its min/max envelope
+    (at most 2 ENVELOPE_BINS + 2 points), its extremes kept exactly; the data stays whole."""
+    mpl = pytest.importorskip("matplotlib")
+    mpl.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from zihdesign._core.plot import ENVELOPE_BINS
+    from zihdesign.sim import NonlinearModel, simulate_zih_nonlinear
+
+    x = ca.SX.sym("x", 2)
+    z = ca.SX.sym("z", 1)
+    w = ca.SX.sym("w", 1)
+    u = ca.SX.sym("u")
+    p = ca.SX.sym("p", 1)
+    t = ca.SX.sym("t")
+    i = ca.SX.sym("i")
+    f = ca.Function("f", [x, z, w, u, p], [ca.vertcat(x[1], -p[0] * x[1] + z + w + u), -z])
+    rho = ca.Function("rho", [x, p], [x])
+    F = ca.Function("F", [x, z, w, p], [-p[0] * x[1] + z[0] + w[0]])
+    wf = ca.Function("w", [t, i, p], [0.2 * ca.sin(3 * t + i)])
+    model = NonlinearModel(f, rho, F, wf, np.array([[0.5], [0.7], [0.9]]), "decimation")
+    L = np.array([[1.0, -1, 0], [-1, 2, -1], [0, -1, 1]])
+    steps = 4000
+    success = np.ones(steps + 1, bool)
+    success[1000:3000:7] = False
+    res = simulate_zih_nonlinear(
+        model, L, T=0.05, c=1.0, gamma1=0.95, beta0=5.0, K=3, eps=0.05, k=(2.0,),
+        l=[3.0, 3.0, 1.0], M=(20.0, 20.0, 50.0), success=success,
+        x0=np.array([[1.0, 0.0], [-1.0, 0.5], [0.3, -0.2]]), z0=np.zeros((3, 1)),
+        cache_dir=tmp_path,
+    )
+    assert res.y.shape[0] == steps + 1  # the data is not decimated
+    fig = res.plot()
+    lines = fig.lines[0, 0]
+    assert len(lines) == 3
+    for j, line in enumerate(lines):
+        yd = np.asarray(line.get_ydata())
+        assert yd.size <= 2 * ENVELOPE_BINS + 2
+        assert yd.max() == res.y[:, j].max() and yd.min() == res.y[:, j].min()
+    plt.close("all")
