@@ -173,11 +173,11 @@ def test_dense_spectrum_rejects_a_lambda2_lost_in_rounding():
 
 
 def test_sparse_enclosure_is_a_rayleigh_bound_above_and_an_inertia_proof_below():
-    # sparse lambda2: the upper end is the Rayleigh quotient plus the floor 8 sqrt(N) eps 2 d*
+    # sparse lambda2: the upper end is the Rayleigh quotient plus the worst-case rounding
     # (d* = 2 on a path), the lower end sigma - err from an inertia count (not the floor)
     n = 50
     s = family("path", n).spectrum(method="sparse")
-    floor = 8 * math.sqrt(n) * np.finfo(float).eps * 4
+    floor = (n + 3 + 2) * np.finfo(float).eps * 4  # worst-case gamma_(N + k + 2) 2 d*, k = 3
     lam2 = 4 * math.sin(math.pi / (2 * n)) ** 2
     lo, hi = s.lambda2_bounds
     assert lo <= lam2 <= hi

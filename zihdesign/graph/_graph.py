@@ -98,6 +98,9 @@ class Graph:
 
     def __post_init__(self) -> None:
         adj = sp.csr_array(self.adjacency, dtype=np.float64)
+        # a repeated stored entry is one edge whose weight is the sum (what the Laplacian
+        # computes); counting stored entries would otherwise see an extra edge
+        adj.sum_duplicates()
         adj.eliminate_zeros()
         adj.sort_indices()
         _validate_adjacency(adj, self._where)

@@ -209,7 +209,7 @@ def _dense(graph) -> Spectrum:
         lamn,
         graph.max_degree,
         (lo2, hi2),
-        (lon, min(hin, 2 * graph.max_degree)),
+        (lon, min(hin, _gershgorin(graph))),
         "dense",
     )
 
@@ -272,13 +272,32 @@ def _closed_form(graph) -> Spectrum | None:
     ds = graph.max_degree
     enc = lambda v: (v * (1 - _CF_REL), v * (1 + _CF_REL))  # noqa: E731
     lo_n, hi_n = enc(ln)
-    return Spectrum(n, l2, ln, ds, enc(l2), (lo_n, min(hi_n, 2 * ds)), "closed-form")
+    return Spectrum(n, l2, ln, ds, enc(l2), (lo_n, min(hi_n, _gershgorin(graph))), "closed-form")
 
 
 # ------------------------------------------------------------------ sparse, proven
-def _floor(n: int, ds: float) -> float:
-    """Rounding floor of a Rayleigh quotient of L: ``8 sqrt(N) eps 2 d*``."""
-    return 8.0 * math.sqrt(n) * _EPS * 2 * ds
+def _floor(n: int, ds: float, k: int) -> float:
+    """Worst-case rounding of a Rayleigh quotient ``x^T L x`` with ``||x|| = 1``.
+
+    ``L x`` and the dot product carry at most ``gamma_(N + k + 1) |x|^T |L| |x|`` (k the
+    most nonzeros in a row, Higham Sec. 3.1), and ``|x|^T |L| |x| <= || |L| ||_2 <= 2 d*``;
+    one more term covers the normalisation of x. eps here is 2u, so this is a bound.
+    """
+    return (n + k + 2) * _EPS * 2 * ds
+
+
+def _gershgorin(graph) -> float:
+    """An upper bound of ``2 d*`` for the exact weights, not only their rounded sums."""
+    adj = graph.adjacency
+    ds = graph.max_degree
+    if ds < 2**52 and np.all(adj.data == np.round(adj.data)):
+        return 2 * ds  # sums of integers below 2^53 are exact
+    k = int(np.diff(adj.indptr).max()) if adj.nnz else 0
+    return 2 * ds * (1 + (k + 1) * _EPS)
+
+
+def _row_max(lap) -> int:
+    return int(np.diff(lap.indptr).max())
 
 
 def _rayleigh(lap, x: np.ndarray) -> tuple[float, float]:
@@ -358,15 +377,20 @@ def _inertia_below(lap, sigma: float, ds: float) -> tuple[int, float]:
         f_ones = abs(up - sp.diags_array(d) @ lr.T.tocsc()) @ ones
     t2 = float(np.max(abs_lo @ f_ones))
     del lu, lr
-    # 1 + 1e-6: the rounding of the two bound products themselves (relative ~n_row eps)
-    err = (gamma * t1 + t2) * (1 + 1e-6) + 2 * _EPS * (2 * ds + abs(sigma))
+    # 4 eps t1: the rounding of |U - D L^T| itself (|D||L^T| ~ |U|, two roundings each);
+    # 1 + 1e-6: the rounding of the bound products themselves (relative ~n_row eps);
+    # (k + 2) eps (2 d* + sigma): the float Laplacian's diagonal (a sum of k weights) and
+    # the shift, against the exact L - sigma I. eps = 2u: twice Higham's gamma_N, which
+    # also covers SuperLU forming L by multiplying with the pivot's reciprocal.
+    k = int(np.diff(lap.indptr).max())
+    err = (gamma * t1 + t2 + 4 * _EPS * t1) * (1 + 1e-6) + (k + 2) * _EPS * (2 * ds + abs(sigma))
     return int(np.count_nonzero(d < 0)), err
 
 
 def _lambda2_proven(lap, n: int, ds: float, rng) -> tuple[float, float, float]:
     """(estimate, proven lower end, proven upper end) of lambda2."""
     rq, res = _lambda2_shift_invert(lap, n, rng)
-    floor = _floor(n, ds)
+    floor = _floor(n, ds, _row_max(lap))
     hi = rq + floor
     # sigma just below the estimate. The error bound grows like 1/(lambda2 - sigma) as the
     # pivots do (measured: err * (lambda2 - sigma) ~ const), so after a first proof one
@@ -449,7 +473,7 @@ def _lambda2_lobpcg(lap, n: int, ds: float, rng) -> tuple[float, float, float]:
     rq, res = _rayleigh(lap, x)
     x3 = vecs[:, order[1]] - vecs[:, order[1]].mean()
     rq3, res3 = _rayleigh(lap, x3)
-    floor = _floor(n, ds)
+    floor = _floor(n, ds, _row_max(lap))
     gap = (rq3 - res3) - rq  # lambda3 >= rq3 - res3 is ASSUMED (no eigenvalue missed)
     lo = rq - res**2 / gap if gap > 0 else rq - res
     return rq, max(lo - floor, 0.0), rq + floor
@@ -475,8 +499,8 @@ def _sparse(graph, inertia_max_nnz: int) -> Spectrum:
                 field="graph",
             )
         lamn = _lambda_max_lower(lap, n, rng)
-    lo_n = max(lamn - _floor(n, ds), lam2)
-    hin = 2.0 * ds  # Gershgorin
+    lo_n = max(lamn - _floor(n, ds, _row_max(lap)), lam2)
+    hin = _gershgorin(graph)
     return Spectrum(n, lam2, max(lamn, lam2), ds, (lo2, hi2), (min(lo_n, hin), hin), method)
 
 
@@ -485,7 +509,7 @@ def laplacian_spectrum(
     *,
     method: str = "auto",
     dense_max: int = 2000,
-    inertia_max_nnz: int = INERTIA_MAX_NNZ,
+    inertia_max_nnz: int | None = None,
 ) -> Spectrum:
     """Compute lambda2, lambda_N and d* of a graph's Laplacian with enclosures.
 
@@ -501,8 +525,9 @@ def laplacian_spectrum(
         has more than ``inertia_max_nnz`` nonzeros.
     dense_max : int
         Threshold for ``auto``.
-    inertia_max_nnz : int
-        Largest Laplacian (nonzeros) whose lambda2 is proven by an inertia count.
+    inertia_max_nnz : int, optional
+        Largest Laplacian (nonzeros) whose lambda2 is proven by an inertia count
+        (default :data:`INERTIA_MAX_NNZ`).
 
     Returns
     -------
@@ -538,4 +563,9 @@ def laplacian_spectrum(
             method = "sparse"
     if method == "sparse" and graph.n < 4:
         method = "dense"
-    return _dense(graph) if method == "dense" else _sparse(graph, inertia_max_nnz)
+    if method == "dense":
+        return _dense(graph)
+    limit = INERTIA_MAX_NNZ if inertia_max_nnz is None else int(inertia_max_nnz)
+    if graph.n <= 16 and graph.laplacian.nnz > limit:
+        limit = graph.laplacian.nnz  # LOBPCG refuses constraints below ~5 x its block + 1
+    return _sparse(graph, limit)

@@ -237,9 +237,11 @@ def synthesize(
             break
         if any(cd.equation == "Sec. III-B" for cd in cert.failed):
             break
+        if _only_unproven_spectrum(cert):
+            break  # more margin cannot prove lambda2: returned uncertified, with the reason
         # rounding to 6 digits ate the slack: design with a little more and round again
         m_int = m_int * 1.6 + 1e-4
-    if not cert.certified and free:
+    if not cert.certified and free and not _only_unproven_spectrum(cert):
         failed = "; ".join(f"{cd.equation} {cd.name}" for cd in cert.failed)
         given_fail = [cd for cd in cert.failed if cd.equation == "Sec. III-B"]
         if given_fail:
@@ -276,6 +278,11 @@ def synthesize(
         obj["gamma1_max"] = gamma1_max
     solver = {**ch.info, "design_margin_used": attempts[-1], "rounding_attempts": len(attempts)}
     return Synthesis(p, cert, free, solver, obj)
+
+
+def _only_unproven_spectrum(cert) -> bool:
+    """Every failed condition is the spectrum's (a ``lobpcg`` lambda2 is not proven)."""
+    return bool(cert.failed) and all(cd.equation == "A1" for cd in cert.failed)
 
 
 def _validate(beta0_margin, margin, objective, precision, gamma1_max, K, delta, C_h) -> None:

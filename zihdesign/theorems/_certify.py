@@ -663,7 +663,7 @@ def certify(
                 spectrum.lambda2_bounds[0],
                 spectrum.lambda2_bounds[0],
                 ">=",
-                math.nan,
+                0.0,
                 False,
                 "float64",
                 note,

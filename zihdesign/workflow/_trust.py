@@ -353,11 +353,17 @@ def check_spectrum(stored, fresh) -> list[str]:
     """Disagreements between a stored spectrum and one recomputed from the graph.
 
     The recomputed eigenvalues must lie within the stored enclosures and the stored
-    ones within the recomputed enclosures (widened by a relative ``1e-9``).
+    ones within the recomputed enclosures (widened by a relative ``1e-9``), and a stored
+    spectrum may claim a proof (:attr:`Spectrum.proven`) only if the recomputed one has it.
     """
     out = []
     if stored.n != fresh.n:
         return [f"spectrum: stored N = {stored.n}, the graph has {fresh.n}"]
+    if stored.proven and not fresh.proven:
+        out.append(
+            f"spectrum: stored method {stored.method!r} claims a proven lambda2, but the graph's "
+            f"spectrum is {fresh.method!r} (lambda2's lower end not proven)"
+        )
     if not _close(stored.max_degree, fresh.max_degree):
         out.append(
             f"spectrum: stored d* = {stored.max_degree!r}, the graph has {fresh.max_degree!r}"

@@ -159,3 +159,62 @@ def test_lobpcg_tier_encloses_but_is_never_certified():
 def test_closed_form_method_refuses_other_graphs():
     with pytest.raises(GraphError, match="not a recognised family"):
         family("petersen").spectrum(method="closed-form")
+
+
+def test_repeated_stored_entries_are_one_edge_not_a_complete_graph():
+    # K4 minus {3,4} with the edge {1,2} stored twice (weights 1 + 1): counting stored
+    # entries would call it K4 (lambda = 4, 4) while its Laplacian has lambda2 = 2, lambda_N = 6
+    indptr = [0, 4, 8, 10, 12]
+    indices = [1, 1, 2, 3, 0, 0, 2, 3, 0, 1, 0, 1]
+    g = Graph.from_adjacency(sp.csr_array((np.ones(12), indices, indptr), shape=(4, 4)))
+    ev = _dense_eigs(g)
+    assert g.n_edges == 5 and g.adjacency[0, 1] == 2.0
+    s = laplacian_spectrum(g, dense_max=3)
+    assert s.method != "closed-form"
+    assert s.lambda2_bounds[0] <= ev[1] <= s.lambda2_bounds[1]
+    assert s.lambda_max_bounds[0] <= ev[-1] <= s.lambda_max_bounds[1]
+
+
+def test_gershgorin_cap_covers_the_exact_degree_not_its_rounded_sum():
+    # C4 with weights 0.1, 0.7: fl(0.1 + 0.7) rounds down, and lambda_N = 2 (0.1 + 0.7)
+    # exactly (bipartite, 2-regular in weight); the cap must be above the exact value
+    mpmath.mp.dps = 50
+    g = Graph.from_edges([[1, 2, 0.1], [2, 3, 0.7], [3, 4, 0.1], [4, 1, 0.7]])
+    exact = 2 * (mpmath.mpf(0.1) + mpmath.mpf(0.7))
+    for method in ("dense", "sparse"):
+        hi = laplacian_spectrum(g, method=method).lambda_max_bounds[1]
+        assert mpmath.mpf(hi) >= exact, method
+
+
+def test_a_forged_proven_method_is_caught_when_the_graph_is_rechecked():
+    from zihdesign.workflow._trust import check_spectrum
+
+    g = family("random-geometric", 3000, seed=1, radius=0.05)
+    fresh = laplacian_spectrum(g, method="sparse", inertia_max_nnz=0)
+    forged = Spectrum.from_dict({**fresh.to_dict(), "method": "sparse"})
+    assert any("claims a proven lambda2" in m for m in check_spectrum(forged, fresh))
+    assert check_spectrum(fresh, fresh) == []
+
+
+def test_synthesis_on_an_unproven_spectrum_returns_an_uncertified_design(monkeypatch):
+    # a graph above the inertia budget still gets its design, marked not certified with
+    # the reason, instead of a solver error with the wrong advice
+    from zihdesign.synthesis import synthesize
+
+    monkeypatch.setattr(spectrum_mod, "INERTIA_MAX_NNZ", 0)
+    g = family("random-geometric", 3000, seed=1, radius=0.05)
+    s = g.spectrum()
+    assert s.method == "lobpcg"
+    d = synthesize(s, theorem="1", T=1.0, C_h=1.0, K=1)
+    assert not d.certificate.certified
+    assert [c.equation for c in d.certificate.failed] == ["A1"]
+    proven = synthesize(laplacian_spectrum(g, method="sparse", inertia_max_nnz=10**9),
+                        theorem="1", T=1.0, C_h=1.0, K=1)
+    assert proven.certificate.certified
+
+
+def test_tiny_graphs_are_never_sent_to_lobpcg():
+    # LOBPCG cannot take the constraint 1 below 10 agents: the proven path runs instead
+    s = laplacian_spectrum(family("petersen"), method="sparse", inertia_max_nnz=0)
+    assert s.method == "sparse" and s.proven
+    assert s.lambda2_bounds[0] <= 2.0 <= s.lambda2_bounds[1]
