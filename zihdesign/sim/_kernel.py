@@ -40,7 +40,7 @@ import scipy.sparse as sp
 from zihdesign.protocol import coupling_operator, scaling
 from zihdesign.protocol._quantizer import _HALF_DOWN
 
-__all__ = ["feng_ishii_kernel_final", "zih_kernel_final"]
+__all__ = ["FUSED_MIN_N", "feng_ishii_kernel_final", "stencil_of", "zih_kernel_final"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -381,6 +381,7 @@ def zih_kernel_final(
     rec: np.ndarray | None = None,
     track: tuple[np.ndarray, np.ndarray] | None = None,
     tol: float = 0.0,
+    path: str = "auto",
 ) -> dict[str, Any]:
     """The output of ``_zih_loop`` from the compiled kernel, bit for bit.
 
@@ -389,8 +390,21 @@ def zih_kernel_final(
     only) also implies the per-attempt statistics, as ``keep_attempt_stats`` does there.
     Returns the same keys with the same values. ``track`` is ``(P_inv, P)`` where the
     loop takes ``P_inv``.
+
+    ``path`` picks the compiled loop: ``"auto"`` the fused one-pass kernel from
+    :data:`FUSED_MIN_N` agents on (with the matrix-free stencil when :func:`stencil_of`
+    recognises a ring or a grid) and the per-run kernel below that or when ``track`` is
+    given; ``"loop"``, ``"fused-csr"`` (the fused kernel with the CSR product whatever
+    the graph) and ``"fused"`` force one (all are bit-identical; tests compare them).
     """
     M = coupling_operator(lop, cT)
+    if path == "auto":
+        path = "fused" if track is None and X0.shape[1] >= FUSED_MIN_N else "loop"
+    if path != "loop":
+        if track is not None:
+            raise ValueError("the fused kernel does not track the consensus error")
+        return _fused_final(kg, M, lg, beta0, K, success, X0, ideal, nmax, threshold, rec,
+                            stencil=path == "fused")
     runs, n_att = success.shape
     _, N, r = X0.shape
     steps = n_att - 1
@@ -475,6 +489,452 @@ def zih_kernel_final(
         out.update(x=rec_x, h=rec_h, chi=rec_chi, beta=rec_beta, argument=rec_arg,
                    codes=rec_codes, max_argument_per_attempt=maxarg,
                    saturations_per_attempt=sats_att)  # fmt: skip
+    return out
+
+
+# ============================================================================ fused kernel
+# For large graphs the per-run kernel above makes three passes over the agents per
+# attempt (encoder, CSR product, plant step), each streaming the agents' arrays from
+# memory. The fused kernel below makes one: attempt j's pass couples row i (106), steps
+# agent i's plant (128) and runs agent i's encoder of attempt j+1 -- everything agent i
+# needs is its own h_i, its slots and the neighbours' chi(j). The encoder writes chi(j+1)
+# into a second buffer (the rows after i still read chi(j)), so the two chi buffers swap
+# at every executed attempt. The pass goes by blocks of _BLOCK agents, each block's three
+# short loops running on data already in L1: one trip through memory, loops simple enough
+# for the compiler to keep in registers (and, for the stencil, to vectorise).
+#
+# Bytes per agent-step that must move through memory (float64 = 8 B, attempts executed):
+#   h read + written                          16
+#   ring buffer: the slot of each non-zero gain read (8 each; the AUV's k = (-0.25, 0)
+#   has one) and the oldest slot written     16 (8 + 8)
+#   chi(j) read (the gather's own row and the encoder's read hit the same line)  8
+#   chi(j+1) written                           8
+#   = 48 B for the stencil (ring, grid: no index or value read); the CSR path adds the
+#   row's column indices (4 B each, int32), its values (8 B each) and the row pointer
+#   (4 B): + 12 nnz_row + 4, i.e. + 40 B on a ring (3 entries a row) = 88 B.
+# (A write to a line not in cache costs a read too on most x86 parts: the benchmark
+# counts the ideal figure above and says so.)
+
+#: Agents per block of the fused pass: three short loops per block on data in L1/L2.
+_BLOCK = 1024
+#: Topologies of the fused kernel: the CSR product, or a matrix-free stencil.
+_CSR, _RING, _GRID = 0, 1, 2
+#: Graphs below this many agents run the per-run kernel (_zih_final): measured no slower
+#: there, and it is what the campaigns' small graphs always ran.
+FUSED_MIN_N = 256
+
+
+def stencil_of(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
+               n: int) -> tuple[int, int, np.ndarray]:
+    """Recognise a ring or a grid in the CSR arrays of ``cT L`` (checked exactly, once).
+
+    Returns ``(kind, cols, values)``: ``kind`` is ``_RING`` (agent i linked to
+    i -+ 1 mod N, N >= 3), ``_GRID`` (a ``rows x cols`` lattice, agent ``a cols + b``,
+    a path when ``rows == 1``) or ``_CSR`` (anything else, including a ring or grid
+    numbered otherwise or with unequal weights). ``values`` is the off-diagonal value
+    followed by the diagonal value of each degree 0..4: the stencil reproduces every
+    stored entry and the order in which CSR sums each row (columns ascending), so it is
+    bit-identical to the CSR product; anything it cannot reproduce is ``_CSR``.
+    """
+    none = (_CSR, 0, np.zeros(6))
+    nnz = int(indptr[n])
+    if n < 2 or nnz != data.shape[0] or nnz == n:
+        return none
+    deg = np.diff(indptr) - 1
+    if deg.min() < 0 or deg.max() > 4:  # rings and grids only: 2 to 5 entries a row
+        return none
+    rows = np.repeat(np.arange(n, dtype=np.int64), deg + 1)
+    off = indices != rows
+    ov = data[np.argmax(off)]
+    if not np.all(data[off] == ov):
+        return none
+    dvals = np.zeros(5)
+    dia = data[~off]
+    if dia.shape[0] != n:
+        return none
+    ddeg = deg[rows[~off]]
+    for d in range(5):
+        sel = ddeg == d
+        if np.any(sel):
+            dvals[d] = dia[np.argmax(sel)]
+    if not np.all(dia == dvals[ddeg]):
+        return none
+    vals = np.r_[ov, dvals]
+    # the candidate lattices: their CSR pattern built directly and compared exactly
+    first = indices[indptr[0]:indptr[1]]
+    cands: list[tuple[int, int]] = []
+    if n >= 3 and nnz == 3 * n:
+        cands.append((_RING, 0))
+    nb = [int(c) for c in first if c != 0]
+    for c in nb:
+        if n % c == 0:
+            cands.append((_GRID, c))
+    if len(nb) == 1 and nb[0] == 1:
+        cands.append((_GRID, n))  # a path: one row of n
+    for kind, cols in cands:
+        exp_ptr, exp_idx = _lattice(kind, n, cols)
+        if exp_idx.shape[0] == nnz and np.array_equal(exp_ptr, indptr) and np.array_equal(
+                exp_idx, indices):
+            return kind, cols, vals
+    return none
+
+
+def _lattice(kind: int, n: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
+    """CSR pattern (indptr, sorted indices) of the ring of n, or the grid n/cols x cols."""
+    i = np.arange(n, dtype=np.int64)
+    if kind == _RING:
+        nb = np.stack([(i - 1) % n, i, (i + 1) % n], axis=1)
+        nb.sort(axis=1)
+        return np.arange(0, 3 * n + 1, 3, dtype=np.int64), nb.ravel()
+    a, b = np.divmod(i, cols)
+    nrow = n // cols
+    cand = np.stack([i - cols, i - 1, i, i + 1, i + cols], axis=1)
+    ok = np.stack([a > 0, b > 0, np.ones(n, bool), b < cols - 1, a < nrow - 1], axis=1)
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(ok.sum(axis=1), out=ptr[1:])
+    return ptr, cand[ok]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _couple_block(kind, i0, i1, n, cols, vals, indptr, indices, data, ca,
+                  h):  # pragma: no cover - compiled
+    # (106) for rows i0..i1-1: h_i -= sum over the row of (cT L)_ik chi_k, summed from
+    # 0.0 in ascending column order as scipy's CSR product sums it.
+    if kind == _CSR:
+        for i in range(i0, i1):
+            acc = 0.0
+            for jj in range(indptr[i], indptr[i + 1]):
+                acc += data[jj] * ca[indices[jj]]
+            h[i] -= acc
+    elif kind == _RING:
+        ov = vals[0]
+        dv = vals[3]
+        lo = max(i0, 1)
+        hi = min(i1, n - 1)
+        if i0 == 0:  # columns 0, 1, n-1
+            acc = 0.0
+            acc += dv * ca[0]
+            acc += ov * ca[1]
+            acc += ov * ca[n - 1]
+            h[0] -= acc
+        for i in range(lo, hi):
+            acc = 0.0
+            acc += ov * ca[i - 1]
+            acc += dv * ca[i]
+            acc += ov * ca[i + 1]
+            h[i] -= acc
+        if i1 == n:  # columns 0, n-2, n-1
+            acc = 0.0
+            acc += ov * ca[0]
+            acc += ov * ca[n - 2]
+            acc += dv * ca[n - 1]
+            h[n - 1] -= acc
+    else:
+        ov = vals[0]
+        nrow = n // cols
+        i = i0
+        while i < i1:
+            a = i // cols
+            b = i - a * cols
+            # one lattice row's stretch: interior columns without branches
+            end = min(i1, (a + 1) * cols)
+            up = a > 0
+            down = a < nrow - 1
+            dint = vals[1 + 2 + up + down]
+            if b == 0:
+                acc = 0.0
+                if up:
+                    acc += ov * ca[i - cols]
+                acc += vals[1 + (cols > 1) + up + down] * ca[i]
+                if cols > 1:
+                    acc += ov * ca[i + 1]
+                if down:
+                    acc += ov * ca[i + cols]
+                h[i] -= acc
+                i += 1
+            stop = min(end, (a + 1) * cols - 1)
+            if up and down:
+                for ii in range(i, stop):
+                    acc = 0.0
+                    acc += ov * ca[ii - cols]
+                    acc += ov * ca[ii - 1]
+                    acc += dint * ca[ii]
+                    acc += ov * ca[ii + 1]
+                    acc += ov * ca[ii + cols]
+                    h[ii] -= acc
+            else:
+                for ii in range(i, stop):
+                    acc = 0.0
+                    if up:
+                        acc += ov * ca[ii - cols]
+                    acc += ov * ca[ii - 1]
+                    acc += dint * ca[ii]
+                    acc += ov * ca[ii + 1]
+                    if down:
+                        acc += ov * ca[ii + cols]
+                    h[ii] -= acc
+            i = max(i, stop)
+            if i < end:  # the last column (b = cols - 1 > 0)
+                acc = 0.0
+                if up:
+                    acc += ov * ca[i - cols]
+                acc += ov * ca[i - 1]
+                acc += vals[1 + 1 + up + down] * ca[i]
+                if down:
+                    acc += ov * ca[i + cols]
+                h[i] -= acc
+                i += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _zih_fused(
+    success, x0, kg, kind, cols, vals, indptr, indices, data, beta_tab, nmax, kf, edge,
+    half_down, ideal, threshold, final_x, final_h, final_chi, final_beta, h0_out, run_max,
+    sat_count, first_sat, diverged_at, halted_at, rec, rec_x, rec_h, rec_chi, rec_beta,
+    rec_arg, rec_codes, maxarg, sats_att,
+):  # pragma: no cover - compiled; covered through the engine
+    runs, n_att = success.shape
+    n_rec = rec.shape[0]
+    full = n_rec > 0
+    steps = n_att - 1
+    n_ag = x0.shape[1]
+    r = x0.shape[2]
+    xb = np.empty((r, n_ag))
+    h = np.empty(n_ag)
+    chi2 = np.empty((2, n_ag))
+    nnz = 0
+    for m in range(r - 1):
+        if kg[m] != 0.0:
+            nnz += 1
+    nzm = np.empty(nnz, dtype=np.int64)
+    nzk = np.empty(nnz)
+    slot = np.empty(nnz, dtype=np.int64)
+    t = 0
+    for m in range(r - 1):
+        if kg[m] != 0.0:
+            nzm[t] = m
+            nzk[t] = kg[m]
+            t += 1
+    nz0 = -nzk[0] if nnz > 0 else 0.0
+    for run in range(runs):
+        for i in range(n_ag):
+            for m in range(r):
+                xb[m, i] = x0[run, i, m]
+        p = 0
+        for i in range(n_ag):
+            hv = xb[r - 1, i]
+            for m in range(r - 1):
+                if kg[m] != 0.0:
+                    hv += xb[m, i] * kg[m]
+            h[i] = hv
+            h0_out[run, i] = hv
+            chi2[0, i] = 0.0
+        cur = 0
+        n = 0
+        cum = 0
+        nm = nmax[run]
+        rmax = -np.inf
+        sats = 0
+        fsat = -1
+        halted = -1
+        div = -1
+        jr = 0
+        next_rec = rec[0] if full else -1
+        if full and next_rec == 0:  # attempt 0: the initial state, nothing quantized
+            for i in range(n_ag):
+                for m in range(r):
+                    rec_x[0, run, i, m] = xb[m, i]
+                rec_h[0, run, i] = h[i]
+                rec_chi[0, run, i] = 0.0
+            rec_beta[0, run] = beta_tab[0]
+            jr = 1
+            next_rec = rec[1] if n_rec > 1 else -1
+        ex = False  # attempt 0 (v_0 = 0) is never executed
+        final_beta[run] = beta_tab[0]
+        for j in range(steps):
+            jn = j + 1
+            exn = False
+            if success[run, jn]:
+                if cum <= nm:
+                    exn = True
+                elif halted < 0:
+                    halted = jn
+                cum += 1
+            store = full and jn == next_rec and exn and not ideal
+            bb = beta_tab[n]
+            ca = chi2[cur]
+            cb = chi2[1 - cur]
+            for t in range(nnz):
+                slot[t] = (p + 1 + nzm[t]) % r
+            s0 = slot[0] if nnz > 0 else 0
+            dst = xb[p]
+            bad = False
+            mx = -1.0
+            nan = False
+            cnt = 0
+            for i0 in range(0, n_ag, _BLOCK):
+                i1 = min(n_ag, i0 + _BLOCK)
+                if ex:
+                    _couple_block(kind, i0, i1, n_ag, cols, vals, indptr, indices, data, ca, h)
+                # (128) into the oldest slot, in _zih_final's order of operations
+                if nnz == 0:
+                    for i in range(i0, i1):
+                        v = h[i]
+                        dst[i] = v
+                        bad |= abs(v) > threshold
+                elif nnz == 1:
+                    src = xb[s0]
+                    for i in range(i0, i1):
+                        v = src[i] * nz0
+                        v += h[i]
+                        dst[i] = v
+                        bad |= abs(v) > threshold
+                else:
+                    for i in range(i0, i1):
+                        v = xb[s0, i] * nz0
+                        for t in range(1, nnz):
+                            v -= xb[slot[t], i] * nzk[t]
+                        v += h[i]
+                        dst[i] = v
+                        bad |= abs(v) > threshold
+                if not exn:
+                    continue
+                # the encoder of attempt j+1 (its h is final: (106) and (128) are done)
+                if ideal:
+                    for i in range(i0, i1):
+                        cb[i] = h[i]
+                elif store:
+                    for i in range(i0, i1):
+                        nu = (h[i] - ca[i]) / bb
+                        a = abs(nu)
+                        nan |= a != a
+                        mx = a if a > mx else mx
+                        cnt += a > edge
+                        q = np.floor(a + half_down)
+                        q = kf if q > kf else q
+                        q = np.copysign(q, nu)
+                        rec_arg[jr, run, i] = nu
+                        rec_codes[jr, run, i] = q
+                        cb[i] = ca[i] + q * bb
+                else:
+                    for i in range(i0, i1):
+                        nu = (h[i] - ca[i]) / bb
+                        a = abs(nu)
+                        nan |= a != a
+                        mx = a if a > mx else mx
+                        cnt += a > edge
+                        q = np.floor(a + half_down)
+                        q = kf if q > kf else q
+                        q = np.copysign(q, nu)
+                        cb[i] = ca[i] + q * bb
+            p = p + 1 if p + 1 < r else 0
+            if bad:
+                # stopped after the plant step of attempt j, as _zih_final: chi(j) is the
+                # intact buffer, the encoder of j+1 never happened
+                div = jn
+                if store:
+                    for i in range(n_ag):
+                        rec_arg[jr, run, i] = np.nan
+                        rec_codes[jr, run, i] = 0
+                break
+            if exn:
+                n += 1
+                cur = 1 - cur
+                if not ideal:
+                    m_att = np.nan if nan else mx
+                    if rmax == rmax and (m_att != m_att or m_att > rmax):
+                        rmax = m_att
+                    if full:
+                        maxarg[jn, run] = m_att
+                        sats_att[jn, run] = cnt
+                    if cnt > 0:
+                        sats += cnt
+                        if fsat < 0:
+                            fsat = jn
+            ex = exn
+            final_beta[run] = beta_tab[n]
+            if full and jn == next_rec:
+                cc = chi2[cur]
+                for i in range(n_ag):
+                    for m in range(r):
+                        q = p + m
+                        rec_x[jr, run, i, m] = xb[q - r if q >= r else q, i]
+                    rec_h[jr, run, i] = h[i]
+                    rec_chi[jr, run, i] = cc[i]
+                rec_beta[jr, run] = beta_tab[n]
+                jr += 1
+                next_rec = rec[jr] if jr < n_rec else -1
+        cc = chi2[cur]
+        for i in range(n_ag):
+            for m in range(r):
+                q = p + m
+                final_x[run, i, m] = xb[q - r if q >= r else q, i]
+            final_h[run, i] = h[i]
+            final_chi[run, i] = cc[i]
+        for jj in range(jr, n_rec):
+            for i in range(n_ag):
+                for m in range(r):
+                    rec_x[jj, run, i, m] = final_x[run, i, m]
+                rec_h[jj, run, i] = h[i]
+                rec_chi[jj, run, i] = cc[i]
+            rec_beta[jj, run] = final_beta[run]
+        run_max[run] = rmax
+        sat_count[run] = sats
+        first_sat[run] = fsat
+        diverged_at[run] = div
+        halted_at[run] = -1 if (div >= 0 and halted >= div) else halted
+
+
+def _fused_final(kg: np.ndarray, M: Any, lg: float, beta0: float, K: int, success: np.ndarray,
+                 X0: np.ndarray, ideal: bool, nmax: np.ndarray, threshold: float,
+                 rec: np.ndarray | None, *, stencil: bool) -> dict[str, Any]:
+    """:func:`zih_kernel_final` on the fused kernel (``M = cT L`` in canonical CSR)."""
+    runs, n_att = success.shape
+    _, N, r = X0.shape
+    steps = n_att - 1
+    beta_tab = np.ascontiguousarray(scaling(beta0, lg, np.arange(steps + 2, dtype=np.int64)))
+    # the CSR arrays as scipy stores them (int32 indices: 4 bytes a read, not 8)
+    indptr = np.ascontiguousarray(M.indptr)
+    indices = np.ascontiguousarray(M.indices)
+    data = np.ascontiguousarray(M.data, dtype=np.float64)
+    kind, cols, vals = stencil_of(indptr, indices, data, N) if stencil else (_CSR, 0, np.zeros(6))
+    full = rec is not None
+    n_rec = rec.shape[0] if full else 0
+    rr, ra = (runs, n_att) if full else (0, 0)
+    out = {
+        "final_x": np.empty((runs, N, r)),
+        "final_h": np.empty((runs, N)),
+        "final_chi": np.empty((runs, N)),
+        "final_beta": np.empty(runs),
+        "h0": np.empty((runs, N)),
+        "run_max": np.empty(runs),
+        "sat_count": np.empty(runs, dtype=np.int64),
+        "first_sat": np.empty(runs, dtype=np.int64),
+        "diverged_at": np.empty(runs, dtype=np.int64),
+        "halted_at": np.empty(runs, dtype=np.int64),
+    }
+    recs = {
+        "x": np.empty((n_rec, rr, N, r)),
+        "h": np.empty((n_rec, rr, N)),
+        "chi": np.empty((n_rec, rr, N)),
+        "beta": np.empty((n_rec, rr)),
+        "argument": np.full((n_rec, rr, N), np.nan),
+        "codes": np.zeros((n_rec, rr, N), dtype=np.int32 if K < 2**31 else np.int64),
+        "max_argument_per_attempt": np.full((ra, rr), np.nan),
+        "saturations_per_attempt": np.zeros((ra, rr), dtype=np.int64),
+    }
+    _zih_fused(
+        np.ascontiguousarray(success, dtype=np.bool_), np.ascontiguousarray(X0, dtype=np.float64),
+        np.ascontiguousarray(kg, dtype=np.float64), int(kind), int(cols), vals, indptr,
+        indices, data, beta_tab, np.ascontiguousarray(nmax, dtype=np.int64), float(K), K + 0.5,
+        _HALF_DOWN, bool(ideal), float(threshold), out["final_x"], out["final_h"],
+        out["final_chi"], out["final_beta"], out["h0"], out["run_max"], out["sat_count"],
+        out["first_sat"], out["diverged_at"], out["halted_at"],
+        np.zeros(0, dtype=np.int64) if rec is None else np.ascontiguousarray(rec, dtype=np.int64),
+        *recs.values(),
+    )  # fmt: skip
+    if full:
+        out.update(recs)
     return out
 
 
