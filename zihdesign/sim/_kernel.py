@@ -39,8 +39,9 @@ import scipy.sparse as sp
 
 from zihdesign.protocol import coupling_operator, scaling
 from zihdesign.protocol._quantizer import _HALF_DOWN
+from zihdesign.sim._options import FUSED_MIN_N
 
-__all__ = ["FUSED_MIN_N", "feng_ishii_kernel_final", "stencil_of", "zih_kernel_final"]
+__all__ = ["feng_ishii_kernel_final", "stencil_of", "zih_kernel_final"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -392,7 +393,8 @@ def zih_kernel_final(
     loop takes ``P_inv``.
 
     ``path`` picks the compiled loop: ``"auto"`` the fused one-pass kernel from
-    :data:`FUSED_MIN_N` agents on (with the matrix-free stencil when :func:`stencil_of`
+    ``sim._options.FUSED_MIN_N`` agents on (graphs below run the per-run kernel, which
+    the campaigns' small graphs always ran) (with the matrix-free stencil when :func:`stencil_of`
     recognises a ring or a grid) and the per-run kernel below that or when ``track`` is
     given; ``"loop"``, ``"fused-csr"`` (the fused kernel with the CSR product whatever
     the graph) and ``"fused"`` force one (all are bit-identical; tests compare them).
@@ -519,9 +521,6 @@ def zih_kernel_final(
 _BLOCK = 1024
 #: Topologies of the fused kernel: the CSR product, or a matrix-free stencil.
 _CSR, _RING, _GRID = 0, 1, 2
-#: Graphs below this many agents run the per-run kernel (_zih_final): measured no slower
-#: there, and it is what the campaigns' small graphs always ran.
-FUSED_MIN_N = 256
 
 
 def stencil_of(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,

@@ -125,7 +125,7 @@ def zih_engine(
                  else (np.ascontiguousarray(to_user[0], float), np.ascontiguousarray(to_user[1], float)))
     h0_guess = (X0c @ np.r_[kg, 1.0]).T  # (N, runs), only for the resolution floor
     nmax = _resolution_nmax(h0_guess, params.beta0, lg, params.K, ideal)
-    kernel = options.use_kernel()
+    kernel = options.use_kernel(laplacian.n)
     if kernel:
         from zihdesign.sim._kernel import zih_kernel_final  # deferred: loads numba
 
@@ -363,8 +363,10 @@ def simulate_zih_canonical(
     divergence_threshold : float
         A run whose state magnitude exceeds this is stopped and marked diverged.
     backend : {"numpy", "numba", "auto"}
-        The numpy reference (default), the compiled kernel, or the kernel when
-        ``record="summary"`` and numba imports (``"auto"``); bit-identical results
+        The numpy reference (default), the compiled kernel, or the kernel when numba
+        imports and ``record="summary"`` or the graph has at least 256 agents
+        (``"auto"``: a big graph runs the fused one-pass kernel, with a matrix-free
+        stencil for rings and grids); bit-identical results
         (:class:`~zihdesign.sim.SimOptions`, ``docs/kernel.md``).
     track_consensus : bool
         Also find each run's ``consensus_attempt``: the attempt from which the consensus

@@ -25,6 +25,7 @@ from zihdesign.sim._nonlinear_result import RECORDABLE
 __all__ = [
     "CONSENSUS_TOLERANCE_SCALE",
     "DIVERGENCE_THRESHOLD",
+    "FUSED_MIN_N",
     "LINEAR_BACKENDS",
     "NONLINEAR_CHUNK",
     "NONLINEAR_DIVERGENCE_THRESHOLD",
@@ -50,6 +51,11 @@ _METHODS = ("etd", "direct")
 #: Engines of the linear loops: the numpy reference, the compiled kernel, or the kernel
 #: whenever it applies (final-only record, numba importable).
 LINEAR_BACKENDS = ("numpy", "numba", "auto")
+#: From this many agents on, ``backend="auto"`` runs the compiled kernel whatever the
+#: record (its fused one-pass form, :mod:`zihdesign.sim._kernel`): there the numpy
+#: loop's ~25 passes over the agents per attempt cost 2-5x the kernel's one (measured in
+#: ``benchmarks/bench_linear_sim.py``), and a big graph's record is decimated anyway.
+FUSED_MIN_N = 256
 _BACKENDS = ("auto", "c", "vm")
 
 
@@ -85,8 +91,9 @@ class SimOptions:
     backend : {"numpy", "numba", "auto"}
         ``"numpy"`` (default) steps all runs at once with numpy, the reference;
         ``"numba"`` runs the compiled per-run kernel (:mod:`zihdesign.sim._kernel`),
-        bit-identical to it, for every record; ``"auto"`` uses the kernel when the
-        record is ``"summary"`` and numba imports, numpy otherwise.
+        bit-identical to it, for every record; ``"auto"`` uses the kernel when numba
+        imports and the record is ``"summary"`` or the graph has at least
+        :data:`FUSED_MIN_N` agents, numpy otherwise.
     track_consensus : bool
         Zooming-in-and-holding only: also find, per run, the attempt from which the
         consensus error stays within tolerance to the end (``consensus_attempt``); costs
@@ -132,14 +139,27 @@ class SimOptions:
                 field="simulate.backend",
             )
 
-    def use_kernel(self) -> bool:
+    def use_kernel(self, n_agents: int | None = None) -> bool:
         """Whether the engines run the compiled kernel for these options.
 
-        ``"auto"`` falls back to numpy when numba cannot be imported (or the record is
-        not final-only); ``"numba"`` raises :class:`~zihdesign.errors.SimulationError`
-        then.
+        Parameters
+        ----------
+        n_agents : int, optional
+            The graph's size: from :data:`FUSED_MIN_N` agents on, ``"auto"`` runs the
+            kernel for every record (None: the size is not known, only ``"summary"``
+            selects it).
+
+        Returns
+        -------
+        bool
+            ``"auto"`` falls back to numpy when numba cannot be imported (or the record
+            is not final-only on a small graph); ``"numba"`` raises
+            :class:`~zihdesign.errors.SimulationError` then.
         """
-        if self.backend == "numpy" or (self.backend == "auto" and self.record != "summary"):
+        big = n_agents is not None and n_agents >= FUSED_MIN_N
+        if self.backend == "numpy" or (
+            self.backend == "auto" and self.record != "summary" and not big
+        ):
             return False
         try:
             import numba  # noqa: F401  deferred: heavy, and only the kernel needs it

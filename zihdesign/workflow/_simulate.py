@@ -339,7 +339,7 @@ def run_zih_linear(problem, params, x0, success, *, record="full", tol=None):
     return simulate_zih_linear(
         problem.canonical,
         p.k,
-        problem.graph.laplacian,
+        problem.graph,  # the Graph, validated when built: no second check per chunk
         x0_user=x0,
         success=success,
         T=p.T,
@@ -350,6 +350,7 @@ def run_zih_linear(problem, params, x0, success, *, record="full", tol=None):
         K=p.K,
         record=record,
         consensus_tolerance=tol,
+        backend="auto",  # the fused compiled kernel on big graphs; bit-identical
     )
 
 
