@@ -24,8 +24,8 @@ from zihdesign.sim import SimOptions, simulate_zih_canonical
 
 pytest.importorskip("numba")
 
-from zihdesign.sim._kernel import _CSR, _GRID, _RING, stencil_of, zih_kernel_final  # noqa: E402
-from zihdesign.sim._linear_loop import _resolution_nmax, _zih_loop  # noqa: E402
+from zihdesign.sim._kernel import _CSR, _GRID, _RING, stencil_of, zih_kernel_final
+from zihdesign.sim._linear_loop import _resolution_nmax, _zih_loop
 
 KG = np.asarray(K_AUV_GAINS, dtype=float)
 PATHS = ("loop", "fused-csr", "fused")
