@@ -399,14 +399,17 @@ def zih_kernel_final(
     given; ``"loop"``, ``"fused-csr"`` (the fused kernel with the CSR product whatever
     the graph) and ``"fused"`` force one (all are bit-identical; tests compare them).
     """
-    M = coupling_operator(lop, cT)
     if path == "auto":
         path = "fused" if track is None and X0.shape[1] >= FUSED_MIN_N else "loop"
     if path != "loop":
         if track is not None:
             raise ValueError("the fused kernel does not track the consensus error")
-        return _fused_final(kg, M, lg, beta0, K, success, X0, ideal, nmax, threshold, rec,
-                            stencil=path == "fused")
+        L = lop if sp.issparse(lop) else sp.csr_array(lop)
+        # cT L's values as coupling_operator computes them (scipy scales the data array
+        # elementwise), without its copy of the index arrays (0.2 s at 10^6 agents)
+        return _fused_final(kg, L, np.multiply(L.data, cT), lg, beta0, K, success, X0, ideal,
+                            nmax, threshold, rec, stencil=path == "fused")
+    M = coupling_operator(lop, cT)
     runs, n_att = success.shape
     _, N, r = X0.shape
     steps = n_att - 1
@@ -521,6 +524,8 @@ def zih_kernel_final(
 _BLOCK = 1024
 #: Topologies of the fused kernel: the CSR product, or a matrix-free stencil.
 _CSR, _RING, _GRID = 0, 1, 2
+#: The bits of +inf as an int64: larger bits of a non-negative double are a NaN.
+_INF_BITS = 0x7FF0000000000000
 
 
 def stencil_of(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
@@ -529,160 +534,220 @@ def stencil_of(indptr: np.ndarray, indices: np.ndarray, data: np.ndarray,
 
     Returns ``(kind, cols, values)``: ``kind`` is ``_RING`` (agent i linked to
     i -+ 1 mod N, N >= 3), ``_GRID`` (a ``rows x cols`` lattice, agent ``a cols + b``,
-    a path when ``rows == 1``) or ``_CSR`` (anything else, including a ring or grid
-    numbered otherwise or with unequal weights). ``values`` is the off-diagonal value
-    followed by the diagonal value of each degree 0..4: the stencil reproduces every
-    stored entry and the order in which CSR sums each row (columns ascending), so it is
-    bit-identical to the CSR product; anything it cannot reproduce is ``_CSR``.
+    a path when ``rows == 1`` or ``cols == 1``) or ``_CSR`` (anything else, including a
+    ring or grid numbered otherwise or with unequal weights). ``values`` is the
+    off-diagonal value followed by the diagonal value of each degree 0..4. The stencil
+    reproduces every stored entry and the order in which CSR sums each row (columns
+    ascending), so it is bit-identical to the CSR product; what it cannot reproduce is
+    ``_CSR``. One compiled pass over the arrays per candidate (a few ms at 10^6 agents).
     """
-    none = (_CSR, 0, np.zeros(6))
-    nnz = int(indptr[n])
-    if n < 2 or nnz != data.shape[0] or nnz == n:
-        return none
-    deg = np.diff(indptr) - 1
-    if deg.min() < 0 or deg.max() > 4:  # rings and grids only: 2 to 5 entries a row
-        return none
-    rows = np.repeat(np.arange(n, dtype=np.int64), deg + 1)
-    off = indices != rows
-    ov = data[np.argmax(off)]
-    if not np.all(data[off] == ov):
-        return none
-    dvals = np.zeros(5)
-    dia = data[~off]
-    if dia.shape[0] != n:
-        return none
-    ddeg = deg[rows[~off]]
-    for d in range(5):
-        sel = ddeg == d
-        if np.any(sel):
-            dvals[d] = dia[np.argmax(sel)]
-    if not np.all(dia == dvals[ddeg]):
-        return none
-    vals = np.r_[ov, dvals]
-    # the candidate lattices: their CSR pattern built directly and compared exactly
-    first = indices[indptr[0]:indptr[1]]
+    if n < 2 or int(indptr[n]) != data.shape[0] or int(indptr[1]) < 2:
+        return _CSR, 0, np.zeros(6)
+    first = [int(c) for c in indices[indptr[0]:indptr[1]] if c != 0]
     cands: list[tuple[int, int]] = []
-    if n >= 3 and nnz == 3 * n:
+    if n >= 3 and int(indptr[n]) == 3 * n:
         cands.append((_RING, 0))
-    nb = [int(c) for c in first if c != 0]
-    for c in nb:
-        if n % c == 0:
-            cands.append((_GRID, c))
-    if len(nb) == 1 and nb[0] == 1:
+    cands += [(_GRID, c) for c in first if n % c == 0]
+    if first == [1]:
         cands.append((_GRID, n))  # a path: one row of n
     for kind, cols in cands:
-        exp_ptr, exp_idx = _lattice(kind, n, cols)
-        if exp_idx.shape[0] == nnz and np.array_equal(exp_ptr, indptr) and np.array_equal(
-                exp_idx, indices):
+        vals = np.zeros(6)
+        if _lattice_matches(kind, cols, indptr, indices, data, n, vals):
             return kind, cols, vals
-    return none
+    return _CSR, 0, np.zeros(6)
 
 
-def _lattice(kind: int, n: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
-    """CSR pattern (indptr, sorted indices) of the ring of n, or the grid n/cols x cols."""
-    i = np.arange(n, dtype=np.int64)
-    if kind == _RING:
-        nb = np.stack([(i - 1) % n, i, (i + 1) % n], axis=1)
-        nb.sort(axis=1)
-        return np.arange(0, 3 * n + 1, 3, dtype=np.int64), nb.ravel()
-    a, b = np.divmod(i, cols)
-    nrow = n // cols
-    cand = np.stack([i - cols, i - 1, i, i + 1, i + cols], axis=1)
-    ok = np.stack([a > 0, b > 0, np.ones(n, bool), b < cols - 1, a < nrow - 1], axis=1)
-    ptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(ok.sum(axis=1), out=ptr[1:])
-    return ptr, cand[ok]
+@numba.njit(cache=True, nogil=True)
+def _lattice_matches(kind, cols, indptr, indices, data, n, vals):  # pragma: no cover - compiled
+    # Whether every row of the CSR arrays is exactly the lattice's row: its columns in
+    # ascending order (ring: i-1, i, i+1 mod N; grid: i-cols, i-1, i, i+1, i+cols where
+    # they exist), one off-diagonal value everywhere and one diagonal value per degree
+    # (vals[0] and vals[1 + degree], filled here).
+    seen = np.zeros(5, dtype=np.bool_)
+    have_off = False
+    exp = np.empty(5, dtype=np.int64)
+    nrow = n // cols if kind == _GRID else 0
+    for i in range(n):
+        m = 0
+        if kind == _RING:
+            if i == 0:
+                exp[0] = 0
+                exp[1] = 1
+                exp[2] = n - 1
+            elif i == n - 1:
+                exp[0] = 0
+                exp[1] = n - 2
+                exp[2] = n - 1
+            else:
+                exp[0] = i - 1
+                exp[1] = i
+                exp[2] = i + 1
+            m = 3
+        else:
+            ga = i // cols
+            gb = i - ga * cols
+            if ga > 0:
+                exp[m] = i - cols
+                m += 1
+            if gb > 0:
+                exp[m] = i - 1
+                m += 1
+            exp[m] = i
+            m += 1
+            if gb < cols - 1:
+                exp[m] = i + 1
+                m += 1
+            if ga < nrow - 1:
+                exp[m] = i + cols
+                m += 1
+        if indptr[i + 1] - indptr[i] != m:
+            return False
+        for t in range(m):
+            jj = indptr[i] + t
+            if indices[jj] != exp[t]:
+                return False
+            v = data[jj]
+            if exp[t] == i:
+                if not seen[m - 1]:
+                    seen[m - 1] = True
+                    vals[m] = v
+                elif v != vals[m]:
+                    return False
+            elif not have_off:
+                have_off = True
+                vals[0] = v
+            elif v != vals[0]:
+                return False
+    return True
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
-def _couple_block(kind, i0, i1, n, cols, vals, indptr, indices, data, ca,
-                  h):  # pragma: no cover - compiled
-    # (106) for rows i0..i1-1: h_i -= sum over the row of (cT L)_ik chi_k, summed from
-    # 0.0 in ascending column order as scipy's CSR product sums it.
-    if kind == _CSR:
-        for i in range(i0, i1):
+@numba.njit(cache=True, nogil=True)
+def _block(kind, ex, exn, store, ideal, i0, i1, n, cols, vals, indptr, indices, data, ca, cb,
+           h, xb, src, dst, slot, nzk, nz0, nnz, threshold, bb, kf, half_down, ab, rec_arg,
+           rec_codes, jr, run):  # pragma: no cover - compiled
+    # Agents i0..i1-1 of one attempt j in one loop: (106) of attempt j if it was executed
+    # (ex), (128), and the encoder of attempt j+1 if it is executed (exn), its |nu| kept
+    # in ab for _block_stats. Returns whether a new state exceeds the threshold.
+    bad = False
+    nrow = n // cols if cols > 0 else 0
+    ga = i0 // cols if cols > 0 else 0  # lattice row and column of agent i (grids)
+    gb = i0 - ga * cols
+    ov = vals[0]
+    for i in range(i0, i1):
+        hv = h[i]
+        if ex:
+            # the row of cT L summed from 0.0 in ascending column order, as CSR sums it
             acc = 0.0
-            for jj in range(indptr[i], indptr[i + 1]):
-                acc += data[jj] * ca[indices[jj]]
-            h[i] -= acc
-    elif kind == _RING:
-        ov = vals[0]
-        dv = vals[3]
-        lo = max(i0, 1)
-        hi = min(i1, n - 1)
-        if i0 == 0:  # columns 0, 1, n-1
-            acc = 0.0
-            acc += dv * ca[0]
-            acc += ov * ca[1]
-            acc += ov * ca[n - 1]
-            h[0] -= acc
-        for i in range(lo, hi):
-            acc = 0.0
-            acc += ov * ca[i - 1]
-            acc += dv * ca[i]
-            acc += ov * ca[i + 1]
-            h[i] -= acc
-        if i1 == n:  # columns 0, n-2, n-1
-            acc = 0.0
-            acc += ov * ca[0]
-            acc += ov * ca[n - 2]
-            acc += dv * ca[n - 1]
-            h[n - 1] -= acc
-    else:
-        ov = vals[0]
-        nrow = n // cols
-        i = i0
-        while i < i1:
-            a = i // cols
-            b = i - a * cols
-            # one lattice row's stretch: interior columns without branches
-            end = min(i1, (a + 1) * cols)
-            up = a > 0
-            down = a < nrow - 1
-            dint = vals[1 + 2 + up + down]
-            if b == 0:
-                acc = 0.0
+            if kind == _RING:
+                if i == 0:
+                    acc += vals[3] * ca[0]
+                    acc += ov * ca[1]
+                    acc += ov * ca[n - 1]
+                elif i == n - 1:
+                    acc += ov * ca[0]
+                    acc += ov * ca[n - 2]
+                    acc += vals[3] * ca[n - 1]
+                else:
+                    acc += ov * ca[i - 1]
+                    acc += vals[3] * ca[i]
+                    acc += ov * ca[i + 1]
+            elif kind == _GRID:
+                up = ga > 0
+                down = ga < nrow - 1
+                left = gb > 0
+                right = gb < cols - 1
                 if up:
                     acc += ov * ca[i - cols]
-                acc += vals[1 + (cols > 1) + up + down] * ca[i]
-                if cols > 1:
+                if left:
+                    acc += ov * ca[i - 1]
+                acc += vals[1 + up + down + left + right] * ca[i]
+                if right:
                     acc += ov * ca[i + 1]
                 if down:
                     acc += ov * ca[i + cols]
-                h[i] -= acc
-                i += 1
-            stop = min(end, (a + 1) * cols - 1)
-            if up and down:
-                for ii in range(i, stop):
-                    acc = 0.0
-                    acc += ov * ca[ii - cols]
-                    acc += ov * ca[ii - 1]
-                    acc += dint * ca[ii]
-                    acc += ov * ca[ii + 1]
-                    acc += ov * ca[ii + cols]
-                    h[ii] -= acc
             else:
-                for ii in range(i, stop):
-                    acc = 0.0
-                    if up:
-                        acc += ov * ca[ii - cols]
-                    acc += ov * ca[ii - 1]
-                    acc += dint * ca[ii]
-                    acc += ov * ca[ii + 1]
-                    if down:
-                        acc += ov * ca[ii + cols]
-                    h[ii] -= acc
-            i = max(i, stop)
-            if i < end:  # the last column (b = cols - 1 > 0)
-                acc = 0.0
-                if up:
-                    acc += ov * ca[i - cols]
-                acc += ov * ca[i - 1]
-                acc += vals[1 + 1 + up + down] * ca[i]
-                if down:
-                    acc += ov * ca[i + cols]
-                h[i] -= acc
-                i += 1
+                for jj in range(indptr[i], indptr[i + 1]):
+                    acc += data[jj] * ca[indices[jj]]
+            hv -= acc
+            h[i] = hv
+        if kind == _GRID:
+            gb += 1
+            if gb == cols:
+                gb = 0
+                ga += 1
+        # (128) into the oldest slot, in _zih_final's order of operations
+        if nnz == 0:
+            v = hv
+        elif nnz == 1:
+            v = src[i] * nz0
+            v += hv
+        else:
+            v = src[i] * nz0
+            for t in range(1, nnz):
+                v -= xb[slot[t], i] * nzk[t]
+            v += hv
+        dst[i] = v
+        bad |= abs(v) > threshold
+        if exn:
+            c = ca[i]
+            if ideal:
+                cb[i] = hv
+            else:
+                nu = (hv - c) / bb
+                av = abs(nu)
+                ab[i - i0] = av
+                q = np.floor(av + half_down)
+                q = kf if q > kf else q
+                q = np.copysign(q, nu)
+                if store:
+                    rec_arg[jr, run, i] = nu
+                    rec_codes[jr, run, i] = q
+                cb[i] = c + q * bb
+    return bad
+
+
+@numba.njit(cache=True, nogil=True)
+def _ring_fast(i0, i1, ov, dv, ca, cb, h, src, dst, nz0, threshold, bb, kf, half_down,
+               ab):  # pragma: no cover - compiled
+    # _block's loop for the common case alone -- interior ring rows (0 < i < N-1),
+    # attempts j and j+1 both executed, one non-zero gain, nothing recorded -- without
+    # its loop-invariant branches: the same operations in the same order.
+    bad = False
+    for i in range(i0, i1):
+        acc = 0.0
+        acc += ov * ca[i - 1]
+        acc += dv * ca[i]
+        acc += ov * ca[i + 1]
+        hv = h[i] - acc
+        h[i] = hv
+        v = src[i] * nz0
+        v += hv
+        dst[i] = v
+        bad |= abs(v) > threshold
+        c = ca[i]
+        nu = (hv - c) / bb
+        av = abs(nu)
+        ab[i - i0] = av
+        q = np.floor(av + half_down)
+        q = kf if q > kf else q
+        q = np.copysign(q, nu)
+        cb[i] = c + q * bb
+    return bad
+
+
+@numba.njit(cache=True, nogil=True)
+def _block_stats(ab, m, edge):  # pragma: no cover - compiled
+    # The block's largest |nu| as the bits of a non-negative double (their order as
+    # integers is the values' order, and a NaN's bits exceed +inf's: numpy's NaN-sticky
+    # max without a branch on NaN), and its count above K + 1/2 (NaN: not counted).
+    ib = ab.view(np.int64)
+    imx = -1
+    cnt = 0
+    for k in range(m):
+        v = ib[k]
+        imx = v if v > imx else imx
+        cnt += ab[k] > edge
+    return imx, cnt
 
 
 @numba.njit(cache=True, nogil=True)
@@ -715,6 +780,9 @@ def _zih_fused(
             nzk[t] = kg[m]
             t += 1
     nz0 = -nzk[0] if nnz > 0 else 0.0
+    ab = np.empty(_BLOCK)
+    ibits = np.empty(1, dtype=np.int64)
+    fbits = ibits.view(np.float64)
     for run in range(runs):
         for i in range(n_ag):
             for m in range(r):
@@ -768,64 +836,36 @@ def _zih_fused(
             s0 = slot[0] if nnz > 0 else 0
             dst = xb[p]
             bad = False
-            mx = -1.0
-            nan = False
+            src = xb[s0]
+            imx = -1
             cnt = 0
+            fast = kind == _RING and ex and exn and nnz == 1 and not store and not ideal
             for i0 in range(0, n_ag, _BLOCK):
                 i1 = min(n_ag, i0 + _BLOCK)
-                if ex:
-                    _couple_block(kind, i0, i1, n_ag, cols, vals, indptr, indices, data, ca, h)
-                # (128) into the oldest slot, in _zih_final's order of operations
-                if nnz == 0:
-                    for i in range(i0, i1):
-                        v = h[i]
-                        dst[i] = v
-                        bad |= abs(v) > threshold
-                elif nnz == 1:
-                    src = xb[s0]
-                    for i in range(i0, i1):
-                        v = src[i] * nz0
-                        v += h[i]
-                        dst[i] = v
-                        bad |= abs(v) > threshold
-                else:
-                    for i in range(i0, i1):
-                        v = xb[s0, i] * nz0
-                        for t in range(1, nnz):
-                            v -= xb[slot[t], i] * nzk[t]
-                        v += h[i]
-                        dst[i] = v
-                        bad |= abs(v) > threshold
-                if not exn:
-                    continue
-                # the encoder of attempt j+1 (its h is final: (106) and (128) are done)
-                if ideal:
-                    for i in range(i0, i1):
-                        cb[i] = h[i]
-                elif store:
-                    for i in range(i0, i1):
-                        nu = (h[i] - ca[i]) / bb
-                        a = abs(nu)
-                        nan |= a != a
-                        mx = a if a > mx else mx
-                        cnt += a > edge
-                        q = np.floor(a + half_down)
-                        q = kf if q > kf else q
-                        q = np.copysign(q, nu)
-                        rec_arg[jr, run, i] = nu
-                        rec_codes[jr, run, i] = q
-                        cb[i] = ca[i] + q * bb
-                else:
-                    for i in range(i0, i1):
-                        nu = (h[i] - ca[i]) / bb
-                        a = abs(nu)
-                        nan |= a != a
-                        mx = a if a > mx else mx
-                        cnt += a > edge
-                        q = np.floor(a + half_down)
-                        q = kf if q > kf else q
-                        q = np.copysign(q, nu)
-                        cb[i] = ca[i] + q * bb
+                # the fast loop takes a ring block's interior rows, _block the wrap rows
+                lo = i0 + 1 if (fast and i0 == 0) else i0
+                hi = i1 - 1 if (fast and i1 == n_ag) else i1
+                for part in range(3):
+                    if part == 0:
+                        a0, a1 = i0, lo
+                    elif part == 1:
+                        a0, a1 = lo, hi
+                    else:
+                        a0, a1 = hi, i1
+                    if a1 <= a0:
+                        continue
+                    if fast and part == 1:
+                        bad |= _ring_fast(a0, a1, vals[0], vals[3], ca, cb, h, src, dst, nz0,
+                                          threshold, bb, kf, half_down, ab)
+                    else:
+                        bad |= _block(kind, ex, exn, store, ideal, a0, a1, n_ag, cols, vals,
+                                      indptr, indices, data, ca, cb, h, xb, src, dst, slot,
+                                      nzk, nz0, nnz, threshold, bb, kf, half_down, ab,
+                                      rec_arg, rec_codes, jr, run)
+                    if exn and not ideal:
+                        bm, bc = _block_stats(ab, a1 - a0, edge)
+                        imx = bm if bm > imx else imx
+                        cnt += bc
             p = p + 1 if p + 1 < r else 0
             if bad:
                 # stopped after the plant step of attempt j, as _zih_final: chi(j) is the
@@ -840,7 +880,8 @@ def _zih_fused(
                 n += 1
                 cur = 1 - cur
                 if not ideal:
-                    m_att = np.nan if nan else mx
+                    ibits[0] = imx
+                    m_att = np.nan if imx > _INF_BITS else fbits[0]
                     if rmax == rmax and (m_att != m_att or m_att > rmax):
                         rmax = m_att
                     if full:
@@ -884,18 +925,18 @@ def _zih_fused(
         halted_at[run] = -1 if (div >= 0 and halted >= div) else halted
 
 
-def _fused_final(kg: np.ndarray, M: Any, lg: float, beta0: float, K: int, success: np.ndarray,
-                 X0: np.ndarray, ideal: bool, nmax: np.ndarray, threshold: float,
-                 rec: np.ndarray | None, *, stencil: bool) -> dict[str, Any]:
-    """:func:`zih_kernel_final` on the fused kernel (``M = cT L`` in canonical CSR)."""
+def _fused_final(kg: np.ndarray, L: Any, data: np.ndarray, lg: float, beta0: float, K: int,
+                 success: np.ndarray, X0: np.ndarray, ideal: bool, nmax: np.ndarray,
+                 threshold: float, rec: np.ndarray | None, *, stencil: bool) -> dict[str, Any]:
+    """:func:`zih_kernel_final` on the fused kernel (``data``: the values of ``cT L``)."""
     runs, n_att = success.shape
     _, N, r = X0.shape
     steps = n_att - 1
     beta_tab = np.ascontiguousarray(scaling(beta0, lg, np.arange(steps + 2, dtype=np.int64)))
     # the CSR arrays as scipy stores them (int32 indices: 4 bytes a read, not 8)
-    indptr = np.ascontiguousarray(M.indptr)
-    indices = np.ascontiguousarray(M.indices)
-    data = np.ascontiguousarray(M.data, dtype=np.float64)
+    indptr = np.ascontiguousarray(L.indptr)
+    indices = np.ascontiguousarray(L.indices)
+    data = np.ascontiguousarray(data, dtype=np.float64)
     kind, cols, vals = stencil_of(indptr, indices, data, N) if stencil else (_CSR, 0, np.zeros(6))
     full = rec is not None
     n_rec = rec.shape[0] if full else 0
