@@ -711,27 +711,39 @@ def _ring_fast(i0, i1, ov, dv, ca, cb, h, src, dst, nz0, threshold, bb, kf, half
                ab):  # pragma: no cover - compiled
     # _block's loop for the common case alone -- interior ring rows (0 < i < N-1),
     # attempts j and j+1 both executed, one non-zero gain, nothing recorded -- without
-    # its loop-invariant branches: the same operations in the same order.
+    # its loop-invariant branches: the same operations in the same order. Indexed by
+    # k = i - i0 from 0 on slices: numba's negative-index wrap-around check on ca[i - 1]
+    # is then provably dead, and LLVM vectorises the loop (4-5x faster here); the
+    # vector instructions are the scalar ones lane by lane (no fast-math, no FMA), so
+    # the results do not change in any bit.
+    m = i1 - i0
+    cm = ca[i0 - 1:i1 - 1]
+    c0 = ca[i0:i1]
+    cp = ca[i0 + 1:i1 + 1]
+    hh = h[i0:i1]
+    ss = src[i0:i1]
+    dd = dst[i0:i1]
+    cn = cb[i0:i1]
     bad = False
-    for i in range(i0, i1):
+    for k in range(m):
         acc = 0.0
-        acc += ov * ca[i - 1]
-        acc += dv * ca[i]
-        acc += ov * ca[i + 1]
-        hv = h[i] - acc
-        h[i] = hv
-        v = src[i] * nz0
+        acc += ov * cm[k]
+        acc += dv * c0[k]
+        acc += ov * cp[k]
+        hv = hh[k] - acc
+        hh[k] = hv
+        v = ss[k] * nz0
         v += hv
-        dst[i] = v
+        dd[k] = v
         bad |= abs(v) > threshold
-        c = ca[i]
+        c = c0[k]
         nu = (hv - c) / bb
         av = abs(nu)
-        ab[i - i0] = av
+        ab[k] = av
         q = np.floor(av + half_down)
         q = kf if q > kf else q
         q = np.copysign(q, nu)
-        cb[i] = c + q * bb
+        cn[k] = c + q * bb
     return bad
 
 
