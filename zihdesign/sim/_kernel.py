@@ -748,6 +748,99 @@ def _ring_fast(i0, i1, ov, dv, ca, cb, h, src, dst, nz0, threshold, bb, kf, half
 
 
 @numba.njit(cache=True, nogil=True)
+def _tail(hv, c, s, nz0, bb, kf, half_down):  # pragma: no cover - compiled
+    # one agent's (128) and encoder after (106), as in _block: (new slot, chi, |nu|)
+    v = s * nz0
+    v += hv
+    nu = (hv - c) / bb
+    av = abs(nu)
+    q = np.floor(av + half_down)
+    q = kf if q > kf else q
+    q = np.copysign(q, nu)
+    return v, c + q * bb, av
+
+
+@numba.njit(cache=True, nogil=True)
+def _grid_fast(i0, i1, cols, vals, ca, cb, h, src, dst, nz0, threshold, bb, kf, half_down,
+               ab):  # pragma: no cover - compiled
+    # _ring_fast for agents i0..i1-1 of interior lattice rows (a neighbour above and
+    # below): each row's first and last column one by one, the columns between in a
+    # branch-free loop; every row summed i-cols, i-1, i, i+1, i+cols as CSR sums it.
+    ov = vals[0]
+    d4 = vals[5]
+    bad = False
+    i = i0
+    while i < i1:
+        rs = (i // cols) * cols
+        e = min(i1, rs + cols)
+        if i == rs:  # first column: no left neighbour
+            acc = 0.0
+            acc += ov * ca[i - cols]
+            acc += vals[3 + (cols > 1)] * ca[i]
+            if cols > 1:
+                acc += ov * ca[i + 1]
+            acc += ov * ca[i + cols]
+            hv = h[i] - acc
+            h[i] = hv
+            v, cn, av = _tail(hv, ca[i], src[i], nz0, bb, kf, half_down)
+            dst[i] = v
+            bad |= abs(v) > threshold
+            cb[i] = cn
+            ab[i - i0] = av
+            i += 1
+        stop = min(e, rs + cols - 1)
+        if stop > i:  # the interior columns
+            m = stop - i
+            cu = ca[i - cols:stop - cols]
+            cm = ca[i - 1:stop - 1]
+            c0 = ca[i:stop]
+            cp = ca[i + 1:stop + 1]
+            cd = ca[i + cols:stop + cols]
+            hh = h[i:stop]
+            ss = src[i:stop]
+            dd = dst[i:stop]
+            cn_ = cb[i:stop]
+            aa = ab[i - i0:stop - i0]
+            for k in range(m):
+                acc = 0.0
+                acc += ov * cu[k]
+                acc += ov * cm[k]
+                acc += d4 * c0[k]
+                acc += ov * cp[k]
+                acc += ov * cd[k]
+                hv = hh[k] - acc
+                hh[k] = hv
+                v = ss[k] * nz0
+                v += hv
+                dd[k] = v
+                bad |= abs(v) > threshold
+                c = c0[k]
+                nu = (hv - c) / bb
+                av = abs(nu)
+                aa[k] = av
+                q = np.floor(av + half_down)
+                q = kf if q > kf else q
+                q = np.copysign(q, nu)
+                cn_[k] = c + q * bb
+            i = stop
+        if i < e:  # last column (cols > 1): no right neighbour
+            acc = 0.0
+            acc += ov * ca[i - cols]
+            acc += ov * ca[i - 1]
+            acc += vals[4] * ca[i]
+            acc += ov * ca[i + cols]
+            hv = h[i] - acc
+            h[i] = hv
+            v, cn, av = _tail(hv, ca[i], src[i], nz0, bb, kf, half_down)
+            dst[i] = v
+            bad |= abs(v) > threshold
+            cb[i] = cn
+            ab[i - i0] = av
+            i += 1
+    return bad
+
+
+@numba.njit(cache=True, nogil=True)
 def _block_stats(ab, m, edge):  # pragma: no cover - compiled
     # The block's largest |nu| as the bits of a non-negative double (their order as
     # integers is the values' order, and a NaN's bits exceed +inf's: numpy's NaN-sticky
@@ -793,6 +886,7 @@ def _zih_fused(
             t += 1
     nz0 = -nzk[0] if nnz > 0 else 0.0
     ab = np.empty(_BLOCK)
+    nrow = n_ag // cols if cols > 0 else 0
     ibits = np.empty(1, dtype=np.int64)
     fbits = ibits.view(np.float64)
     for run in range(runs):
@@ -851,33 +945,44 @@ def _zih_fused(
             src = xb[s0]
             imx = -1
             cnt = 0
-            fast = kind == _RING and ex and exn and nnz == 1 and not store and not ideal
+            # the branch-free loops take the interior agents of a ring or a grid when
+            # both attempts are executed (the common case), _block everything else
+            fast = kind != _CSR and ex and exn and nnz == 1 and not store and not ideal
             for i0 in range(0, n_ag, _BLOCK):
                 i1 = min(n_ag, i0 + _BLOCK)
-                # the fast loop takes a ring block's interior rows, _block the wrap rows
-                lo = i0 + 1 if (fast and i0 == 0) else i0
-                hi = i1 - 1 if (fast and i1 == n_ag) else i1
-                for part in range(3):
-                    if part == 0:
-                        a0, a1 = i0, lo
-                    elif part == 1:
-                        a0, a1 = lo, hi
-                    else:
-                        a0, a1 = hi, i1
-                    if a1 <= a0:
-                        continue
-                    if fast and part == 1:
-                        bad |= _ring_fast(a0, a1, vals[0], vals[3], ca, cb, h, src, dst, nz0,
+                i = i0
+                while i < i1:
+                    kf_ = 0  # which loop runs agents i..e-1: 0 _block, 1 ring, 2 grid
+                    e = i1
+                    if fast and kind == _RING:
+                        if i == 0 or i == n_ag - 1:
+                            e = i + 1
+                        else:
+                            e = min(i1, n_ag - 1)
+                            kf_ = 1
+                    elif fast:
+                        ga = i // cols
+                        if ga == 0 or ga == nrow - 1:
+                            e = min(i1, (ga + 1) * cols)
+                        else:  # every interior lattice row of the block in one call
+                            e = min(i1, (nrow - 1) * cols)
+                            kf_ = 2
+                    if kf_ == 1:
+                        bad |= _ring_fast(i, e, vals[0], vals[3], ca, cb, h, src, dst, nz0,
+                                          threshold, bb, kf, half_down, ab)
+                    elif kf_ == 2:
+                        bad |= _grid_fast(i, e, cols, vals, ca, cb, h, src, dst, nz0,
                                           threshold, bb, kf, half_down, ab)
                     else:
-                        bad |= _block(kind, ex, exn, store, ideal, a0, a1, n_ag, cols, vals,
+                        bad |= _block(kind, ex, exn, store, ideal, i, e, n_ag, cols, vals,
                                       indptr, indices, data, ca, cb, h, xb, src, dst, slot,
                                       nzk, nz0, nnz, threshold, bb, kf, half_down, ab,
                                       rec_arg, rec_codes, jr, run)
                     if exn and not ideal:
-                        bm, bc = _block_stats(ab, a1 - a0, edge)
+                        bm, bc = _block_stats(ab, e - i, edge)
                         imx = bm if bm > imx else imx
                         cnt += bc
+                    i = e
             p = p + 1 if p + 1 < r else 0
             if bad:
                 # stopped after the plant step of attempt j, as _zih_final: chi(j) is the
