@@ -841,6 +841,41 @@ def _grid_fast(i0, i1, cols, vals, ca, cb, h, src, dst, nz0, threshold, bb, kf, 
 
 
 @numba.njit(cache=True, nogil=True)
+def _csr_fast(i0, i1, indptr, indices, data, ca, cb, h, src, dst, nz0, threshold, bb, kf,
+              half_down, ab):  # pragma: no cover - compiled
+    # _block's work for CSR rows i0..i1-1 when attempts j and j+1 are both executed and
+    # there is one non-zero gain: the rows' sums first (a gather: not vectorisable),
+    # then (128) and the encoder in a branch-free loop on the block, still in L1.
+    for i in range(i0, i1):
+        acc = 0.0
+        for jj in range(indptr[i], indptr[i + 1]):
+            acc += data[jj] * ca[indices[jj]]
+        h[i] -= acc
+    m = i1 - i0
+    c0 = ca[i0:i1]
+    hh = h[i0:i1]
+    ss = src[i0:i1]
+    dd = dst[i0:i1]
+    cn = cb[i0:i1]
+    bad = False
+    for k in range(m):
+        hv = hh[k]
+        v = ss[k] * nz0
+        v += hv
+        dd[k] = v
+        bad |= abs(v) > threshold
+        c = c0[k]
+        nu = (hv - c) / bb
+        av = abs(nu)
+        ab[k] = av
+        q = np.floor(av + half_down)
+        q = kf if q > kf else q
+        q = np.copysign(q, nu)
+        cn[k] = c + q * bb
+    return bad
+
+
+@numba.njit(cache=True, nogil=True)
 def _block_stats(ab, m, edge):  # pragma: no cover - compiled
     # The block's largest |nu| as the bits of a non-negative double (their order as
     # integers is the values' order, and a NaN's bits exceed +inf's: numpy's NaN-sticky
@@ -947,14 +982,16 @@ def _zih_fused(
             cnt = 0
             # the branch-free loops take the interior agents of a ring or a grid when
             # both attempts are executed (the common case), _block everything else
-            fast = kind != _CSR and ex and exn and nnz == 1 and not store and not ideal
+            fast = ex and exn and nnz == 1 and not store and not ideal
             for i0 in range(0, n_ag, _BLOCK):
                 i1 = min(n_ag, i0 + _BLOCK)
                 i = i0
                 while i < i1:
-                    kf_ = 0  # which loop runs agents i..e-1: 0 _block, 1 ring, 2 grid
+                    kf_ = 0  # which loop runs agents i..e-1: 0 _block, 1 ring, 2 grid, 3 CSR
                     e = i1
-                    if fast and kind == _RING:
+                    if fast and kind == _CSR:
+                        kf_ = 3
+                    elif fast and kind == _RING:
                         if i == 0 or i == n_ag - 1:
                             e = i + 1
                         else:
@@ -970,6 +1007,9 @@ def _zih_fused(
                     if kf_ == 1:
                         bad |= _ring_fast(i, e, vals[0], vals[3], ca, cb, h, src, dst, nz0,
                                           threshold, bb, kf, half_down, ab)
+                    elif kf_ == 3:
+                        bad |= _csr_fast(i, e, indptr, indices, data, ca, cb, h, src, dst, nz0,
+                                         threshold, bb, kf, half_down, ab)
                     elif kf_ == 2:
                         bad |= _grid_fast(i, e, cols, vals, ca, cb, h, src, dst, nz0,
                                           threshold, bb, kf, half_down, ab)
