@@ -6,15 +6,15 @@ Run ``python benchmarks/bench_linear_sim.py`` (``--quick`` for a smaller smoke r
    ``a = b + s c`` and copy, in numba (one pass) and numpy, on arrays far larger than
    the last-level cache (3 x 512 MiB), and the same triad on arrays the size of the
    10^6-ring's state (what that simulation can at best stream if it stays in cache).
-1. A 10,000-agent ring, r = 3 (the AUV A of Section V-B, k = (-0.25, 0)), 10,000
-   attempts, ``record="summary"``: agent-steps per second of
+1. A 10,000-agent ring (a built :class:`~zihdesign.graph.Graph`, validated once), r = 3
+   (the AUV A of Section V-B, k = (-0.25, 0)), 10,000 attempts, ``record="summary"``: agent-steps per second of
    :func:`simulate_zih_canonical` with ``backend="auto"`` (the fused compiled kernel with
    the ring stencil), with ``backend="numpy"`` (the reference, and the default before
    issue 15), the per-run compiled kernel (``backend="numba"`` before issue 15), and a
    plain hand-vectorized numpy loop of the same protocol (written below), under no DoS
    (every attempt does the full work) and under ~5% random DoS. Target: >= 1.5e8
    agent-steps/s (issue 15; it was 5e7).
-2. The same on a 10^6-agent ring (300 attempts), with the fused kernel's CSR product
+2. The same on a 10^6-agent ring (1,000 attempts), with the fused kernel's CSR product
    besides its stencil, and the limit: bandwidth / bytes per agent-step (48 B for the
    stencil, 88 B for CSR; the count is in ``zihdesign/sim/_kernel.py``). Target: >= 50 %
    of the limit (issue 15).
@@ -75,15 +75,6 @@ X0_AUV = np.array(
         [108.91, 50.44, 19.41],
     ]
 )
-
-
-def ring_laplacian(n: int) -> sp.csr_array:
-    """Laplacian of the n-cycle, built directly in CSR."""
-    i = np.arange(n)
-    rows = np.r_[i, i, i]
-    cols = np.r_[i, (i + 1) % n, (i - 1) % n]
-    vals = np.r_[np.full(n, 2.0), -np.ones(n), -np.ones(n)]
-    return sp.csr_array((vals, (rows, cols)), shape=(n, n))
 
 
 def star_laplacian() -> np.ndarray:
@@ -230,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     quick = args.quick
     n_agents, steps_ring = (1_000, 1_000) if quick else (10_000, 10_000)
-    n_big, steps_big = (100_000, 100) if quick else (1_000_000, 300)
+    n_big, steps_big = (100_000, 100) if quick else (1_000_000, 1_000)
     runs_mc, steps_mc = (100, 1_000) if quick else (1_000, 4_000)
     reps = max(1, args.reps)
     rng = np.random.default_rng(20240712)
@@ -248,9 +239,15 @@ def main(argv: list[str] | None = None) -> int:
         rows.append((f"bandwidth, 3 arrays of {size} float64 ({label})", "STREAM kernels",
                      ", ".join(f"{k} {v:.1f}" for k, v in fig.items()) + " GB/s", ""))  # fmt: skip
 
-    def ring_case(n: int, steps: int, anchor_reps: int) -> float:
-        """Rows of one ring size; returns the fused kernel's agent-steps/s without DoS."""
-        lap = ring_laplacian(n)
+    def ring_case(n: int, steps: int, slow_reps: int) -> float:
+        """Rows of one ring size; returns the fused kernel's agent-steps/s without DoS.
+
+        The ring is a built Graph, as a big graph is given in practice (from a family,
+        edges or networkx): validated once, when built, and taken as it is by the
+        engine; ``slow_reps`` repetitions of the slower implementations.
+        """
+        graph = Graph.from_edges([(i, i % n + 1) for i in range(1, n + 1)])
+        lap = graph.laplacian
         lam2 = 2.0 - 2.0 * np.cos(2.0 * np.pi / n)
         c, T, eps0 = 0.2, 1.0, 0.5
         omg = (1.0 - eps0) * c * T * lam2  # gamma1 = 1 - (1 - eps0) c T lambda_2 (Thm 2)
@@ -269,25 +266,26 @@ def main(argv: list[str] | None = None) -> int:
         for label, succ in patterns.items():
 
             def sim(backend: str, succ: np.ndarray = succ) -> Any:
-                return simulate_zih_canonical(A_COEF, K_GAIN, lap, success=succ, x0=x0,
+                return simulate_zih_canonical(A_COEF, K_GAIN, graph, success=succ, x0=x0,
                                               record="summary", backend=backend, **kw)  # fmt: skip
 
             sim("auto")  # compile or load the kernels: not timed
             kernel_path(lap, x0, succ, "loop", **kw)
-            t_ours, _, res = median_time(lambda: sim("auto"), reps)
+            t_ours, times, res = median_time(lambda: sim("auto"), reps)
             mem = peak_traced(lambda: sim("auto"))
             rows.append((f"ring N={n}, {steps} att., {label}",
-                         "simulate_zih_canonical, backend='auto' (fused, stencil)", rate(t_ours),
+                         "simulate_zih_canonical, backend='auto' (fused, stencil)",
+                         f"{rate(t_ours)}, best {agent_steps / min(times):.3g}",
                          f"{mem:.1f} MiB"))  # fmt: skip
             if label == "no DoS":
                 fused_rate = agent_steps / t_ours
                 t_csr, _, _ = median_time(lambda s=succ: kernel_path(lap, x0, s, "fused-csr", **kw),
-                                          reps)  # fmt: skip
+                                          slow_reps)  # fmt: skip
                 rows.append(("", "fused kernel, CSR product (forced)", rate(t_csr), ""))
             t_loop, _, _ = median_time(lambda s=succ: kernel_path(lap, x0, s, "loop", **kw),
-                                       max(1, reps // 2))  # fmt: skip
+                                       slow_reps)  # fmt: skip
             rows.append(("", "per-run kernel (backend='numba' before)", rate(t_loop), ""))
-            t_np, _, res_np = median_time(lambda: sim("numpy"), max(1, reps // 2))
+            t_np, _, res_np = median_time(lambda: sim("numpy"), slow_reps)
             rows.append(("", "backend='numpy' (the reference)", rate(t_np), ""))
             same = all(np.array_equal(getattr(res, f), getattr(res_np, f), equal_nan=True)
                        for f in ("final_state", "final_h", "final_chi", "final_beta",
@@ -297,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
                 return naive_zih(lap, x0, succ, T=T, c=c, gamma1=1.0 - omg, beta0=200.0,
                                  K=1600)  # fmt: skip
 
-            t_plain, _, x_plain = median_time(plain, anchor_reps)
+            t_plain, _, x_plain = median_time(plain, slow_reps)
             rows.append(("", "plain numpy loop (anchor)", rate(t_plain), ""))
             agree = float(np.max(np.abs(res.final_state[0] - x_plain)))
             rows.append(("", "  vs plain; vs numpy; bit-identical to numpy; max |x - x_plain|",

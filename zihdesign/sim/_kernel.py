@@ -7,6 +7,12 @@ every agent and every attempt inside compiled code: :func:`zih_kernel_final` for
 zooming-in-and-holding loop (final values, and the full or decimated record),
 :func:`feng_ishii_kernel_final` for the Feng-Ishii baseline (the same records).
 
+From ``FUSED_MIN_N`` agents on, :func:`zih_kernel_final` runs the fused kernel
+(``_zih_fused``): one pass over the agents per attempt instead of three, with a
+matrix-free stencil for rings and grids recognised in the CSR arrays
+(:func:`stencil_of`); see the comment above ``_BLOCK`` for its memory traffic and
+``docs/kernel.md`` for when each loop runs.
+
 It is bit-identical to the numpy loop because it performs the same float64 operations in
 the same order:
 
