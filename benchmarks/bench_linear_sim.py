@@ -59,7 +59,8 @@ from zihdesign.sim import simulate_zih_canonical
 #: Bytes per agent-step the fused kernel must move (see zihdesign/sim/_kernel.py): h read
 #: and written, the slot of the one non-zero gain read, the oldest slot written, chi(j)
 #: read, chi(j+1) written; the CSR path also reads a row's int32 indices and float64
-#: values (3 entries a row on a ring) and its int32 row pointer.
+#: values (3 entries a row on a ring) and its int32 row pointer (the kernel narrows a
+#: Graph's int64 index arrays to int32 when they fit).
 BYTES_STENCIL = 16 + 8 + 8 + 8 + 8
 BYTES_CSR_RING = BYTES_STENCIL + 3 * (4 + 8) + 4
 
@@ -239,12 +240,13 @@ def main(argv: list[str] | None = None) -> int:
         rows.append((f"bandwidth, 3 arrays of {size} float64 ({label})", "STREAM kernels",
                      ", ".join(f"{k} {v:.1f}" for k, v in fig.items()) + " GB/s", ""))  # fmt: skip
 
-    def ring_case(n: int, steps: int, slow_reps: int) -> float:
+    def ring_case(n: int, steps: int, slow_reps: int, anchor_steps: int) -> float:
         """Rows of one ring size; returns the fused kernel's agent-steps/s without DoS.
 
         The ring is a built Graph, as a big graph is given in practice (from a family,
         edges or networkx): validated once, when built, and taken as it is by the
-        engine; ``slow_reps`` repetitions of the slower implementations.
+        engine; ``slow_reps`` repetitions of the slower implementations, the plain
+        loop timed on the first ``anchor_steps`` attempts.
         """
         graph = Graph.from_edges([(i, i % n + 1) for i in range(1, n + 1)])
         lap = graph.laplacian
@@ -291,22 +293,29 @@ def main(argv: list[str] | None = None) -> int:
                        for f in ("final_state", "final_h", "final_chi", "final_beta",
                                  "max_quantizer_argument", "quantizer_saturations"))  # fmt: skip
 
-            def plain(succ: np.ndarray = succ) -> np.ndarray:
-                return naive_zih(lap, x0, succ, T=T, c=c, gamma1=1.0 - omg, beta0=200.0,
+            # the plain loop (~300 B per agent-step, ~15 numpy calls per attempt) on the
+            # first anchor_steps attempts only: on the 10^6 ring all of them take minutes
+            sub = succ[: anchor_steps + 1]
+
+            def plain(sub: np.ndarray = sub) -> np.ndarray:
+                return naive_zih(lap, x0, sub, T=T, c=c, gamma1=1.0 - omg, beta0=200.0,
                                  K=1600)  # fmt: skip
 
             t_plain, _, x_plain = median_time(plain, slow_reps)
-            rows.append(("", "plain numpy loop (anchor)", rate(t_plain), ""))
-            agree = float(np.max(np.abs(res.final_state[0] - x_plain)))
+            t_plain *= steps / anchor_steps  # per attempt, scaled to the whole horizon
+            note = "" if anchor_steps == steps else f" (timed on {anchor_steps} att.)"
+            rows.append(("", f"plain numpy loop (anchor){note}", rate(t_plain), ""))
+            ours_sub = res if anchor_steps == steps else sim("auto", sub)
+            agree = float(np.max(np.abs(ours_sub.final_state[0] - x_plain)))
             rows.append(("", "  vs plain; vs numpy; bit-identical to numpy; max |x - x_plain|",
                          f"{t_plain / t_ours:.1f}x; {t_np / t_ours:.1f}x; {same}; {agree:.2e}",
                          f"saturations {int(res.quantizer_saturations[0])}"))  # fmt: skip
         return fused_rate
 
     # ---------------------------------------------------------------- 1. 10^4 ring
-    rate_small = ring_case(n_agents, steps_ring, max(1, reps // 2))
+    rate_small = ring_case(n_agents, steps_ring, max(1, reps // 2), steps_ring)
     # ---------------------------------------------------------------- 2. 10^6 ring
-    rate_big = ring_case(n_big, steps_big, 1)
+    rate_big = ring_case(n_big, steps_big, 1, min(steps_big, 100))
     limit = bw * 1e9 / BYTES_STENCIL
     limit_cache = bw_cache * 1e9 / BYTES_STENCIL
     rows.append((f"limit, ring N={n_big}", f"{BYTES_STENCIL} B/agent-step (stencil)",

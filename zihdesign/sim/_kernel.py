@@ -510,9 +510,11 @@ def zih_kernel_final(
 # agent i's plant (128) and runs agent i's encoder of attempt j+1 -- everything agent i
 # needs is its own h_i, its slots and the neighbours' chi(j). The encoder writes chi(j+1)
 # into a second buffer (the rows after i still read chi(j)), so the two chi buffers swap
-# at every executed attempt. The pass goes by blocks of _BLOCK agents, each block's three
-# short loops running on data already in L1: one trip through memory, loops simple enough
-# for the compiler to keep in registers (and, for the stencil, to vectorise).
+# at every executed attempt. The pass goes by blocks of _BLOCK agents (the block's |nu|
+# kept for its statistics, _block_stats): one trip through memory. In the common case
+# (attempts j and j+1 both executed, one non-zero gain, nothing recorded) interior ring
+# and grid rows run a branch-free loop that LLVM vectorises (_ring_fast, _grid_fast) and
+# CSR rows a gather then such a loop (_csr_fast); everything else runs _block.
 #
 # Bytes per agent-step that must move through memory (float64 = 8 B, attempts executed):
 #   h read + written                          16
@@ -526,7 +528,7 @@ def zih_kernel_final(
 # (A write to a line not in cache costs a read too on most x86 parts: the benchmark
 # counts the ideal figure above and says so.)
 
-#: Agents per block of the fused pass: three short loops per block on data in L1/L2.
+#: Agents per block of the fused pass (its |nu| scratch: 8 KiB, in L1).
 _BLOCK = 1024
 #: Topologies of the fused kernel: the CSR product, or a matrix-free stencil.
 _CSR, _RING, _GRID = 0, 1, 2
@@ -1096,9 +1098,11 @@ def _fused_final(kg: np.ndarray, L: Any, data: np.ndarray, lg: float, beta0: flo
     _, N, r = X0.shape
     steps = n_att - 1
     beta_tab = np.ascontiguousarray(scaling(beta0, lg, np.arange(steps + 2, dtype=np.int64)))
-    # the CSR arrays as scipy stores them (int32 indices: 4 bytes a read, not 8)
-    indptr = np.ascontiguousarray(L.indptr)
-    indices = np.ascontiguousarray(L.indices)
+    # int32 CSR indices whenever they fit (a Graph's may be int64): 4 bytes a read, not 8,
+    # and one compiled specialisation
+    idx = np.int32 if int(L.indptr[-1]) < 2**31 - 1 else np.int64
+    indptr = np.ascontiguousarray(L.indptr, dtype=idx)
+    indices = np.ascontiguousarray(L.indices, dtype=idx)
     data = np.ascontiguousarray(data, dtype=np.float64)
     kind, cols, vals = stencil_of(indptr, indices, data, N) if stencil else (_CSR, 0, np.zeros(6))
     full = rec is not None
