@@ -177,7 +177,7 @@ def test_stencil_matches_csr_and_numpy_on_random_lattices(shape, seed, p_loss):
 
 
 # --------------------------------------------------------------------------- selection
-def test_auto_runs_the_fused_kernel_on_big_graphs_whatever_the_record():
+def test_auto_runs_the_fused_kernel_on_big_graphs_whatever_the_record(monkeypatch):
     assert SimOptions(record="full", backend="auto").use_kernel(256)
     assert SimOptions(record=5, backend="auto").use_kernel(10_000)
     assert not SimOptions(record="full", backend="auto").use_kernel(255)
@@ -187,7 +187,19 @@ def test_auto_runs_the_fused_kernel_on_big_graphs_whatever_the_record():
     x0 = rng.uniform(0.0, 200.0, (g.n, 3))
     S = patterns(rng, 1, 50, 0.2)[0]
     kw = dict(T=1.0, c=0.2, gamma1=0.99, beta0=200.0, K=1600, success=S, x0=x0, record=7)
+    import zihdesign.sim._kernel as kernel
+
+    calls = []
+    fused = kernel._fused_final
+    monkeypatch.setattr(kernel, "_fused_final",
+                        lambda *a, **k: calls.append(k["stencil"]) or fused(*a, **k))  # fmt: skip
     auto = simulate_zih_canonical(A_AUV_COEF, KG, g, backend="auto", **kw)
+    assert calls == [True]  # the fused kernel ran, with the stencil allowed
     ref = simulate_zih_canonical(A_AUV_COEF, KG, g, backend="numpy", **kw)
     for name in ("final_state", "x", "h", "chi", "argument", "codes", "final_beta"):
         np.testing.assert_array_equal(getattr(auto, name), getattr(ref, name), err_msg=name)
+    # below 256 agents, or tracking the consensus error: the per-run kernel, not the fused one
+    simulate_zih_canonical(A_AUV_COEF, KG, g, backend="numba", track_consensus=True, **kw)
+    small = family("ring", 255)
+    simulate_zih_canonical(A_AUV_COEF, KG, small, backend="numba", **{**kw, "x0": x0[:255]})
+    assert calls == [True]
