@@ -53,8 +53,9 @@ _METHODS = ("etd", "direct")
 LINEAR_BACKENDS = ("numpy", "numba", "auto")
 #: From this many agents on, ``backend="auto"`` runs the compiled kernel whatever the
 #: record (its fused one-pass form, :mod:`zihdesign.sim._kernel`): there the numpy
-#: loop's ~25 passes over the agents per attempt cost 2-5x the kernel's one (measured in
-#: ``benchmarks/bench_linear_sim.py``), and a big graph's record is decimated anyway.
+#: loop's ~25 passes over the agents per attempt cost more than the kernel's one -- 5x
+#: on a 256-agent ring or star recording every 10th of 4,000 attempts, 4x on 2,000
+#: agents, 6-10x without a record (``benchmarks/bench_linear_sim.py`` for 10^4 and 10^6).
 FUSED_MIN_N = 256
 _BACKENDS = ("auto", "c", "vm")
 
