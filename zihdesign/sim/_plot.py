@@ -15,7 +15,12 @@ import numpy as np
 from zihdesign._core.plot import ResultPlot, attempts_axis, envelope, shade_dos, subplots
 from zihdesign.errors import SimulationError
 
-__all__ = ["plot_consensus"]
+__all__ = ["MAX_AGENT_CURVES", "plot_consensus"]
+
+#: Above this many agents a panel draws the smallest and largest delta over all agents and
+#: ``_SHOWN_AGENTS`` of them, not one curve per agent.
+MAX_AGENT_CURVES = 50
+_SHOWN_AGENTS = 8
 
 _TITLES = {
     "zih": "zooming-in and holding (this paper)",
@@ -49,9 +54,20 @@ def _draw(ax: Any, res: Any, run: int, component: int, title: str | None, T: flo
     t = ks * T  # seconds, t = k T; the attempt index is the top axis (the paper's Figs. 5-6)
     shade_dos(ax, [(a * scale, w * scale) for a, w in res.failure_spans(run)])
     n = delta.shape[1]
-    for i in range(n):
+    if n > MAX_AGENT_CURVES:
+        # a curve per agent of a 10^5-agent graph took a minute to draw and save: draw the
+        # smallest and largest delta over all agents (every extreme kept)
+        # and a few agents through it
+        ax.plot(*envelope(t, delta.min(axis=1)), color="0.55", lw=0.8,
+                label=f"min, max over {n} agents")
+        ax.plot(*envelope(t, delta.max(axis=1)), color="0.55", lw=0.8)
+        shown = np.unique(np.linspace(0, n - 1, _SHOWN_AGENTS).round().astype(int))
+    else:
+        shown = np.arange(n)
+    for i in shown:
         # min/max envelope: a 40,000-attempt run draws fast and keeps every peak
-        ax.plot(*envelope(t, delta[:, i]), lw=1.0, label=f"i = {i + 1}" if n <= 10 else None)
+        ax.plot(*envelope(t, delta[:, i]), lw=1.0,
+                label=f"i = {i + 1}" if shown.size <= 10 else None)
     ax.set_xlim(0, res.steps * T)
     ax.set_xlabel("t = kT (s)")
     attempts_axis(ax, T)
