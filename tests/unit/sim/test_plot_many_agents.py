@@ -2,15 +2,11 @@
 
 from __future__ import annotations
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-
-import numpy as np  # noqa: E402
-
-from zihdesign.sim import simulate_zih_canonical  # noqa: E402
-from zihdesign.graph import family  # noqa: E402
-from zihdesign.sim._plot import MAX_AGENT_CURVES, plot_consensus  # noqa: E402
+from zihdesign.graph import family
+from zihdesign.sim import simulate_zih_canonical
+from zihdesign.sim._plot import MAX_AGENT_CURVES, plot_consensus
 
 
 def test_many_agents_draw_the_extremes_and_a_few_curves():
