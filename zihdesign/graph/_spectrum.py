@@ -40,6 +40,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import reverse_cuthill_mckee
 from threadpoolctl import threadpool_limits
 
 from zihdesign.errors import GraphError
@@ -442,7 +443,9 @@ def _lambda_max_lower(lap, n: int, rng) -> float:
     """
     v0 = rng.standard_normal(n)
     try:
-        _, vec = spla.eigsh(lap, k=1, which="LA", v0=v0, tol=1e-12, ncv=min(n - 1, 24),
+        # tol 1e-8: the Ritz value's error is ~tol^2 relative (symmetric), and any vector
+        # gives a lower bound; 1e-12 cost 19 s of restarts on a 10^6 random geometric graph
+        _, vec = spla.eigsh(lap, k=1, which="LA", v0=v0, tol=1e-8, ncv=min(n - 1, 24),
                             maxiter=300)
         x = vec[:, 0]
     except spla.ArpackNoConvergence:
@@ -490,6 +493,13 @@ def _sparse(graph, inertia_max_nnz: int) -> Spectrum:
             lam2, lo2, hi2 = _lambda2_proven(lap, n, ds, rng)
             method = "sparse"
         else:
+            # reverse Cuthill-McKee first: eigenvalues and Rayleigh quotients do not change
+            # under a symmetric permutation, and in a random geometric graph's random node
+            # order a CSR product missed the cache (0.20 s against 0.056 s at 10^6 agents;
+            # LOBPCG 64 s against 21 s)
+            perm = reverse_cuthill_mckee(lap, symmetric_mode=True)
+            lap = lap[perm][:, perm].tocsr()
+            lap.sort_indices()
             lam2, lo2, hi2 = _lambda2_lobpcg(lap, n, ds, rng)
             method = "lobpcg"
         if lo2 <= 0:
