@@ -740,18 +740,9 @@ def _ring_fast(i0, i1, ov, dv, ca, cb, h, src, dst, nz0, threshold, bb, kf, half
         acc += ov * cp[k]
         hv = hh[k] - acc
         hh[k] = hv
-        v = ss[k] * nz0
-        v += hv
+        v, cn[k], ab[k] = _tail(hv, c0[k], ss[k], nz0, bb, kf, half_down)
         dd[k] = v
         bad |= abs(v) > threshold
-        c = c0[k]
-        nu = (hv - c) / bb
-        av = abs(nu)
-        ab[k] = av
-        q = np.floor(av + half_down)
-        q = kf if q > kf else q
-        q = np.copysign(q, nu)
-        cn[k] = c + q * bb
     return bad
 
 
@@ -818,18 +809,9 @@ def _grid_fast(i0, i1, cols, vals, ca, cb, h, src, dst, nz0, threshold, bb, kf, 
                 acc += ov * cd[k]
                 hv = hh[k] - acc
                 hh[k] = hv
-                v = ss[k] * nz0
-                v += hv
+                v, cn_[k], aa[k] = _tail(hv, c0[k], ss[k], nz0, bb, kf, half_down)
                 dd[k] = v
                 bad |= abs(v) > threshold
-                c = c0[k]
-                nu = (hv - c) / bb
-                av = abs(nu)
-                aa[k] = av
-                q = np.floor(av + half_down)
-                q = kf if q > kf else q
-                q = np.copysign(q, nu)
-                cn_[k] = c + q * bb
             i = stop
         if i < e:  # last column (cols > 1): no right neighbour
             acc = 0.0

@@ -114,18 +114,16 @@ def synthesized_design(
     margin = _design_margin(problem.spec.design, margin)
     syn = synthesis_on(problem, problem.design_spectrum, objective=objective, margin=margin)
     params, cert, solver = syn.parameters, syn.certificate, syn.solver
+    def recertify(p):
+        return certify(p, problem.spectrum, theorem=problem.theorem,
+                       C_h_true=problem.C_h_true, C_h_source=problem.C_h_source,
+                       margin=margin)
+
     if problem.spectrum.method == "box" and problem.theorem != "1":
         # eps0 of (98) is each graph's own over a box (1 - (1-gamma1)/(c T lambda2)): the
         # certificate decides the implied one at every point, so none is recorded
         params = replace(params, eps0=None)
-        cert = certify(
-            params,
-            problem.spectrum,
-            theorem=problem.theorem,
-            C_h_true=problem.C_h_true,
-            C_h_source=problem.C_h_source,
-            margin=margin,
-        )
+        cert = recertify(params)
     if problem.family is not None:
         # designed against the family's envelope; the design's own certificate is the
         # full graph's, and the family certificate checks every member (in _make_design).
@@ -133,14 +131,7 @@ def synthesized_design(
         # worst member's), so none is recorded: each graph is certified with its own.
         if problem.theorem != "1":
             params = replace(params, eps0=None)
-        cert = certify(
-            params,
-            problem.spectrum,
-            theorem=problem.theorem,
-            C_h_true=problem.C_h_true,
-            C_h_source=problem.C_h_source,
-            margin=margin,
-        )
+        cert = recertify(params)
         solver = {**solver, "designed_for": "the link-failure family's envelope spectrum"}
     synthesized = tuple(n for n in syn.synthesized if n != "eps0" or params.eps0 is not None)
     out = _make_design(problem, params, cert, synthesized, solver, argv, syn.objective, margin)
