@@ -90,11 +90,23 @@ def _scheduler(scheduler: str | None) -> str | None:
     return address
 
 
+#: Most local worker processes per core: each is a Python process of ~300 MB, and past a
+#: few per core they only compete for it (100,000 asked for were killed by the kernel).
+WORKERS_PER_CORE = 4
+
+
 def _check_workers(workers: int | None) -> int | None:
     if workers is None:
         return None
     if isinstance(workers, bool) or int(workers) != workers or workers < 1:
         raise SimulationError(f"must be an integer >= 1, got {workers!r}", field="workers")
+    most = WORKERS_PER_CORE * default_workers()
+    if workers > most:
+        raise SimulationError(
+            f"must be <= {most} ({WORKERS_PER_CORE} per core of this machine), got {workers}; "
+            "for more, start a cluster and pass --scheduler tcp://HOST:PORT",
+            field="workers",
+        )
     return int(workers)
 
 
@@ -521,6 +533,7 @@ def run_chunks(
     chunk finished so far stays on disk with its manifest entry; the exception goes on.
     """
     t0 = time.perf_counter()
+    workers = _check_workers(workers)  # before anything is written to the folder
     meta = dict(meta or {})
     digest = meta_hash(meta)
     ids = [c.id for c in chunks]
@@ -575,7 +588,6 @@ def run_chunks(
         b.advance(len(c.runs), description=f"{desc} ({rate:,.1f} runs/s)")
 
     save_manifest()
-    workers = _check_workers(workers)
     local = _in_process(workers, scheduler)  # before the environment's scheduler counts
     address = None if local else _scheduler(scheduler)
     with contextlib.ExitStack() as stack:

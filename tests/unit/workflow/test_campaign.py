@@ -351,3 +351,18 @@ def test_hostile_manifests_and_sweeps_are_one_typed_error(spec_path, tmp_path):
 def test_workers_1_stays_in_process_whatever_the_environment_says(monkeypatch):
     monkeypatch.setenv("ZIHDESIGN_SCHEDULER", "tcp://127.0.0.1:9")  # nothing listens
     assert map_tasks(_square, [2, 3], workers=1) == [4, 9]
+
+
+def test_too_many_workers_is_refused_before_anything_is_written(spec_path, tmp_path):
+    # each local worker is a process of ~300 MB: 100,000 were killed by the kernel; the
+    # limit is 4 per core, checked before the output folder or its manifest exist
+    from zihdesign.errors import SimulationError
+    from zihdesign.workflow._engine import WORKERS_PER_CORE, default_workers
+
+    most = WORKERS_PER_CORE * default_workers()
+    out = tmp_path / "c"
+    with pytest.raises(SimulationError, match=f"must be <= {most}"):
+        z.campaign(spec_path, out=out, workers=most + 1)
+    assert not out.exists()
+    with pytest.raises(SimulationError, match=f"must be <= {most}"):
+        map_tasks(_square, [1, 2], workers=10**5)
