@@ -57,14 +57,16 @@ def _mp_sin2(x):
     return mpmath.sin(x) ** 2
 
 
+@mpmath.workdps(50)
 def test_million_agent_ring_and_megagrid_against_mpmath():
-    mpmath.mp.dps = 50
     n = 10**6
     s = family("ring", n).spectrum()
     assert s.method == "closed-form"
     l2 = 4 * _mp_sin2(mpmath.pi / n)
     assert s.lambda2_bounds[0] <= l2 <= s.lambda2_bounds[1]
     assert s.lambda_max_bounds[0] <= 4 <= s.lambda_max_bounds[1]
+    assert (s.lambda2_bounds[1] - s.lambda2_bounds[0]) / float(l2) < 1e-13
+    assert s.lambda_max_bounds[1] - s.lambda_max_bounds[0] < 1e-13
     s = family("grid", [1000, 1000]).spectrum()
     assert s.method == "closed-form"
     l2 = 4 * _mp_sin2(mpmath.pi / 2000)
@@ -167,18 +169,20 @@ def test_repeated_stored_entries_are_one_edge_not_a_complete_graph():
     indptr = [0, 4, 8, 10, 12]
     indices = [1, 1, 2, 3, 0, 0, 2, 3, 0, 1, 0, 1]
     g = Graph.from_adjacency(sp.csr_array((np.ones(12), indices, indptr), shape=(4, 4)))
-    ev = _dense_eigs(g)
+    # by hand: L = [[4,-2,-1,-1],[-2,4,-1,-1],[-1,-1,2,0],[-1,-1,0,2]] has 0, 2, 4, 6
+    ev = np.array([0.0, 2.0, 4.0, 6.0])
     assert g.n_edges == 5 and g.adjacency[0, 1] == 2.0
     s = laplacian_spectrum(g, dense_max=3)
     assert s.method != "closed-form"
     assert s.lambda2_bounds[0] <= ev[1] <= s.lambda2_bounds[1]
+    assert s.lambda2_bounds[1] - s.lambda2_bounds[0] < 1e-4
     assert s.lambda_max_bounds[0] <= ev[-1] <= s.lambda_max_bounds[1]
 
 
+@mpmath.workdps(50)
 def test_gershgorin_cap_covers_the_exact_degree_not_its_rounded_sum():
     # C4 with weights 0.1, 0.7: fl(0.1 + 0.7) rounds down, and lambda_N = 2 (0.1 + 0.7)
     # exactly (bipartite, 2-regular in weight); the cap must be above the exact value
-    mpmath.mp.dps = 50
     g = Graph.from_edges([[1, 2, 0.1], [2, 3, 0.7], [3, 4, 0.1], [4, 1, 0.7]])
     exact = 2 * (mpmath.mpf(0.1) + mpmath.mpf(0.7))
     for method in ("dense", "sparse"):

@@ -116,6 +116,8 @@ def test_other_graphs_take_the_csr_product():
     ids=lambda g: g.name,
 )  # fmt: skip
 def test_fused_paths_match_the_numpy_loop(graph):
+    # "fused" is the stencil for all but the star (else it would silently be CSR again)
+    assert (detect(graph)[0] == _CSR) == graph.name.startswith("star")
     rng = np.random.default_rng(graph.n)
     runs, steps = 3, 40
     S = patterns(rng, runs, steps, 0.3)  # random DoS: coupling skipped at lost attempts

@@ -86,19 +86,26 @@ def test_threads_share_one_function(compiled):
     _funcs, fns = compiled
     rng = np.random.default_rng(9)
     inputs = [rng.normal(size=(3, 4)) for _ in range(8)]
-    results: dict[int, np.ndarray] = {}
+    bad: list = []
 
     def work(j):
-        for _ in range(50):
-            results[j] = fns["zih_f2"](inputs[j])
+        # every call checked (a race in any of the 50 is seen), and a thread's exception
+        # recorded (it would otherwise be lost)
+        try:
+            for _ in range(50):
+                if not np.allclose(fns["zih_f2"](inputs[j]), inputs[j].T @ inputs[j],
+                                   rtol=1e-13, atol=1e-13):
+                    bad.append(j)
+        except Exception as exc:
+            bad.append(exc)
 
     threads = [threading.Thread(target=work, args=(j,)) for j in range(8)]
     for th in threads:
         th.start()
     for th in threads:
         th.join(timeout=60)
-    for j, X in enumerate(inputs):
-        np.testing.assert_allclose(results[j], X.T @ X, rtol=1e-13, atol=1e-13)
+    assert not any(th.is_alive() for th in threads)
+    assert bad == []
 
 
 def test_a_long_nonlinear_run_is_drawn_from_decimated_data(tmp_path):

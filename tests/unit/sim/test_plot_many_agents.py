@@ -23,9 +23,10 @@ def test_many_agents_draw_the_extremes_and_a_few_curves():
     p = plot_consensus(res)
     ax = p.axes[0, 0]
     lines = ax.get_lines()
-    assert len(lines) <= 2 + 8 < MAX_AGENT_CURVES < n
+    assert len(lines) == 2 + 8 and MAX_AGENT_CURVES < n
     delta = res.signal("disagreement", 0)[:, :, 0]
     # the two grey curves carry the extremes over all agents at every recorded attempt
-    ys = np.concatenate([ln.get_ydata() for ln in lines[:2]])
-    assert ys.max() == delta.max() and ys.min() == delta.min()
+    # 61 recorded instants: below the envelope's bins, so the curves are the data itself
+    np.testing.assert_array_equal(lines[0].get_ydata(), delta.min(axis=1))
+    np.testing.assert_array_equal(lines[1].get_ydata(), delta.max(axis=1))
     assert any("over 400 agents" in str(t.get_text()) for t in ax.get_legend().get_texts())

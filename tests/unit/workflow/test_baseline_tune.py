@@ -172,6 +172,7 @@ def test_no_counting_point_is_reported_and_refused_as_a_table():
 def test_a_placed_gain_has_the_requested_poles():
     poles = [0.3, 0.4, 0.5]
     kc, worst, lam = place_baseline_gain(A_AUV, B_AUV, [1.0, 5.0], poles)
+    assert lam in (1.0, 3.0, 5.0)  # lambda2, lambda_N or their midpoint
     # companion form: the last row of A - lam B Kc is [0.216, -1.502, 2.286] - lam Kc
     row = np.array([0.216, -1.502, 2.286]) - lam * kc
     got = np.sort(np.roots([1.0, -row[2], -row[1], -row[0]]).real)
@@ -237,6 +238,7 @@ def test_the_sweep_runs_the_tuned_baseline_side_by_side():
     same = dos_level_sweep(EX / "paper_vb_k1600.toml", levels, runs=3, steps=120,
                            tuned={"gamma2": 4.8, "K": 1600, "Kc": list(KC_AUV)})
     for r in same.rows:  # the table's own parameters as "tuned": the same figures
+        assert r.tuned_consensus_rate is not None
         assert r.tuned_consensus_rate == r.baseline_consensus_rate
         assert r.tuned_median_relative_error == r.baseline_median_relative_error
     assert (same.zih_bits, same.baseline_bits, same.tuned_bits) == (12, 36, 36)
@@ -244,6 +246,7 @@ def test_the_sweep_runs_the_tuned_baseline_side_by_side():
                          tuned={"gamma2": 1.2}, equal_bits=True)
     assert eq.equal_bits and (eq.zih_bits, eq.baseline_bits, eq.tuned_bits) == (12, 12, 12)
     assert eq.tuned["K"] == 7 and eq.tuned["gamma2"] == 1.2
+    assert all(r.tuned_consensus_rate is not None for r in eq.rows)
     back = DosSweep.from_dict(json.loads(json.dumps(eq.to_dict())))
     assert back == eq
     old = {k: v for k, v in same.to_dict().items()
