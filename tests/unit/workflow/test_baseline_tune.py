@@ -125,8 +125,24 @@ def test_tuning_finds_what_the_paper_values_miss_and_a_rerun_agrees():
     by = {(p.gamma2, p.K): p for p in t.points}
     assert not by[(4.8, 1600)].counts  # the paper's values: no consensus under bursts
     best = t.best_point
-    assert (best.gamma2, best.K) == (1.2, 1600)
-    assert t.runner_up is None or t.points[t.runner_up].counts
+    # every point re-run literally on the hand pattern; counted and ranked by hand
+    # (no consensus, saturation or divergence -> does not count; then smallest error,
+    # fewer bits, smaller gamma2), independently of the search's own ranking
+    errs, cnt = {}, {}
+    for (g2, K), pt in by.items():
+        r = simulate_feng_ishii(A_AUV, B_AUV, star(), Kc=KC_AUV, gamma1=0.9, gamma2=g2,
+                                beta0=100.0, K=K, success=burst_pattern(t.steps), x0=X0_AUV,
+                                record="summary", consensus_tolerance=t.consensus_tolerance)
+        errs[g2, K] = float(r.final_consensus_error[0])
+        cnt[g2, K] = bool(r.consensus_reached[0]) and int(r.quantizer_saturations[0]) == 0 \
+            and int(r.diverged_at[0]) < 0
+        assert pt.median_final_consensus_error == pytest.approx(errs[g2, K], rel=1e-12)
+        assert pt.counts == cnt[g2, K], (g2, K)
+    ranked = sorted((k for k in by if cnt[k]),
+                    key=lambda k: (errs[k], 3 * (2 * k[1]).bit_length(), k[0]))
+    assert (best.gamma2, best.K) == ranked[0] == (1.2, 1600)
+    ru = t.points[t.runner_up] if t.runner_up is not None else None
+    assert (ranked[1] if len(ranked) > 1 else None) == (ru and (ru.gamma2, ru.K))
     # a literal re-run of the baseline with the chosen parameters, on the hand pattern
     res = simulate_feng_ishii(A_AUV, B_AUV, star(), Kc=KC_AUV, gamma1=0.9, gamma2=1.2,
                               beta0=100.0, K=1600, success=burst_pattern(t.steps), x0=X0_AUV,
